@@ -1,0 +1,85 @@
+"""The single control law of eq. 8, shared by attraction and avoidance (only the set-point changes).
+
+Angular law (eq. 8b with the OCR fixed): omega = omega_r + k1 * theta_tilde, which with eq. 6 gives
+d(theta_tilde)/dt = -k1 * theta_tilde and V = theta_tilde^2 / 2 decreasing (eqs. 9-10).
+
+Linear law: the printed v = v_max * exp(-cos(theta_tilde) / d) exceeds v_max whenever
+cos(theta_tilde) < 0 (it is e^{1/d} v_max when facing away), and near the target it stalls
+(exp(-1/d) -> 0). It is kept as ``"paper"`` (clamped to [0, v_max]). The default ``"bounded"`` law is
+
+    v = v_max * h(theta_tilde) * g(d),  h = max(0, cos theta_tilde),  g = clamp(d / d_slow, floor, 1)
+
+so 0 <= v <= v_max always (which t_min = epsilon / v_max needs); the robot's progress along the
+set-point direction, v cos(theta_tilde), is never negative, and it turns on the spot when
+|theta_tilde| >= pi/2 (after a large switch jump it does not drive on along the old heading); near
+the target v >= floor * v_max * h: once aligned the robot reaches d <= R_T in finite time.
+"""
+
+from __future__ import annotations
+
+import math
+
+from firmware_py.params import ControllerParams
+
+
+def velocity_paper(theta_tilde: float, d_m: float, v_max_m_s: float) -> float:
+    """Eq. 8a as printed, clamped to [0, v_max]."""
+    if d_m <= 0.0:
+        return 0.0
+    e = -math.cos(theta_tilde) / d_m
+    return v_max_m_s if e >= 0.0 else v_max_m_s * math.exp(e)
+
+
+def velocity_paper_unclamped(theta_tilde: float, d_m: float, v_max_m_s: float) -> float:
+    """Eq. 8a exactly as printed (for documentation and tests: it can exceed v_max)."""
+    return v_max_m_s * math.exp(-math.cos(theta_tilde) / d_m)
+
+
+def velocity_bounded(theta_tilde: float, d_m: float, c: ControllerParams) -> float:
+    """The default law: never above v_max, never stalling short of the target."""
+    h = math.cos(theta_tilde)
+    if h <= 0.0:
+        return 0.0
+    g = d_m / c.d_slow_m
+    g = c.v_floor_ratio if g < c.v_floor_ratio else (1.0 if g > 1.0 else g)
+    return c.v_max_m_s * h * g
+
+
+def linear_velocity(theta_tilde: float, d_m: float, c: ControllerParams) -> float:
+    if c.velocity_law == "paper":
+        return velocity_paper(theta_tilde, d_m, c.v_max_m_s)
+    return velocity_bounded(theta_tilde, d_m, c)
+
+
+def angular_velocity(omega_r: float, k1: float, theta_tilde: float) -> float:
+    """Eq. 8b: omega = omega_r + k1 * theta_tilde."""
+    return omega_r + k1 * theta_tilde
+
+
+def clearance_speed_cap(x: float, y: float, theta: float, circles, robot_radius_m: float, epsilon_m: float,
+                        v_max_m_s: float) -> float:
+    """Largest v whose approach speed towards any obstacle is <= v_max * clearance / epsilon.
+
+    Not in the paper. Its safety argument (d_max <= epsilon within t_min) is void whenever a switch's
+    recovery is cut by saturation, and a robot that is still turning then drives on along its old
+    heading. Capping only the inward component, v cos(phi) <= v_max c / epsilon (phi: heading vs.
+    direction to the centre, c: clearance R_o + R_r away), gives dc/dt >= -v_max c / epsilon, so the
+    clearance decays at most exponentially and never reaches zero. Tangential and outward motion is
+    not limited, so the limit cycle still carries the robot around. omega_r is computed with the
+    capped v, so eq. 9 and the Lyapunov argument are unchanged.
+    """
+    cap = v_max_m_s
+    ct, st = math.cos(theta), math.sin(theta)
+    for o in circles:
+        dx, dy = o.x - x, o.y - y
+        dist = math.hypot(dx, dy)
+        clearance = dist - o.radius - robot_radius_m
+        if clearance >= epsilon_m or dist <= 0.0:
+            continue
+        cos_phi = (dx * ct + dy * st) / dist
+        if cos_phi <= 0.0:
+            continue
+        limit = v_max_m_s * max(clearance, 0.0) / (epsilon_m * cos_phi)
+        if limit < cap:
+            cap = limit
+    return cap

@@ -1,0 +1,62 @@
+"""Adaptation of k1 at each switch (sec. III-A, eqs. 15-17), plus the discrete-time-exact variant.
+
+Continuous time (``"paper"``): V(t) = V(t_s) e^{-2 k1 (t - t_s)}, so recovering V(t_bs) (or V_min
+when V(t_bs) < V_min, eq. 17) within t_min = epsilon / v_max needs
+k1 = ln(V_target / V(t_s)) / (-2 t_min)  (eq. 16). At sampling period T with the command held
+between ticks the unsaturated loop is theta_tilde_{k+1} = (1 - k1 T) theta_tilde_k, so
+V(t_s + n T) = (1 - k1 T)^{2n} V(t_s): eq. 16's k1 is only right when k1 T << 1, oscillates when
+k1 T > 1 and diverges when k1 T > 2 (a large jump with a small t_min gives that easily).
+
+``"discrete"`` picks k1 with (1 - k1 T)^{2n} V(t_s) <= V_target, n = ceil(t_min / T), never below
+k1_nominal and never with k1 T >= 1 (capped at k1T_max): when the cap binds, recovery within t_min
+cannot be promised and the telemetry says so.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from firmware_py.params import ControllerParams
+
+
+@dataclass(frozen=True)
+class Adaptation:
+    k1: float
+    V_target: float       #: max(V(t_bs), V_min): what V must get back under
+    feasible: bool        #: False when the chosen k1 cannot meet the deadline (cap or formula)
+
+
+def steps_within(t_min_s: float, period_s: float) -> int:
+    """n = ceil(t_min / T), at least one tick (with a tolerance for t_min an exact multiple of T)."""
+    return max(1, math.ceil(t_min_s / period_s - 1e-9))
+
+
+def k1_paper(V_bs: float, V_s: float, V_min: float, t_min_s: float) -> float:
+    """Eq. 16 (V_bs >= V_min) or eq. 17 (V_bs < V_min); only meaningful when V_s > V_target."""
+    return math.log(max(V_bs, V_min) / V_s) / (-2.0 * t_min_s)
+
+
+def k1_discrete(V_target: float, V_s: float, n: int, period_s: float) -> float:
+    """Smallest k1 with (1 - k1 T)^{2n} V_s <= V_target (the sampled-data counterpart of eq. 16)."""
+    return (1.0 - (V_target / V_s) ** (1.0 / (2 * n))) / period_s
+
+
+def nominal_k1(c: ControllerParams, period_s: float) -> float:
+    """k1 between switches; ``"discrete"`` also keeps it below the k1 T bound."""
+    return min(c.k1_nominal, c.k1T_max / period_s) if c.gain == "discrete" else c.k1_nominal
+
+
+def adapt(c: ControllerParams, V_bs: float, V_s: float, t_min_s: float, period_s: float) -> Adaptation:
+    """k1 to apply from the switch at t_s on."""
+    V_target = max(V_bs, c.V_min)
+    k1_nom = nominal_k1(c, period_s)
+    n = steps_within(t_min_s, period_s)
+    if c.gain == "constant" or V_s <= V_target:
+        k1 = k1_nom
+    elif c.gain == "paper":
+        k1 = k1_paper(V_bs, V_s, c.V_min, t_min_s)
+    else:
+        k1 = min(max(k1_discrete(V_target, V_s, n, period_s), k1_nom), c.k1T_max / period_s)
+    feasible = V_s <= V_target or (1.0 - k1 * period_s) ** (2 * n) * V_s <= V_target * (1.0 + 1e-9)
+    return Adaptation(k1, V_target, feasible)

@@ -1,0 +1,47 @@
+"""Small plane-geometry helpers shared by the core modules."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle(angle_rad: float) -> float:
+    """Wrap an angle into ]-pi, pi], the interval the paper uses for theta_tilde (eq. 4)."""
+    a = math.fmod(angle_rad, TWO_PI)
+    if a <= -math.pi:
+        a += TWO_PI
+    elif a > math.pi:
+        a -= TWO_PI
+    return a
+
+
+@dataclass(frozen=True)
+class Pose:
+    """Robot pose in the world frame: axle centre O_m (metres) and heading theta (rad)."""
+
+    x: float
+    y: float
+    theta: float
+
+
+@dataclass(frozen=True)
+class Circle:
+    """An obstacle as the paper models it: centre (metres) and radius R_o (metres)."""
+
+    x: float
+    y: float
+    radius: float
+
+
+def segment_distance(px: float, py: float, qx: float, qy: float, ox: float, oy: float) -> tuple[float, float]:
+    """Distance from point O to segment PQ, and the projection parameter t of O on PQ (unclamped)."""
+    dx, dy = qx - px, qy - py
+    l2 = dx * dx + dy * dy
+    if l2 == 0.0:
+        return math.hypot(ox - px, oy - py), 0.0
+    t = ((ox - px) * dx + (oy - py) * dy) / l2
+    tc = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+    return math.hypot(ox - (px + tc * dx), oy - (py + tc * dy)), t

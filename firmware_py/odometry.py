@@ -1,0 +1,50 @@
+"""Dead reckoning from cumulative wheel-encoder ticks (unsigned 32-bit counters that wrap).
+
+The pose is integrated with the exact arc of the unicycle model (eq. 1) under the assumption that
+v and omega were constant over the period: a straight segment when dtheta == 0, a circular arc
+otherwise. This is exact for constant wheel speeds, unlike Euler integration.
+"""
+
+from __future__ import annotations
+
+import math
+
+from firmware_py.geometry import Pose, wrap_angle
+from firmware_py.params import RobotGeometry
+
+COUNTER_MODULUS = 1 << 32
+_HALF = 1 << 31
+
+
+def tick_delta(new: int, old: int) -> int:
+    """Signed difference of two uint32 counter readings, correct across wrap (|delta| < 2**31)."""
+    d = (new - old) % COUNTER_MODULUS
+    return d - COUNTER_MODULUS if d >= _HALF else d
+
+
+def integrate_arc(pose: Pose, ds_m: float, dtheta_rad: float) -> Pose:
+    """Advance ``pose`` by arc length ``ds_m`` while turning by ``dtheta_rad`` (exact for a circle arc)."""
+    th = pose.theta
+    if abs(dtheta_rad) < 1e-9:
+        # Second-order expansion of the arc; exact in the limit and free of 0/0.
+        mid = th + 0.5 * dtheta_rad
+        return Pose(pose.x + ds_m * math.cos(mid), pose.y + ds_m * math.sin(mid), wrap_angle(th + dtheta_rad))
+    r = ds_m / dtheta_rad
+    th1 = th + dtheta_rad
+    return Pose(pose.x + r * (math.sin(th1) - math.sin(th)),
+                pose.y - r * (math.cos(th1) - math.cos(th)),
+                wrap_angle(th1))
+
+
+def wheel_travel(ticks_left: int, ticks_right: int, robot: RobotGeometry) -> tuple[float, float]:
+    """(ds_m, dtheta_rad) of the axle centre for signed tick increments of each wheel."""
+    k = 2.0 * math.pi * robot.wheel_radius_m / robot.ticks_per_rev
+    dl, dr = ticks_left * k, ticks_right * k
+    return 0.5 * (dl + dr), (dr - dl) / robot.track_width_m
+
+
+def update_odometry(pose: Pose, last_ticks: tuple[int, int], ticks: tuple[int, int],
+                    robot: RobotGeometry) -> tuple[Pose, float, float]:
+    """New pose and the (ds_m, dtheta_rad) travelled since the previous encoder sample."""
+    ds, dth = wheel_travel(tick_delta(ticks[0], last_ticks[0]), tick_delta(ticks[1], last_ticks[1]), robot)
+    return integrate_arc(pose, ds, dth), ds, dth

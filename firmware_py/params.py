@@ -1,0 +1,196 @@
+"""Controller parameters: one frozen dataclass tree, loaded from TOML and validated.
+
+Every field carries its unit in its name (``_m``, ``_s``, ``_rad_s``...) and its valid range in
+the field metadata, so that a bad file gets an error naming the key instead of a strange run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+
+class ConfigError(ValueError):
+    """A parameter file or table is invalid; the message names the source and the key."""
+
+
+def _f(default: Any, lo: float | None = None, hi: float | None = None, *, choices: tuple | None = None,
+       lo_open: bool = False, doc: str = "") -> Any:
+    return field(default=default, metadata={"lo": lo, "hi": hi, "choices": choices, "lo_open": lo_open, "doc": doc})
+
+
+def default_ring(n_beams: int = 16, mount_radius_m: float = 0.2) -> tuple[tuple[float, float, float], ...]:
+    """Evenly spaced outward-looking beams on the robot's rim, beam 0 straight ahead."""
+    poses = []
+    for i in range(n_beams):
+        yaw = 2.0 * math.pi * i / n_beams
+        poses.append((mount_radius_m * math.cos(yaw), mount_radius_m * math.sin(yaw), yaw))
+    return tuple(poses)
+
+
+@dataclass(frozen=True)
+class RobotGeometry:
+    """What the controller believes about the base: wheels, encoders, footprint, range sensors."""
+
+    wheel_radius_m: float = _f(0.05, 1e-3, 1.0, lo_open=True)
+    track_width_m: float = _f(0.30, 1e-2, 5.0)
+    ticks_per_rev: int = _f(4096, 1, 1 << 24)
+    robot_radius_m: float = _f(0.20, 1e-2, 5.0, doc="R_r")
+    max_wheel_speed_rad_s: float = _f(12.0, 1e-3, 1e4)
+    max_wheel_accel_rad_s2: float = _f(80.0, 1e-3, 1e6)
+    beam_max_range_m: float = _f(2.0, 0.05, 100.0)
+    #: (x_m, y_m, yaw_rad) of each range sensor in the robot frame; default a 16-beam rim ring.
+    sensor_poses: tuple[tuple[float, float, float], ...] = field(default_factory=default_ring)
+
+    @property
+    def max_speed_m_s(self) -> float:
+        return self.max_wheel_speed_rad_s * self.wheel_radius_m
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Tuning of the hybrid controller, in the paper's terms where it has them."""
+
+    v_max_m_s: float = _f(0.4, 1e-3, 10.0, lo_open=True, doc="v_max of eq. 8a")
+    k1_nominal: float = _f(1.0, 0.0, 1e3, lo_open=True, doc="k1 of eq. 8b when no switch is pending")
+    epsilon_m: float = _f(0.15, 1e-3, 5.0, doc="safety margin epsilon in R_cl = R_o + R_r + epsilon")
+    xi_m: float = _f(0.03, 1e-4, 1.0, doc="xi: limit-cycle offset, R_c = R_cl -/+ xi, xi << epsilon")
+    V_min: float = _f(1e-3, 0.0, 10.0, lo_open=True, doc="weak-stability threshold of eq. 17")
+    gain: str = _f("discrete", choices=("constant", "paper", "discrete"))
+    dynamic_gain: bool = _f(True, doc="k1 back to nominal once V <= max(V(t_bs), V_min)")
+    k1T_max: float = _f(0.9, 0.01, 0.999, doc="upper bound on k1*T; k1*T >= 1 makes the loop oscillate")
+    velocity_law: str = _f("bounded", choices=("bounded", "paper"))
+    d_slow_m: float = _f(0.6, 1e-3, 100.0, doc="bounded law: distance below which v ramps down")
+    v_floor_ratio: float = _f(0.25, 0.0, 1.0, lo_open=True, doc="bounded law: v >= ratio*v_max*h(theta_tilde) near the target")
+    perception: str = _f("ranges", choices=("ranges", "oracle"))
+    detection_range_m: float = _f(2.0, 0.0, 100.0, doc="obstacles farther than this (edge) are ignored")
+    obstacle_memory_s: float = _f(4.0, 0.0, 600.0, doc="how long an unseen obstacle is remembered")
+    cluster_gap_m: float = _f(0.35, 1e-3, 10.0, doc="neighbouring hits closer than this are one obstacle")
+    associate_gate_m: float = _f(0.12, 1e-3, 10.0, doc="hit within this of a track's circle belongs to it")
+    obstacle_radius_min_m: float = _f(0.05, 1e-3, 10.0)
+    obstacle_radius_max_m: float = _f(1.0, 1e-3, 50.0)
+    obstacle_radius_default_m: float = _f(0.25, 1e-3, 50.0, doc="radius assumed until >= 3 hits allow a fit")
+    track_points_max: int = _f(48, 3, 4096)
+    hinder_hysteresis_m: float = _f(0.02, 0.0, 1.0, doc="an obstacle must hinder by this much to be engaged")
+
+
+@dataclass(frozen=True)
+class Params:
+    """Everything the control step needs besides its state and inputs."""
+
+    robot: RobotGeometry = field(default_factory=RobotGeometry)
+    controller: ControllerParams = field(default_factory=ControllerParams)
+
+    def check(self) -> "Params":
+        """Cross-field checks that single-field ranges cannot express."""
+        c, r = self.controller, self.robot
+        if not c.xi_m < c.epsilon_m:
+            raise ConfigError(f"controller.xi_m: must be smaller than epsilon_m ({c.epsilon_m}), got {c.xi_m}")
+        if not c.obstacle_radius_min_m <= c.obstacle_radius_default_m <= c.obstacle_radius_max_m:
+            raise ConfigError("controller.obstacle_radius_default_m: must lie in [obstacle_radius_min_m, obstacle_radius_max_m]")
+        if c.v_max_m_s > r.max_speed_m_s:
+            raise ConfigError(
+                f"controller.v_max_m_s: {c.v_max_m_s} exceeds the wheels' top speed "
+                f"{r.max_speed_m_s:.3f} m/s (robot.max_wheel_speed_rad_s * robot.wheel_radius_m)")
+        if not r.sensor_poses:
+            raise ConfigError("robot.sensor_poses: at least one range sensor is needed")
+        return self
+
+    @property
+    def t_min_s(self) -> float:
+        """t_min = epsilon / v_max: the time the robot needs to cover its safety margin (sec. III-A)."""
+        return self.controller.epsilon_m / self.controller.v_max_m_s
+
+
+def _check_value(where: str, f: dataclasses.Field, value: Any) -> Any:
+    ftype = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+    md = f.metadata
+    if ftype == "bool":
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if ftype == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+    elif ftype == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: must be finite, got {value!r}")
+    elif ftype == "str":
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        if md.get("choices") and value not in md["choices"]:
+            raise ConfigError(f"{where}: must be one of {', '.join(md['choices'])}; got {value!r}")
+        return value
+    lo, hi = md.get("lo"), md.get("hi")
+    if lo is not None and (value < lo or (md.get("lo_open") and value == lo)):
+        raise ConfigError(f"{where}: must be {'>' if md.get('lo_open') else '>='} {lo}, got {value!r}")
+    if hi is not None and value > hi:
+        raise ConfigError(f"{where}: must be <= {hi}, got {value!r}")
+    return value
+
+
+def _sensor_poses(where: str, value: Any) -> tuple[tuple[float, float, float], ...]:
+    if not isinstance(value, list) or not value:
+        raise ConfigError(f"{where}: expected a non-empty list of [x_m, y_m, yaw_rad]")
+    out = []
+    for i, p in enumerate(value):
+        if (not isinstance(p, list) or len(p) != 3
+                or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) for v in p)):
+            raise ConfigError(f"{where}[{i}]: expected [x_m, y_m, yaw_rad] as three numbers, got {p!r}")
+        out.append((float(p[0]), float(p[1]), float(p[2])))
+    return tuple(out)
+
+
+def dataclass_from_table(cls: type, table: Mapping[str, Any], where: str, base: Any = None) -> Any:
+    """Build (or override ``base`` of) a frozen dataclass from a TOML table, naming bad keys."""
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"{where}: expected a table")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    values: dict[str, Any] = {}
+    for key, value in table.items():
+        if key not in fields:
+            raise ConfigError(f"{where}.{key}: unknown key (known: {', '.join(sorted(fields))})")
+        if key == "sensor_poses":
+            values[key] = _sensor_poses(f"{where}.{key}", value)
+        else:
+            values[key] = _check_value(f"{where}.{key}", fields[key], value)
+    return dataclasses.replace(base, **values) if base is not None else cls(**values)
+
+
+def params_from_tables(robot: Mapping[str, Any] | None = None, controller: Mapping[str, Any] | None = None,
+                       base: Params | None = None, where: str = "") -> Params:
+    """Apply ``[robot]`` and ``[controller]`` tables to ``base`` (default parameters) and check them."""
+    base = base or Params()
+    prefix = f"{where}: " if where else ""
+    try:
+        rob = dataclass_from_table(RobotGeometry, robot, "robot", base.robot) if robot is not None else base.robot
+        ctl = dataclass_from_table(ControllerParams, controller, "controller", base.controller) \
+            if controller is not None else base.controller
+        return Params(robot=rob, controller=ctl).check()
+    except ConfigError as e:
+        raise ConfigError(f"{prefix}{e}") from None
+
+
+def load_params(path: str | Path, base: Params | None = None) -> Params:
+    """Load a params TOML file with optional ``[robot]`` and ``[controller]`` tables."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    unknown = set(data) - {"robot", "controller"}
+    if unknown:
+        raise ConfigError(f"{path}: {sorted(unknown)[0]}: unknown table (known: robot, controller)")
+    return params_from_tables(data.get("robot"), data.get("controller"), base, where=str(path))

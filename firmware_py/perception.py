@@ -1,0 +1,200 @@
+"""Obstacles from range beams: hit points -> clusters -> circle fits, with a short memory (tracks).
+
+Each track keeps the most recent hit points attributed to it (world frame) and refits its circle
+whenever new points arrive, so an obstacle first seen by one or two beams gets an exact circle as
+the robot moves and more of its surface is seen. A track that is not seen for ``obstacle_memory_s``
+is dropped, except the one being orbited, which must not be forgotten when it leaves the beams.
+
+The fit is geometric least squares (Gauss-Newton on centre and radius) with a weak prior on the
+radius: with few points on a short arc the radius is ill-determined and the prior keeps it sane,
+with many points the data decide. The result is clamped to [obstacle_radius_min_m, _max_m].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from firmware_py.geometry import Circle, Pose
+from firmware_py.params import ControllerParams, RobotGeometry
+
+_PRIOR_WEIGHT = 1e-3   # in units of "one hit point"; regularises only the degenerate short-arc case
+_DEDUP_M = 0.005       # a new hit this close to a stored one adds nothing
+_GN_ITERATIONS = 6
+
+
+@dataclass(frozen=True)
+class Track:
+    id: int
+    circle: Circle
+    points: tuple[tuple[float, float], ...]
+    last_seen_tick: int
+
+
+def hit_points(pose: Pose, ranges_m: tuple[float, ...], robot: RobotGeometry) -> list[tuple[int, float, float]]:
+    """(beam index, x, y) in the world frame for every beam that reports an echo (< max range)."""
+    c, s = math.cos(pose.theta), math.sin(pose.theta)
+    out = []
+    r_max = robot.beam_max_range_m
+    for i, (rng, (mx, my, myaw)) in enumerate(zip(ranges_m, robot.sensor_poses)):
+        if not (0.0 <= rng < r_max):
+            continue
+        bx = pose.x + c * mx - s * my
+        by = pose.y + s * mx + c * my
+        yaw = pose.theta + myaw
+        out.append((i, bx + rng * math.cos(yaw), by + rng * math.sin(yaw)))
+    return out
+
+
+def _solve3(a: list[list[float]], b: list[float]) -> list[float] | None:
+    """Gaussian elimination with partial pivoting for a 3x3 system; None when singular."""
+    m = [row[:] + [bv] for row, bv in zip(a, b)]
+    for col in range(3):
+        piv = max(range(col, 3), key=lambda r: abs(m[r][col]))
+        if abs(m[piv][col]) < 1e-12:
+            return None
+        m[col], m[piv] = m[piv], m[col]
+        for r in range(col + 1, 3):
+            f = m[r][col] / m[col][col]
+            for k in range(col, 4):
+                m[r][k] -= f * m[col][k]
+    x = [0.0, 0.0, 0.0]
+    for r in (2, 1, 0):
+        x[r] = (m[r][3] - sum(m[r][k] * x[k] for k in range(r + 1, 3))) / m[r][r]
+    return x
+
+
+def initial_circle(points: tuple[tuple[float, float], ...], viewer: tuple[float, float], r: float) -> Circle:
+    """A circle of radius ``r`` behind the points as seen from ``viewer`` (first guess, 1-2 points)."""
+    mx = sum(p[0] for p in points) / len(points)
+    my = sum(p[1] for p in points) / len(points)
+    dx, dy = mx - viewer[0], my - viewer[1]
+    n = math.hypot(dx, dy) or 1.0
+    return Circle(mx + r * dx / n, my + r * dy / n, r)
+
+
+def fit_circle(points: tuple[tuple[float, float], ...], guess: Circle, c: ControllerParams) -> Circle:
+    """Geometric circle fit with a weak radius prior, started from ``guess``; radius clamped."""
+    cx, cy, r = guess.x, guess.y, guess.radius
+    r_prior = c.obstacle_radius_default_m
+    if len(points) >= 3:
+        for _ in range(_GN_ITERATIONS):
+            a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+            b0 = b1 = b2 = 0.0
+            for px, py in points:
+                dx, dy = px - cx, py - cy
+                rho = math.hypot(dx, dy)
+                if rho < 1e-9:
+                    continue
+                j0, j1 = -dx / rho, -dy / rho      # d(residual)/d(cx, cy); d/dr = -1
+                res = rho - r
+                a00 += j0 * j0; a01 += j0 * j1; a02 -= j0
+                a11 += j1 * j1; a12 -= j1; a22 += 1.0
+                b0 -= j0 * res; b1 -= j1 * res; b2 += res
+            a22 += _PRIOR_WEIGHT
+            b2 -= _PRIOR_WEIGHT * (r - r_prior)
+            step = _solve3([[a00, a01, a02], [a01, a11, a12], [a02, a12, a22]], [b0, b1, b2])
+            if step is None:
+                break
+            cx, cy, r = cx + step[0], cy + step[1], r + step[2]
+            if not (math.isfinite(cx) and math.isfinite(cy) and math.isfinite(r)):
+                return guess
+            if abs(step[0]) + abs(step[1]) + abs(step[2]) < 1e-9:
+                break
+    r_c = min(max(r, c.obstacle_radius_min_m), c.obstacle_radius_max_m)
+    if r_c != r:
+        # Keep the points on the (clamped) circle: slide the centre along its line to the points.
+        mx = sum(p[0] for p in points) / len(points)
+        my = sum(p[1] for p in points) / len(points)
+        dx, dy = cx - mx, cy - my
+        n = math.hypot(dx, dy) or 1.0
+        cx, cy = mx + r_c * dx / n, my + r_c * dy / n
+    return Circle(cx, cy, r_c)
+
+
+def _add_points(old: tuple[tuple[float, float], ...], new: list[tuple[float, float]], cap: int) -> tuple:
+    pts = list(old)
+    for p in new:
+        if all(abs(p[0] - q[0]) + abs(p[1] - q[1]) > _DEDUP_M for q in pts):
+            pts.append(p)
+    return tuple(pts[-cap:])
+
+
+def _clusters(hits: list[tuple[int, float, float]], n_beams: int, gap_m: float) -> list[list[tuple[float, float]]]:
+    """Group hits of neighbouring beams (ring order, wrapping) whose points are within ``gap_m``."""
+    if not hits:
+        return []
+    groups: list[list[tuple[int, float, float]]] = [[hits[0]]]
+    for h in hits[1:]:
+        last = groups[-1][-1]
+        if h[0] - last[0] == 1 and math.hypot(h[1] - last[1], h[2] - last[2]) < gap_m:
+            groups[-1].append(h)
+        else:
+            groups.append([h])
+    if len(groups) > 1:
+        first, last = groups[0][0], groups[-1][-1]
+        if (first[0] + n_beams - last[0]) == 1 and math.hypot(first[1] - last[1], first[2] - last[2]) < gap_m:
+            groups[0] = groups.pop() + groups[0]
+    return [[(h[1], h[2]) for h in g] for g in groups]
+
+
+def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tuple[float, ...],
+                  robot: RobotGeometry, c: ControllerParams, tick: int, period_s: float,
+                  keep_id: int = -1) -> tuple[tuple[Track, ...], int]:
+    """One perception update: associate hits to tracks, start tracks from new clusters, merge, expire."""
+    hits = hit_points(pose, ranges_m, robot)
+    assigned: dict[int, list[tuple[float, float]]] = {}
+    free: list[tuple[int, float, float]] = []
+    for h in hits:
+        best, best_err = -1, c.associate_gate_m
+        for t in tracks:
+            err = abs(math.hypot(h[1] - t.circle.x, h[2] - t.circle.y) - t.circle.radius)
+            if err < best_err:
+                best, best_err = t.id, err
+        if best >= 0:
+            assigned.setdefault(best, []).append((h[1], h[2]))
+        else:
+            free.append(h)
+    out: list[Track] = []
+    for t in tracks:
+        new = assigned.get(t.id)
+        if new:
+            pts = _add_points(t.points, new, c.track_points_max)
+            out.append(Track(t.id, fit_circle(pts, t.circle, c), pts, tick))
+        else:
+            out.append(t)
+    viewer = (pose.x, pose.y)
+    for cluster in _clusters(free, len(robot.sensor_poses), c.cluster_gap_m):
+        pts = _add_points((), cluster, c.track_points_max)
+        guess = initial_circle(pts, viewer, c.obstacle_radius_default_m)
+        out.append(Track(next_id, fit_circle(pts, guess, c), pts, tick))
+        next_id += 1
+    out = _merge(out, c, keep_id)
+    memory_ticks = c.obstacle_memory_s / period_s
+    return tuple(t for t in out if t.id == keep_id or tick - t.last_seen_tick <= memory_ticks), next_id
+
+
+def _merge(tracks: list[Track], c: ControllerParams, keep_id: int) -> list[Track]:
+    """Merge tracks whose circles describe the same obstacle (centre inside the other circle)."""
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(tracks)):
+            for j in range(i + 1, len(tracks)):
+                a, b = tracks[i], tracks[j]
+                if math.hypot(a.circle.x - b.circle.x, a.circle.y - b.circle.y) < max(a.circle.radius, b.circle.radius):
+                    keep, drop = (b, a) if b.id == keep_id else (a, b)
+                    pts = _add_points(keep.points, list(drop.points), c.track_points_max)
+                    tracks[i] = Track(keep.id, fit_circle(pts, keep.circle, c), pts,
+                                      max(a.last_seen_tick, b.last_seen_tick))
+                    del tracks[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return tracks
+
+
+def oracle_tracks(obstacles: tuple[Circle, ...], tick: int) -> tuple[Track, ...]:
+    """The scenario's true circles as tracks (ids = their index), for comparison with perception."""
+    return tuple(Track(i, o, (), tick) for i, o in enumerate(obstacles))

@@ -1,0 +1,58 @@
+"""What the controller reports each tick: enough to redraw the paper's Figs. 4-6 and to audit switches."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+
+class Mode(enum.IntEnum):
+    """Active behaviour (Fig. 3's action selection), plus the two zero-command modes."""
+
+    IDLE = 0                  #: no goal yet: zero command
+    ATTRACTION = 1            #: attraction to the target (sec. II-A)
+    AVOIDANCE_ATTRACTIVE = 2  #: limit cycle R_c = R_cl - xi
+    AVOIDANCE_REPULSIVE = 3   #: limit cycle R_c = R_cl + xi
+    GOAL_REACHED = 4          #: d <= R_T: zero command until a new goal
+    SAFE_STOP = 5             #: inputs stale or invalid: zero command until fresh valid data
+
+
+class Phase(enum.IntEnum):
+    NONE = 0
+    ATTRACTIVE = 1
+    REPULSIVE = 2
+
+
+class Event(enum.IntFlag):
+    """The three switch events of sec. III-A that trigger gain adaptation (several may coincide)."""
+
+    NONE = 0
+    CONTROLLER_SWITCH = 1   #: attraction <-> avoidance (or back from SAFE_STOP)
+    OBSTACLE_SWITCH = 2     #: avoidance moves from one obstacle to another
+    PHASE_SWITCH = 4        #: attractive -> repulsive phase
+    RECOVERED = 8           #: V back under max(V(t_bs), V_min) after the last switch
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """One tick's report. Angles in rad, V dimensionless (rad^2), speeds in m/s, rad/s."""
+
+    tick: int
+    mode: Mode
+    active_obstacle: int   #: track id of the obstacle being orbited, -1 if none
+    a: int                 #: direction of avoidance (+1 clockwise, -1 counter-clockwise), 0 if none
+    phase: Phase
+    theta_tilde: float
+    V: float
+    k1: float
+    V_bs: float            #: V(t_bs) of the most recent switch
+    events: Event
+    saturated: bool        #: this tick's command was cut by wheel-speed or acceleration limits
+    guarantee_void: bool   #: the pending switch cannot be guaranteed to recover within t_min
+    d_target_m: float
+    v_m_s: float           #: commanded linear speed after saturation
+    omega_rad_s: float     #: commanded angular speed after saturation
+    x_m: float             #: odometry estimate
+    y_m: float
+    theta_rad: float
+    n_obstacles: int

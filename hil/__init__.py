@@ -1,0 +1,1 @@
+"""Harnesses that run the controller and the plant together (in-process, SIL, campaigns)."""

@@ -1,0 +1,77 @@
+"""python -m hil.closed_loop: controller core + plant model in one process at a fixed period.
+
+Writes summary.json, trace.csv, trajectory.png and lyapunov.png to --out. Exit 0 when the run
+completed, whatever its outcome; 2 on bad input (scenario, parameters, options).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from firmware_py.params import ConfigError, load_params
+from hil.loop import controller_params, run_closed_loop, trace_csv
+from plant_sim import ScenarioError, load_scenario
+
+
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """Options shared by the harnesses that run one scenario."""
+    p.add_argument("scenario", help="scenario TOML file (see README: Scenario format)")
+    p.add_argument("--gain", choices=("constant", "paper", "discrete"), help="k1 adaptation (default: discrete)")
+    p.add_argument("--velocity-law", choices=("bounded", "paper"), help="linear velocity law (default: bounded)")
+    p.add_argument("--perception", choices=("ranges", "oracle"), help="obstacles from range beams or true circles")
+    p.add_argument("--config", type=Path, help="controller params TOML ([robot], [controller]) applied last")
+    p.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="control rate (default: 100)")
+    p.add_argument("--time-limit", type=float, metavar="S", help="simulated seconds before 'timeout'")
+
+
+def overrides(args: argparse.Namespace) -> dict:
+    o = {}
+    if args.gain:
+        o["gain"] = args.gain
+    if args.velocity_law:
+        o["velocity_law"] = args.velocity_law
+    if args.perception:
+        o["perception"] = args.perception
+    return o
+
+
+def write_outputs(out: Path, run, plots: bool = True) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    summary = run.summary()
+    (out / "trace.csv").write_text(trace_csv(run.rows), encoding="utf-8")
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    if plots:
+        from hil.plots import plot_run
+        plot_run(out, run)
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m hil.closed_loop", description=__doc__.splitlines()[0])
+    add_run_arguments(p)
+    p.add_argument("--out", type=Path, default=None, help="output directory (default: out/closed_loop/NAME)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    args = p.parse_args(argv)
+    if not (0.0 < args.rate <= 10000.0):
+        p.error(f"--rate: must be in (0, 10000] Hz, got {args.rate}")
+    try:
+        scenario = load_scenario(args.scenario)
+        params = controller_params(scenario, overrides(args))
+        if args.config:
+            params = load_params(args.config, params)
+    except (ScenarioError, ConfigError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    run = run_closed_loop(scenario, params, args.rate, args.time_limit)
+    out = args.out or Path("out") / "closed_loop" / scenario.name
+    s = write_outputs(out, run, plots=not args.no_plots)
+    print(f"{scenario.name}: {s['outcome']} in {s['time_s']:.2f} s, min clearance {s['min_clearance_m']:.3f} m, "
+          f"path {s['path_length_m']:.2f} m, {len(s['switches'])} switches -> {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

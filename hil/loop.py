@@ -1,0 +1,169 @@
+"""The in-process closed loop: controller core + plant model at a fixed period, no bus.
+
+Per tick k (t = k T): the plant is sampled (encoders, ranges), the controller steps on those
+samples, its command is applied to the plant for the next period. The run ends at GOAL_REACHED,
+at the first collision, or at the time limit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+from firmware_py import Params, initial_state, step
+from firmware_py.geometry import Circle, Pose
+from firmware_py.params import RobotGeometry, params_from_tables
+from firmware_py.step import Inputs, Target
+from firmware_py.telemetry import Event, Mode, Telemetry
+from plant_sim import Plant, Scenario
+
+TRACE_COLUMNS = ("t_s", "x_m", "y_m", "theta_rad", "mode", "V", "k1", "v_m_s", "omega_rad_s",
+                 "w_left_rad_s", "w_right_rad_s", "theta_tilde", "active", "events", "saturated",
+                 "x_odom_m", "y_odom_m")
+
+SWITCH_KINDS = ((Event.CONTROLLER_SWITCH, "controller"), (Event.OBSTACLE_SWITCH, "obstacle"),
+                (Event.PHASE_SWITCH, "phase"))
+
+
+def controller_params(scenario: Scenario, controller_overrides: Mapping[str, Any] | None = None,
+                      base: Params | None = None) -> Params:
+    """The controller's parameters for a scenario: its [robot] geometry, its [controller] table, then overrides.
+
+    The [robot] table describes the base; the controller takes the keys it has a belief about.
+    """
+    geo_keys = {f for f in RobotGeometry.__dataclass_fields__}
+    robot = {k: v for k, v in scenario.robot_table.items() if k in geo_keys}
+    ctl = dict(scenario.controller_table)
+    ctl.update(controller_overrides or {})
+    return params_from_tables(robot, ctl, base, where=f"{scenario.name}")
+
+
+def default_time_limit(scenario: Scenario, params: Params) -> float:
+    if scenario.time_limit_s > 0.0:
+        return scenario.time_limit_s
+    d = math.hypot(scenario.target[0] - scenario.start[0], scenario.target[1] - scenario.start[1])
+    return 30.0 + 6.0 * d / params.controller.v_max_m_s
+
+
+@dataclass
+class Run:
+    scenario: Scenario
+    params: Params
+    rate_hz: float
+    outcome: str = "timeout"
+    time_s: float = 0.0
+    min_clearance_m: float = math.inf
+    path_length_m: float = 0.0
+    rows: list[tuple] = field(default_factory=list)
+    telemetry: list[Telemetry] = field(default_factory=list)
+
+    def switches(self) -> list[dict[str, Any]]:
+        return switch_table(self.telemetry, self.params.controller.V_min, 1.0 / self.rate_hz)
+
+    def summary(self) -> dict[str, Any]:
+        last = self.rows[-1] if self.rows else None
+        final_d = math.hypot(last[1] - self.scenario.target[0], last[2] - self.scenario.target[1]) if last else None
+        return {
+            "scenario": self.scenario.name,
+            "outcome": self.outcome,
+            "time_s": round(self.time_s, 6),
+            "min_clearance_m": round(self.min_clearance_m, 6),
+            "path_length_m": round(self.path_length_m, 6),
+            "final_distance_m": round(final_d, 6) if final_d is not None else None,
+            "rate_hz": self.rate_hz,
+            "gain": self.params.controller.gain,
+            "velocity_law": self.params.controller.velocity_law,
+            "perception": self.params.controller.perception,
+            "t_min_s": self.params.t_min_s,
+            "switches": self.switches(),
+        }
+
+
+def switch_table(telemetry: list[Telemetry], V_min: float, period_s: float) -> list[dict[str, Any]]:
+    """Per switch: when, what kind, V(t_bs), V(t_s), k1, time to get back under max(V_bs, V_min), saturation.
+
+    Recovery is measured from the V trace itself, not from the controller's RECOVERED flag; a switch
+    not recovered before the next switch or the end of the run has ``recovered_in_s = None``.
+    """
+    idx = [i for i, t in enumerate(telemetry) if t.events & (Event.CONTROLLER_SWITCH | Event.OBSTACLE_SWITCH |
+                                                             Event.PHASE_SWITCH)]
+    out = []
+    for n, i in enumerate(idx):
+        t = telemetry[i]
+        end = idx[n + 1] if n + 1 < len(idx) else len(telemetry)
+        target = max(t.V_bs, V_min)
+        rec = None
+        sat = False
+        for j in range(i, end):
+            sat = sat or telemetry[j].saturated
+            if telemetry[j].V <= target:
+                rec = j
+                break
+        out.append({
+            "t_s": round(t.tick * period_s, 6),
+            "kind": "+".join(name for flag, name in SWITCH_KINDS if t.events & flag),
+            "to_mode": t.mode.name,
+            "obstacle": t.active_obstacle,
+            "V_bs": t.V_bs,
+            "V_s": t.V,
+            "k1": t.k1,
+            "recovered_in_s": round((rec - i) * period_s, 6) if rec is not None else None,
+            "saturated": sat,
+            "guarantee_void": telemetry[rec if rec is not None else end - 1].guarantee_void,
+        })
+    return out
+
+
+def run_closed_loop(scenario: Scenario, params: Params, rate_hz: float = 100.0,
+                    time_limit_s: float | None = None) -> Run:
+    period = 1.0 / rate_hz
+    limit = default_time_limit(scenario, params) if time_limit_s is None else time_limit_s
+    plant = Plant(scenario.robot, scenario.world, *scenario.start)
+    tx, ty, tr = scenario.target
+    state = initial_state(params, Pose(*scenario.start), Target(tx, ty, tr))
+    oracle = tuple(Circle(o.x, o.y, o.radius) for o in scenario.world.obstacles) \
+        if params.controller.perception == "oracle" else ()
+    run = Run(scenario, params, rate_hz)
+    n_max = int(round(limit * rate_hz))
+    px, py = plant.state.x, plant.state.y
+    run.min_clearance_m = plant.clearance()
+    for k in range(n_max + 1):
+        el, er = plant.encoders()
+        res = step(params, state, Inputs(el, er, plant.ranges(), oracle), period)
+        state, cmd, tel = res.state, res.command, res.telemetry
+        s = plant.state
+        run.rows.append((k * period, s.x, s.y, s.theta, tel.mode.name, tel.V, tel.k1, tel.v_m_s, tel.omega_rad_s,
+                         cmd.left_rad_s, cmd.right_rad_s, tel.theta_tilde, tel.active_obstacle, int(tel.events),
+                         int(tel.saturated), tel.x_m, tel.y_m))
+        run.telemetry.append(tel)
+        if tel.mode == Mode.GOAL_REACHED:
+            run.outcome, run.time_s = "reached", k * period
+            break
+        if k == n_max:
+            run.outcome, run.time_s = "timeout", k * period
+            break
+        plant.command(cmd.left_rad_s, cmd.right_rad_s)
+        plant.advance(period)
+        s = plant.state
+        run.path_length_m += math.hypot(s.x - px, s.y - py)
+        px, py = s.x, s.y
+        clr = plant.clearance()
+        run.min_clearance_m = min(run.min_clearance_m, clr)
+        if clr < 0.0:
+            run.outcome, run.time_s = "collision", (k + 1) * period
+            break
+    return run
+
+
+def format_value(v: Any) -> str:
+    """Deterministic, round-trippable text for the trace (repr of floats is exact and stable)."""
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def trace_csv(rows: list[tuple]) -> str:
+    lines = [",".join(TRACE_COLUMNS)]
+    lines.extend(",".join(format_value(v) for v in r) for r in rows)
+    return "\n".join(lines) + "\n"

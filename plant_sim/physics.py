@@ -1,0 +1,134 @@
+"""Differential-drive base: first-order-lag wheel actuators with saturation, exact integration at a
+sub-step, quantised wrapping encoders, range sensors and collision detection.
+
+Integration: over each sub-step h the wheel speed follows w(t) = u + (w0 - u) e^{-t/tau} exactly; the
+wheel angle advances by its exact integral, and the pose by the exact arc for the resulting mean
+(v, omega). The only approximation is holding (v, omega) constant within a sub-step.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, field
+
+from plant_sim.world import World
+
+
+def _default_ring() -> tuple[tuple[float, float, float], ...]:
+    return tuple((0.2 * math.cos(2 * math.pi * i / 16), 0.2 * math.sin(2 * math.pi * i / 16), 2 * math.pi * i / 16)
+                 for i in range(16))
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """The simulated base's true properties (the controller only has its own beliefs about them)."""
+
+    wheel_radius_m: float = 0.05
+    track_width_m: float = 0.30
+    ticks_per_rev: int = 4096
+    robot_radius_m: float = 0.20
+    max_wheel_speed_rad_s: float = 12.0
+    max_wheel_accel_rad_s2: float = 80.0
+    beam_max_range_m: float = 2.0
+    sensor_poses: tuple[tuple[float, float, float], ...] = field(default_factory=_default_ring)
+    actuator_tau_s: float = 0.02        #: wheel-speed loop time constant
+    substep_s: float = 0.0025           #: integration sub-step
+    range_resolution_m: float = 0.001   #: range readings are quantised to this
+    range_noise_std_m: float = 0.0      #: Gaussian range noise (seeded)
+    encoder_offset_ticks: int = 0       #: initial counter value (set near 2**32 to exercise wrap)
+    noise_seed: int = 0
+
+
+@dataclass
+class PlantState:
+    x: float
+    y: float
+    theta: float
+    w_left: float = 0.0     #: actual wheel speeds, rad/s
+    w_right: float = 0.0
+    angle_left: float = 0.0  #: cumulative wheel angles, rad
+    angle_right: float = 0.0
+    t: float = 0.0
+
+
+class Plant:
+    """The simulated robot in its world. Mutable: it is the physical thing, not the controller."""
+
+    def __init__(self, params: PlantParams, world: World, x: float, y: float, theta: float):
+        self.params = params
+        self.world = world
+        self.state = PlantState(x, y, theta)
+        self._rng = random.Random(params.noise_seed)
+        self._cmd = (0.0, 0.0)
+
+    def command(self, w_left_rad_s: float, w_right_rad_s: float) -> None:
+        """Set the wheel-speed set-points; the base clamps them to its limits."""
+        m = self.params.max_wheel_speed_rad_s
+        self._cmd = (max(-m, min(m, w_left_rad_s)), max(-m, min(m, w_right_rad_s)))
+
+    def advance(self, duration_s: float) -> None:
+        """Integrate the physics for ``duration_s`` under the current set-points."""
+        p, s = self.params, self.state
+        n = max(1, math.ceil(duration_s / p.substep_s - 1e-9))
+        h = duration_s / n
+        if p.actuator_tau_s > 0.0:
+            e = math.exp(-h / p.actuator_tau_s)
+            avg = p.actuator_tau_s / h * (1.0 - e)
+        else:
+            e, avg = 0.0, 0.0
+        ul, ur = self._cmd
+        r, b = p.wheel_radius_m, p.track_width_m
+        for _ in range(n):
+            ml = ul + (s.w_left - ul) * avg
+            mr = ur + (s.w_right - ur) * avg
+            s.w_left = ul + (s.w_left - ul) * e
+            s.w_right = ur + (s.w_right - ur) * e
+            s.angle_left += ml * h
+            s.angle_right += mr * h
+            v = 0.5 * r * (ml + mr)
+            w = r * (mr - ml) / b
+            dth = w * h
+            if abs(dth) < 1e-9:
+                mid = s.theta + 0.5 * dth
+                s.x += v * h * math.cos(mid)
+                s.y += v * h * math.sin(mid)
+            else:
+                rad = v / w
+                s.x += rad * (math.sin(s.theta + dth) - math.sin(s.theta))
+                s.y -= rad * (math.cos(s.theta + dth) - math.cos(s.theta))
+            s.theta = math.atan2(math.sin(s.theta + dth), math.cos(s.theta + dth))
+        s.t += duration_s
+
+    def encoders(self) -> tuple[int, int]:
+        """Cumulative ticks of each wheel as uint32 counters (quantised, wrapping)."""
+        p, s = self.params, self.state
+        k = p.ticks_per_rev / (2.0 * math.pi)
+        return ((math.floor(s.angle_left * k) + p.encoder_offset_ticks) % (1 << 32),
+                (math.floor(s.angle_right * k) + p.encoder_offset_ticks) % (1 << 32))
+
+    def ranges(self) -> tuple[float, ...]:
+        """One reading per sensor, quantised; exactly beam_max_range_m when nothing echoes."""
+        p, s = self.params, self.state
+        c, sn = math.cos(s.theta), math.sin(s.theta)
+        res, rmax = p.range_resolution_m, p.beam_max_range_m
+        out = []
+        for mx, my, yaw in p.sensor_poses:
+            ox = s.x + c * mx - sn * my
+            oy = s.y + sn * mx + c * my
+            a = s.theta + yaw
+            r = self.world.ray(ox, oy, math.cos(a), math.sin(a), rmax)
+            if r < rmax:
+                if p.range_noise_std_m > 0.0:
+                    r += self._rng.gauss(0.0, p.range_noise_std_m)
+                r = min(max(round(r / res) * res, 0.0), rmax)
+                if r >= rmax:
+                    r = rmax
+            out.append(r)
+        return tuple(out)
+
+    def clearance(self) -> float:
+        return self.world.clearance(self.state.x, self.state.y, self.params.robot_radius_m)
+
+    def collided(self) -> bool:
+        return self.clearance() < 0.0

@@ -1,0 +1,170 @@
+"""Scenario files: one world per TOML file, validated with errors that name the file and the key.
+
+    name = "paper-like"
+    [start]            # metres, radians
+    x = 0.0
+    y = 0.0
+    theta = 0.0
+    [target]
+    x = 5.5
+    y = 5.0
+    radius = 0.1
+    [[obstacle]]
+    x = 1.5
+    y = 1.2
+    radius = 0.3
+    [[wall]]           # optional segments
+    x1 = -1.0
+    y1 = -1.0
+    x2 = 7.0
+    y2 = -1.0
+    [robot]            # optional PlantParams overrides (also the controller's robot geometry)
+    [controller]       # optional controller overrides (validated by the controller)
+    [sim]              # optional: time_limit_s
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from plant_sim.physics import PlantParams
+from plant_sim.world import Obstacle, Wall, World
+
+
+class ScenarioError(ValueError):
+    """A scenario file is invalid; the message names the file, the key and the problem."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    start: tuple[float, float, float]
+    target: tuple[float, float, float]          #: x_T, y_T, R_T
+    world: World
+    robot: PlantParams = field(default_factory=PlantParams)
+    robot_table: Mapping[str, Any] = field(default_factory=dict)       #: raw [robot] overrides
+    controller_table: Mapping[str, Any] = field(default_factory=dict)  #: raw [controller] overrides
+    time_limit_s: float = 0.0                   #: 0: derived from the start-target distance
+
+
+def _num(where: str, table: Mapping[str, Any], key: str, default: float | None = None, *, positive: bool = False,
+         nonneg: bool = False) -> float:
+    if key not in table:
+        if default is None:
+            raise ScenarioError(f"{where}.{key}: missing")
+        return default
+    v = table[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ScenarioError(f"{where}.{key}: expected a finite number, got {v!r}")
+    if positive and v <= 0:
+        raise ScenarioError(f"{where}.{key}: must be > 0, got {v!r}")
+    if nonneg and v < 0:
+        raise ScenarioError(f"{where}.{key}: must be >= 0, got {v!r}")
+    return float(v)
+
+
+def _table(where: str, v: Any, known: set[str]) -> Mapping[str, Any]:
+    if not isinstance(v, Mapping):
+        raise ScenarioError(f"{where}: expected a table, got {v!r}")
+    for k in v:
+        if k not in known:
+            raise ScenarioError(f"{where}.{k}: unknown key (known: {', '.join(sorted(known))})")
+    return v
+
+
+_POSITIVE = {"wheel_radius_m", "track_width_m", "robot_radius_m", "max_wheel_speed_rad_s", "max_wheel_accel_rad_s2",
+             "beam_max_range_m", "substep_s", "range_resolution_m", "ticks_per_rev"}
+
+
+def _robot(where: str, table: Mapping[str, Any]) -> PlantParams:
+    fields = {f.name: f for f in dataclasses.fields(PlantParams)}
+    _table(where, table, set(fields))
+    values: dict[str, Any] = {}
+    for k, v in table.items():
+        ftype = fields[k].type
+        if k == "sensor_poses":
+            if not isinstance(v, list) or not v or not all(
+                    isinstance(p, list) and len(p) == 3 and all(
+                        isinstance(q, (int, float)) and not isinstance(q, bool) and math.isfinite(q) for q in p)
+                    for p in v):
+                raise ScenarioError(f"{where}.{k}: expected a non-empty list of [x_m, y_m, yaw_rad]")
+            values[k] = tuple((float(p[0]), float(p[1]), float(p[2])) for p in v)
+        elif ftype == "int":
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0 or (k in _POSITIVE and v == 0):
+                raise ScenarioError(f"{where}.{k}: expected a {'positive' if k in _POSITIVE else 'non-negative'} "
+                                    f"integer, got {v!r}")
+            if k == "encoder_offset_ticks" and v >= 1 << 32:
+                raise ScenarioError(f"{where}.{k}: must be < 2**32, got {v!r}")
+            values[k] = v
+        else:
+            values[k] = _num(where, table, k, positive=k in _POSITIVE, nonneg=True)
+    return PlantParams(**values)
+
+
+def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
+    """Validate an already-parsed TOML document."""
+    w = source
+    _table(w, data, {"name", "start", "target", "obstacle", "wall", "robot", "controller", "sim"})
+    name = data.get("name")
+    if not isinstance(name, str) or not name:
+        raise ScenarioError(f"{w}: name: missing or not a non-empty string")
+    st = _table(f"{w}: start", data.get("start", {}), {"x", "y", "theta"})
+    start = (_num(f"{w}: start", st, "x", 0.0), _num(f"{w}: start", st, "y", 0.0), _num(f"{w}: start", st, "theta", 0.0))
+    if "target" not in data:
+        raise ScenarioError(f"{w}: target: missing")
+    tg = _table(f"{w}: target", data["target"], {"x", "y", "radius"})
+    target = (_num(f"{w}: target", tg, "x"), _num(f"{w}: target", tg, "y"),
+              _num(f"{w}: target", tg, "radius", 0.1, positive=True))
+    obstacles = []
+    obs = data.get("obstacle", [])
+    if not isinstance(obs, list):
+        raise ScenarioError(f"{w}: obstacle: expected an array of tables ([[obstacle]])")
+    for i, o in enumerate(obs):
+        ow = f"{w}: obstacle[{i}]"
+        o = _table(ow, o, {"x", "y", "radius"})
+        obstacles.append(Obstacle(_num(ow, o, "x"), _num(ow, o, "y"), _num(ow, o, "radius", positive=True)))
+    walls = []
+    wl = data.get("wall", [])
+    if not isinstance(wl, list):
+        raise ScenarioError(f"{w}: wall: expected an array of tables ([[wall]])")
+    for i, o in enumerate(wl):
+        ww = f"{w}: wall[{i}]"
+        o = _table(ww, o, {"x1", "y1", "x2", "y2"})
+        walls.append(Wall(_num(ww, o, "x1"), _num(ww, o, "y1"), _num(ww, o, "x2"), _num(ww, o, "y2")))
+    robot_table = data.get("robot", {})
+    robot = _robot(f"{w}: robot", robot_table)
+    ctl = data.get("controller", {})
+    if not isinstance(ctl, Mapping):
+        raise ScenarioError(f"{w}: controller: expected a table")
+    sim = _table(f"{w}: sim", data.get("sim", {}), {"time_limit_s"})
+    time_limit = _num(f"{w}: sim", sim, "time_limit_s", 0.0, nonneg=True)
+    world = World(tuple(obstacles), tuple(walls))
+    if world.clearance(start[0], start[1], robot.robot_radius_m) < 0.0:
+        raise ScenarioError(f"{w}: start: the robot's footprint overlaps an obstacle or wall at the start")
+    for i, o in enumerate(obstacles):
+        if math.hypot(o.x - target[0], o.y - target[1]) < o.radius:
+            raise ScenarioError(f"{w}: target: lies inside obstacle[{i}]")
+    return Scenario(name, start, target, world, robot, dict(robot_table), dict(ctl), time_limit)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise ScenarioError(f"{path}: cannot read: {e.strerror or e}") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{path}: not UTF-8 text") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{path}: not valid TOML: {e}") from None
+    return parse_scenario(data, str(path))
