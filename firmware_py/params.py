@@ -44,7 +44,7 @@ class RobotGeometry:
     ticks_per_rev: int = _f(4096, 1, 1 << 24)
     robot_radius_m: float = _f(0.20, 1e-2, 5.0, doc="R_r")
     max_wheel_speed_rad_s: float = _f(12.0, 1e-3, 1e4)
-    max_wheel_accel_rad_s2: float = _f(80.0, 1e-3, 1e6)
+    max_wheel_accel_rad_s2: float = _f(200.0, 1e-3, 1e6)
     beam_max_range_m: float = _f(2.0, 0.05, 100.0)
     #: (x_m, y_m, yaw_rad) of each range sensor in the robot frame; default a 16-beam rim ring.
     sensor_poses: tuple[tuple[float, float, float], ...] = field(default_factory=default_ring)
@@ -65,6 +65,7 @@ class ControllerParams:
     V_min: float = _f(1e-3, 0.0, 10.0, lo_open=True, doc="weak-stability threshold of eq. 17")
     gain: str = _f("discrete", choices=("constant", "paper", "discrete"))
     dynamic_gain: bool = _f(True, doc="k1 back to nominal once V <= max(V(t_bs), V_min)")
+    lag_margin_s: float = _f(0.03, 0.0, 10.0, doc="discrete gain: recover by t_min - margin, budget for actuator lag")
     k1T_max: float = _f(0.9, 0.01, 0.999, doc="upper bound on k1*T; k1*T >= 1 makes the loop oscillate")
     velocity_law: str = _f("bounded", choices=("bounded", "paper"))
     d_slow_m: float = _f(0.6, 1e-3, 100.0, doc="bounded law: distance below which v ramps down")
@@ -99,6 +100,9 @@ class Params:
             raise ConfigError(
                 f"controller.v_max_m_s: {c.v_max_m_s} exceeds the wheels' top speed "
                 f"{r.max_speed_m_s:.3f} m/s (robot.max_wheel_speed_rad_s * robot.wheel_radius_m)")
+        if not c.lag_margin_s < self.t_min_s:
+            raise ConfigError(f"controller.lag_margin_s: must be smaller than t_min = epsilon_m / v_max_m_s "
+                              f"({self.t_min_s:.3f} s), got {c.lag_margin_s}")
         if not r.sensor_poses:
             raise ConfigError("robot.sensor_poses: at least one range sensor is needed")
         return self

@@ -84,7 +84,9 @@ def switch_table(telemetry: list[Telemetry], V_min: float, period_s: float) -> l
     """Per switch: when, what kind, V(t_bs), V(t_s), k1, time to get back under max(V_bs, V_min), saturation.
 
     Recovery is measured from the V trace itself, not from the controller's RECOVERED flag; a switch
-    not recovered before the next switch or the end of the run has ``recovered_in_s = None``.
+    not recovered before the next switch or the end of the run has ``recovered_in_s = None``, and
+    ``superseded = True`` when it was the next switch that came first (that switch inherits the
+    pending target, see firmware_py.step).
     """
     idx = [i for i, t in enumerate(telemetry) if t.events & (Event.CONTROLLER_SWITCH | Event.OBSTACLE_SWITCH |
                                                              Event.PHASE_SWITCH)]
@@ -110,6 +112,7 @@ def switch_table(telemetry: list[Telemetry], V_min: float, period_s: float) -> l
             "k1": t.k1,
             "recovered_in_s": round((rec - i) * period_s, 6) if rec is not None else None,
             "saturated": sat,
+            "superseded": rec is None and n + 1 < len(idx),
             "guarantee_void": telemetry[rec if rec is not None else end - 1].guarantee_void,
         })
     return out

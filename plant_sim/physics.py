@@ -29,7 +29,7 @@ class PlantParams:
     ticks_per_rev: int = 4096
     robot_radius_m: float = 0.20
     max_wheel_speed_rad_s: float = 12.0
-    max_wheel_accel_rad_s2: float = 80.0
+    max_wheel_accel_rad_s2: float = 200.0
     beam_max_range_m: float = 2.0
     sensor_poses: tuple[tuple[float, float, float], ...] = field(default_factory=_default_ring)
     actuator_tau_s: float = 0.02        #: wheel-speed loop time constant

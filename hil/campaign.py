@@ -1,0 +1,104 @@
+"""python -m hil.campaign: many seeded random worlds in-process; outcome rates and switch statistics.
+
+Every world comes from its seed alone (``hil.worlds.random_world``), so a campaign is reproducible
+and a failing seed can be rerun on its own with ``--first SEED --count 1``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+from hil.loop import controller_params, run_closed_loop
+from hil.worlds import random_world
+
+
+def run_seed(args: tuple[int, dict[str, Any], float]) -> dict[str, Any]:
+    seed, overrides, rate_hz = args
+    sc = random_world(seed)
+    params = controller_params(sc, overrides)
+    run = run_closed_loop(sc, params, rate_hz)
+    s = run.summary()
+    s["seed"] = seed
+    s["n_obstacles"] = len(sc.world.obstacles)
+    return s
+
+
+def run_campaign(first: int = 0, count: int = 200, overrides: dict[str, Any] | None = None, rate_hz: float = 100.0,
+                 jobs: int = 1) -> dict[str, Any]:
+    tasks = [(s, dict(overrides or {}), rate_hz) for s in range(first, first + count)]
+    if jobs > 1:
+        with ProcessPoolExecutor(jobs) as ex:
+            results = list(ex.map(run_seed, tasks, chunksize=4))
+    else:
+        results = [run_seed(t) for t in tasks]
+    outcomes = Counter(r["outcome"] for r in results)
+    switches = [sw for r in results for sw in r["switches"]]
+    t_min = results[0]["t_min_s"] if results else math.nan
+    period = 1.0 / rate_hz
+    # Switches whose V jumped above its target, were never cut by saturation and ran their course.
+    unsat = [sw for sw in switches if not sw["saturated"] and not sw["superseded"] and sw["recovered_in_s"] != 0.0]
+    return {
+        "count": count,
+        "first_seed": first,
+        "overrides": overrides or {},
+        "outcomes": dict(outcomes),
+        "reached_ratio": outcomes["reached"] / count if count else math.nan,
+        "collisions": outcomes["collision"],
+        "min_clearance_m": min(r["min_clearance_m"] for r in results),
+        "mean_time_s": sum(r["time_s"] for r in results if r["outcome"] == "reached") / max(1, outcomes["reached"]),
+        "switches": len(switches),
+        "switches_saturated": sum(1 for sw in switches if sw["saturated"]),
+        "unsaturated_jumps": len(unsat),
+        "unsaturated_jumps_recovered_within_t_min": sum(
+            1 for sw in unsat if sw["recovered_in_s"] is not None and sw["recovered_in_s"] <= t_min + period + 1e-9),
+        "failed_seeds": [(r["seed"], r["outcome"]) for r in results if r["outcome"] != "reached"],
+        "results": results,
+    }
+
+
+def format_report(rep: dict[str, Any]) -> str:
+    o = rep["outcomes"]
+    lines = [
+        f"campaign: {rep['count']} worlds from seed {rep['first_seed']}, overrides {rep['overrides'] or 'none'}",
+        f"  reached {o.get('reached', 0)} ({100 * rep['reached_ratio']:.1f} %), collisions {o.get('collision', 0)}, "
+        f"timeouts {o.get('timeout', 0)}",
+        f"  min clearance {rep['min_clearance_m']:.3f} m, mean time to target {rep['mean_time_s']:.1f} s",
+        f"  switches {rep['switches']} (saturated {rep['switches_saturated']}); unsaturated V jumps "
+        f"{rep['unsaturated_jumps']} (not superseded), recovered within t_min {rep['unsaturated_jumps_recovered_within_t_min']}",
+    ]
+    if rep["failed_seeds"]:
+        lines.append(f"  failed seeds: {rep['failed_seeds']}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m hil.campaign", description=__doc__.splitlines()[0])
+    p.add_argument("--first", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--count", type=int, default=200, help="number of worlds (default 200)")
+    p.add_argument("--gain", choices=("constant", "paper", "discrete"))
+    p.add_argument("--perception", choices=("ranges", "oracle"))
+    p.add_argument("--velocity-law", choices=("bounded", "paper"))
+    p.add_argument("--rate", type=float, default=100.0, metavar="HZ")
+    p.add_argument("--jobs", type=int, default=1, help="worker processes")
+    p.add_argument("--out", type=Path, help="write campaign.json here")
+    a = p.parse_args(argv)
+    if a.count < 1:
+        p.error("--count must be >= 1")
+    ov = {k: v for k, v in (("gain", a.gain), ("perception", a.perception), ("velocity_law", a.velocity_law)) if v}
+    rep = run_campaign(a.first, a.count, ov, a.rate, a.jobs)
+    print(format_report(rep))
+    if a.out:
+        a.out.mkdir(parents=True, exist_ok=True)
+        (a.out / "campaign.json").write_text(json.dumps(rep, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,95 @@
+"""Perception: beams -> hit points -> circles, with memory; and the oracle mode."""
+
+import math
+
+import pytest
+
+from firmware_py.geometry import Circle, Pose
+from firmware_py.params import ControllerParams, RobotGeometry
+from firmware_py.perception import fit_circle, hit_points, initial_circle, oracle_tracks, update_tracks
+from plant_sim.world import Obstacle, World
+
+ROBOT = RobotGeometry()
+C = ControllerParams()
+
+
+def beams(world: World, pose: Pose, robot: RobotGeometry = ROBOT) -> tuple[float, ...]:
+    """Noiseless ranges (the plant's ray caster, without quantisation)."""
+    c, s = math.cos(pose.theta), math.sin(pose.theta)
+    out = []
+    for mx, my, yaw in robot.sensor_poses:
+        ox, oy = pose.x + c * mx - s * my, pose.y + s * mx + c * my
+        a = pose.theta + yaw
+        out.append(world.ray(ox, oy, math.cos(a), math.sin(a), robot.beam_max_range_m))
+    return tuple(out)
+
+
+def test_hit_points_lie_on_the_obstacle():
+    o = Obstacle(1.5, 0.2, 0.4)
+    pose = Pose(0.0, 0.0, 0.3)
+    hits = hit_points(pose, beams(World((o,)), pose), ROBOT)
+    assert hits
+    for _, x, y in hits:
+        assert math.hypot(x - o.x, y - o.y) == pytest.approx(o.radius, abs=1e-9)
+
+
+def test_fit_recovers_exact_circle_from_noiseless_points():
+    pts = tuple((2.0 + 0.5 * math.cos(a), -1.0 + 0.5 * math.sin(a)) for a in (2.0, 2.4, 2.9, 3.3, 3.8))
+    circ = fit_circle(pts, initial_circle(pts, (0.0, 0.0), C.obstacle_radius_default_m), C)
+    assert (circ.x, circ.y, circ.radius) == pytest.approx((2.0, -1.0, 0.5), abs=2e-3)
+
+
+@pytest.mark.parametrize("obstacle", [Obstacle(2.0, 0.3, 0.3), Obstacle(1.8, -0.6, 0.55), Obstacle(2.2, 1.0, 0.15)])
+def test_tracks_converge_to_the_true_circle_as_the_robot_moves(obstacle):
+    world = World((obstacle,))
+    tracks, nid = (), 0
+    for k in range(60):   # drive past it along the x axis
+        side = obstacle.y - (obstacle.radius + 0.7) * (1 if obstacle.y > 0 else -1)
+        pose = Pose(-0.5 + 0.04 * k, side, 0.0)
+        if world.clearance(pose.x, pose.y, ROBOT.robot_radius_m) < 0:
+            continue
+        tracks, nid = update_tracks(tracks, nid, pose, beams(world, pose), ROBOT, C, k, 0.01)
+    assert len(tracks) == 1
+    c = tracks[0].circle
+    assert math.hypot(c.x - obstacle.x, c.y - obstacle.y) < 0.01
+    assert c.radius == pytest.approx(obstacle.radius, abs=0.01)
+
+
+def test_two_obstacles_give_two_tracks():
+    world = World((Obstacle(1.6, 0.9, 0.3), Obstacle(1.6, -0.9, 0.3)))
+    tracks, nid = (), 0
+    for k in range(40):
+        pose = Pose(-0.5 + 0.03 * k, 0.0, 0.0)
+        tracks, nid = update_tracks(tracks, nid, pose, beams(world, pose), ROBOT, C, k, 0.01)
+    assert len(tracks) == 2
+    ys = sorted(t.circle.y for t in tracks)
+    assert ys == pytest.approx([-0.9, 0.9], abs=0.02)
+
+
+def test_memory_forgets_unseen_obstacles_but_keeps_the_active_one():
+    world = World((Obstacle(1.5, 0.0, 0.3),))
+    pose = Pose(0.0, 0.0, 0.0)
+    tracks, nid = update_tracks((), 0, pose, beams(world, pose), ROBOT, C, 0, 0.01)
+    assert len(tracks) == 1
+    nothing = tuple([ROBOT.beam_max_range_m] * len(ROBOT.sensor_poses))
+    mem_ticks = int(C.obstacle_memory_s / 0.01)
+    kept, _ = update_tracks(tracks, nid, pose, nothing, ROBOT, C, mem_ticks, 0.01)
+    assert len(kept) == 1
+    gone, _ = update_tracks(tracks, nid, pose, nothing, ROBOT, C, mem_ticks + 1, 0.01)
+    assert gone == ()
+    active, _ = update_tracks(tracks, nid, pose, nothing, ROBOT, C, mem_ticks + 1000, 0.01, keep_id=tracks[0].id)
+    assert len(active) == 1
+
+
+def test_radius_is_clamped_to_bounds():
+    # points on a nearly straight line (a wall) cannot make a 50 m obstacle
+    pts = tuple((2.0, y) for y in (-0.3, -0.1, 0.1, 0.3))
+    circ = fit_circle(pts, initial_circle(pts, (0.0, 0.0), C.obstacle_radius_default_m), C)
+    assert C.obstacle_radius_min_m <= circ.radius <= C.obstacle_radius_max_m
+    assert circ.x > 2.0   # behind the points as seen from the robot
+
+
+def test_oracle_tracks_are_the_true_circles():
+    circles = (Circle(1, 2, 0.3), Circle(-1, 0, 0.5))
+    tr = oracle_tracks(circles, 7)
+    assert [t.circle for t in tr] == list(circles) and [t.id for t in tr] == [0, 1]
