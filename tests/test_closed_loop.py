@@ -78,3 +78,16 @@ def test_encoder_wrap_during_a_run(tmp_path):
     b = run_closed_loop(load_scenario(PAPER), controller_params(load_scenario(PAPER)))
     assert a.outcome == "reached"
     assert [r[1:4] for r in a.rows] == [r[1:4] for r in b.rows]   # the counters wrapped; nothing else changed
+
+
+def test_paper_figures_reproduces_section_iv(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "hil.paper_figures", "--out", str(tmp_path)],
+                       capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    for f in ("fig4_constant.png", "fig5_trajectory.png", "fig6_discrete.png", "fig6_paper.png"):
+        assert (tmp_path / f).stat().st_size > 1000
+    table = (tmp_path / "recovery_table.md").read_text()
+    assert "| constant |" in table and "| discrete |" in table
+    assert "T_max2 < T_max1 holds for discrete" in r.stdout or "does NOT hold for discrete" in r.stdout
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert all(s[k]["outcome"] == "reached" for k in ("constant", "paper", "discrete"))

@@ -1,0 +1,59 @@
+"""pytest-benchmark: one control step, one closed-loop second. Figures only, never asserted.
+
+    .venv/bin/python -m pytest hil/benchmarks --benchmark-enable
+
+In the default test run (``--benchmark-disable``) each body runs once, as a smoke test.
+"""
+
+import platform
+
+from firmware_py import initial_state, step
+from firmware_py.geometry import Pose
+from firmware_py.step import Inputs, Target
+from hil.loop import controller_params, run_closed_loop
+from plant_sim import Plant, load_scenario
+from hil.paper_figures import DEFAULT_SCENARIO
+
+
+def _machine(benchmark):
+    benchmark.extra_info["machine"] = f"{platform.machine()} {platform.processor() or ''} {platform.python_version()}"
+
+
+def _mid_run_state(perception: str):
+    """Controller state and inputs 6 s into the paper scenario: tracks exist, avoidance is active."""
+    sc = load_scenario(DEFAULT_SCENARIO)
+    params = controller_params(sc, {"perception": perception})
+    plant = Plant(sc.robot, sc.world, *sc.start)
+    state = initial_state(params, Pose(*sc.start), Target(*sc.target))
+    oracle = tuple(__import__("firmware_py.geometry", fromlist=["Circle"]).Circle(o.x, o.y, o.radius)
+                   for o in sc.world.obstacles) if perception == "oracle" else ()
+    for _ in range(600):
+        inp = Inputs(*plant.encoders(), plant.ranges(), oracle)
+        res = step(params, state, inp, 0.01)
+        state = res.state
+        plant.command(res.command.left_rad_s, res.command.right_rad_s)
+        plant.advance(0.01)
+    return params, state, Inputs(*plant.encoders(), plant.ranges(), oracle)
+
+
+def test_bench_control_step_ranges(benchmark):
+    _machine(benchmark)
+    params, state, inp = _mid_run_state("ranges")
+    res = benchmark(step, params, state, inp, 0.01)
+    assert res.state.tick == state.tick + 1
+
+
+def test_bench_control_step_oracle(benchmark):
+    _machine(benchmark)
+    params, state, inp = _mid_run_state("oracle")
+    res = benchmark(step, params, state, inp, 0.01)
+    assert res.state.tick == state.tick + 1
+
+
+def test_bench_closed_loop_one_second(benchmark):
+    """100 ticks of controller + plant (paper scenario, from the start)."""
+    _machine(benchmark)
+    sc = load_scenario(DEFAULT_SCENARIO)
+    params = controller_params(sc)
+    run = benchmark(run_closed_loop, sc, params, 100.0, 0.99)
+    assert len(run.rows) == 100
