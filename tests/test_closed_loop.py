@@ -91,3 +91,11 @@ def test_paper_figures_reproduces_section_iv(tmp_path):
     assert "T_max2 < T_max1 holds for discrete" in r.stdout or "does NOT hold for discrete" in r.stdout
     s = json.loads((tmp_path / "summary.json").read_text())
     assert all(s[k]["outcome"] == "reached" for k in ("constant", "paper", "discrete"))
+
+
+def test_noisy_ranges_still_reach_without_collision(tmp_path):
+    f = tmp_path / "noisy.toml"
+    f.write_text(PAPER.read_text() + "\n[robot]\nrange_noise_std_m = 0.01\nnoise_seed = 7\n")
+    sc = load_scenario(f)
+    run = run_closed_loop(sc, controller_params(sc))
+    assert run.outcome == "reached" and run.min_clearance_m > 0.03
