@@ -1,4 +1,5 @@
-"""Dead reckoning from cumulative wheel-encoder ticks (unsigned 32-bit counters that wrap).
+"""Dead reckoning from cumulative wheel-encoder ticks (unsigned counters that wrap; 32-bit by default,
+24-bit as the ENCODERS frame carries them).
 
 The pose is integrated with the exact arc of the unicycle model (eq. 1) under the assumption that
 v and omega were constant over the period: a straight segment when dtheta == 0, a circular arc
@@ -13,13 +14,12 @@ from firmware_py.geometry import Pose, wrap_angle
 from firmware_py.params import RobotGeometry
 
 COUNTER_MODULUS = 1 << 32
-_HALF = 1 << 31
 
 
-def tick_delta(new: int, old: int) -> int:
-    """Signed difference of two uint32 counter readings, correct across wrap (|delta| < 2**31)."""
-    d = (new - old) % COUNTER_MODULUS
-    return d - COUNTER_MODULUS if d >= _HALF else d
+def tick_delta(new: int, old: int, modulus: int = COUNTER_MODULUS) -> int:
+    """Signed difference of two counter readings modulo ``modulus``, correct across wrap (|delta| < modulus/2)."""
+    d = (new - old) % modulus
+    return d - modulus if d >= modulus >> 1 else d
 
 
 def integrate_arc(pose: Pose, ds_m: float, dtheta_rad: float) -> Pose:
@@ -46,5 +46,6 @@ def wheel_travel(ticks_left: int, ticks_right: int, robot: RobotGeometry) -> tup
 def update_odometry(pose: Pose, last_ticks: tuple[int, int], ticks: tuple[int, int],
                     robot: RobotGeometry) -> tuple[Pose, float, float]:
     """New pose and the (ds_m, dtheta_rad) travelled since the previous encoder sample."""
-    ds, dth = wheel_travel(tick_delta(ticks[0], last_ticks[0]), tick_delta(ticks[1], last_ticks[1]), robot)
+    m = 1 << robot.encoder_counter_bits
+    ds, dth = wheel_travel(tick_delta(ticks[0], last_ticks[0], m), tick_delta(ticks[1], last_ticks[1], m), robot)
     return integrate_arc(pose, ds, dth), ds, dth

@@ -42,6 +42,7 @@ class RobotGeometry:
     wheel_radius_m: float = _f(0.05, 1e-3, 1.0, lo_open=True)
     track_width_m: float = _f(0.30, 1e-2, 5.0)
     ticks_per_rev: int = _f(4096, 1, 1 << 24)
+    encoder_counter_bits: int = _f(32, 8, 32, doc="width of the encoder counters as the controller receives them")
     robot_radius_m: float = _f(0.20, 1e-2, 5.0, doc="R_r")
     max_wheel_speed_rad_s: float = _f(12.0, 1e-3, 1e4)
     max_wheel_accel_rad_s2: float = _f(200.0, 1e-3, 1e6)
@@ -83,11 +84,22 @@ class ControllerParams:
 
 
 @dataclass(frozen=True)
+class RuntimeParams:
+    """The I/O shell's safety settings (not used by the pure step)."""
+
+    stale_encoder_periods: int = _f(3, 1, 10000, doc="encoder data older than this many periods -> SAFE_STOP")
+    stale_range_periods: int = _f(6, 1, 10000, doc="range data older than this many periods -> SAFE_STOP")
+    e2e_max_delta: int = _f(1, 1, 14, doc="largest accepted E2E counter step (1: any lost frame is an error)")
+    telemetry_every: int = _f(1, 1, 1000, doc="send CTRL_TELEM / CTRL_POSE every n-th tick (bus budget)")
+
+
+@dataclass(frozen=True)
 class Params:
-    """Everything the control step needs besides its state and inputs."""
+    """Everything the control step needs besides its state and inputs (``runtime`` is for the shell)."""
 
     robot: RobotGeometry = field(default_factory=RobotGeometry)
     controller: ControllerParams = field(default_factory=ControllerParams)
+    runtime: RuntimeParams = field(default_factory=RuntimeParams)
 
     def check(self) -> "Params":
         """Cross-field checks that single-field ranges cannot express."""
@@ -172,15 +184,18 @@ def dataclass_from_table(cls: type, table: Mapping[str, Any], where: str, base: 
 
 
 def params_from_tables(robot: Mapping[str, Any] | None = None, controller: Mapping[str, Any] | None = None,
-                       base: Params | None = None, where: str = "") -> Params:
-    """Apply ``[robot]`` and ``[controller]`` tables to ``base`` (default parameters) and check them."""
+                       base: Params | None = None, where: str = "",
+                       runtime: Mapping[str, Any] | None = None) -> Params:
+    """Apply ``[robot]``, ``[controller]`` and ``[runtime]`` tables to ``base`` (default parameters) and check them."""
     base = base or Params()
     prefix = f"{where}: " if where else ""
     try:
         rob = dataclass_from_table(RobotGeometry, robot, "robot", base.robot) if robot is not None else base.robot
         ctl = dataclass_from_table(ControllerParams, controller, "controller", base.controller) \
             if controller is not None else base.controller
-        return Params(robot=rob, controller=ctl).check()
+        rt = dataclass_from_table(RuntimeParams, runtime, "runtime", base.runtime) \
+            if runtime is not None else base.runtime
+        return Params(robot=rob, controller=ctl, runtime=rt).check()
     except ConfigError as e:
         raise ConfigError(f"{prefix}{e}") from None
 
@@ -194,7 +209,28 @@ def load_params(path: str | Path, base: Params | None = None) -> Params:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    unknown = set(data) - {"robot", "controller"}
+    unknown = set(data) - {"robot", "controller", "runtime"}
     if unknown:
-        raise ConfigError(f"{path}: {sorted(unknown)[0]}: unknown table (known: robot, controller)")
-    return params_from_tables(data.get("robot"), data.get("controller"), base, where=str(path))
+        raise ConfigError(f"{path}: {sorted(unknown)[0]}: unknown table (known: robot, controller, runtime)")
+    return params_from_tables(data.get("robot"), data.get("controller"), base, where=str(path),
+                              runtime=data.get("runtime"))
+
+
+def params_to_toml(p: Params) -> str:
+    """TOML text that ``load_params`` reads back to ``p`` (used to hand parameters to a process)."""
+    def val(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return '"' + v + '"'
+        if isinstance(v, tuple):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        return repr(v)
+    out = []
+    for name in ("robot", "controller", "runtime"):
+        out.append(f"[{name}]")
+        obj = getattr(p, name)
+        for f in dataclasses.fields(obj):
+            out.append(f"{f.name} = {val(getattr(obj, f.name))}")
+        out.append("")
+    return "\n".join(out)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from firmware_py import control_law, gain, kinematics, limit_cycle
 from firmware_py.attraction import omega_r_attraction, target_distance, theta_tilde_attraction
 from firmware_py.geometry import Circle, Pose
-from firmware_py.odometry import COUNTER_MODULUS, update_odometry
+from firmware_py.odometry import update_odometry
 from firmware_py.params import Params
 from firmware_py.perception import Track, oracle_tracks, update_tracks
 from firmware_py.selection import AVOIDING, Behaviour, select
@@ -41,11 +41,12 @@ class Target:
 
 @dataclass(frozen=True)
 class Inputs:
-    """Everything sampled at tick k. Ranges >= the beam's max range mean 'no echo'."""
+    """Everything sampled at tick k. Ranges >= the beam's max range mean 'no echo'; ``ranges_m = None``
+    means no new scan arrived since the last tick (range sensors are often slower than the loop)."""
 
     ticks_left: int
     ticks_right: int
-    ranges_m: tuple[float, ...] = ()
+    ranges_m: tuple[float, ...] | None = ()
     obstacles: tuple[Circle, ...] = ()   #: true circles, used only with perception = "oracle"
     goal: Target | None = None           #: a goal received at this tick, if any
     fault: bool = False                  #: the runtime found the inputs stale or invalid
@@ -106,7 +107,8 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     """One control period. See the module docstring for the order of operations."""
     robot, c = params.robot, params.controller
     k = state.tick
-    ticks = (inputs.ticks_left % COUNTER_MODULUS, inputs.ticks_right % COUNTER_MODULUS)
+    modulus = 1 << robot.encoder_counter_bits
+    ticks = (inputs.ticks_left % modulus, inputs.ticks_right % modulus)
     pose = state.pose if state.last_ticks is None else update_odometry(state.pose, state.last_ticks, ticks, robot)[0]
     new_goal = inputs.goal is not None and inputs.goal != state.target
     target = inputs.goal if inputs.goal is not None else state.target
@@ -117,6 +119,8 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     avoiding = state.mode in AVOIDING
     if c.perception == "oracle":
         tracks, next_id = oracle_tracks(inputs.obstacles, k), state.next_track_id
+    elif inputs.ranges_m is None:
+        tracks, next_id = state.tracks, state.next_track_id
     else:
         tracks, next_id = update_tracks(state.tracks, state.next_track_id, pose, inputs.ranges_m, robot, c, k,
                                         period_s, keep_id=state.active if avoiding else -1)

@@ -1,8 +1,8 @@
-"""The in-process closed loop: controller core + plant model at a fixed period, no bus.
+"""The in-process closed loop: controller node + plant node at a fixed period, no bus.
 
-Per tick k (t = k T): the plant is sampled (encoders, ranges), the controller steps on those
-samples, its command is applied to the plant for the next period. The run ends at GOAL_REACHED,
-at the first collision, or at the time limit.
+Per tick k (t = k T): the plant is sampled (encoders, ranges) as frames, the controller steps on
+those samples, its command frame is applied to the plant for the next period. The run ends at
+GOAL_REACHED, at the first collision, or at the time limit.
 """
 
 from __future__ import annotations
@@ -11,12 +11,14 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-from firmware_py import Params, initial_state, step
+from firmware_py import Params
 from firmware_py.geometry import Circle, Pose
+from firmware_py.node import ControllerNode, Record
 from firmware_py.params import RobotGeometry, params_from_tables
-from firmware_py.step import Inputs, Target
-from firmware_py.telemetry import Event, Mode, Telemetry
-from plant_sim import Plant, Scenario
+from firmware_py.step import Target
+from firmware_py.telemetry import Event, Mode
+from plant_sim import Scenario
+from plant_sim.node import PlantNode
 
 TRACE_COLUMNS = ("t_s", "x_m", "y_m", "theta_rad", "mode", "V", "k1", "v_m_s", "omega_rad_s",
                  "w_left_rad_s", "w_right_rad_s", "theta_tilde", "active", "events", "saturated",
@@ -56,31 +58,42 @@ class Run:
     min_clearance_m: float = math.inf
     path_length_m: float = 0.0
     rows: list[tuple] = field(default_factory=list)
-    telemetry: list[Telemetry] = field(default_factory=list)
+    records: list[Record] = field(default_factory=list)
+
+    @property
+    def telemetry(self) -> list[Record]:
+        return self.records
 
     def switches(self) -> list[dict[str, Any]]:
-        return switch_table(self.telemetry, self.params.controller.V_min, 1.0 / self.rate_hz)
+        return switch_table(self.records, self.params.controller.V_min, 1.0 / self.rate_hz)
 
     def summary(self) -> dict[str, Any]:
-        last = self.rows[-1] if self.rows else None
-        final_d = math.hypot(last[1] - self.scenario.target[0], last[2] - self.scenario.target[1]) if last else None
-        return {
-            "scenario": self.scenario.name,
-            "outcome": self.outcome,
-            "time_s": round(self.time_s, 6),
-            "min_clearance_m": round(self.min_clearance_m, 6),
-            "path_length_m": round(self.path_length_m, 6),
-            "final_distance_m": round(final_d, 6) if final_d is not None else None,
-            "rate_hz": self.rate_hz,
-            "gain": self.params.controller.gain,
-            "velocity_law": self.params.controller.velocity_law,
-            "perception": self.params.controller.perception,
-            "t_min_s": self.params.t_min_s,
-            "switches": self.switches(),
-        }
+        return make_summary(self.scenario, self.params, self.rate_hz, self.outcome, self.time_s, self.min_clearance_m,
+                            self.path_length_m, self.rows, self.switches())
 
 
-def switch_table(telemetry: list[Telemetry], V_min: float, period_s: float) -> list[dict[str, Any]]:
+def make_summary(scenario: Scenario, params: Params, rate_hz: float, outcome: str, time_s: float,
+                 min_clearance_m: float, path_length_m: float, rows: list[tuple],
+                 switches: list[dict[str, Any]]) -> dict[str, Any]:
+    last = rows[-1] if rows else None
+    final_d = math.hypot(last[1] - scenario.target[0], last[2] - scenario.target[1]) if last else None
+    return {
+        "scenario": scenario.name,
+        "outcome": outcome,
+        "time_s": round(time_s, 6),
+        "min_clearance_m": round(min_clearance_m, 6),
+        "path_length_m": round(path_length_m, 6),
+        "final_distance_m": round(final_d, 6) if final_d is not None else None,
+        "rate_hz": rate_hz,
+        "gain": params.controller.gain,
+        "velocity_law": params.controller.velocity_law,
+        "perception": params.controller.perception,
+        "t_min_s": params.t_min_s,
+        "switches": switches,
+    }
+
+
+def switch_table(telemetry: list[Record], V_min: float, period_s: float) -> list[dict[str, Any]]:
     """Per switch: when, what kind, V(t_bs), V(t_s), k1, time to get back under max(V_bs, V_min), saturation.
 
     Recovery is measured from the V trace itself, not from the controller's RECOVERED flag; a switch
@@ -118,44 +131,47 @@ def switch_table(telemetry: list[Telemetry], V_min: float, period_s: float) -> l
     return out
 
 
+def trace_row(truth: tuple[float, float, float, float], r: Record) -> tuple:
+    """One trace.csv row: the plant's ground truth at tick k beside the controller's record of tick k."""
+    return (truth[0], truth[1], truth[2], truth[3], r.mode.name, r.V, r.k1, r.v_m_s, r.omega_rad_s, r.w_left_rad_s,
+            r.w_right_rad_s, r.theta_tilde, r.active_obstacle, int(r.events), int(r.saturated), r.x_m, r.y_m)
+
+
 def run_closed_loop(scenario: Scenario, params: Params, rate_hz: float = 100.0,
                     time_limit_s: float | None = None) -> Run:
+    """Controller node + plant node at a fixed period, frames handed over directly (no bus).
+
+    Every value crosses the same DBC codec as over CAN (quantised wheel commands, 24-bit encoder
+    counters, 1 mm ranges at the RANGES cycle time), in the order the lockstep SIL delivers them, so
+    a lockstep SIL run of the same scenario gives the same trace, byte for byte.
+    """
     period = 1.0 / rate_hz
     limit = default_time_limit(scenario, params) if time_limit_s is None else time_limit_s
-    plant = Plant(scenario.robot, scenario.world, *scenario.start)
     tx, ty, tr = scenario.target
-    state = initial_state(params, Pose(*scenario.start), Target(tx, ty, tr))
     oracle = tuple(Circle(o.x, o.y, o.radius) for o in scenario.world.obstacles) \
         if params.controller.perception == "oracle" else ()
+    ctrl = ControllerNode(params, period, start=Pose(*scenario.start), target=Target(tx, ty, tr), oracle=oracle)
+    plant = PlantNode(scenario, period)
     run = Run(scenario, params, rate_hz)
     n_max = int(round(limit * rate_hz))
-    px, py = plant.state.x, plant.state.y
-    run.min_clearance_m = plant.clearance()
     for k in range(n_max + 1):
-        el, er = plant.encoders()
-        res = step(params, state, Inputs(el, er, plant.ranges(), oracle), period)
-        state, cmd, tel = res.state, res.command, res.telemetry
-        s = plant.state
-        run.rows.append((k * period, s.x, s.y, s.theta, tel.mode.name, tel.V, tel.k1, tel.v_m_s, tel.omega_rad_s,
-                         cmd.left_rad_s, cmd.right_rad_s, tel.theta_tilde, tel.active_obstacle, int(tel.events),
-                         int(tel.saturated), tel.x_m, tel.y_m))
-        run.telemetry.append(tel)
-        if tel.mode == Mode.GOAL_REACHED:
+        for f in plant.frames():
+            ctrl.receive(f)
+        for f in ctrl.tick():
+            plant.receive(f)
+        rec = ctrl.records[-1]
+        run.rows.append(trace_row(plant.truth[-1], rec))
+        if rec.mode == Mode.GOAL_REACHED:
             run.outcome, run.time_s = "reached", k * period
             break
         if k == n_max:
             run.outcome, run.time_s = "timeout", k * period
             break
-        plant.command(cmd.left_rad_s, cmd.right_rad_s)
-        plant.advance(period)
-        s = plant.state
-        run.path_length_m += math.hypot(s.x - px, s.y - py)
-        px, py = s.x, s.y
-        clr = plant.clearance()
-        run.min_clearance_m = min(run.min_clearance_m, clr)
-        if clr < 0.0:
+        if plant.advance():
             run.outcome, run.time_s = "collision", (k + 1) * period
             break
+    run.records = ctrl.records
+    run.min_clearance_m, run.path_length_m = plant.min_clearance_m, plant.path_length_m
     return run
 
 

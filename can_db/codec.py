@@ -1,0 +1,255 @@
+"""Typed frames and their codec: the plain data model beside the DBC (like cantools' Message/Signal).
+
+``Codec.encode(frame)`` -> ``can.Message`` (range-checked by cantools, E2E-protected where the DBC
+says so, with the codec's own per-frame alive counters); ``Codec.decode(msg)`` -> frame, raising
+``FrameError`` for an unknown ID, a wrong DLC or an undecodable payload. E2E checking is stateful
+per receiver: ``Codec.check(msg)`` returns an ``E2EStatus``.
+
+Both processes and the in-process loop use this one codec, so the same quantisation applies
+whether or not a bus is in between.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar
+
+import can
+import cantools
+
+from can_db import load_database
+from can_db.e2e import E2EReceiver, E2ESender, E2EStatus
+
+NO_ECHO_RAW_M = 4.095     #: RANGES code for "no echo within max range"
+BEAMS_PER_FRAME = 4
+RANGE_FRAMES = 4
+MAX_BEAMS = BEAMS_PER_FRAME * RANGE_FRAMES
+ENCODER_BITS = 24         #: the ENCODERS frame carries the low 24 bits of the base's counters
+ENCODER_MASK = (1 << ENCODER_BITS) - 1
+
+
+class FrameError(ValueError):
+    """A received frame that cannot be used; ``kind`` is one of unknown_id, dlc, decode, range."""
+
+    def __init__(self, kind: str, msg: str):
+        super().__init__(msg)
+        self.kind = kind
+
+
+@dataclass(frozen=True)
+class Frame:
+    MESSAGE: ClassVar[str] = ""
+    SIGNALS: ClassVar[dict[str, str]] = {}   # field -> signal
+
+
+@dataclass(frozen=True)
+class Sync(Frame):
+    tick: int
+    MESSAGE: ClassVar[str] = "SYNC"
+    SIGNALS: ClassVar[dict[str, str]] = {"tick": "Tick"}
+
+
+@dataclass(frozen=True)
+class WheelCmd(Frame):
+    left_rad_s: float
+    right_rad_s: float
+    tick: int = 0
+    enc_counter_used: int = 0
+    counter: int = 0
+    MESSAGE: ClassVar[str] = "WHEEL_CMD"
+    SIGNALS: ClassVar[dict[str, str]] = {"left_rad_s": "WheelLeft", "right_rad_s": "WheelRight", "tick": "Tick",
+                                         "enc_counter_used": "EncCounterUsed", "counter": "Counter"}
+
+
+@dataclass(frozen=True)
+class CtrlStatus(Frame):
+    mode: int
+    phase: int = 0
+    direction: int = 0
+    saturated: int = 0
+    events: int = 0
+    guarantee_void: int = 0
+    fault_bits: int = 0
+    active_obstacle: int = 255
+    overruns: int = 0
+    scan_used: int = 0
+    tick: int = 0
+    MESSAGE: ClassVar[str] = "CTRL_STATUS"
+    SIGNALS: ClassVar[dict[str, str]] = {"mode": "Mode", "phase": "Phase", "direction": "Direction",
+                                         "saturated": "Saturated", "events": "Events",
+                                         "guarantee_void": "GuaranteeVoid", "fault_bits": "FaultBits",
+                                         "active_obstacle": "ActiveObstacle", "overruns": "Overruns",
+                                         "scan_used": "ScanUsed", "tick": "Tick"}
+
+
+@dataclass(frozen=True)
+class CtrlTelem(Frame):
+    theta_tilde: float
+    k1: float
+    V_bs: float
+    MESSAGE: ClassVar[str] = "CTRL_TELEM"
+    SIGNALS: ClassVar[dict[str, str]] = {"theta_tilde": "ThetaTilde", "k1": "K1", "V_bs": "V_bs"}
+
+
+@dataclass(frozen=True)
+class CtrlPose(Frame):
+    x_m: float
+    y_m: float
+    theta_rad: float
+    obstacles: int = 0
+    MESSAGE: ClassVar[str] = "CTRL_POSE"
+    SIGNALS: ClassVar[dict[str, str]] = {"x_m": "X", "y_m": "Y", "theta_rad": "Theta", "obstacles": "Obstacles"}
+
+
+@dataclass(frozen=True)
+class Encoders(Frame):
+    ticks_left: int
+    ticks_right: int
+    counter: int = 0
+    MESSAGE: ClassVar[str] = "ENCODERS"
+    SIGNALS: ClassVar[dict[str, str]] = {"ticks_left": "TicksLeft", "ticks_right": "TicksRight", "counter": "Counter"}
+
+
+@dataclass(frozen=True)
+class RangePart(Frame):
+    """One of the RANGES_<index> frames: beams 4*index .. 4*index+3 (inf = no echo)."""
+
+    index: int
+    scan_index: int
+    beams: tuple[float, float, float, float]
+    counter: int = 0
+    MESSAGE: ClassVar[str] = "RANGES_{index}"
+
+
+@dataclass(frozen=True)
+class Goal(Frame):
+    x_m: float
+    y_m: float
+    radius_m: float
+    counter: int = 0
+    MESSAGE: ClassVar[str] = "GOAL"
+    SIGNALS: ClassVar[dict[str, str]] = {"x_m": "X", "y_m": "Y", "radius_m": "Radius", "counter": "Counter"}
+
+
+@dataclass(frozen=True)
+class BaseStatus(Frame):
+    state: int
+    cmd_timeouts: int = 0
+    e2e_errors: int = 0
+    tick: int = 0
+    MESSAGE: ClassVar[str] = "BASE_STATUS"
+    SIGNALS: ClassVar[dict[str, str]] = {"state": "State", "cmd_timeouts": "CmdTimeouts", "e2e_errors": "E2EErrors",
+                                         "tick": "Tick"}
+
+
+SIMPLE = (Sync, WheelCmd, CtrlStatus, CtrlTelem, CtrlPose, Encoders, Goal, BaseStatus)
+
+
+def e2e_data_ids(msg: cantools.database.can.Message) -> tuple[int, ...] | None:
+    attrs = msg.dbc.attributes if msg.dbc is not None else {}
+    if "E2EProfile" not in attrs or attrs["E2EProfile"].value != "P02":
+        return None
+    ids = tuple(int(x) for x in attrs["E2EDataIDs"].value.split(","))
+    if len(ids) != 16:
+        raise ValueError(f"{msg.name}: E2EDataIDs must list 16 data IDs for profile 2")
+    return ids
+
+
+class Codec:
+    """Encoder/decoder for every frame of the DBC, with E2E send counters and receive checks."""
+
+    def __init__(self, db: cantools.database.can.Database | None = None, *, strict: bool = True,
+                 e2e_max_delta: int = 1):
+        self.db = db or load_database()
+        self.strict = strict
+        self._by_name = {m.name: m for m in self.db.messages}
+        self._by_id = {m.frame_id: m for m in self.db.messages}
+        self._data_ids = {m.frame_id: e2e_data_ids(m) for m in self.db.messages}
+        self._senders = {fid: E2ESender(ids) for fid, ids in self._data_ids.items() if ids is not None}
+        self._receivers = {fid: E2EReceiver(ids, e2e_max_delta) for fid, ids in self._data_ids.items()
+                           if ids is not None}
+        self._cls_by_name = {c.MESSAGE: c for c in SIMPLE}
+        for i in range(RANGE_FRAMES):
+            self._cls_by_name[f"RANGES_{i}"] = RangePart
+
+    def frame_id(self, name: str) -> int:
+        return self._by_name[name].frame_id
+
+    def message(self, name: str) -> cantools.database.can.Message:
+        return self._by_name[name]
+
+    def is_protected(self, frame_id: int) -> bool:
+        return self._data_ids.get(frame_id) is not None
+
+    # -- encoding -------------------------------------------------------------------------------
+    def encode(self, frame: Frame) -> can.Message:
+        if isinstance(frame, RangePart):
+            name = f"RANGES_{frame.index}"
+            sig: dict[str, Any] = {"ScanIndex": frame.scan_index & 0x0F}
+            for j, r in enumerate(frame.beams):
+                sig[f"Beam{BEAMS_PER_FRAME * frame.index + j}"] = encode_range(r)
+        else:
+            name = frame.MESSAGE
+            sig = {s: getattr(frame, f) for f, s in frame.SIGNALS.items()}
+            if isinstance(frame, Encoders):
+                sig["TicksLeft"] &= ENCODER_MASK
+                sig["TicksRight"] &= ENCODER_MASK
+        m = self._by_name[name]
+        if self._data_ids[m.frame_id] is not None:
+            sig["CRC"] = 0
+            sig["Counter"] = 0
+        data = m.encode(sig, strict=self.strict, scaling=True)
+        sender = self._senders.get(m.frame_id)
+        if sender is not None:
+            data = sender.protect(data)
+        return can.Message(arbitration_id=m.frame_id, data=data, is_extended_id=False)
+
+    # -- decoding -------------------------------------------------------------------------------
+    def decode(self, msg: can.Message) -> Frame:
+        m = self._by_id.get(msg.arbitration_id)
+        if m is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            raise FrameError("unknown_id", f"frame 0x{msg.arbitration_id:X} is not in the DBC")
+        if len(msg.data) != m.length or msg.dlc != m.length:
+            raise FrameError("dlc", f"{m.name}: DLC {msg.dlc} != {m.length}")
+        try:
+            sig = m.decode(bytes(msg.data), decode_choices=False, scaling=True)
+        except Exception as e:  # cantools raises several types for bad payloads
+            raise FrameError("decode", f"{m.name}: {e}") from None
+        cls = self._cls_by_name[m.name]
+        if cls is RangePart:
+            i = int(m.name.rsplit("_", 1)[1])
+            beams = tuple(decode_range(sig[f"Beam{BEAMS_PER_FRAME * i + j}"]) for j in range(BEAMS_PER_FRAME))
+            return RangePart(i, int(sig["ScanIndex"]), beams, int(sig["Counter"]))  # type: ignore[arg-type]
+        kw = {}
+        for f in fields(cls):
+            s = cls.SIGNALS.get(f.name)
+            if s is None:
+                continue
+            v = sig[s]
+            kw[f.name] = int(v) if f.type in ("int", int) else float(v)
+        return cls(**kw)
+
+    def check(self, msg: can.Message) -> E2EStatus:
+        """E2E check against this codec's receive state (OK for unprotected frames)."""
+        r = self._receivers.get(msg.arbitration_id)
+        return E2EStatus.OK if r is None else r.check(bytes(msg.data))
+
+
+def encode_range(r: float) -> float:
+    """Metres to the RANGES signal: 4.095 (NoEcho) for no echo or anything out of the frame's span."""
+    if not (r == r) or r >= NO_ECHO_RAW_M - 0.0005 or math.isinf(r):
+        return NO_ECHO_RAW_M
+    return 0.0 if r < 0.0 else r
+
+
+def decode_range(v: float) -> float:
+    return math.inf if v >= NO_ECHO_RAW_M - 0.0005 else v
+
+
+def split_scan(ranges_m: tuple[float, ...], scan_index: int) -> list[RangePart]:
+    """A scan of up to 16 beams as the four RANGES frames (missing beams: no echo)."""
+    if len(ranges_m) > MAX_BEAMS:
+        raise ValueError(f"the DBC carries at most {MAX_BEAMS} beams, got {len(ranges_m)}")
+    padded = tuple(ranges_m) + (math.inf,) * (MAX_BEAMS - len(ranges_m))
+    return [RangePart(i, scan_index & 0x0F, padded[4 * i:4 * i + 4]) for i in range(RANGE_FRAMES)]  # type: ignore[arg-type]

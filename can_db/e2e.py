@@ -1,0 +1,75 @@
+"""AUTOSAR E2E profile 2 on top of cantools' helpers (``cantools.autosar.end_to_end``).
+
+Profile 2: byte 0 is a CRC-8 (AUTOSAR polynomial 0x2F) over bytes 1..DLC-1 followed by a data ID
+chosen by the 4-bit alive counter (low nibble of byte 1) from a list of 16 (the DBC attribute
+``E2EDataIDs``). The sender increments the counter per frame; the receiver checks the CRC and that
+the counter advanced by 1 (a repeated counter is stale data, a jump is lost frames).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+from cantools.autosar.end_to_end import compute_profile2_crc
+
+
+class E2EStatus(enum.Enum):
+    OK = "ok"
+    INITIAL = "initial"          #: first frame seen (accepted; no counter history yet)
+    CRC_ERROR = "crc"
+    REPEATED = "repeated"        #: same counter as the last accepted frame
+    WRONG_SEQUENCE = "sequence"  #: counter jumped by more than max_delta
+
+
+def protect(payload: bytes, data_ids: tuple[int, ...], counter: int) -> bytes:
+    """Set the counter (low nibble of byte 1) and the CRC (byte 0) of an encoded frame."""
+    b = bytearray(payload)
+    b[1] = (b[1] & 0xF0) | (counter & 0x0F)
+    b[0] = compute_profile2_crc(bytes(b), data_ids[counter & 0x0F])
+    return bytes(b)
+
+
+def crc_ok(payload: bytes, data_ids: tuple[int, ...]) -> bool:
+    if len(payload) < 2:
+        return False
+    return compute_profile2_crc(payload, data_ids[payload[1] & 0x0F]) == payload[0]
+
+
+@dataclass
+class E2EReceiver:
+    """Per-frame-ID receive state: checks CRC and counter continuity."""
+
+    data_ids: tuple[int, ...]
+    max_delta: int = 1
+    last: int | None = None
+    errors: int = 0
+
+    def check(self, payload: bytes) -> E2EStatus:
+        if not crc_ok(payload, self.data_ids):
+            self.errors += 1
+            return E2EStatus.CRC_ERROR
+        c = payload[1] & 0x0F
+        if self.last is None:
+            self.last = c
+            return E2EStatus.INITIAL
+        delta = (c - self.last) % 16
+        if delta == 0:
+            self.errors += 1
+            return E2EStatus.REPEATED
+        self.last = c   # resynchronise on the new counter either way
+        if delta > self.max_delta:
+            self.errors += 1
+            return E2EStatus.WRONG_SEQUENCE
+        return E2EStatus.OK
+
+
+@dataclass
+class E2ESender:
+    data_ids: tuple[int, ...]
+    counter: int = field(default=0)
+
+    def protect(self, payload: bytes) -> bytes:
+        out = protect(payload, self.data_ids, self.counter)
+        self.counter = (self.counter + 1) & 0x0F
+        return out
