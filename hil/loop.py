@@ -16,16 +16,16 @@ from firmware_py.geometry import Circle, Pose
 from firmware_py.node import ControllerNode, Record
 from firmware_py.params import RobotGeometry, params_from_tables
 from firmware_py.step import Target
-from firmware_py.telemetry import Event, Mode
+from firmware_py.telemetry import Mode
+from can_db.report import switch_table
 from plant_sim import Scenario
 from plant_sim.node import PlantNode
+from plant_sim.scenario import default_time_limit_s
 
 TRACE_COLUMNS = ("t_s", "x_m", "y_m", "theta_rad", "mode", "V", "k1", "v_m_s", "omega_rad_s",
                  "w_left_rad_s", "w_right_rad_s", "theta_tilde", "active", "events", "saturated",
                  "x_odom_m", "y_odom_m")
 
-SWITCH_KINDS = ((Event.CONTROLLER_SWITCH, "controller"), (Event.OBSTACLE_SWITCH, "obstacle"),
-                (Event.PHASE_SWITCH, "phase"))
 
 
 def controller_params(scenario: Scenario, controller_overrides: Mapping[str, Any] | None = None,
@@ -42,10 +42,7 @@ def controller_params(scenario: Scenario, controller_overrides: Mapping[str, Any
 
 
 def default_time_limit(scenario: Scenario, params: Params) -> float:
-    if scenario.time_limit_s > 0.0:
-        return scenario.time_limit_s
-    d = math.hypot(scenario.target[0] - scenario.start[0], scenario.target[1] - scenario.start[1])
-    return 30.0 + 6.0 * d / params.controller.v_max_m_s
+    return default_time_limit_s(scenario, params.controller.v_max_m_s)
 
 
 @dataclass
@@ -91,44 +88,6 @@ def make_summary(scenario: Scenario, params: Params, rate_hz: float, outcome: st
         "t_min_s": params.t_min_s,
         "switches": switches,
     }
-
-
-def switch_table(telemetry: list[Record], V_min: float, period_s: float) -> list[dict[str, Any]]:
-    """Per switch: when, what kind, V(t_bs), V(t_s), k1, time to get back under max(V_bs, V_min), saturation.
-
-    Recovery is measured from the V trace itself, not from the controller's RECOVERED flag; a switch
-    not recovered before the next switch or the end of the run has ``recovered_in_s = None``, and
-    ``superseded = True`` when it was the next switch that came first (that switch inherits the
-    pending target, see firmware_py.step).
-    """
-    idx = [i for i, t in enumerate(telemetry) if t.events & (Event.CONTROLLER_SWITCH | Event.OBSTACLE_SWITCH |
-                                                             Event.PHASE_SWITCH)]
-    out = []
-    for n, i in enumerate(idx):
-        t = telemetry[i]
-        end = idx[n + 1] if n + 1 < len(idx) else len(telemetry)
-        target = max(t.V_bs, V_min)
-        rec = None
-        sat = False
-        for j in range(i, end):
-            sat = sat or telemetry[j].saturated
-            if telemetry[j].V <= target:
-                rec = j
-                break
-        out.append({
-            "t_s": round(t.tick * period_s, 6),
-            "kind": "+".join(name for flag, name in SWITCH_KINDS if t.events & flag),
-            "to_mode": t.mode.name,
-            "obstacle": t.active_obstacle,
-            "V_bs": t.V_bs,
-            "V_s": t.V,
-            "k1": t.k1,
-            "recovered_in_s": round((rec - i) * period_s, 6) if rec is not None else None,
-            "saturated": sat,
-            "superseded": rec is None and n + 1 < len(idx),
-            "guarantee_void": telemetry[rec if rec is not None else end - 1].guarantee_void,
-        })
-    return out
 
 
 def trace_row(truth: tuple[float, float, float, float], r: Record) -> tuple:

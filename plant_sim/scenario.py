@@ -168,3 +168,11 @@ def load_scenario(path: str | Path) -> Scenario:
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{path}: not valid TOML: {e}") from None
     return parse_scenario(data, str(path))
+
+
+def default_time_limit_s(scenario: Scenario, v_max_m_s: float) -> float:
+    """The scenario's [sim] time_limit_s, or 30 s plus six times the straight-line travel time."""
+    if scenario.time_limit_s > 0.0:
+        return scenario.time_limit_s
+    d = math.hypot(scenario.target[0] - scenario.start[0], scenario.target[1] - scenario.start[1])
+    return 30.0 + 6.0 * d / v_max_m_s

@@ -1,0 +1,97 @@
+"""python -m firmware_py: the navigation controller as a CAN node (realtime or lockstep)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from pathlib import Path
+
+import can
+from can.cli import add_bus_arguments, create_bus_from_namespace
+
+from firmware_py.geometry import Pose
+from firmware_py.node import ControllerNode
+from firmware_py.params import ConfigError, Params, load_params
+from firmware_py.runtime import RecordWriter, request_realtime, run_lockstep, run_realtime
+from firmware_py.step import Target
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m firmware_py", description=__doc__.splitlines()[0],
+                                epilog="Bus options not given on the command line come from python-can's "
+                                       "configuration (~/.canrc, can.ini, CAN_INTERFACE / CAN_CHANNEL / CAN_BITRATE).")
+    add_bus_arguments(p)
+    p.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="control rate (default 100)")
+    p.add_argument("--config", type=Path, help="params TOML ([robot], [controller], [runtime])")
+    p.add_argument("--mode", choices=("realtime", "lockstep"), default="realtime")
+    p.add_argument("--rt", action="store_true", help="SCHED_FIFO, CPU affinity (--cpu) and gc.freeze(); warns if not permitted")
+    p.add_argument("--cpu", type=int, help="CPU to pin to with --rt")
+    p.add_argument("--start", type=float, nargs=3, metavar=("X", "Y", "THETA"), default=(0.0, 0.0, 0.0),
+                   help="initial odometry pose (m, m, rad)")
+    p.add_argument("--goal", type=float, nargs=3, metavar=("X", "Y", "R"),
+                   help="initial target (otherwise IDLE until a GOAL frame)")
+    p.add_argument("--record", type=Path, help="write the controller's own per-tick record (CSV) here")
+    p.add_argument("--max-ticks", type=int, help="stop after this many ticks")
+    p.add_argument("--idle-exit", type=float, default=10.0, metavar="S",
+                   help="lockstep: exit when no frame arrived for S seconds (default 10)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
+    a = p.parse_args(argv)
+    if not (0.0 < a.rate <= 10000.0):
+        p.error(f"--rate: must be in (0, 10000] Hz, got {a.rate}")
+    if a.goal is not None and not a.goal[2] > 0:
+        p.error("--goal: R must be > 0")
+    try:
+        params = load_params(a.config) if a.config else Params().check()
+        node = ControllerNode(params, 1.0 / a.rate, start=Pose(*a.start),
+                              target=Target(*a.goal) if a.goal else None)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    try:
+        bus = create_bus_from_namespace(a, receive_own_messages=False)
+    except (argparse.ArgumentError, can.CanError, OSError, ValueError) as e:
+        cause = e.__cause__ or e
+        print(f"error: cannot open the CAN bus: {cause}", file=sys.stderr)
+        return 3
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    if a.rt:
+        request_realtime(a.cpu)
+    rec_file = a.record.open("w", encoding="utf-8") if a.record else None
+    rec = RecordWriter(rec_file)
+    print("READY", flush=True)
+    rc = 0
+    try:
+        if a.mode == "realtime":
+            stats = run_realtime(bus, node, stop, rec, a.max_ticks)
+        else:
+            stats = run_lockstep(bus, node, stop, rec, a.idle_exit, a.max_ticks)
+    except can.CanError as e:
+        print(f"error: the CAN bus failed: {e}", file=sys.stderr)
+        stats, rc = None, 3
+    finally:
+        try:
+            bus.send(node.zero_command(), timeout=0.05)   # stop the base now, not after its timeout
+        except (can.CanError, OSError):
+            pass
+        rec.close(node)
+        if rec_file:
+            rec_file.close()
+        bus.shutdown()
+    if stats is not None:
+        mean_us = 1e6 * stats.exec_s_sum / max(1, stats.ticks)
+        print(f"ticks {stats.ticks}, overruns {stats.overruns}, skipped {stats.skipped}, send errors "
+              f"{stats.send_errors}, malformed {node.malformed}, e2e errors {node.e2e_errors}, "
+              f"exec mean {mean_us:.0f} us max {1e6 * stats.exec_s_max:.0f} us", file=sys.stderr)
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,197 @@
+"""The controller's I/O shell: the bus, the scheduler and the loops around ``ControllerNode``.
+
+realtime: absolute deadlines (next += T, so no drift); at each tick every frame already received
+is drained without blocking (the latest per ID wins inside the node), one core step runs, and its
+frames are sent in the same tick. A tick that starts after its deadline is an overrun; deadlines
+already missed are skipped, not bunched.
+lockstep: one step per SYNC(k) from the base, on the inputs the base sent before it.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import os
+import threading
+import time
+import warnings
+from dataclasses import dataclass
+from typing import Callable, TextIO
+
+import can
+
+from can_db.codec import BaseStatus, FrameError, Sync
+from firmware_py.node import ControllerNode
+
+ENDED_STATE = 3
+
+
+class Scheduler:
+    """Absolute-deadline periodic timing with an injectable clock, so its logic is testable exactly."""
+
+    def __init__(self, period_s: float, clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep):
+        self.period_s = period_s
+        self.clock, self.sleep = clock, sleep
+        self.next = clock() + period_s
+        self.overruns = 0
+        self.skipped = 0
+        self.lateness_s: float = 0.0
+
+    def wait(self) -> bool:
+        """Sleep to the next deadline. True when the tick just finished ran past it (an overrun).
+
+        After an overrun, the deadlines that are already gone get no tick (counted in ``skipped``):
+        the next tick starts at the first deadline still ahead, so late ticks are never bunched.
+        """
+        now = self.clock()
+        if now <= self.next:
+            self.sleep(self.next - now)
+            self.lateness_s = max(0.0, self.clock() - self.next)
+            self.next += self.period_s
+            return False
+        self.overruns += 1
+        missed = math.floor((now - self.next) / self.period_s)
+        self.skipped += missed + 1
+        self.next += (missed + 1) * self.period_s
+        self.sleep(max(0.0, self.next - self.clock()))
+        self.next += self.period_s
+        return True
+
+
+@dataclass
+class LoopStats:
+    ticks: int = 0
+    overruns: int = 0
+    skipped: int = 0
+    send_errors: int = 0
+    exec_s_sum: float = 0.0
+    exec_s_max: float = 0.0
+
+
+class RecordWriter:
+    """The controller's own per-tick record, flushed often so a crash loses at most a few lines."""
+
+    def __init__(self, f: TextIO | None, flush_every: int = 50):
+        self.f = f
+        self.flush_every = flush_every
+        self._n = 0
+        if f is not None:
+            from firmware_py.node import RECORD_COLUMNS
+            f.write(",".join(RECORD_COLUMNS) + "\n")
+
+    def write(self, node: ControllerNode) -> None:
+        if self.f is None or not node.records:
+            return
+        for r in node.records:
+            self.f.write(r.csv() + "\n")
+        node.records.clear()
+        self._n += 1
+        if self._n % self.flush_every == 0:
+            self.f.flush()
+
+    def close(self, node: ControllerNode) -> None:
+        self.write(node)
+        if self.f is not None:
+            self.f.flush()
+
+
+def _send(bus: can.BusABC, msgs: list[can.Message], stats: LoopStats) -> None:
+    for m in msgs:
+        try:
+            bus.send(m, timeout=0.01)
+        except can.CanError:
+            stats.send_errors += 1
+
+
+def run_realtime(bus: can.BusABC, node: ControllerNode, stop: threading.Event, rec: RecordWriter,
+                 max_ticks: int | None = None, scheduler: Scheduler | None = None,
+                 on_tick: Callable[[], None] | None = None) -> LoopStats:
+    sched = scheduler or Scheduler(node.period_s)
+    stats = LoopStats()
+    overrun = False
+    perf = time.perf_counter
+    while not stop.is_set() and (max_ticks is None or stats.ticks < max_ticks):
+        t0 = perf()
+        while True:
+            m = bus.recv(timeout=0.0)
+            if m is None:
+                break
+            node.receive(m)
+        _send(bus, node.tick(overrun), stats)
+        dt = perf() - t0
+        stats.ticks += 1
+        stats.exec_s_sum += dt
+        stats.exec_s_max = max(stats.exec_s_max, dt)
+        rec.write(node)
+        if on_tick:
+            on_tick()
+        overrun = sched.wait()
+    stats.overruns, stats.skipped = sched.overruns, sched.skipped
+    return stats
+
+
+def run_lockstep(bus: can.BusABC, node: ControllerNode, stop: threading.Event, rec: RecordWriter,
+                 idle_exit_s: float = 10.0, max_ticks: int | None = None) -> LoopStats:
+    stats = LoopStats()
+    sync_id = node.codec.frame_id("SYNC")
+    status_id = node.codec.frame_id("BASE_STATUS")
+    last_out: list[can.Message] = []
+    last_sync = -1
+    idle_since = time.monotonic()
+    perf = time.perf_counter
+    while not stop.is_set() and (max_ticks is None or stats.ticks < max_ticks):
+        m = bus.recv(timeout=0.2)
+        if m is None:
+            if time.monotonic() - idle_since > idle_exit_s:
+                break
+            continue
+        idle_since = time.monotonic()
+        if m.arbitration_id == sync_id:
+            try:
+                k = node.codec.decode(m).tick  # type: ignore[union-attr]
+            except FrameError:
+                node.receive(m)
+                continue
+            if k == last_sync:      # the base did not get our reply: send it again
+                _send(bus, last_out, stats)
+                continue
+            t0 = perf()
+            last_out = node.tick()
+            _send(bus, last_out, stats)
+            dt = perf() - t0
+            last_sync = k
+            stats.ticks += 1
+            stats.exec_s_sum += dt
+            stats.exec_s_max = max(stats.exec_s_max, dt)
+            rec.write(node)
+        elif m.arbitration_id == status_id:
+            try:
+                st = node.codec.decode(m)
+            except FrameError:
+                node.receive(m)
+                continue
+            if isinstance(st, BaseStatus) and st.state == ENDED_STATE:
+                break
+        else:
+            node.receive(m)
+    return stats
+
+
+def request_realtime(cpu: int | None = None, priority: int = 50) -> list[str]:
+    """SCHED_FIFO, CPU affinity and gc.freeze(); returns warnings for what was not permitted."""
+    notes = []
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError) as e:
+        notes.append(f"SCHED_FIFO not permitted ({e}); running SCHED_OTHER")
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+        except (OSError, AttributeError) as e:
+            notes.append(f"CPU affinity {cpu} not permitted ({e})")
+    gc.collect()
+    gc.freeze()
+    for n in notes:
+        warnings.warn(n, RuntimeWarning, stacklevel=2)
+    return notes

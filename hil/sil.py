@@ -1,0 +1,239 @@
+"""python -m hil.sil: software-in-the-loop: the controller and the plant as two processes on a CAN bus.
+
+Starts ``python -m firmware_py`` and ``python -m plant_sim``, logs every frame with python-can's
+Logger (candump .log), waits for the end of the run, stops both, and writes to --out:
+summary.json, trace.csv (merged from the plant's ground truth and the controller's own record, in
+the in-process loop's format), truth.csv, controller.csv, bus.log, and figures redrawn from the
+bus log alone (bus_lyapunov.png, bus_trajectory.png).
+
+--bus auto: SocketCAN vcan0 when it exists; otherwise python-can's udp_multicast inside a private
+network namespace this launcher creates (unshare -n; loopback only, nothing leaves the machine).
+Exit 0 when the run completed (any outcome), 2 on bad input, 3 when no bus can be had.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+
+from firmware_py.node import RECORD_COLUMNS, Record, bus_params
+from firmware_py.params import ConfigError, load_params, params_to_toml
+from hil.closed_loop import add_run_arguments, overrides
+from hil.loop import controller_params, default_time_limit, make_summary, trace_csv, trace_row
+from can_db.report import switch_table
+from plant_sim import ScenarioError, load_scenario
+
+UDP_GROUP = "239.74.163.2"
+NETNS_ENV = "LCNAV_PRIVATE_NETNS"
+VCAN_HELP = ("no usable CAN bus: SocketCAN vcan0 does not exist and a private network namespace for "
+             "udp_multicast could not be created. Create vcan0 with:\n"
+             "  sudo modprobe vcan && sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0\n"
+             "or pass --bus with a python-can interface:channel (e.g. --bus socketcan:can0).")
+
+
+def socketcan_available(channel: str) -> bool:
+    if not hasattr(socket, "AF_CAN") or not Path(f"/sys/class/net/{channel}").exists():
+        return False
+    try:
+        s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+        s.close()
+        return True
+    except OSError:
+        return False
+
+
+def in_private_netns() -> bool:
+    return os.environ.get(NETNS_ENV) == "1"
+
+
+def reexec_in_netns(argv: list[str]) -> int | None:
+    """Run this command again inside a new network namespace with only a multicast-capable loopback.
+
+    Returns the child's exit code, or None when no namespace can be made (not root and no user
+    namespaces)."""
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        return None
+    setup = ("ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo && "
+             'exec "$@"')
+    env = dict(os.environ, **{NETNS_ENV: "1"})
+    cmd = [sys.executable, "-m", "hil.sil", *argv]
+    for flags in (["-n"], ["-r", "-n"]):
+        probe = subprocess.run(["unshare", *flags, "true"], capture_output=True)
+        if probe.returncode == 0:
+            return subprocess.call(["unshare", *flags, "sh", "-c", setup, "sh", *cmd], env=env)
+    return None
+
+
+def resolve_bus(choice: str) -> tuple[str, str] | None:
+    """(interface, channel) for --bus, or None when it must be re-run in a private namespace."""
+    if choice == "auto":
+        if socketcan_available("vcan0"):
+            return "socketcan", "vcan0"
+        return ("udp_multicast", UDP_GROUP) if in_private_netns() else None
+    if choice == "udp_multicast":
+        return ("udp_multicast", UDP_GROUP) if in_private_netns() else None
+    if ":" in choice:
+        iface, ch = choice.split(":", 1)
+        return iface, ch
+    return "socketcan", choice
+
+
+def _wait_ready(proc: subprocess.Popen, what: str, timeout_s: float = 60.0) -> None:
+    t0 = time.monotonic()
+    assert proc.stdout is not None
+    while time.monotonic() - t0 < timeout_s:
+        line = proc.stdout.readline()
+        if not line:
+            if proc.poll() is not None:
+                raise RuntimeError(f"{what} exited with code {proc.returncode} before it was ready")
+            continue
+        if line.strip() == "READY":
+            return
+    raise RuntimeError(f"{what} did not become ready in {timeout_s:.0f} s")
+
+
+def _stop(proc: subprocess.Popen, timeout_s: float) -> int:
+    try:
+        return proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.terminate()
+        try:
+            return proc.wait(5.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            return proc.wait()
+
+
+def merge_trace(truth_csv: Path, record_csv: Path) -> tuple[list[tuple], list[Record]]:
+    truth = [tuple(float(v) for v in line.split(",")) for line in truth_csv.read_text().splitlines()[1:] if line]
+    recs = [Record.parse(line) for line in record_csv.read_text().splitlines()[1:] if line]
+    n = min(len(truth), len(recs))
+    return [trace_row(truth[i], recs[i]) for i in range(n)], recs[:n]   # type: ignore[arg-type]
+
+
+def plot_bus_figures(out: Path, log: Path, scenario, params) -> dict:
+    from hil.buslog import read_bus_log
+    from hil.plots import plot_lyapunov, plot_trajectory
+    bt = read_bus_log(log)
+    if bt.t:
+        plot_lyapunov(out / "bus_lyapunov.png", bt.t, bt.V, bt.mode, bt.k1, "from the bus log: V, controller, k1")
+    if bt.x:
+        plot_trajectory(out / "bus_trajectory.png", scenario, [("odometry (CTRL_POSE)", bt.x, bt.y)], (),
+                        params.robot.robot_radius_m, params.controller.epsilon_m, "from the bus log: CTRL_POSE")
+    span = (bt.last_ts - bt.first_ts) if bt.first_ts is not None and bt.last_ts is not None else 0.0
+    return {"frames": bt.frames, "undecodable": bt.undecodable, "span_s": round(span, 6),
+            "frames_per_s": round(bt.frames / span, 1) if span > 0 else None,
+            "by_id": {f"0x{k:03X}": v for k, v in sorted(bt.by_id.items())}}
+
+
+def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, rate_hz: float, out: Path,
+            time_limit_s: float | None = None, bitrate: int | None = None) -> dict:
+    sc = load_scenario(scenario_path)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "params.toml").write_text(params_to_toml(params), encoding="utf-8")
+    limit = default_time_limit(sc, params) if time_limit_s is None else time_limit_s
+    bus_args = ["-i", iface, "-c", channel] + (["-b", str(bitrate)] if bitrate else [])
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    ctrl_cmd = [sys.executable, "-m", "firmware_py", *bus_args, "--mode", mode, "--rate", repr(rate_hz),
+                "--config", str(out / "params.toml"), "--start", *map(repr, sc.start),
+                "--goal", *map(repr, sc.target), "--record", str(out / "controller.csv"), "--idle-exit", "20"]
+    plant_cmd = [sys.executable, "-m", "plant_sim", str(scenario_path), *bus_args, "--mode", mode, "--rate",
+                 repr(rate_hz), "--time-limit", repr(limit), "--v-min", repr(params.controller.V_min),
+                 "--out", str(out / "plant")]
+    log_bus = can.Bus(interface=iface, channel=channel, receive_own_messages=False,
+                      **({"bitrate": bitrate} if bitrate else {}))
+    # candump's format names an interface per line: the SocketCAN one, or "udp0" for the multicast bus.
+    logger = can.Logger(str(out / "bus.log"), channel=channel if iface == "socketcan" else "udp0")
+    notifier = can.Notifier(log_bus, [logger], timeout=0.1)
+    ctrl = subprocess.Popen(ctrl_cmd, stdout=subprocess.PIPE, stderr=open(out / "controller.stderr", "w"),
+                            text=True, env=env)
+    plant = None
+    t0 = time.monotonic()
+    try:
+        _wait_ready(ctrl, "the controller")
+        plant = subprocess.Popen(plant_cmd, stdout=subprocess.PIPE, stderr=open(out / "plant.stderr", "w"),
+                                 text=True, env=env)
+        _wait_ready(plant, "the plant")
+        plant_rc = plant.wait()
+        ctrl_rc = _stop(ctrl, 30.0)
+    finally:
+        for p in (plant, ctrl):
+            if p is not None and p.poll() is None:
+                p.terminate()
+                _stop(p, 5.0)
+        time.sleep(0.2)
+        notifier.stop()
+        logger.stop()
+        log_bus.shutdown()
+    wall = time.monotonic() - t0
+    plant_summary = json.loads((out / "plant" / "summary.json").read_text())
+    shutil.copy(out / "plant" / "truth.csv", out / "truth.csv")
+    rows, recs = merge_trace(out / "truth.csv", out / "controller.csv")
+    (out / "trace.csv").write_text(trace_csv(rows), encoding="utf-8")
+    summary = make_summary(sc, params, rate_hz, plant_summary["outcome"], plant_summary["time_s"],
+                           plant_summary["min_clearance_m"], plant_summary["path_length_m"], rows,
+                           switch_table(recs, params.controller.V_min, 1.0 / rate_hz))
+    bus_info = plot_bus_figures(out, out / "bus.log", sc, params)
+    summary["sil"] = {"bus": f"{iface}:{channel}", "mode": mode, "wall_s": round(wall, 3),
+                      "real_time_factor": round(plant_summary["time_s"] / wall, 2) if wall > 0 else None,
+                      "plant_rc": plant_rc, "controller_rc": ctrl_rc, "cmd_timeouts": plant_summary["cmd_timeouts"],
+                      "cmd_e2e_errors": plant_summary["cmd_e2e_errors"], "controller_stderr":
+                      (out / "controller.stderr").read_text().strip().splitlines()[-1:], "bus_log": bus_info}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    p = argparse.ArgumentParser(prog="python -m hil.sil", description=__doc__.splitlines()[0])
+    add_run_arguments(p)
+    p.add_argument("--bus", default="auto",
+                   help="auto (vcan0, else udp_multicast in a private netns), udp_multicast, a SocketCAN "
+                        "channel (vcan0, can0) or INTERFACE:CHANNEL")
+    p.add_argument("-b", "--bitrate", type=int, help="bitrate for real interfaces")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--out", type=Path, default=None, help="output directory (default: out/sil/NAME)")
+    a = p.parse_args(argv)
+    try:
+        sc = load_scenario(a.scenario)
+        params = controller_params(sc, overrides(a))
+        if a.config:
+            params = load_params(a.config, params)
+        bus_params(params)
+    except (ScenarioError, ConfigError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    bus = resolve_bus(a.bus)
+    if bus is None:
+        if in_private_netns():
+            print(f"error: {VCAN_HELP}", file=sys.stderr)
+            return 3
+        rc = reexec_in_netns(argv)
+        if rc is None:
+            print(f"error: {VCAN_HELP}", file=sys.stderr)
+            return 3
+        return rc
+    out = a.out or Path("out") / "sil" / sc.name
+    try:
+        s = run_sil(Path(a.scenario), params, bus[0], bus[1], a.mode, a.rate, out, a.time_limit, a.bitrate)
+    except (RuntimeError, OSError, can.CanError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 3
+    si = s["sil"]
+    print(f"{sc.name}: {s['outcome']} in {s['time_s']:.2f} s over {si['bus']} ({si['mode']}), min clearance "
+          f"{s['min_clearance_m']:.3f} m, {len(s['switches'])} switches, {si['bus_log']['frames']} frames, "
+          f"real-time factor {si['real_time_factor']} -> {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
