@@ -17,6 +17,7 @@ import argparse
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -136,7 +137,8 @@ def plot_bus_figures(out: Path, log: Path, scenario, params) -> dict:
 
 
 def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, rate_hz: float, out: Path,
-            time_limit_s: float | None = None, bitrate: int | None = None) -> dict:
+            time_limit_s: float | None = None, bitrate: int | None = None, kill_after_s: float | None = None,
+            kill_signal: str = "KILL") -> dict:
     sc = load_scenario(scenario_path)
     out.mkdir(parents=True, exist_ok=True)
     (out / "params.toml").write_text(params_to_toml(params), encoding="utf-8")
@@ -163,7 +165,14 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
         plant = subprocess.Popen(plant_cmd, stdout=subprocess.PIPE, stderr=open(out / "plant.stderr", "w"),
                                  text=True, env=env)
         _wait_ready(plant, "the plant")
-        plant_rc = plant.wait()
+        if kill_after_s is not None:   # fault injection: the controller dies mid-run
+            try:
+                plant_rc = plant.wait(kill_after_s)
+            except subprocess.TimeoutExpired:
+                ctrl.send_signal(getattr(signal, f"SIG{kill_signal}"))
+                plant_rc = plant.wait()
+        else:
+            plant_rc = plant.wait()
         ctrl_rc = _stop(ctrl, 30.0)
     finally:
         for p in (plant, ctrl):
@@ -202,6 +211,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("-b", "--bitrate", type=int, help="bitrate for real interfaces")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--out", type=Path, default=None, help="output directory (default: out/sil/NAME)")
+    p.add_argument("--kill-controller-after", type=float, metavar="S",
+                   help="fault injection: signal the controller S seconds (wall) after the plant started")
+    p.add_argument("--kill-signal", choices=("KILL", "TERM", "INT"), default="KILL")
     a = p.parse_args(argv)
     try:
         sc = load_scenario(a.scenario)
@@ -224,7 +236,8 @@ def main(argv: list[str] | None = None) -> int:
         return rc
     out = a.out or Path("out") / "sil" / sc.name
     try:
-        s = run_sil(Path(a.scenario), params, bus[0], bus[1], a.mode, a.rate, out, a.time_limit, a.bitrate)
+        s = run_sil(Path(a.scenario), params, bus[0], bus[1], a.mode, a.rate, out, a.time_limit, a.bitrate,
+                    a.kill_controller_after, a.kill_signal)
     except (RuntimeError, OSError, can.CanError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 3

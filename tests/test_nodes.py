@@ -1,0 +1,196 @@
+"""The CAN node logic of both sides, without a bus: safety reactions, exact in ticks."""
+
+import math
+from pathlib import Path
+
+import can
+import pytest
+
+from can_db.codec import Codec, CtrlStatus, Encoders, Goal, WheelCmd
+from firmware_py import Mode, Params
+from firmware_py.geometry import Pose
+from firmware_py.node import (FAULT_ENC_E2E, FAULT_ENC_STALE, FAULT_MALFORMED, FAULT_RANGE_STALE, ControllerNode,
+                              bus_params)
+from firmware_py.params import ConfigError, RobotGeometry
+from firmware_py.runtime import Scheduler
+from firmware_py.step import Target
+from plant_sim import load_scenario
+from plant_sim.node import STATE_CMD_TIMEOUT, STATE_RUNNING, PlantNode
+
+ROOT = Path(__file__).resolve().parents[1]
+SC = load_scenario(ROOT / "hil" / "scenarios" / "paper.toml")
+T = 0.01
+
+
+def pair():
+    params = Params()
+    ctrl = ControllerNode(params, T, start=Pose(*SC.start), target=Target(*SC.target))
+    plant = PlantNode(SC, T)
+    return ctrl, plant
+
+
+def exchange(ctrl, plant, drop=lambda f: False):
+    for f in plant.frames():
+        if not drop(f):
+            ctrl.receive(f)
+    out = ctrl.tick()
+    for f in out:
+        plant.receive(f)
+    plant.advance()
+    return ctrl.records[-1], out
+
+
+def decode_status(out):
+    return next(Codec().decode(m) for m in out if m.arbitration_id == 0x110)
+
+
+def test_encoder_staleness_safe_stop_within_configured_periods_and_recovery():
+    ctrl, plant = pair()
+    n_stale = ctrl.params.runtime.stale_encoder_periods
+    for _ in range(50):
+        rec, _ = exchange(ctrl, plant)
+    assert rec.mode != Mode.SAFE_STOP
+    modes = []
+    for i in range(n_stale + 2):
+        rec, out = exchange(ctrl, plant, drop=lambda f: f.arbitration_id == 0x200)
+        modes.append(rec.mode)
+    # data from the last delivered tick is 1, 2, ..., n_stale periods old: still used; then SAFE_STOP
+    assert all(m != Mode.SAFE_STOP for m in modes[:n_stale])
+    assert modes[n_stale] == Mode.SAFE_STOP and rec.fault_bits & FAULT_ENC_STALE
+    st = decode_status(out)
+    assert st.mode == int(Mode.SAFE_STOP) and st.fault_bits & FAULT_ENC_STALE
+    cmd = next(Codec().decode(m) for m in out if m.arbitration_id == 0x100)
+    assert cmd.left_rad_s == 0.0 and cmd.right_rad_s == 0.0
+    # the encoder counter skipped while frames were lost: the first fresh one is a sequence error
+    rec, _ = exchange(ctrl, plant)
+    assert rec.mode == Mode.SAFE_STOP and rec.fault_bits & FAULT_ENC_E2E
+    rec, _ = exchange(ctrl, plant)
+    assert rec.mode != Mode.SAFE_STOP and rec.fault_bits == 0
+
+
+def test_range_staleness_safe_stop():
+    ctrl, plant = pair()
+    n = ctrl.params.runtime.stale_range_periods
+    for _ in range(10):
+        exchange(ctrl, plant)
+    modes = [exchange(ctrl, plant, drop=lambda f: 0x210 <= f.arbitration_id <= 0x213)[0] for _ in range(n + 3)]
+    assert any(r.mode == Mode.SAFE_STOP and r.fault_bits & FAULT_RANGE_STALE for r in modes)
+    assert all(r.mode != Mode.SAFE_STOP for r in modes[:n - 1])
+
+
+def test_corrupted_encoder_frame_gives_safe_stop_for_that_tick():
+    ctrl, plant = pair()
+    for _ in range(10):
+        exchange(ctrl, plant)
+    frames = plant.frames()
+    bad = bytearray(frames[0].data)
+    bad[3] ^= 0xFF
+    ctrl.receive(can.Message(arbitration_id=0x200, data=bytes(bad), is_extended_id=False))
+    for f in frames[1:]:
+        ctrl.receive(f)
+    for f in ctrl.tick():
+        plant.receive(f)
+    plant.advance()
+    rec = ctrl.records[-1]
+    assert rec.mode == Mode.SAFE_STOP and rec.fault_bits & FAULT_ENC_E2E and ctrl.e2e_errors == 1
+    rec, _ = exchange(ctrl, plant)   # next valid frame: its counter is +2 from the last accepted one
+    rec, _ = exchange(ctrl, plant)
+    assert rec.mode != Mode.SAFE_STOP
+
+
+def test_malformed_frames_are_counted_and_ignored():
+    ctrl, plant = pair()
+    for _ in range(5):
+        exchange(ctrl, plant)
+    for m in (can.Message(arbitration_id=0x200, data=b"\x01\x02", is_extended_id=False),
+              can.Message(arbitration_id=0x555, data=b"", is_extended_id=False),
+              can.Message(arbitration_id=0x210, data=b"\xff" * 8, is_extended_id=True)):
+        ctrl.receive(m)
+    rec, _ = exchange(ctrl, plant)
+    assert ctrl.malformed == 3 and rec.fault_bits & FAULT_MALFORMED and rec.mode != Mode.SAFE_STOP
+
+
+def test_goal_over_can_is_validated_and_applied():
+    params = Params()
+    ctrl = ControllerNode(params, T, start=Pose(*SC.start))
+    plant = PlantNode(SC, T)
+    rec, _ = exchange(ctrl, plant)
+    assert rec.mode == Mode.IDLE
+    tx = Codec()
+    ctrl.receive(tx.encode(Goal(2.0, 0.0, 0.1)))
+    rec, _ = exchange(ctrl, plant)
+    assert rec.mode in (Mode.ATTRACTION, Mode.AVOIDANCE_ATTRACTIVE) and ctrl.state.target == Target(2.0, 0.0, 0.1)
+    # a GOAL with a bad CRC is rejected, the old target stays
+    g = bytearray(tx.encode(Goal(9.0, 9.0, 0.1)).data)
+    g[0] ^= 0x55
+    ctrl.receive(can.Message(arbitration_id=0x300, data=bytes(g), is_extended_id=False))
+    exchange(ctrl, plant)
+    assert ctrl.state.target == Target(2.0, 0.0, 0.1)
+
+
+def test_plant_stops_after_command_timeout():
+    ctrl, plant = pair()
+    for _ in range(30):
+        exchange(ctrl, plant)
+    assert plant.state == STATE_RUNNING and abs(plant.plant.state.w_left) > 1.0
+    for i in range(plant.cmd_timeout_periods):   # commands stop arriving: wheels keep the last set-point
+        plant.frames()
+        plant.advance()
+        assert plant.state == STATE_RUNNING
+    plant.frames()
+    plant.advance()
+    assert plant.state == STATE_CMD_TIMEOUT and plant.plant._cmd == (0.0, 0.0) and plant.cmd_timeouts == 1
+    for _ in range(20):
+        plant.frames()
+        plant.advance()
+    assert abs(plant.plant.state.w_left) < 1e-3 and abs(plant.plant.state.w_right) < 1e-3
+
+
+def test_plant_rejects_commands_failing_e2e():
+    plant = PlantNode(SC, T)
+    tx = Codec()
+    good = tx.encode(WheelCmd(1.0, 1.0))
+    plant.receive(good)
+    assert plant.cmd == (1.0, 1.0)
+    plant.receive(good)   # repeated
+    bad = bytearray(tx.encode(WheelCmd(5.0, 5.0)).data)
+    bad[2] ^= 1
+    plant.receive(can.Message(arbitration_id=0x100, data=bytes(bad), is_extended_id=False))
+    assert plant.cmd == (1.0, 1.0) and plant.cmd_e2e_errors == 2
+
+
+def test_bus_params_refuse_what_the_frames_cannot_carry():
+    with pytest.raises(ConfigError, match="beam_max_range_m"):
+        bus_params(Params(robot=RobotGeometry(beam_max_range_m=5.0)))
+    with pytest.raises(ConfigError, match="perception"):
+        from firmware_py.params import ControllerParams
+        bus_params(Params(controller=ControllerParams(perception="oracle")))
+    assert bus_params(Params()).robot.encoder_counter_bits == 24
+
+
+class FakeClock:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self):
+        return self.t
+
+    def sleep(self, dt):
+        assert dt >= 0
+        self.t += dt
+
+
+def test_scheduler_absolute_deadlines_no_drift_and_skips_missed_ticks():
+    clk = FakeClock()
+    s = Scheduler(0.01, clk, clk.sleep)
+    starts = []
+    work = [0.002] * 5 + [0.035] + [0.002] * 5   # one tick runs 3.5 periods
+    for w in work:
+        starts.append(clk.t)
+        clk.t += w
+        s.wait()
+    rel = [round((x - 100.0) / 0.01, 9) for x in starts]
+    assert rel[:6] == [0, 1, 2, 3, 4, 5]
+    # tick 5 ran from 5.0 to 8.5 periods: deadlines 6, 7, 8 are skipped, the next tick starts at 9
+    assert rel[6:] == [9, 10, 11, 12, 13]
+    assert s.overruns == 1 and s.skipped == 3
