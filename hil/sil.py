@@ -173,6 +173,8 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
                 plant_rc = plant.wait()
         else:
             plant_rc = plant.wait()
+        if mode == "realtime" and ctrl.poll() is None:
+            ctrl.send_signal(signal.SIGTERM)   # a realtime controller runs until told to stop
         ctrl_rc = _stop(ctrl, 30.0)
     finally:
         for p in (plant, ctrl):
