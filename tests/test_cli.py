@@ -1,0 +1,60 @@
+"""The process front ends: --help works, bad input exits 2, an unusable bus exits 3 with a clear error."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = str(ROOT / "hil" / "scenarios" / "paper.toml")
+
+
+def run(*args, timeout=60):
+    return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True, cwd=ROOT, timeout=timeout)
+
+
+@pytest.mark.parametrize("module", ["firmware_py", "plant_sim", "hil.sil", "hil.closed_loop", "hil.paper_figures",
+                                    "hil.campaign", "can_db"])
+def test_help(module):
+    r = run(module, "--help")
+    assert r.returncode == 0 and "usage" in r.stdout
+
+
+def test_controller_bad_config_exits_2(tmp_path):
+    cfg = tmp_path / "p.toml"
+    cfg.write_text("[runtime]\nstale_encoder_periods = 0\n")
+    r = run("firmware_py", "-i", "virtual", "-c", "x", "--config", str(cfg), "--max-ticks", "1")
+    assert r.returncode == 2 and "runtime.stale_encoder_periods" in r.stderr
+
+
+def test_controller_unusable_bus_exits_3():
+    r = run("firmware_py", "-i", "socketcan", "-c", "nosuchcan0", "--max-ticks", "1")
+    assert r.returncode == 3 and "cannot open the CAN bus" in r.stderr
+
+
+def test_controller_on_a_silent_bus_stays_in_safe_stop_and_writes_its_record(tmp_path):
+    rec = tmp_path / "rec.csv"
+    r = run("firmware_py", "-i", "virtual", "-c", "silent", "--rate", "200", "--max-ticks", "20", "--goal", "1", "0",
+            "0.1", "--record", str(rec))
+    assert r.returncode == 0, r.stderr
+    lines = rec.read_text().splitlines()
+    assert len(lines) == 21 and all(",SAFE_STOP," in line for line in lines[1:])
+    assert "ticks 20" in r.stderr
+
+
+def test_plant_bad_scenario_exits_2(tmp_path):
+    bad = tmp_path / "b.toml"
+    bad.write_text('name = "b"\n[target]\nx = 1\n')
+    r = run("plant_sim", str(bad), "-i", "virtual", "-c", "x")
+    assert r.returncode == 2 and "target.y: missing" in r.stderr
+
+
+def test_sil_bad_scenario_exits_2(tmp_path):
+    r = run("hil.sil", str(tmp_path / "missing.toml"))
+    assert r.returncode == 2 and "missing.toml" in r.stderr
+
+
+def test_sil_refuses_oracle_perception_over_can():
+    r = run("hil.sil", PAPER, "--perception", "oracle")
+    assert r.returncode == 2 and "perception" in r.stderr
