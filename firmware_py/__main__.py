@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="initial target (otherwise IDLE until a GOAL frame)")
     p.add_argument("--record", type=Path, help="write the controller's own per-tick record (CSV) here")
     p.add_argument("--max-ticks", type=int, help="stop after this many ticks")
+    p.add_argument("--stats", type=Path, help="write loop statistics (exec time, lateness, overruns) as JSON at exit")
     p.add_argument("--idle-exit", type=float, default=10.0, metavar="S",
                    help="lockstep: exit when no frame arrived for S seconds (default 10)")
     return p
@@ -85,6 +86,11 @@ def main(argv: list[str] | None = None) -> int:
         if rec_file:
             rec_file.close()
         bus.shutdown()
+    if stats is not None and a.stats:
+        import json
+        d = stats.as_dict()
+        d.update(malformed=node.malformed, e2e_errors=node.e2e_errors, rate_hz=a.rate, mode=a.mode)
+        a.stats.write_text(json.dumps(d, indent=2) + "\n", encoding="utf-8")
     if stats is not None:
         mean_us = 1e6 * stats.exec_s_sum / max(1, stats.ticks)
         print(f"ticks {stats.ticks}, overruns {stats.overruns}, skipped {stats.skipped}, send errors "

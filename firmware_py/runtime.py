@@ -26,6 +26,44 @@ from firmware_py.node import ControllerNode
 ENDED_STATE = 3
 
 
+class Histogram:
+    """Fixed 1 µs buckets up to ``limit_us`` plus running mean/std/max: constant memory for any run length."""
+
+    def __init__(self, limit_us: int = 20000):
+        from array import array
+        self.buckets = array("I", [0]) * (limit_us + 1)
+        self.n = 0
+        self.mean = 0.0
+        self._m2 = 0.0
+        self.max = 0.0
+
+    def add(self, seconds: float) -> None:
+        us = seconds * 1e6
+        self.n += 1
+        d = us - self.mean
+        self.mean += d / self.n
+        self._m2 += d * (us - self.mean)
+        if us > self.max:
+            self.max = us
+        i = int(us)
+        self.buckets[i if 0 <= i < len(self.buckets) else len(self.buckets) - 1] += 1
+
+    def quantile(self, q: float) -> float | None:
+        if self.n == 0:
+            return None
+        target, acc = q * self.n, 0
+        for i, c in enumerate(self.buckets):
+            acc += c
+            if acc >= target:
+                return float(i)
+        return float(len(self.buckets) - 1)
+
+    def summary(self) -> dict:
+        std = (self._m2 / (self.n - 1)) ** 0.5 if self.n > 1 else 0.0
+        return {"n": self.n, "mean_us": round(self.mean, 2), "std_us": round(std, 2), "max_us": round(self.max, 2),
+                "p50_us": self.quantile(0.5), "p99_us": self.quantile(0.99), "p999_us": self.quantile(0.999)}
+
+
 class Scheduler:
     """Absolute-deadline periodic timing with an injectable clock, so its logic is testable exactly."""
 
@@ -36,7 +74,7 @@ class Scheduler:
         self.next = clock() + period_s
         self.overruns = 0
         self.skipped = 0
-        self.lateness_s: float = 0.0
+        self.lateness = Histogram()   #: wake-up time minus deadline, like cyclictest's latency
 
     def wait(self) -> bool:
         """Sleep to the next deadline. True when the tick just finished ran past it (an overrun).
@@ -47,7 +85,7 @@ class Scheduler:
         now = self.clock()
         if now <= self.next:
             self.sleep(self.next - now)
-            self.lateness_s = max(0.0, self.clock() - self.next)
+            self.lateness.add(max(0.0, self.clock() - self.next))
             self.next += self.period_s
             return False
         self.overruns += 1
@@ -67,6 +105,23 @@ class LoopStats:
     send_errors: int = 0
     exec_s_sum: float = 0.0
     exec_s_max: float = 0.0
+    exec_hist: Histogram | None = None
+    lateness: Histogram | None = None
+
+    def add_exec(self, dt: float) -> None:
+        self.ticks += 1
+        self.exec_s_sum += dt
+        if dt > self.exec_s_max:
+            self.exec_s_max = dt
+        if self.exec_hist is None:
+            self.exec_hist = Histogram()
+        self.exec_hist.add(dt)
+
+    def as_dict(self) -> dict:
+        return {"ticks": self.ticks, "overruns": self.overruns, "skipped": self.skipped,
+                "send_errors": self.send_errors,
+                "exec": self.exec_hist.summary() if self.exec_hist else None,
+                "lateness": self.lateness.summary() if self.lateness else None}
 
 
 class RecordWriter:
@@ -119,15 +174,12 @@ def run_realtime(bus: can.BusABC, node: ControllerNode, stop: threading.Event, r
                 break
             node.receive(m)
         _send(bus, node.tick(overrun), stats)
-        dt = perf() - t0
-        stats.ticks += 1
-        stats.exec_s_sum += dt
-        stats.exec_s_max = max(stats.exec_s_max, dt)
+        stats.add_exec(perf() - t0)
         rec.write(node)
         if on_tick:
             on_tick()
         overrun = sched.wait()
-    stats.overruns, stats.skipped = sched.overruns, sched.skipped
+    stats.overruns, stats.skipped, stats.lateness = sched.overruns, sched.skipped, sched.lateness
     return stats
 
 
@@ -159,11 +211,8 @@ def run_lockstep(bus: can.BusABC, node: ControllerNode, stop: threading.Event, r
             t0 = perf()
             last_out = node.tick()
             _send(bus, last_out, stats)
-            dt = perf() - t0
+            stats.add_exec(perf() - t0)
             last_sync = k
-            stats.ticks += 1
-            stats.exec_s_sum += dt
-            stats.exec_s_max = max(stats.exec_s_max, dt)
             rec.write(node)
         elif m.arbitration_id == status_id:
             try:

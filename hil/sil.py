@@ -56,7 +56,7 @@ def in_private_netns() -> bool:
     return os.environ.get(NETNS_ENV) == "1"
 
 
-def reexec_in_netns(argv: list[str]) -> int | None:
+def reexec_in_netns(argv: list[str], module: str = "hil.sil") -> int | None:
     """Run this command again inside a new network namespace with only a multicast-capable loopback.
 
     Returns the child's exit code, or None when no namespace can be made (not root and no user
@@ -66,7 +66,7 @@ def reexec_in_netns(argv: list[str]) -> int | None:
     setup = ("ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo && "
              'exec "$@"')
     env = dict(os.environ, **{NETNS_ENV: "1"})
-    cmd = [sys.executable, "-m", "hil.sil", *argv]
+    cmd = [sys.executable, "-m", module, *argv]
     for flags in (["-n"], ["-r", "-n"]):
         probe = subprocess.run(["unshare", *flags, "true"], capture_output=True)
         if probe.returncode == 0:

@@ -1,0 +1,357 @@
+"""python -m hil.timing: scripted timing and latency test of the controller on a real bus.
+
+Starts the controller in realtime mode, a stimulus node (``hil.probe``, or the plant) and, in this
+process, an independent observer that records every frame with its receive timestamp (the
+kernel's SO_TIMESTAMP on SocketCAN; python-can's timestamp elsewhere). From the observer's record,
+not the controller's word alone, it measures:
+
+- period: intervals between successive WHEEL_CMD frames -> jitter p50/p99/p99.9/max, overruns
+  (intervals > 1.5 T) and skipped ticks, cross-checked with the controller's own counters;
+- input-to-output latency: each WHEEL_CMD names the E2E counter of the ENCODERS frame it used
+  (EncCounterUsed), so it is paired with exactly that frame (the latest with that counter);
+- execution time per tick as the controller reports it (mean, std, max), its CPU share and RSS;
+- bus load measured from the record vs the DBC's computed worst case;
+- a baseline in the same run: cyclictest (rt-tests) at the same interval and policy, and every
+  figure as a ratio to it.
+
+Writes report.json, report.md, period_hist.png, latency_cdf.png, jitter.png, bus.log; prints the table.
+Exit 0 when the run completed, 2 on bad options, 3 when no bus can be had.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+from can.cli import add_bus_arguments
+
+from can_db import load_database
+from can_db.busload import frame_bits, report as busload_report
+from firmware_py.params import Params, RuntimeParams, params_to_toml
+from hil.sil import VCAN_HELP, _stop, _wait_ready, in_private_netns, reexec_in_netns, resolve_bus
+
+CMD_ID, ENC_ID, STATUS_ID = 0x100, 0x200, 0x110
+
+
+class Recorder(can.Listener):
+    """The observer: (timestamp, id, data) of every frame, appended from the notifier thread."""
+
+    def __init__(self) -> None:
+        self.frames: list[tuple[float, int, bytes]] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.frames.append((msg.timestamp, msg.arbitration_id, bytes(msg.data)))
+
+
+def quantiles(values: list[float]) -> dict[str, float | None]:
+    if not values:
+        return {"n": 0, "p50": None, "p99": None, "p999": None, "max": None, "mean": None}
+    v = sorted(values)
+    n = len(v)
+
+    def q(p: float) -> float:
+        return v[min(n - 1, int(p * n))]
+    return {"n": n, "p50": q(0.5), "p99": q(0.99), "p999": q(0.999), "max": v[-1], "mean": sum(v) / n}
+
+
+def parse_cyclictest(text: str) -> dict[str, Any]:
+    """Histogram lines '<us> <count>' and the '# Max Latencies' summary -> p50/p99/max in µs."""
+    hist = [(int(a), int(b)) for a, b in re.findall(r"^(\d+)\s+(\d+)\s*$", text, re.M)]
+    total = sum(c for _, c in hist)
+    out: dict[str, Any] = {"samples": total}
+    m = re.search(r"# Max Latencies:\s+(\d+)", text)
+    out["max_us"] = int(m.group(1)) if m else None
+    m = re.search(r"# Avg Latencies:\s+(\d+)", text)
+    out["avg_us"] = int(m.group(1)) if m else None
+    for name, p in (("p50_us", 0.5), ("p99_us", 0.99), ("p999_us", 0.999)):
+        acc, val = 0, None
+        for us, c in hist:
+            acc += c
+            if acc >= p * total:
+                val = us
+                break
+        out[name] = val
+    return out
+
+
+def proc_sample(pid: int) -> tuple[float, float] | None:
+    """(cpu seconds, RSS MB) of a process from /proc."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        ticks = os.sysconf("SC_CLK_TCK")
+        cpu = (int(stat[11]) + int(stat[12])) / ticks
+        rss_kb = next(int(line.split()[1]) for line in Path(f"/proc/{pid}/status").read_text().splitlines()
+                      if line.startswith("VmRSS:"))
+        return cpu, rss_kb / 1024.0
+    except (OSError, StopIteration, IndexError, ValueError):
+        return None
+
+
+def analyse(frames: list[tuple[float, int, bytes]], period_s: float, t_from: float, t_to: float,
+            bitrate: int) -> dict[str, Any]:
+    win = [f for f in frames if t_from <= f[0] <= t_to]
+    cmds = [f for f in win if f[1] == CMD_ID]
+    intervals = [b[0] - a[0] for a, b in zip(cmds, cmds[1:])]
+    jitter_us = [abs(i - period_s) * 1e6 for i in intervals]
+    late = [i for i in intervals if i > 1.5 * period_s]
+    skipped = sum(max(0, round(i / period_s) - 1) for i in late)
+    # exact pairing: the latest ENCODERS frame whose E2E counter the command names
+    last_enc: dict[int, float] = {}
+    lat_us = []
+    unpaired = 0
+    for ts, fid, data in frames:
+        if fid == ENC_ID and len(data) == 8:
+            last_enc[data[1] & 0x0F] = ts
+        elif fid == CMD_ID and len(data) == 8 and t_from <= ts <= t_to:
+            t_in = last_enc.get(data[1] >> 4)
+            if t_in is None or ts - t_in > 16 * period_s:
+                unpaired += 1
+            else:
+                lat_us.append((ts - t_in) * 1e6)
+    status = [f for f in win if f[1] == STATUS_ID and len(f[2]) == 8]
+    ctrl_overruns = None
+    if len(status) >= 2:
+        def ov(d: bytes) -> int:
+            return int.from_bytes(d[4:6], "little") & 0x0FFF
+        ctrl_overruns = ov(status[-1][2]) - ov(status[0][2])
+    span = (win[-1][0] - win[0][0]) if len(win) > 1 else 0.0
+    bits = sum(frame_bits(len(d)) for _, _, d in win)
+    return {
+        "window_s": round(span, 3), "frames": len(win), "commands": len(cmds),
+        "period": {"target_us": period_s * 1e6, "interval_mean_us": 1e6 * sum(intervals) / len(intervals)
+                   if intervals else None, "jitter_us": quantiles(jitter_us), "overruns_observed": len(late),
+                   "skipped_ticks_observed": skipped, "controller_overruns_in_window": ctrl_overruns},
+        "latency_us": quantiles(lat_us), "latency_unpaired": unpaired,
+        "bus_load_measured": bits / span / bitrate if span > 0 else None,
+        "_series": {"intervals_us": [i * 1e6 for i in intervals], "latency_us": lat_us,
+                    "cmd_t": [c[0] - t_from for c in cmds[1:]]},
+    }
+
+
+def plots(out: Path, rep: dict[str, Any]) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    s = rep["observed"]["_series"]
+    T = rep["observed"]["period"]["target_us"]
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.hist(s["intervals_us"], bins=100, color="tab:blue")
+    ax.axvline(T, color="k", ls="--", lw=1)
+    ax.set_yscale("log")
+    ax.set_xlabel("WHEEL_CMD interval [µs]")
+    ax.set_ylabel("count")
+    ax.set_title(f"period histogram ({rep['rate_hz']:g} Hz, {rep['bus']})")
+    fig.tight_layout()
+    fig.savefig(out / "period_hist.png", dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    lat = sorted(s["latency_us"])
+    if lat:
+        ax.plot(lat, [(i + 1) / len(lat) for i in range(len(lat))])
+    ax.set_xscale("log")
+    ax.set_xlabel("ENCODERS -> WHEEL_CMD latency [µs]")
+    ax.set_ylabel("CDF")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "latency_cdf.png", dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(s["cmd_t"], [i - T for i in s["intervals_us"]], lw=0.6)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("interval - T [µs]")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "jitter.png", dpi=110)
+    plt.close(fig)
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    return round(a / b, 2) if a is not None and b else None
+
+
+def markdown(rep: dict[str, Any]) -> str:
+    o, c, cy = rep["observed"], rep["controller"], rep.get("cyclictest") or {}
+    j, lat = o["period"]["jitter_us"], o["latency_us"]
+    ex = (c.get("stats") or {}).get("exec") or {}
+    ln = (c.get("stats") or {}).get("lateness") or {}
+
+    def f(v: Any, nd: int = 1) -> str:
+        return "—" if v is None else (f"{v:.{nd}f}" if isinstance(v, float) else str(v))
+    rows = [
+        ("period jitter abs(interval - T) p50 / p99 / p99.9 / max [µs]",
+         f"{f(j['p50'])} / {f(j['p99'])} / {f(j['p999'])} / {f(j['max'])}", f"x{f(rep['ratios'].get('jitter_p99_vs_cyclictest_p99'), 2)}"),
+        ("overruns observed / skipped ticks observed / controller's own count",
+         f"{o['period']['overruns_observed']} / {o['period']['skipped_ticks_observed']} / "
+         f"{f(o['period']['controller_overruns_in_window'])} (whole run: {f((c.get('stats') or {}).get('overruns'))})", ""),
+        ("input->output latency p50 / p99 / p99.9 / max [µs]",
+         f"{f(lat['p50'])} / {f(lat['p99'])} / {f(lat['p999'])} / {f(lat['max'])}", f"unpaired {o['latency_unpaired']}"),
+        ("execution time per tick mean / std / max [µs] (controller)", f"{f(ex.get('mean_us'))} / {f(ex.get('std_us'))} / "
+         f"{f(ex.get('max_us'))}", f"p99 {f(ex.get('p99_us'))}"),
+        ("controller wake-up lateness p50 / p99 / max [µs]", f"{f(ln.get('p50_us'))} / {f(ln.get('p99_us'))} / "
+         f"{f(ln.get('max_us'))}", f"x{f(rep['ratios'].get('lateness_p99_vs_cyclictest_p99'), 2)}"),
+        ("cyclictest latency p50 / p99 / max [µs]", f"{f(cy.get('p50_us'))} / {f(cy.get('p99_us'))} / {f(cy.get('max_us'))}",
+         cy.get("policy", "not run")),
+        ("controller CPU share / RSS start / end / max [MB]", f"{f(c.get('cpu_share'), 3)} / {f(c.get('rss_mb_start'))} / "
+         f"{f(c.get('rss_mb_end'))} / {f(c.get('rss_mb_max'))}", ""),
+        ("bus load measured / DBC worst case", f"{f(100 * o['bus_load_measured'] if o['bus_load_measured'] else None, 2)} % / "
+         f"{f(100 * rep['bus_load_dbc'], 2)} %", f"{rep['bitrate']} bit/s"),
+    ]
+    head = (f"timing: {rep['rate_hz']:g} Hz for {rep['duration_s']:g} s on {rep['bus']} "
+            f"(timestamps: {rep['timestamp_source']}), stimulus {rep['stimulus']}, rt={rep['rt']}; machine {rep['machine']}\n\n")
+    return head + "| measure | value | note |\n|---|---|---|\n" + "\n".join(f"| {a} | {b} | {n} |" for a, b, n in rows) + "\n"
+
+
+def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, duration_s: float, rt: bool,
+               stimulus: str, out: Path, telemetry_every: int, cyclictest: bool = True, warmup_s: float = 1.0) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    period = 1.0 / rate_hz
+    params = Params(runtime=RuntimeParams(telemetry_every=telemetry_every))
+    (out / "params.toml").write_text(params_to_toml(params))
+    bus_args = ["-i", iface, "-c", channel] + (["-b", str(bitrate)] if bitrate else [])
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    rec = Recorder()
+    obs = can.Bus(interface=iface, channel=channel, receive_own_messages=False, **({"bitrate": bitrate} if bitrate else {}))
+    logger = can.Logger(str(out / "bus.log"), channel=channel if iface == "socketcan" else "udp0")
+    notifier = can.Notifier(obs, [rec, logger], timeout=0.05)
+    ctrl_cmd = [sys.executable, "-m", "firmware_py", *bus_args, "--mode", "realtime", "--rate", repr(rate_hz),
+                "--config", str(out / "params.toml"), "--goal", "1000", "0", "0.1", "--stats", str(out / "controller_stats.json")]
+    if rt:
+        ctrl_cmd.append("--rt")
+    ctrl = subprocess.Popen(ctrl_cmd, stdout=subprocess.PIPE, stderr=open(out / "controller.stderr", "w"), text=True, env=env)
+    stim = cyc = None
+    samples: list[tuple[float, float, float]] = []
+    try:
+        _wait_ready(ctrl, "the controller")
+        if cyclictest and shutil.which("cyclictest"):
+            pol = ["--policy=fifo", "-p", "50"] if rt else ["--policy=other"]
+            cyc = subprocess.Popen(["cyclictest", "-q", "-m", "-D", f"{int(round(duration_s))}", "-i",
+                                    str(int(round(period * 1e6))), "-h", "20000", *pol],
+                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        if stimulus == "probe":
+            stim_cmd = [sys.executable, "-m", "hil.probe", *bus_args, "--rate", repr(rate_hz), "--duration",
+                        repr(duration_s + warmup_s)] + (["--rt"] if rt else [])
+        else:
+            sc = Path(__file__).with_name("scenarios") / "paper.toml"
+            stim_cmd = [sys.executable, "-m", "plant_sim", str(sc), *bus_args, "--mode", "realtime", "--rate",
+                        repr(rate_hz), "--time-limit", repr(duration_s + warmup_s), "--out", str(out / "plant")]
+        stim = subprocess.Popen(stim_cmd, stdout=subprocess.PIPE, stderr=open(out / "stimulus.stderr", "w"), text=True, env=env)
+        _wait_ready(stim, "the stimulus")
+        t0 = time.time()
+        while stim.poll() is None:
+            s = proc_sample(ctrl.pid)
+            if s:
+                samples.append((time.time() - t0, *s))
+            time.sleep(0.5)
+        ctrl.send_signal(signal.SIGTERM)
+        ctrl_rc = _stop(ctrl, 20.0)
+        cyc_out = cyc.communicate(timeout=duration_s + 30)[0] if cyc else ""
+    finally:
+        for p in (stim, ctrl, cyc):
+            if p is not None and p.poll() is None:
+                p.terminate()
+                _stop(p, 5.0)
+        time.sleep(0.1)
+        notifier.stop()
+        logger.stop()
+        obs.shutdown()
+    frames = sorted(rec.frames)
+    inputs = [f[0] for f in frames if f[1] == ENC_ID]
+    t_from = inputs[0] + warmup_s if inputs else 0.0
+    t_to = inputs[-1] if inputs else 0.0
+    br = bitrate or 500000
+    observed = analyse(frames, period, t_from, t_to, br)
+    stats_path = out / "controller_stats.json"
+    cstats = json.loads(stats_path.read_text()) if stats_path.exists() else None
+    cy = parse_cyclictest(cyc_out) if cyc_out else None
+    if cy is not None:
+        cy["policy"] = "SCHED_FIFO 50" if rt else "SCHED_OTHER"
+    cpu_share = None
+    if len(samples) >= 2:
+        cpu_share = (samples[-1][1] - samples[0][1]) / (samples[-1][0] - samples[0][0])
+    _, dbc_total = busload_report(load_database(), br, rate_hz, telemetry_every)
+    lateness = (cstats or {}).get("lateness") or {}
+    rep: dict[str, Any] = {
+        "bus": f"{iface}:{channel}", "timestamp_source": "kernel SO_TIMESTAMP" if iface == "socketcan" else
+        f"python-can ({iface})", "rate_hz": rate_hz, "duration_s": duration_s, "rt": rt, "stimulus": stimulus,
+        "bitrate": br, "telemetry_every": telemetry_every,
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}, Python {platform.python_version()}"
+                   + (f", in VM {os.environ['VCAN_VM']}" if os.environ.get("VCAN_VM") else ""),
+        "observed": observed,
+        "controller": {"rc": ctrl_rc, "stats": cstats, "cpu_share": cpu_share,
+                       "rss_mb_start": samples[0][2] if samples else None, "rss_mb_end": samples[-1][2] if samples else None,
+                       "rss_mb_max": max(s[2] for s in samples) if samples else None,
+                       "rss_series": [(round(t, 2), round(r, 2)) for t, _, r in samples]},
+        "cyclictest": cy, "bus_load_dbc": dbc_total,
+    }
+    rep["ratios"] = {
+        "jitter_p99_vs_cyclictest_p99": _ratio(observed["period"]["jitter_us"]["p99"], (cy or {}).get("p99_us")),
+        "lateness_p99_vs_cyclictest_p99": _ratio(lateness.get("p99_us"), (cy or {}).get("p99_us")),
+        "latency_p99_vs_cyclictest_p99": _ratio(observed["latency_us"]["p99"], (cy or {}).get("p99_us")),
+    }
+    plots(out, rep)
+    series = observed.pop("_series")
+    (out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
+    observed["_series"] = series
+    md = markdown(rep)
+    (out / "report.md").write_text(md)
+    observed.pop("_series")
+    return rep
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    p = argparse.ArgumentParser(prog="python -m hil.timing", description=__doc__.splitlines()[0],
+                                epilog="Without -i/-c: vcan0 if it exists, else udp_multicast in a private netns.")
+    add_bus_arguments(p)
+    p.add_argument("--rate", type=float, default=100.0, metavar="HZ")
+    p.add_argument("--duration", type=float, default=10.0, metavar="S")
+    p.add_argument("--rt", action="store_true", help="controller, stimulus and cyclictest at SCHED_FIFO")
+    p.add_argument("--stimulus", choices=("probe", "plant"), default="probe")
+    p.add_argument("--telemetry-every", type=int, help="CTRL_TELEM/POSE decimation (default: 1 up to 100 Hz, "
+                                                       "rate/100 above)")
+    p.add_argument("--no-cyclictest", action="store_true")
+    p.add_argument("--out", type=Path, default=Path("out") / "timing")
+    a = p.parse_args(argv)
+    if not (0 < a.rate <= 10000) or a.duration <= 0:
+        p.error("--rate must be in (0, 10000], --duration > 0")
+    tel = a.telemetry_every or max(1, int(round(a.rate / 100.0)))
+    iface = getattr(a, "interface", None)
+    channel = getattr(a, "channel", None)
+    if iface is None:
+        bus = resolve_bus("auto")
+        if bus is None:
+            if in_private_netns():
+                print(f"error: {VCAN_HELP}", file=sys.stderr)
+                return 3
+            rc = reexec_in_netns(argv, "hil.timing")
+            if rc is None:
+                print(f"error: {VCAN_HELP}", file=sys.stderr)
+                return 3
+            return rc
+        iface, channel = bus
+    elif channel is None:
+        p.error("-c/--channel is needed with -i/--interface")
+    try:
+        rep = run_timing(iface, channel, getattr(a, "bitrate", None), a.rate, a.duration, a.rt, a.stimulus, a.out, tel,
+                         not a.no_cyclictest)
+    except (RuntimeError, OSError, can.CanError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 3
+    print((a.out / "report.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
