@@ -183,7 +183,8 @@ class Codec:
         return self._data_ids.get(frame_id) is not None
 
     # -- encoding -------------------------------------------------------------------------------
-    def encode(self, frame: Frame) -> can.Message:
+    def encode(self, frame: Frame, strict: bool | None = None) -> can.Message:
+        """``strict=False`` skips cantools' range check (for values the caller already clamped)."""
         if isinstance(frame, RangePart):
             name = f"RANGES_{frame.index}"
             sig: dict[str, Any] = {"ScanIndex": frame.scan_index & 0x0F}
@@ -199,7 +200,7 @@ class Codec:
         if self._data_ids[m.frame_id] is not None:
             sig["CRC"] = 0
             sig["Counter"] = 0
-        data = m.encode(sig, strict=self.strict, scaling=True)
+        data = m.encode(sig, strict=self.strict if strict is None else strict, scaling=True)
         sender = self._senders.get(m.frame_id)
         if sender is not None:
             data = sender.protect(data)

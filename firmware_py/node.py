@@ -88,6 +88,9 @@ def bus_params(params: Params) -> Params:
 
 
 def _clamp(v: float, lo: float, hi: float) -> float:
+    """Into the signal's [min, max]; NaN -> 0, so a telemetry frame never carries garbage."""
+    if v != v:
+        return 0.0
     return lo if v < lo else (hi if v > hi else v)
 
 
@@ -124,9 +127,17 @@ class ControllerNode:
         self.overruns = 0
         self.last: StepResult | None = None
         self.records: list[Record] = [] if keep_record else None  # type: ignore[assignment]
+        self._input_ids = {self.codec.frame_id(n) for n in ("ENCODERS", "GOAL", "RANGES_0", "RANGES_1",
+                                                            "RANGES_2", "RANGES_3")}
+        self._known_ids = {m.frame_id for m in self.codec.db.messages}
 
     # -- inputs ---------------------------------------------------------------------------------
     def receive(self, msg: can.Message) -> None:
+        if msg.arbitration_id not in self._input_ids and not msg.is_extended_id:
+            if msg.arbitration_id not in self._known_ids:
+                self.malformed += 1
+                self._pending_faults |= FAULT_MALFORMED
+            return   # our own frames, the base's heartbeat, SYNC (handled by the loop): no decoding
         try:
             frame = self.codec.decode(msg)
         except FrameError:
@@ -192,13 +203,15 @@ class ControllerNode:
             self.codec.encode(WheelCmd(res.command.left_rad_s, res.command.right_rad_s, tick16, enc.counter)),
             self.codec.encode(CtrlStatus(int(t.mode), int(t.phase), t.a, int(t.saturated), int(t.events) & 0xF,
                                          int(t.guarantee_void), faults, 255 if t.active_obstacle < 0 else
-                                         t.active_obstacle % 255, min(self.overruns, 4095), self._scan_used, tick16)),
+                                         t.active_obstacle % 255, min(self.overruns, 4095), self._scan_used, tick16),
+                              strict=False),
         ]
         if self.k % rt.telemetry_every == 0:
             out.append(self.codec.encode(CtrlTelem(_clamp(t.theta_tilde, -3.1416, 3.1416), _clamp(t.k1, 0.0, 1310.7),
-                                                   _clamp(t.V_bs, 0.0, 5.0))))
+                                                   _clamp(t.V_bs, 0.0, 5.0)), strict=False))
             out.append(self.codec.encode(CtrlPose(_clamp(t.x_m, -524.287, 524.287), _clamp(t.y_m, -524.287, 524.287),
-                                                  _clamp(t.theta_rad, -3.1416, 3.1416), min(t.n_obstacles, 255))))
+                                                  _clamp(t.theta_rad, -3.1416, 3.1416), min(t.n_obstacles, 255)),
+                                         strict=False))
         self.k += 1
         return out
 

@@ -21,6 +21,8 @@ from firmware_py.params import ControllerParams, RobotGeometry
 _PRIOR_WEIGHT = 1e-3   # in units of "one hit point"; regularises only the degenerate short-arc case
 _DEDUP_M = 0.005       # a new hit this close to a stored one adds nothing
 _GN_ITERATIONS = 6
+_ALGEBRAIC_MIN_POINTS = 8   # below this the geometric fit is cheap anyway
+_GN_TOL_M = 1e-6     # stop when the update is below a micrometre
 
 
 @dataclass(frozen=True)
@@ -29,6 +31,7 @@ class Track:
     circle: Circle
     points: tuple[tuple[float, float], ...]
     last_seen_tick: int
+    cells: tuple[tuple[int, int], ...] = ()   #: 5 mm grid cell of each point (for de-duplication)
 
 
 def hit_points(pose: Pose, ranges_m: tuple[float, ...], robot: RobotGeometry) -> list[tuple[int, float, float]]:
@@ -73,7 +76,57 @@ def initial_circle(points: tuple[tuple[float, float], ...], viewer: tuple[float,
     return Circle(mx + r * dx / n, my + r * dy / n, r)
 
 
+def _fit_algebraic(points: tuple[tuple[float, float], ...]) -> tuple[float, float, float, float] | None:
+    """Kasa fit (x^2 + y^2 + D x + E y + F = 0, linear least squares) in one pass.
+
+    Returns (cx, cy, r, extent) with ``extent`` the diagonal of the points' bounding box, or None
+    when singular. Coordinates are taken relative to the first point for conditioning. Exact for
+    noiseless points; biased only when the arc is short and the points noisy, which the caller
+    hands to the geometric fit instead.
+    """
+    ox, oy = points[0]
+    sx = sy = sxx = syy = sxy = sxz = syz = sz = 0.0
+    minx = miny = maxx = maxy = 0.0
+    for px, py in points:
+        x, y = px - ox, py - oy
+        z = x * x + y * y
+        sx += x
+        sy += y
+        sxx += x * x
+        syy += y * y
+        sxy += x * y
+        sxz += x * z
+        syz += y * z
+        sz += z
+        if x < minx:
+            minx = x
+        elif x > maxx:
+            maxx = x
+        if y < miny:
+            miny = y
+        elif y > maxy:
+            maxy = y
+    sol = _solve3([[sxx, sxy, sx], [sxy, syy, sy], [sx, sy, float(len(points))]], [-sxz, -syz, -sz])
+    if sol is None:
+        return None
+    cx, cy = -0.5 * sol[0], -0.5 * sol[1]
+    r2 = cx * cx + cy * cy - sol[2]
+    if not r2 > 0.0:
+        return None
+    return cx + ox, cy + oy, math.sqrt(r2), math.hypot(maxx - minx, maxy - miny)
+
+
 def fit_circle(points: tuple[tuple[float, float], ...], guess: Circle, c: ControllerParams) -> Circle:
+    """Circle through the hits: one-pass algebraic fit when the points span a wide arc (extent >=
+    0.8 r, about 47 degrees), else the geometric fit with the radius prior; radius clamped."""
+    if len(points) >= _ALGEBRAIC_MIN_POINTS:
+        a = _fit_algebraic(points)
+        if a is not None and a[3] >= 0.8 * a[2] and c.obstacle_radius_min_m <= a[2] <= c.obstacle_radius_max_m:
+            return Circle(a[0], a[1], a[2])
+    return _fit_geometric(points, guess, c)
+
+
+def _fit_geometric(points: tuple[tuple[float, float], ...], guess: Circle, c: ControllerParams) -> Circle:
     """Geometric circle fit with a weak radius prior, started from ``guess``; radius clamped."""
     cx, cy, r = guess.x, guess.y, guess.radius
     r_prior = c.obstacle_radius_default_m
@@ -81,16 +134,23 @@ def fit_circle(points: tuple[tuple[float, float], ...], guess: Circle, c: Contro
         for _ in range(_GN_ITERATIONS):
             a00 = a01 = a02 = a11 = a12 = a22 = 0.0
             b0 = b1 = b2 = 0.0
+            hypot = math.hypot
             for px, py in points:
                 dx, dy = px - cx, py - cy
-                rho = math.hypot(dx, dy)
+                rho = hypot(dx, dy)
                 if rho < 1e-9:
                     continue
                 j0, j1 = -dx / rho, -dy / rho      # d(residual)/d(cx, cy); d/dr = -1
                 res = rho - r
-                a00 += j0 * j0; a01 += j0 * j1; a02 -= j0
-                a11 += j1 * j1; a12 -= j1; a22 += 1.0
-                b0 -= j0 * res; b1 -= j1 * res; b2 += res
+                a00 += j0 * j0
+                a01 += j0 * j1
+                a02 -= j0
+                a11 += j1 * j1
+                a12 -= j1
+                a22 += 1.0
+                b0 -= j0 * res
+                b1 -= j1 * res
+                b2 += res
             a22 += _PRIOR_WEIGHT
             b2 -= _PRIOR_WEIGHT * (r - r_prior)
             step = _solve3([[a00, a01, a02], [a01, a11, a12], [a02, a12, a22]], [b0, b1, b2])
@@ -99,7 +159,7 @@ def fit_circle(points: tuple[tuple[float, float], ...], guess: Circle, c: Contro
             cx, cy, r = cx + step[0], cy + step[1], r + step[2]
             if not (math.isfinite(cx) and math.isfinite(cy) and math.isfinite(r)):
                 return guess
-            if abs(step[0]) + abs(step[1]) + abs(step[2]) < 1e-9:
+            if abs(step[0]) + abs(step[1]) + abs(step[2]) < _GN_TOL_M:
                 break
     r_c = min(max(r, c.obstacle_radius_min_m), c.obstacle_radius_max_m)
     if r_c != r:
@@ -112,12 +172,24 @@ def fit_circle(points: tuple[tuple[float, float], ...], guess: Circle, c: Contro
     return Circle(cx, cy, r_c)
 
 
-def _add_points(old: tuple[tuple[float, float], ...], new: list[tuple[float, float]], cap: int) -> tuple:
-    pts = list(old)
+def _cell(p: tuple[float, float]) -> tuple[int, int]:
+    return (round(p[0] / _DEDUP_M), round(p[1] / _DEDUP_M))
+
+
+def _add_points(old: tuple[tuple[float, float], ...], old_cells: tuple[tuple[int, int], ...],
+                new: list[tuple[float, float]], cap: int) -> tuple[tuple, tuple]:
+    """Append the hits that fall in a 5 mm grid cell not yet occupied; keep the most recent ``cap``."""
+    seen = set(old_cells)
+    pts, cells = list(old), list(old_cells)
     for p in new:
-        if all(abs(p[0] - q[0]) + abs(p[1] - q[1]) > _DEDUP_M for q in pts):
+        c = _cell(p)
+        if c not in seen:
+            seen.add(c)
             pts.append(p)
-    return tuple(pts[-cap:])
+            cells.append(c)
+    if len(pts) > cap:
+        return tuple(pts[-cap:]), tuple(cells[-cap:])
+    return tuple(pts), tuple(cells)
 
 
 def _clusters(hits: list[tuple[int, float, float]], n_beams: int, gap_m: float) -> list[list[tuple[float, float]]]:
@@ -159,15 +231,17 @@ def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m:
     for t in tracks:
         new = assigned.get(t.id)
         if new:
-            pts = _add_points(t.points, new, c.track_points_max)
-            out.append(Track(t.id, fit_circle(pts, t.circle, c), pts, tick))
+            pts, cells = _add_points(t.points, t.cells, new, c.track_points_max)
+            # seen again; refit only when the hits added information (not all in occupied cells)
+            circle = t.circle if len(cells) == len(t.cells) and cells == t.cells else fit_circle(pts, t.circle, c)
+            out.append(Track(t.id, circle, pts, tick, cells))
         else:
             out.append(t)
     viewer = (pose.x, pose.y)
     for cluster in _clusters(free, len(robot.sensor_poses), c.cluster_gap_m):
-        pts = _add_points((), cluster, c.track_points_max)
+        pts, cells = _add_points((), (), cluster, c.track_points_max)
         guess = initial_circle(pts, viewer, c.obstacle_radius_default_m)
-        out.append(Track(next_id, fit_circle(pts, guess, c), pts, tick))
+        out.append(Track(next_id, fit_circle(pts, guess, c), pts, tick, cells))
         next_id += 1
     out = _merge(out, c, keep_id)
     memory_ticks = c.obstacle_memory_s / period_s
@@ -184,9 +258,9 @@ def _merge(tracks: list[Track], c: ControllerParams, keep_id: int) -> list[Track
                 a, b = tracks[i], tracks[j]
                 if math.hypot(a.circle.x - b.circle.x, a.circle.y - b.circle.y) < max(a.circle.radius, b.circle.radius):
                     keep, drop = (b, a) if b.id == keep_id else (a, b)
-                    pts = _add_points(keep.points, list(drop.points), c.track_points_max)
+                    pts, cells = _add_points(keep.points, keep.cells, list(drop.points), c.track_points_max)
                     tracks[i] = Track(keep.id, fit_circle(pts, keep.circle, c), pts,
-                                      max(a.last_seen_tick, b.last_seen_tick))
+                                      max(a.last_seen_tick, b.last_seen_tick), cells)
                     del tracks[j]
                     merged = True
                     break

@@ -43,6 +43,16 @@ def test_bench_control_step_ranges(benchmark):
     assert res.state.tick == state.tick + 1
 
 
+def test_bench_control_step_no_new_scan(benchmark):
+    """A tick between scans (RANGES come at 50 Hz): odometry, selection, set-point, law, limits."""
+    _machine(benchmark)
+    params, state, inp = _mid_run_state("ranges")
+    from dataclasses import replace
+    inp = replace(inp, ranges_m=None)
+    res = benchmark(step, params, state, inp, 0.01)
+    assert res.state.tick == state.tick + 1
+
+
 def test_bench_control_step_oracle(benchmark):
     _machine(benchmark)
     params, state, inp = _mid_run_state("oracle")
@@ -57,3 +67,61 @@ def test_bench_closed_loop_one_second(benchmark):
     params = controller_params(sc)
     run = benchmark(run_closed_loop, sc, params, 100.0, 0.99)
     assert len(run.rows) == 100
+
+
+def _node_pair():
+    from firmware_py import Params
+    from firmware_py.node import ControllerNode
+    from plant_sim.node import PlantNode
+    sc = load_scenario(DEFAULT_SCENARIO)
+    ctrl = ControllerNode(Params(), 0.01, start=Pose(*sc.start), target=Target(*sc.target), keep_record=False)
+    plant = PlantNode(sc, 0.01)
+    for _ in range(600):
+        for f in plant.frames():
+            ctrl.receive(f)
+        for f in ctrl.tick():
+            plant.receive(f)
+        plant.advance()
+    return ctrl, plant
+
+
+def test_bench_full_cycle_scan_tick(benchmark):
+    """Controller side of one tick with a fresh scan: decode + E2E-check 5 frames, step, encode 4 frames."""
+    _machine(benchmark)
+    ctrl, plant = _node_pair()
+    while plant.k % plant.range_every:
+        plant.frames(), plant.advance()
+    frames = plant.frames()
+
+    def cycle():
+        for f in frames:
+            ctrl.codec._receivers[f.arbitration_id].last = None   # replaying: do not count repeats
+            ctrl.receive(f)
+        return ctrl.tick()
+    out = benchmark(cycle)
+    assert len(out) == 4
+
+
+def test_bench_full_cycle_no_scan_tick(benchmark):
+    """Controller side of one tick between scans: decode + check ENCODERS, step, encode 4 frames."""
+    _machine(benchmark)
+    ctrl, plant = _node_pair()
+    frame = plant.frames()[0]
+
+    def cycle():
+        ctrl.codec._receivers[frame.arbitration_id].last = None
+        ctrl.receive(frame)
+        return ctrl.tick()
+    out = benchmark(cycle)
+    assert len(out) == 4
+
+
+def test_bench_codec_encode_decode(benchmark):
+    from can_db.codec import Codec, WheelCmd
+    tx, rx = Codec(), Codec()
+
+    def roundtrip():
+        m = tx.encode(WheelCmd(1.0, -1.0, 7, 3))
+        rx.check(m)
+        return rx.decode(m)
+    assert benchmark(roundtrip).tick == 7
