@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         params = load_params(a.config) if a.config else Params().check()
         node = ControllerNode(params, 1.0 / a.rate, start=Pose(*a.start),
-                              target=Target(*a.goal) if a.goal else None)
+                              target=Target(*a.goal) if a.goal else None, keep_record=a.record is not None)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

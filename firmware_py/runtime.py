@@ -136,7 +136,10 @@ class RecordWriter:
             f.write(",".join(RECORD_COLUMNS) + "\n")
 
     def write(self, node: ControllerNode) -> None:
-        if self.f is None or not node.records:
+        if not node.records:
+            return
+        if self.f is None:
+            node.records.clear()   # nobody asked for the record: never let it grow
             return
         for r in node.records:
             self.f.write(r.csv() + "\n")

@@ -58,3 +58,15 @@ def test_sil_bad_scenario_exits_2(tmp_path):
 def test_sil_refuses_oracle_perception_over_can():
     r = run("hil.sil", PAPER, "--perception", "oracle")
     assert r.returncode == 2 and "perception" in r.stderr
+
+
+def test_runtime_record_does_not_grow_without_a_file():
+    from firmware_py import Params
+    from firmware_py.node import ControllerNode
+    from firmware_py.runtime import RecordWriter
+    node = ControllerNode(Params(), 0.01)
+    w = RecordWriter(None)
+    for _ in range(50):
+        node.tick()
+        w.write(node)
+    assert node.records == []
