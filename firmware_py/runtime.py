@@ -20,7 +20,7 @@ from typing import Callable, TextIO
 
 import can
 
-from can_db.codec import BaseStatus, FrameError, Sync
+from can_db.codec import BaseStatus, FrameError
 from firmware_py.node import ControllerNode
 
 ENDED_STATE = 3

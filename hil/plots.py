@@ -5,7 +5,6 @@ matplotlib is imported here only, lazily, with the Agg backend: never in the con
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Sequence
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import can
 
-from firmware_py.node import RECORD_COLUMNS, Record, bus_params
+from firmware_py.node import Record, bus_params
 from firmware_py.params import ConfigError, load_params, params_to_toml
 from hil.closed_loop import add_run_arguments, overrides
 from hil.loop import controller_params, default_time_limit, make_summary, trace_csv, trace_row

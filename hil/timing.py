@@ -29,7 +29,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -278,7 +277,8 @@ def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, du
     if cy is not None:
         cy["policy"] = "SCHED_FIFO 50" if rt else "SCHED_OTHER"
     cpu_share = None
-    if len(samples) >= 2:
+    if len(samples) >= 2 and samples[-1][1] > samples[0][1]:
+        # None when the kernel did not account the process's CPU time at all (seen in the UML VM)
         cpu_share = (samples[-1][1] - samples[0][1]) / (samples[-1][0] - samples[0][0])
     _, dbc_total = busload_report(load_database(), br, rate_hz, telemetry_every)
     lateness = (cstats or {}).get("lateness") or {}
@@ -344,7 +344,7 @@ def main(argv: list[str] | None = None) -> int:
     elif channel is None:
         p.error("-c/--channel is needed with -i/--interface")
     try:
-        rep = run_timing(iface, channel, getattr(a, "bitrate", None), a.rate, a.duration, a.rt, a.stimulus, a.out, tel,
+        run_timing(iface, channel, getattr(a, "bitrate", None), a.rate, a.duration, a.rt, a.stimulus, a.out, tel,
                          not a.no_cyclictest)
     except (RuntimeError, OSError, can.CanError) as e:
         print(f"error: {e}", file=sys.stderr)

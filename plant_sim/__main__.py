@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 import threading
@@ -35,7 +36,6 @@ def summary(node: PlantNode, outcome: str, v_min: float) -> dict:
         if v is not None and v.status is not None and v.telem is not None:
             recs.append(BusRecord.from_frames(k, v.status, v.telem))
     x, y = node.truth[-1][1:3] if node.truth else sc.start[:2]
-    import math
     return {
         "scenario": sc.name, "outcome": outcome, "time_s": round(node.k * node.period_s, 6)
         if outcome != "reached" else round((len(node.truth) - 1) * node.period_s, 6),

@@ -47,6 +47,7 @@ class PlantNode:
         self.k = 0
         self.cmd: tuple[float, float] | None = None
         self.cmd_tick = -1
+        self.cmd_tick16 = -1        #: the Tick field of the last valid WHEEL_CMD
         self.cmd_timeouts = 0
         self.cmd_e2e_errors = 0
         self.malformed = 0
@@ -86,7 +87,7 @@ class PlantNode:
         if isinstance(frame, WheelCmd):
             if self.codec.check(msg) in (E2EStatus.OK, E2EStatus.INITIAL):
                 self.cmd, self.cmd_tick = (frame.left_rad_s, frame.right_rad_s), self.k
-                self._last_cmd_tick16 = frame.tick
+                self.cmd_tick16 = frame.tick
             else:
                 self.cmd_e2e_errors += 1
         elif isinstance(frame, CtrlStatus):
@@ -106,7 +107,7 @@ class PlantNode:
     def has_reply(self, k: int) -> bool:
         """Lockstep: have the command and the status of tick k arrived?"""
         st = self.last_status
-        return (self.cmd_tick == self.k and getattr(self, "_last_cmd_tick16", -1) == (k & 0xFFFF)
+        return (self.cmd_tick == self.k and self.cmd_tick16 == (k & 0xFFFF)
                 and st is not None and st.tick == (k & 0xFFFF))
 
     def goal_reached(self) -> bool:

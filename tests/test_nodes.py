@@ -1,12 +1,11 @@
 """The CAN node logic of both sides, without a bus: safety reactions, exact in ticks."""
 
-import math
 from pathlib import Path
 
 import can
 import pytest
 
-from can_db.codec import Codec, CtrlStatus, Encoders, Goal, WheelCmd
+from can_db.codec import Codec, Goal, WheelCmd
 from firmware_py import Mode, Params
 from firmware_py.geometry import Pose
 from firmware_py.node import (FAULT_ENC_E2E, FAULT_ENC_STALE, FAULT_MALFORMED, FAULT_RANGE_STALE, ControllerNode,
