@@ -54,8 +54,10 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    # Kernel filters (SocketCAN; software filters elsewhere): only the frames the controller consumes.
+    filters = [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in sorted(node.listen_ids)]
     try:
-        bus = create_bus_from_namespace(a, receive_own_messages=False)
+        bus = create_bus_from_namespace(a, receive_own_messages=False, can_filters=filters)
     except (argparse.ArgumentError, can.CanError, OSError, ValueError) as e:
         cause = e.__cause__ or e
         print(f"error: cannot open the CAN bus: {cause}", file=sys.stderr)

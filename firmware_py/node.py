@@ -130,6 +130,8 @@ class ControllerNode:
         self._input_ids = {self.codec.frame_id(n) for n in ("ENCODERS", "GOAL", "RANGES_0", "RANGES_1",
                                                             "RANGES_2", "RANGES_3")}
         self._known_ids = {m.frame_id for m in self.codec.db.messages}
+        #: every frame the controller process needs (inputs, SYNC, the base's heartbeat): its bus filter
+        self.listen_ids = frozenset(self._input_ids | {self.codec.frame_id("SYNC"), self.codec.frame_id("BASE_STATUS")})
 
     # -- inputs ---------------------------------------------------------------------------------
     def receive(self, msg: can.Message) -> None:

@@ -147,7 +147,8 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     ctrl_cmd = [sys.executable, "-m", "firmware_py", *bus_args, "--mode", mode, "--rate", repr(rate_hz),
                 "--config", str(out / "params.toml"), "--start", *map(repr, sc.start),
-                "--goal", *map(repr, sc.target), "--record", str(out / "controller.csv"), "--idle-exit", "20"]
+                "--goal", *map(repr, sc.target), "--record", str(out / "controller.csv"), "--idle-exit", "20",
+                "--stats", str(out / "controller_stats.json")]
     plant_cmd = [sys.executable, "-m", "plant_sim", str(scenario_path), *bus_args, "--mode", mode, "--rate",
                  repr(rate_hz), "--time-limit", repr(limit), "--v-min", repr(params.controller.V_min),
                  "--out", str(out / "plant")]
@@ -197,7 +198,9 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
     summary["sil"] = {"bus": f"{iface}:{channel}", "mode": mode, "wall_s": round(wall, 3),
                       "real_time_factor": round(plant_summary["time_s"] / wall, 2) if wall > 0 else None,
                       "plant_rc": plant_rc, "controller_rc": ctrl_rc, "cmd_timeouts": plant_summary["cmd_timeouts"],
-                      "cmd_e2e_errors": plant_summary["cmd_e2e_errors"], "controller_stderr":
+                      "cmd_e2e_errors": plant_summary["cmd_e2e_errors"],
+                      "controller_stats": json.loads((out / "controller_stats.json").read_text())
+                      if (out / "controller_stats.json").exists() else None, "controller_stderr":
                       (out / "controller.stderr").read_text().strip().splitlines()[-1:], "bus_log": bus_info}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return summary

@@ -56,6 +56,8 @@ def test_lockstep_over_the_bus_equals_the_in_process_loop(tmp_path, bus, scenari
     assert s["outcome"] == ref.outcome == "reached"
     assert s["switches"] == ref.summary()["switches"]
     assert s["sil"]["cmd_e2e_errors"] == 0 and s["sil"]["cmd_timeouts"] == 0
+    cs = s["sil"]["controller_stats"]
+    assert cs["malformed"] == 0 and cs["e2e_errors"] == 0 and cs["ticks"] == len(ref.rows)
     # the bus log is candump format, readable by python-can, and the figures were redrawn from it
     frames = list(can.LogReader(str(out / "bus.log")))
     assert len(frames) == s["sil"]["bus_log"]["frames"] > 1000
