@@ -143,6 +143,8 @@ class BaseStatus(Frame):
                                          "tick": "Tick"}
 
 
+_CONVERSIONS: dict[type, list[tuple[str, str, bool]]] = {}
+
 SIMPLE = (Sync, WheelCmd, CtrlStatus, CtrlTelem, CtrlPose, Encoders, Goal, BaseStatus)
 
 
@@ -160,9 +162,12 @@ class Codec:
     """Encoder/decoder for every frame of the DBC, with E2E send counters and receive checks."""
 
     def __init__(self, db: cantools.database.can.Database | None = None, *, strict: bool = True,
-                 e2e_max_delta: int = 1):
+                 e2e_max_delta: int = 1, e2e_crc: bool = True):
+        """``e2e_crc=False`` keeps the alive counters but neither computes nor checks CRCs: for the
+        in-process loop, where no frame can be corrupted and the CRC changes no decoded value."""
         self.db = db or load_database()
         self.strict = strict
+        self.e2e_crc = e2e_crc
         self._by_name = {m.name: m for m in self.db.messages}
         self._by_id = {m.frame_id: m for m in self.db.messages}
         self._data_ids = {m.frame_id: e2e_data_ids(m) for m in self.db.messages}
@@ -203,7 +208,13 @@ class Codec:
         data = m.encode(sig, strict=self.strict if strict is None else strict, scaling=True)
         sender = self._senders.get(m.frame_id)
         if sender is not None:
-            data = sender.protect(data)
+            if self.e2e_crc:
+                data = sender.protect(data)
+            else:
+                b = bytearray(data)
+                b[1] = (b[1] & 0xF0) | sender.counter
+                sender.counter = (sender.counter + 1) & 0x0F
+                data = bytes(b)
         return can.Message(arbitration_id=m.frame_id, data=data, is_extended_id=False)
 
     # -- decoding -------------------------------------------------------------------------------
@@ -222,19 +233,18 @@ class Codec:
             i = int(m.name.rsplit("_", 1)[1])
             beams = tuple(decode_range(sig[f"Beam{BEAMS_PER_FRAME * i + j}"]) for j in range(BEAMS_PER_FRAME))
             return RangePart(i, int(sig["ScanIndex"]), beams, int(sig["Counter"]))  # type: ignore[arg-type]
-        kw = {}
-        for f in fields(cls):
-            s = cls.SIGNALS.get(f.name)
-            if s is None:
-                continue
-            v = sig[s]
-            kw[f.name] = int(v) if f.type in ("int", int) else float(v)
-        return cls(**kw)
+        conv = _CONVERSIONS.get(cls)
+        if conv is None:
+            conv = _CONVERSIONS[cls] = [(f.name, cls.SIGNALS[f.name], f.type in ("int", int))
+                                        for f in fields(cls) if f.name in cls.SIGNALS]
+        return cls(**{name: int(sig[s]) if is_int else float(sig[s]) for name, s, is_int in conv})
 
     def check(self, msg: can.Message) -> E2EStatus:
         """E2E check against this codec's receive state (OK for unprotected frames)."""
         r = self._receivers.get(msg.arbitration_id)
-        return E2EStatus.OK if r is None else r.check(bytes(msg.data))
+        if r is None or not self.e2e_crc:
+            return E2EStatus.OK
+        return r.check(bytes(msg.data))
 
 
 def encode_range(r: float) -> float:

@@ -17,6 +17,7 @@ from firmware_py.node import ControllerNode, Record
 from firmware_py.params import RobotGeometry, params_from_tables
 from firmware_py.step import Target
 from firmware_py.telemetry import Mode
+from can_db.codec import Codec
 from can_db.report import switch_table
 from plant_sim import Scenario
 from plant_sim.node import PlantNode
@@ -109,8 +110,11 @@ def run_closed_loop(scenario: Scenario, params: Params, rate_hz: float = 100.0,
     tx, ty, tr = scenario.target
     oracle = tuple(Circle(o.x, o.y, o.radius) for o in scenario.world.obstacles) \
         if params.controller.perception == "oracle" else ()
-    ctrl = ControllerNode(params, period, start=Pose(*scenario.start), target=Target(tx, ty, tr), oracle=oracle)
-    plant = PlantNode(scenario, period)
+    # No bus, so no frame can be corrupted: the codec keeps quantisation and alive counters but
+    # skips the CRCs (they change no decoded value; SIL and the unit tests exercise them).
+    ctrl = ControllerNode(params, period, start=Pose(*scenario.start), target=Target(tx, ty, tr), oracle=oracle,
+                          codec=Codec(e2e_max_delta=params.runtime.e2e_max_delta, e2e_crc=False))
+    plant = PlantNode(scenario, period, Codec(e2e_crc=False), keep_views=False)
     run = Run(scenario, params, rate_hz)
     n_max = int(round(limit * rate_hz))
     for k in range(n_max + 1):

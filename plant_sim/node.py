@@ -39,6 +39,7 @@ class PlantNode:
     period_s: float
     codec: Codec = field(default_factory=Codec)
     cmd_timeout_periods: int = 3
+    keep_views: bool = True   #: decode CTRL_TELEM for the bus-side summary (the in-process loop needs none)
 
     def __post_init__(self) -> None:
         self.plant = Plant(self.scenario.robot, self.scenario.world, *self.scenario.start)
@@ -58,6 +59,8 @@ class PlantNode:
         self.path_length_m = 0.0
         self.min_clearance_m = self.plant.clearance()
         self._timed_out = False
+        names = ("WHEEL_CMD", "CTRL_STATUS") + (("CTRL_TELEM",) if self.keep_views else ())
+        self._wanted = frozenset(self.codec.frame_id(n) for n in names)
 
     # -- out ------------------------------------------------------------------------------------
     def frames(self) -> list[can.Message]:
@@ -65,9 +68,9 @@ class PlantNode:
         s = self.plant.state
         self.truth.append((self.k * self.period_s, s.x, s.y, s.theta))
         el, er = self.plant.encoders()
-        out = [self.codec.encode(Encoders(el, er))]
-        if self.k % self.range_every == 0:
-            out += [self.codec.encode(p) for p in split_scan(self.plant.ranges(), self.k // self.range_every)]
+        out = [self.codec.encode(Encoders(el, er), strict=False)]   # counters are masked to 24 bits
+        if self.k % self.range_every == 0:   # encode_range maps every value into the signal's span
+            out += [self.codec.encode(p, strict=False) for p in split_scan(self.plant.ranges(), self.k // self.range_every)]
         return out
 
     def sync(self) -> can.Message:
@@ -79,6 +82,9 @@ class PlantNode:
 
     # -- in -------------------------------------------------------------------------------------
     def receive(self, msg: can.Message) -> None:
+        fid = msg.arbitration_id
+        if fid not in self._wanted:
+            return   # CTRL_POSE, our own frames: nothing the base acts on
         try:
             frame = self.codec.decode(msg)
         except FrameError:

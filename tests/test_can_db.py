@@ -133,3 +133,11 @@ def test_e2e_data_ids_are_unique_across_frames():
         if ids:
             seen.extend(ids)
     assert len(seen) == len(set(seen)) and len(seen) == 16 * 7
+
+
+def test_codec_without_crc_keeps_counters_and_values():
+    a, b = Codec(), Codec(e2e_crc=False)
+    for i in range(20):
+        ma, mb = a.encode(Encoders(i, 2 * i)), b.encode(Encoders(i, 2 * i))
+        assert ma.data[1:] == mb.data[1:]             # same counter and payload; only the CRC byte differs
+        assert Codec().decode(ma) == Codec().decode(mb)
