@@ -29,6 +29,8 @@ class PlantParams:
     ticks_per_rev: int = 4096
     robot_radius_m: float = 0.20
     max_wheel_speed_rad_s: float = 12.0
+    #: the controller's acceleration limit; accepted here so one [robot] table serves both sides.
+    #: The simulated base itself is limited by its actuator lag (actuator_tau_s), not by a ramp.
     max_wheel_accel_rad_s2: float = 200.0
     beam_max_range_m: float = 2.0
     sensor_poses: tuple[tuple[float, float, float], ...] = field(default_factory=_default_ring)
