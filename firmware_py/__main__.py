@@ -18,6 +18,20 @@ from firmware_py.runtime import RecordWriter, request_realtime, run_lockstep, ru
 from firmware_py.step import Target
 
 
+def use_kernel_filters(bus: can.BusABC, ids) -> bool:
+    """Let the kernel (SocketCAN) or the adapter drop the frames the controller does not consume.
+
+    Only where the backend filters below python-can: BusABC's software filtering makes
+    ``recv(timeout=0)`` return None on a filtered-out frame, which would end the non-blocking drain
+    of a tick early and let inputs queue up; ``ControllerNode.receive`` discards such frames itself.
+    """
+    bus.set_filters([{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in sorted(ids)])
+    if getattr(bus, "_is_filtered", False):
+        return True
+    bus.set_filters(None)
+    return False
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m firmware_py", description=__doc__.splitlines()[0],
                                 epilog="Bus options not given on the command line come from python-can's "
@@ -54,14 +68,13 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    # Kernel filters (SocketCAN; software filters elsewhere): only the frames the controller consumes.
-    filters = [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in sorted(node.listen_ids)]
     try:
-        bus = create_bus_from_namespace(a, receive_own_messages=False, can_filters=filters)
+        bus = create_bus_from_namespace(a, receive_own_messages=False)
     except (argparse.ArgumentError, can.CanError, OSError, ValueError) as e:
         cause = e.__cause__ or e
         print(f"error: cannot open the CAN bus: {cause}", file=sys.stderr)
         return 3
+    use_kernel_filters(bus, node.listen_ids)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

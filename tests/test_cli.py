@@ -70,3 +70,12 @@ def test_runtime_record_does_not_grow_without_a_file():
         node.tick()
         w.write(node)
     assert node.records == []
+
+
+def test_software_filtered_buses_get_no_filters():
+    """python-can's software filtering would end a non-blocking drain early: the controller must not use it."""
+    import can
+    from firmware_py.__main__ import use_kernel_filters
+    with can.Bus(interface="virtual", channel="f") as bus:
+        assert use_kernel_filters(bus, {0x200}) is False
+        assert not bus.filters

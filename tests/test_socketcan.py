@@ -39,11 +39,11 @@ def test_base_heartbeat_goes_through_the_kernel_bcm_and_modify_data_works():
 
 
 def test_controller_filters_drop_frames_it_does_not_consume_in_the_kernel():
+    from firmware_py.__main__ import use_kernel_filters
     node = ControllerNode(Params(), 0.01)
-    filters = [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in sorted(node.listen_ids)]
     codec = Codec()
-    with can.Bus(interface="socketcan", channel="vcan0") as tx, \
-            can.Bus(interface="socketcan", channel="vcan0", can_filters=filters) as rx:
+    with can.Bus(interface="socketcan", channel="vcan0") as tx, can.Bus(interface="socketcan", channel="vcan0") as rx:
+        assert use_kernel_filters(rx, node.listen_ids)   # SocketCAN filters in the kernel
         tx.send(codec.encode(WheelCmd(1.0, 1.0)))
         tx.send(can.Message(arbitration_id=0x555, data=b"\x00", is_extended_id=False))
         t0 = time.time()
