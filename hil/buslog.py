@@ -14,6 +14,7 @@ from can_db.report import MODE_NAMES
 @dataclass
 class BusTrace:
     t: list[float] = field(default_factory=list)        #: CTRL_STATUS receive time, s from the first frame
+    tick: list[int] = field(default_factory=list)       #: controller tick k (CTRL_STATUS.Tick, unwrapped)
     mode: list[str] = field(default_factory=list)
     V: list[float] = field(default_factory=list)
     k1: list[float] = field(default_factory=list)
@@ -31,6 +32,7 @@ def read_bus_log(path: Path) -> BusTrace:
     bt = BusTrace()
     pending: CtrlStatus | None = None
     t_status = 0.0
+    wraps, last16 = 0, -1
     for msg in can.LogReader(str(path)):
         bt.frames += 1
         bt.by_id[msg.arbitration_id] = bt.by_id.get(msg.arbitration_id, 0) + 1
@@ -45,7 +47,11 @@ def read_bus_log(path: Path) -> BusTrace:
         if isinstance(f, CtrlStatus):
             pending, t_status = f, msg.timestamp - bt.first_ts
         elif isinstance(f, CtrlTelem) and pending is not None:
+            if pending.tick < last16:
+                wraps += 1
+            last16 = pending.tick
             bt.t.append(t_status)
+            bt.tick.append(wraps * 65536 + pending.tick)
             bt.mode.append(MODE_NAMES[pending.mode] if pending.mode < len(MODE_NAMES) else "?")
             bt.V.append(0.5 * f.theta_tilde ** 2)
             bt.k1.append(f.k1)

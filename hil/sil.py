@@ -121,12 +121,16 @@ def merge_trace(truth_csv: Path, record_csv: Path) -> tuple[list[tuple], list[Re
     return [trace_row(truth[i], recs[i]) for i in range(n)], recs[:n]   # type: ignore[arg-type]
 
 
-def plot_bus_figures(out: Path, log: Path, scenario, params) -> dict:
+def plot_bus_figures(out: Path, log: Path, scenario, params, rate_hz: float) -> dict:
+    """Figs. 4-6 and 5 from the bus log alone; time is the controller's tick (CTRL_STATUS.Tick) / rate,
+    i.e. simulated time, also in lockstep where the bus runs faster than real time."""
     from hil.buslog import read_bus_log
     from hil.plots import plot_lyapunov, plot_trajectory
     bt = read_bus_log(log)
     if bt.t:
-        plot_lyapunov(out / "bus_lyapunov.png", bt.t, bt.V, bt.mode, bt.k1, "from the bus log: V, controller, k1")
+        t0 = bt.tick[0]
+        plot_lyapunov(out / "bus_lyapunov.png", [(k - t0) / rate_hz for k in bt.tick], bt.V, bt.mode, bt.k1,
+                      "from the bus log: V, controller, k1")
     if bt.x:
         plot_trajectory(out / "bus_trajectory.png", scenario, [("odometry (CTRL_POSE)", bt.x, bt.y)], (),
                         params.robot.robot_radius_m, params.controller.epsilon_m, "from the bus log: CTRL_POSE")
@@ -194,7 +198,7 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
     summary = make_summary(sc, params, rate_hz, plant_summary["outcome"], plant_summary["time_s"],
                            plant_summary["min_clearance_m"], plant_summary["path_length_m"], rows,
                            switch_table(recs, params.controller.V_min, 1.0 / rate_hz))
-    bus_info = plot_bus_figures(out, out / "bus.log", sc, params)
+    bus_info = plot_bus_figures(out, out / "bus.log", sc, params, rate_hz)
     summary["sil"] = {"bus": f"{iface}:{channel}", "mode": mode, "wall_s": round(wall, 3),
                       "real_time_factor": round(plant_summary["time_s"] / wall, 2) if wall > 0 else None,
                       "plant_rc": plant_rc, "controller_rc": ctrl_rc, "cmd_timeouts": plant_summary["cmd_timeouts"],

@@ -62,6 +62,12 @@ def test_lockstep_over_the_bus_equals_the_in_process_loop(tmp_path, bus, scenari
     frames = list(can.LogReader(str(out / "bus.log")))
     assert len(frames) == s["sil"]["bus_log"]["frames"] > 1000
     assert (out / "bus_lyapunov.png").exists() and (out / "bus_trajectory.png").exists()
+    # ...and the bus alone carries the figures' data: every tick's V (= ThetaTilde^2 / 2) and k1
+    from hil.buslog import read_bus_log
+    bt = read_bus_log(out / "bus.log")
+    assert bt.tick == list(range(len(ref.records)))
+    for rec, V, k1 in zip(ref.records, bt.V, bt.k1):
+        assert abs(V - rec.V) <= 0.5e-4 * abs(rec.theta_tilde) + 1e-8 and abs(k1 - rec.k1) <= 0.01 + 1e-9
 
 
 @pytest.mark.parametrize("bus", [UDP, VCAN])
