@@ -84,6 +84,8 @@ def resolve_bus(choice: str) -> tuple[str, str] | None:
         return ("udp_multicast", UDP_GROUP) if in_private_netns() else None
     if ":" in choice:
         iface, ch = choice.split(":", 1)
+        if iface == "udp_multicast" and not in_private_netns():
+            return None   # multicast only on a private loopback, never the host's interfaces
         return iface, ch
     return "socketcan", choice
 

@@ -343,6 +343,13 @@ def main(argv: list[str] | None = None) -> int:
         iface, channel = bus
     elif channel is None:
         p.error("-c/--channel is needed with -i/--interface")
+    elif iface == "udp_multicast" and not in_private_netns():
+        # multicast traffic stays on a private loopback: run again inside a new network namespace
+        rc = reexec_in_netns(argv, "hil.timing")
+        if rc is None:
+            print(f"error: {VCAN_HELP}", file=sys.stderr)
+            return 3
+        return rc
     try:
         run_timing(iface, channel, getattr(a, "bitrate", None), a.rate, a.duration, a.rt, a.stimulus, a.out, tel,
                          not a.no_cyclictest)
