@@ -32,6 +32,7 @@ class Track:
     points: tuple[tuple[float, float], ...]
     last_seen_tick: int
     cells: tuple[tuple[int, int], ...] = ()   #: 5 mm grid cell of each point (for de-duplication)
+    sums: tuple[float, ...] = ()              #: the points' fit statistics (see point_sums)
 
 
 def hit_points(pose: Pose, ranges_m: tuple[float, ...], robot: RobotGeometry) -> list[tuple[int, float, float]]:
@@ -76,52 +77,59 @@ def initial_circle(points: tuple[tuple[float, float], ...], viewer: tuple[float,
     return Circle(mx + r * dx / n, my + r * dy / n, r)
 
 
-def _fit_algebraic(points: tuple[tuple[float, float], ...]) -> tuple[float, float, float, float] | None:
-    """Kasa fit (x^2 + y^2 + D x + E y + F = 0, linear least squares) in one pass.
+def point_sums(points, origin: tuple[float, float]) -> tuple[float, ...]:
+    """Sufficient statistics of the Kasa fit, relative to ``origin`` (for conditioning):
+    (ox, oy, n, sx, sy, sxx, syy, sxy, sxz, syz, sz) with z = x^2 + y^2."""
+    return add_sums((origin[0], origin[1]) + (0.0,) * 9, points, 1.0)
 
-    Returns (cx, cy, r, extent) with ``extent`` the diagonal of the points' bounding box, or None
-    when singular. Coordinates are taken relative to the first point for conditioning. Exact for
-    noiseless points; biased only when the arc is short and the points noisy, which the caller
-    hands to the geometric fit instead.
-    """
-    ox, oy = points[0]
-    sx = sy = sxx = syy = sxy = sxz = syz = sz = 0.0
-    minx = miny = maxx = maxy = 0.0
+
+def add_sums(s: tuple[float, ...], points, sign: float) -> tuple[float, ...]:
+    """``s`` with ``points`` added (sign = 1) or removed (sign = -1): O(len(points)), not O(track)."""
+    ox, oy, n, sx, sy, sxx, syy, sxy, sxz, syz, sz = s
     for px, py in points:
         x, y = px - ox, py - oy
         z = x * x + y * y
-        sx += x
-        sy += y
-        sxx += x * x
-        syy += y * y
-        sxy += x * y
-        sxz += x * z
-        syz += y * z
-        sz += z
-        if x < minx:
-            minx = x
-        elif x > maxx:
-            maxx = x
-        if y < miny:
-            miny = y
-        elif y > maxy:
-            maxy = y
-    sol = _solve3([[sxx, sxy, sx], [sxy, syy, sy], [sx, sy, float(len(points))]], [-sxz, -syz, -sz])
+        n += sign
+        sx += sign * x
+        sy += sign * y
+        sxx += sign * x * x
+        syy += sign * y * y
+        sxy += sign * x * y
+        sxz += sign * x * z
+        syz += sign * y * z
+        sz += sign * z
+    return (ox, oy, n, sx, sy, sxx, syy, sxy, sxz, syz, sz)
+
+
+def _fit_algebraic(s: tuple[float, ...]) -> tuple[float, float, float, float] | None:
+    """Kasa fit (x^2 + y^2 + D x + E y + F = 0, linear least squares) from the sums.
+
+    Returns (cx, cy, r, rms) with ``rms`` the points' RMS distance from their centroid, or None when
+    singular. Exact for noiseless points; biased only when the arc is short and the points noisy,
+    which the caller hands to the geometric fit instead.
+    """
+    ox, oy, n, sx, sy, sxx, syy, sxy, sxz, syz, sz = s
+    if n < 3:
+        return None
+    sol = _solve3([[sxx, sxy, sx], [sxy, syy, sy], [sx, sy, n]], [-sxz, -syz, -sz])
     if sol is None:
         return None
     cx, cy = -0.5 * sol[0], -0.5 * sol[1]
     r2 = cx * cx + cy * cy - sol[2]
+    var = (sxx + syy) / n - (sx / n) ** 2 - (sy / n) ** 2
     if not r2 > 0.0:
         return None
-    return cx + ox, cy + oy, math.sqrt(r2), math.hypot(maxx - minx, maxy - miny)
+    return cx + ox, cy + oy, math.sqrt(r2), math.sqrt(var) if var > 0.0 else 0.0
 
 
-def fit_circle(points: tuple[tuple[float, float], ...], guess: Circle, c: ControllerParams) -> Circle:
-    """Circle through the hits: one-pass algebraic fit when the points span a wide arc (extent >=
-    0.8 r, about 47 degrees), else the geometric fit with the radius prior; radius clamped."""
+def fit_circle(points: tuple[tuple[float, float], ...], guess: Circle, c: ControllerParams,
+               sums: tuple[float, ...] | None = None) -> Circle:
+    """Circle through the hits: the algebraic fit when the points span a wide arc (RMS spread >=
+    0.23 r, about 45 degrees of arc), else the geometric fit with the radius prior; radius clamped.
+    ``sums`` (kept per track, updated with each hit) saves the pass over the points."""
     if len(points) >= _ALGEBRAIC_MIN_POINTS:
-        a = _fit_algebraic(points)
-        if a is not None and a[3] >= 0.8 * a[2] and c.obstacle_radius_min_m <= a[2] <= c.obstacle_radius_max_m:
+        a = _fit_algebraic(sums if sums is not None else point_sums(points, points[0]))
+        if a is not None and a[3] >= 0.23 * a[2] and c.obstacle_radius_min_m <= a[2] <= c.obstacle_radius_max_m:
             return Circle(a[0], a[1], a[2])
     return _fit_geometric(points, guess, c)
 
@@ -177,19 +185,22 @@ def _cell(p: tuple[float, float]) -> tuple[int, int]:
 
 
 def _add_points(old: tuple[tuple[float, float], ...], old_cells: tuple[tuple[int, int], ...],
-                new: list[tuple[float, float]], cap: int) -> tuple[tuple, tuple]:
-    """Append the hits that fall in a 5 mm grid cell not yet occupied; keep the most recent ``cap``."""
+                new: list[tuple[float, float]], cap: int) -> tuple[tuple, tuple, list, list]:
+    """Append the hits that fall in a 5 mm grid cell not yet occupied; keep the most recent ``cap``.
+    Returns (points, cells, added, evicted)."""
     seen = set(old_cells)
     pts, cells = list(old), list(old_cells)
+    added = []
     for p in new:
         c = _cell(p)
         if c not in seen:
             seen.add(c)
             pts.append(p)
             cells.append(c)
+            added.append(p)
     if len(pts) > cap:
-        return tuple(pts[-cap:]), tuple(cells[-cap:])
-    return tuple(pts), tuple(cells)
+        return tuple(pts[-cap:]), tuple(cells[-cap:]), added, pts[:-cap]
+    return tuple(pts), tuple(cells), added, []
 
 
 def _clusters(hits: list[tuple[int, float, float]], n_beams: int, gap_m: float) -> list[list[tuple[float, float]]]:
@@ -231,17 +242,20 @@ def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m:
     for t in tracks:
         new = assigned.get(t.id)
         if new:
-            pts, cells = _add_points(t.points, t.cells, new, c.track_points_max)
-            # seen again; refit only when the hits added information (not all in occupied cells)
-            circle = t.circle if len(cells) == len(t.cells) and cells == t.cells else fit_circle(pts, t.circle, c)
-            out.append(Track(t.id, circle, pts, tick, cells))
+            pts, cells, added, evicted = _add_points(t.points, t.cells, new, c.track_points_max)
+            if not added:   # seen again, nothing new: no refit
+                out.append(Track(t.id, t.circle, t.points, tick, t.cells, t.sums))
+                continue
+            sums = add_sums(add_sums(t.sums, added, 1.0), evicted, -1.0) if t.sums else point_sums(pts, pts[0])
+            out.append(Track(t.id, fit_circle(pts, t.circle, c, sums), pts, tick, cells, sums))
         else:
             out.append(t)
     viewer = (pose.x, pose.y)
     for cluster in _clusters(free, len(robot.sensor_poses), c.cluster_gap_m):
-        pts, cells = _add_points((), (), cluster, c.track_points_max)
+        pts, cells, _, _ = _add_points((), (), cluster, c.track_points_max)
         guess = initial_circle(pts, viewer, c.obstacle_radius_default_m)
-        out.append(Track(next_id, fit_circle(pts, guess, c), pts, tick, cells))
+        sums = point_sums(pts, pts[0])
+        out.append(Track(next_id, fit_circle(pts, guess, c, sums), pts, tick, cells, sums))
         next_id += 1
     out = _merge(out, c, keep_id)
     memory_ticks = c.obstacle_memory_s / period_s
@@ -258,9 +272,10 @@ def _merge(tracks: list[Track], c: ControllerParams, keep_id: int) -> list[Track
                 a, b = tracks[i], tracks[j]
                 if math.hypot(a.circle.x - b.circle.x, a.circle.y - b.circle.y) < max(a.circle.radius, b.circle.radius):
                     keep, drop = (b, a) if b.id == keep_id else (a, b)
-                    pts, cells = _add_points(keep.points, keep.cells, list(drop.points), c.track_points_max)
-                    tracks[i] = Track(keep.id, fit_circle(pts, keep.circle, c), pts,
-                                      max(a.last_seen_tick, b.last_seen_tick), cells)
+                    pts, cells, _, _ = _add_points(keep.points, keep.cells, list(drop.points), c.track_points_max)
+                    sums = point_sums(pts, pts[0])
+                    tracks[i] = Track(keep.id, fit_circle(pts, keep.circle, c, sums), pts,
+                                      max(a.last_seen_tick, b.last_seen_tick), cells, sums)
                     del tracks[j]
                     merged = True
                     break

@@ -93,3 +93,17 @@ def test_oracle_tracks_are_the_true_circles():
     circles = (Circle(1, 2, 0.3), Circle(-1, 0, 0.5))
     tr = oracle_tracks(circles, 7)
     assert [t.circle for t in tr] == list(circles) and [t.id for t in tr] == [0, 1]
+
+
+def test_incremental_fit_sums_equal_a_fresh_pass_over_the_kept_points():
+    import random
+    from firmware_py.perception import _add_points, add_sums, point_sums
+    rng = random.Random(3)
+    pts, cells, sums = (), (), None
+    for _ in range(200):
+        new = [(1.0 + rng.uniform(-0.5, 0.5), -2.0 + rng.uniform(-0.5, 0.5)) for _ in range(rng.randint(1, 6))]
+        pts, cells, added, evicted = _add_points(pts, cells, new, 48)
+        sums = point_sums(pts, pts[0]) if sums is None else add_sums(add_sums(sums, added, 1.0), evicted, -1.0)
+    fresh = point_sums(pts, sums[:2])
+    assert len(pts) == 48 and sums[2] == 48
+    assert sums == pytest.approx(fresh, rel=1e-9, abs=1e-9)
