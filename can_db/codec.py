@@ -20,6 +20,7 @@ import cantools
 
 from can_db import load_database
 from can_db.e2e import E2EReceiver, E2ESender, E2EStatus
+from can_db.layout import MessageLayout
 
 NO_ECHO_RAW_M = 4.095     #: RANGES code for "no echo within max range"
 BEAMS_PER_FRAME = 4
@@ -143,8 +144,6 @@ class BaseStatus(Frame):
                                          "tick": "Tick"}
 
 
-_CONVERSIONS: dict[type, list[tuple[str, str, bool]]] = {}
-
 SIMPLE = (Sync, WheelCmd, CtrlStatus, CtrlTelem, CtrlPose, Encoders, Goal, BaseStatus)
 
 
@@ -159,15 +158,25 @@ def e2e_data_ids(msg: cantools.database.can.Message) -> tuple[int, ...] | None:
 
 
 class Codec:
-    """Encoder/decoder for every frame of the DBC, with E2E send counters and receive checks."""
+    """Encoder/decoder for every frame of the DBC, with E2E send counters and receive checks.
+
+    ``backend="compiled"`` (default) encodes with ``can_db.layout`` (the DBC's layout compiled to
+    shifts and masks, checked bit for bit against cantools in the tests); ``backend="cantools"``
+    calls ``cantools.Message.encode``/``decode`` for every frame: the reference, ~5x slower.
+    """
+
+    BACKENDS = ("compiled", "cantools")
 
     def __init__(self, db: cantools.database.can.Database | None = None, *, strict: bool = True,
-                 e2e_max_delta: int = 1, e2e_crc: bool = True):
+                 e2e_max_delta: int = 1, e2e_crc: bool = True, backend: str = "compiled"):
         """``e2e_crc=False`` keeps the alive counters but neither computes nor checks CRCs: for the
         in-process loop, where no frame can be corrupted and the CRC changes no decoded value."""
+        if backend not in self.BACKENDS:
+            raise ValueError(f"codec backend must be one of {self.BACKENDS}, got {backend!r}")
         self.db = db or load_database()
         self.strict = strict
         self.e2e_crc = e2e_crc
+        self.backend = backend
         self._by_name = {m.name: m for m in self.db.messages}
         self._by_id = {m.frame_id: m for m in self.db.messages}
         self._data_ids = {m.frame_id: e2e_data_ids(m) for m in self.db.messages}
@@ -177,6 +186,29 @@ class Codec:
         self._cls_by_name = {c.MESSAGE: c for c in SIMPLE}
         for i in range(RANGE_FRAMES):
             self._cls_by_name[f"RANGES_{i}"] = RangePart
+        self._layouts = {m.frame_id: MessageLayout(m) for m in self.db.messages} if backend == "compiled" else {}
+        # Per message: which frame field feeds each signal, in the DBC's signal order (None: the
+        # E2E CRC/Counter, set after packing), and how decoded values map back to the fields.
+        self._enc_plan: dict[str, tuple[MessageLayout | None, int, tuple[str | None, ...]]] = {}
+        self._dec_plan: dict[int, tuple[type, tuple[tuple[int, bool], ...]]] = {}
+        for m in self.db.messages:
+            cls = self._cls_by_name.get(m.name)
+            if cls is RangePart:
+                i = int(m.name.rsplit("_", 1)[1])
+                want = ("CRC", "Counter", "ScanIndex") + tuple(f"Beam{BEAMS_PER_FRAME * i + j}"
+                                                                for j in range(BEAMS_PER_FRAME))
+                if tuple(s.name for s in m.signals) != want:
+                    raise ValueError(f"{m.name}: signals must be {', '.join(want)} in this order")
+                continue
+            if cls is None:
+                continue
+            to_field = {sig: f for f, sig in cls.SIGNALS.items()}
+            protected = self._data_ids[m.frame_id] is not None
+            order = tuple(None if protected and s.name in ("CRC", "Counter") else to_field[s.name] for s in m.signals)
+            self._enc_plan[m.name] = (self._layouts.get(m.frame_id), m.frame_id, order)
+            names = [s.name for s in m.signals]
+            self._dec_plan[m.frame_id] = (cls, tuple((names.index(cls.SIGNALS[f.name]), f.type in ("int", int))
+                                                     for f in fields(cls)))
 
     def frame_id(self, name: str) -> int:
         return self._by_name[name].frame_id
@@ -189,7 +221,34 @@ class Codec:
 
     # -- encoding -------------------------------------------------------------------------------
     def encode(self, frame: Frame, strict: bool | None = None) -> can.Message:
-        """``strict=False`` skips cantools' range check (for values the caller already clamped)."""
+        """``strict=False`` skips the DBC range check (for values the caller already clamped); a
+        value that does not fit its bit field raises ``EncodeError`` either way."""
+        strict = self.strict if strict is None else strict
+        if self.backend == "cantools":
+            fid, data = self._encode_cantools(frame, strict)
+        elif isinstance(frame, RangePart):
+            layout = self._layouts[self._by_name[f"RANGES_{frame.index}"].frame_id]
+            fid = layout.frame_id
+            b = frame.beams
+            data = layout.encode((0, 0, frame.scan_index & 0x0F, encode_range(b[0]), encode_range(b[1]),
+                                  encode_range(b[2]), encode_range(b[3])), strict)
+        else:
+            layout, fid, order = self._enc_plan[frame.MESSAGE]  # type: ignore[assignment]
+            values = [0 if f is None else getattr(frame, f) for f in order]
+            if isinstance(frame, Encoders):
+                values = [v & ENCODER_MASK if f in ("ticks_left", "ticks_right") else v for f, v in zip(order, values)]
+            data = layout.encode(values, strict)  # type: ignore[union-attr]
+        sender = self._senders.get(fid)
+        if sender is not None:
+            if self.e2e_crc:
+                data = sender.protect(data)
+            else:
+                data = bytearray(data)
+                data[1] = (data[1] & 0xF0) | sender.counter
+                sender.counter = (sender.counter + 1) & 0x0F
+        return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
+
+    def _encode_cantools(self, frame: Frame, strict: bool) -> tuple[int, bytes | bytearray]:
         if isinstance(frame, RangePart):
             name = f"RANGES_{frame.index}"
             sig: dict[str, Any] = {"ScanIndex": frame.scan_index & 0x0F}
@@ -205,17 +264,7 @@ class Codec:
         if self._data_ids[m.frame_id] is not None:
             sig["CRC"] = 0
             sig["Counter"] = 0
-        data = m.encode(sig, strict=self.strict if strict is None else strict, scaling=True)
-        sender = self._senders.get(m.frame_id)
-        if sender is not None:
-            if self.e2e_crc:
-                data = sender.protect(data)
-            else:
-                b = bytearray(data)
-                b[1] = (b[1] & 0xF0) | sender.counter
-                sender.counter = (sender.counter + 1) & 0x0F
-                data = bytes(b)
-        return can.Message(arbitration_id=m.frame_id, data=data, is_extended_id=False)
+        return m.frame_id, m.encode(sig, strict=strict, scaling=True)
 
     # -- decoding -------------------------------------------------------------------------------
     def decode(self, msg: can.Message) -> Frame:
@@ -224,27 +273,29 @@ class Codec:
             raise FrameError("unknown_id", f"frame 0x{msg.arbitration_id:X} is not in the DBC")
         if len(msg.data) != m.length or msg.dlc != m.length:
             raise FrameError("dlc", f"{m.name}: DLC {msg.dlc} != {m.length}")
-        try:
-            sig = m.decode(bytes(msg.data), decode_choices=False, scaling=True)
-        except Exception as e:  # cantools raises several types for bad payloads
-            raise FrameError("decode", f"{m.name}: {e}") from None
-        cls = self._cls_by_name[m.name]
-        if cls is RangePart:
+        layout = self._layouts.get(m.frame_id)
+        if layout is not None:
+            values = layout.decode(msg.data)
+        else:
+            try:
+                sig = m.decode(bytes(msg.data), decode_choices=False, scaling=True)
+            except Exception as e:  # cantools raises several types for bad payloads
+                raise FrameError("decode", f"{m.name}: {e}") from None
+            values = [sig[s.name] for s in m.signals]
+        plan = self._dec_plan.get(m.frame_id)
+        if plan is None:   # RANGES_i: CRC, Counter, ScanIndex, four beams
             i = int(m.name.rsplit("_", 1)[1])
-            beams = tuple(decode_range(sig[f"Beam{BEAMS_PER_FRAME * i + j}"]) for j in range(BEAMS_PER_FRAME))
-            return RangePart(i, int(sig["ScanIndex"]), beams, int(sig["Counter"]))  # type: ignore[arg-type]
-        conv = _CONVERSIONS.get(cls)
-        if conv is None:
-            conv = _CONVERSIONS[cls] = [(f.name, cls.SIGNALS[f.name], f.type in ("int", int))
-                                        for f in fields(cls) if f.name in cls.SIGNALS]
-        return cls(**{name: int(sig[s]) if is_int else float(sig[s]) for name, s, is_int in conv})
+            return RangePart(i, int(values[2]), (decode_range(values[3]), decode_range(values[4]),
+                                                 decode_range(values[5]), decode_range(values[6])), int(values[1]))
+        cls, conv = plan
+        return cls(*[int(values[idx]) if is_int else float(values[idx]) for idx, is_int in conv])
 
     def check(self, msg: can.Message) -> E2EStatus:
         """E2E check against this codec's receive state (OK for unprotected frames)."""
         r = self._receivers.get(msg.arbitration_id)
         if r is None or not self.e2e_crc:
             return E2EStatus.OK
-        return r.check(bytes(msg.data))
+        return r.check(msg.data)
 
 
 def encode_range(r: float) -> float:

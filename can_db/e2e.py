@@ -1,9 +1,12 @@
-"""AUTOSAR E2E profile 2 on top of cantools' helpers (``cantools.autosar.end_to_end``).
+"""AUTOSAR E2E profile 2 (the scheme of cantools' ``cantools.autosar.end_to_end`` helpers).
 
 Profile 2: byte 0 is a CRC-8 (AUTOSAR polynomial 0x2F) over bytes 1..DLC-1 followed by a data ID
 chosen by the 4-bit alive counter (low nibble of byte 1) from a list of 16 (the DBC attribute
 ``E2EDataIDs``). The sender increments the counter per frame; the receiver checks the CRC and that
 the counter advanced by 1 (a repeated counter is stale data, a jump is lost frames).
+
+The CRC is ``can_db.layout.profile2_crc`` (table driven); cantools' ``compute_profile2_crc`` gives
+the same byte (tests check it on random payloads) at ~5x the cost, which mattered at 1 kHz.
 """
 
 from __future__ import annotations
@@ -11,7 +14,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 
-from cantools.autosar.end_to_end import compute_profile2_crc
+from can_db.layout import profile2_crc
 
 
 class E2EStatus(enum.Enum):
@@ -22,18 +25,18 @@ class E2EStatus(enum.Enum):
     WRONG_SEQUENCE = "sequence"  #: counter jumped by more than max_delta
 
 
-def protect(payload: bytes, data_ids: tuple[int, ...], counter: int) -> bytes:
+def protect(payload: bytes | bytearray, data_ids: tuple[int, ...], counter: int) -> bytearray:
     """Set the counter (low nibble of byte 1) and the CRC (byte 0) of an encoded frame."""
     b = bytearray(payload)
     b[1] = (b[1] & 0xF0) | (counter & 0x0F)
-    b[0] = compute_profile2_crc(bytes(b), data_ids[counter & 0x0F])
-    return bytes(b)
+    b[0] = profile2_crc(b, data_ids[counter & 0x0F])
+    return b
 
 
-def crc_ok(payload: bytes, data_ids: tuple[int, ...]) -> bool:
+def crc_ok(payload: bytes | bytearray, data_ids: tuple[int, ...]) -> bool:
     if len(payload) < 2:
         return False
-    return compute_profile2_crc(payload, data_ids[payload[1] & 0x0F]) == payload[0]
+    return profile2_crc(payload, data_ids[payload[1] & 0x0F]) == payload[0]
 
 
 @dataclass
@@ -45,7 +48,7 @@ class E2EReceiver:
     last: int | None = None
     errors: int = 0
 
-    def check(self, payload: bytes) -> E2EStatus:
+    def check(self, payload: bytes | bytearray) -> E2EStatus:
         if not crc_ok(payload, self.data_ids):
             self.errors += 1
             return E2EStatus.CRC_ERROR
@@ -69,7 +72,7 @@ class E2ESender:
     data_ids: tuple[int, ...]
     counter: int = field(default=0)
 
-    def protect(self, payload: bytes) -> bytes:
+    def protect(self, payload: bytes | bytearray) -> bytearray:
         out = protect(payload, self.data_ids, self.counter)
         self.counter = (self.counter + 1) & 0x0F
         return out

@@ -1,0 +1,179 @@
+"""A DBC message compiled to shifts and masks: cantools' encode/decode semantics at a fraction of the cost.
+
+cantools' ``Message.encode`` builds dicts, checks every signal through several layers and packs
+with bitstruct, ~7-18 µs a frame; at 1 kHz with four frames out and up to five in, that was the
+largest part of the controller's cycle. ``MessageLayout`` is built *from* the cantools message
+(the DBC stays the contract) and does the same arithmetic directly on one Python int: the same
+scaled->raw conversion (cantools' own conversion objects), the same range check with cantools'
+tolerance (``scale * 1e-6``, value-table entries exempt), the same raw->scaled arithmetic. Tests
+check it against cantools bit for bit (``tests/test_layout.py``), so cantools remains the
+reference and the fallback (``Codec(backend="cantools")``).
+
+Only what the DBC uses is supported (little-endian signals, integer and IEEE float signals, no
+multiplexing); anything else raises ``NotImplementedError`` when the layout is built, not on the bus.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import cantools
+
+EncodeError = cantools.database.errors.EncodeError
+
+_FLOAT_FORMATS = {32: struct.Struct("<f"), 64: struct.Struct("<d")}
+_UINT_FORMATS = {32: struct.Struct("<I"), 64: struct.Struct("<Q")}
+
+
+@dataclass(frozen=True)
+class SignalLayout:
+    """One signal: where its bits are and how physical and raw values map (as in the DBC)."""
+
+    name: str
+    start: int
+    length: int
+    is_signed: bool
+    is_float: bool
+    scale: float
+    offset: float
+    minimum: float | None
+    maximum: float | None
+    choices: frozenset[int]
+    to_raw: Callable[[float], int | float]   #: cantools' own scaled->raw conversion
+    identity: bool                           #: raw value is the physical value (scale 1, offset 0)
+
+    @property
+    def mask(self) -> int:
+        return (1 << self.length) - 1
+
+    @property
+    def raw_range(self) -> tuple[int, int]:
+        """The raw integers the field can hold."""
+        if self.is_signed:
+            return -(1 << (self.length - 1)), (1 << (self.length - 1)) - 1
+        return 0, self.mask
+
+    def check_range(self, value: float, raw: int | float, message: str) -> None:
+        """cantools' strict check: physical value within [minimum, maximum] +- scale*1e-6, unless in the value table."""
+        if raw in self.choices:
+            return
+        tol = abs(self.scale) * 1e-6
+        if self.minimum is not None and value < self.minimum - tol:
+            raise EncodeError(f'Expected signal "{self.name}" value greater than or equal to {self.minimum} '
+                              f'in message "{message}", but got {value}.')
+        if self.maximum is not None and value > self.maximum + tol:
+            raise EncodeError(f'Expected signal "{self.name}" value smaller than or equal to {self.maximum} '
+                              f'in message "{message}", but got {value}.')
+
+
+class MessageLayout:
+    """Encode a sequence of physical values (in ``signal_names`` order) to bytes, and back."""
+
+    def __init__(self, message: cantools.database.can.Message):
+        if message.is_multiplexed() or message.is_container:
+            raise NotImplementedError(f"{message.name}: multiplexed/container frames are not compiled")
+        self.name = message.name
+        self.frame_id = message.frame_id
+        self.length = message.length
+        sigs = []
+        for s in message.signals:
+            if s.byte_order != "little_endian":
+                raise NotImplementedError(f"{message.name}.{s.name}: only little-endian signals are compiled")
+            if s.is_float and s.length not in _FLOAT_FORMATS:
+                raise NotImplementedError(f"{message.name}.{s.name}: float signals must be 32 or 64 bits")
+            conv = s.conversion
+            sigs.append(SignalLayout(
+                s.name, s.start, s.length, s.is_signed, s.is_float, conv.scale, conv.offset, s.minimum, s.maximum,
+                frozenset(conv.choices or ()), conv.numeric_scaled_to_raw,
+                conv.scale == 1 and conv.offset == 0))
+        self.signals: tuple[SignalLayout, ...] = tuple(sigs)
+        self.signal_names = tuple(s.name for s in sigs)
+        # Flat plans (tuples unpacked in the loops) keep per-signal overhead to a few bytecodes. The
+        # scaled->raw arithmetic is cantools' (see cantools.database.conversion), inlined per kind:
+        # 0 identity round(v), 1 linear round((v - offset) / scale), 2 anything else via cantools.
+        enc = []
+        for s, m in zip(sigs, message.signals):
+            kind = 2
+            if not s.is_float and type(m.conversion).__name__ == "IdentityConversion":
+                kind = 0
+            elif not s.is_float and type(m.conversion).__name__ == "LinearConversion":
+                kind = 1
+            tol = abs(s.scale) * 1e-6
+            lo_phys = -math.inf if s.minimum is None else s.minimum - tol
+            hi_phys = math.inf if s.maximum is None else s.maximum + tol
+            enc.append((s.start, s.mask, *s.raw_range, kind, s.offset, s.scale, lo_phys, hi_phys, s.is_float, s))
+        self._enc = tuple(enc)
+        self._dec = tuple((s.start, s.mask, 1 << (s.length - 1) if s.is_signed else 0, 1 << s.length,
+                           s.is_float, s.identity, s.scale, s.offset, s.length) for s in sigs)
+
+    def encode(self, values: Sequence[float], strict: bool = True) -> bytearray:
+        """Physical values -> payload. ``strict`` adds the DBC min/max check; a raw value that does
+        not fit its bit field raises ``EncodeError`` either way (never wrapped silently)."""
+        acc = 0
+        try:
+            for (start, mask, lo, hi, kind, offset, scale, lo_phys, hi_phys, is_float, sig), value \
+                    in zip(self._enc, values):
+                if is_float:
+                    raw_f = float(value)
+                    if strict and (raw_f < lo_phys or raw_f > hi_phys):
+                        sig.check_range(raw_f, raw_f, self.name)
+                    acc |= _UINT_FORMATS[sig.length].unpack(_FLOAT_FORMATS[sig.length].pack(raw_f))[0] << start
+                    continue
+                if value.__class__ is not float and value.__class__ is not int and not isinstance(value, (int, float)):
+                    raise EncodeError(f'Unable to encode signal "{sig.name}" with type "{type(value).__name__}".')
+                raw = round(value) if kind == 0 else round((value - offset) / scale) if kind == 1 else sig.to_raw(value)
+                if strict and (value < lo_phys or value > hi_phys):
+                    sig.check_range(value, raw, self.name)
+                if raw < lo or raw > hi:
+                    raise EncodeError(f'"{sig.name}" raw value {raw} does not fit {sig.length} bits '
+                                      f'in message "{self.name}".')
+                acc |= (raw & mask) << start
+        except (ValueError, OverflowError) as e:   # round(nan), round(inf)
+            raise EncodeError(f'message "{self.name}": {e}') from None
+        return bytearray(acc.to_bytes(self.length, "little"))
+
+    def decode(self, data: bytes | bytearray) -> list[float]:
+        """Payload (exactly ``length`` bytes; the caller checks) -> physical values in signal order."""
+        n = int.from_bytes(data, "little")
+        out: list[float] = []
+        for start, mask, sign_bit, span, is_float, identity, scale, offset, length in self._dec:
+            raw = (n >> start) & mask
+            if is_float:
+                out.append(_FLOAT_FORMATS[length].unpack(_UINT_FORMATS[length].pack(raw))[0])
+                continue
+            if raw & sign_bit:
+                raw -= span
+            out.append(raw if identity else raw * scale + offset)
+        return out
+
+
+# -- AUTOSAR E2E profile 2 CRC (CRC-8H2F), table driven -----------------------------------------
+
+def _crc8h2f_table(poly: int = 0x2F) -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC8H2F = _crc8h2f_table()
+
+
+def profile2_crc(payload: bytes | bytearray, data_id: int) -> int:
+    """Profile 2 CRC of an encoded frame: CRC-8H2F (poly 0x2F, init 0xFF, final xor 0xFF, not
+    reflected) over bytes 1..len-1, then the data ID byte.
+
+    The CRC crccheck's ``Crc8Autosar`` computes for cantools' ``compute_profile2_crc``, by table
+    instead of a generic bitwise engine (~1 µs instead of ~5 µs a frame; checked against it in tests).
+    """
+    crc = 0xFF
+    table = _CRC8H2F
+    for i in range(1, len(payload)):
+        crc = table[crc ^ payload[i]]
+    return table[crc ^ (data_id & 0xFF)] ^ 0xFF
