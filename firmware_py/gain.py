@@ -17,12 +17,12 @@ constant tau delays the decay by about tau), so a k1 designed to land exactly on
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
+from firmware_py.frozen import frozen
 from firmware_py.params import ControllerParams
 
 
-@dataclass(frozen=True)
+@frozen
 class Adaptation:
     k1: float
     V_target: float       #: max(V(t_bs), V_min): what V must get back under

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+
+from firmware_py.frozen import frozen
 
 TWO_PI = 2.0 * math.pi
 
@@ -18,7 +19,7 @@ def wrap_angle(angle_rad: float) -> float:
     return a
 
 
-@dataclass(frozen=True)
+@frozen
 class Pose:
     """Robot pose in the world frame: axle centre O_m (metres) and heading theta (rad)."""
 
@@ -27,7 +28,7 @@ class Pose:
     theta: float
 
 
-@dataclass(frozen=True)
+@frozen
 class Circle:
     """An obstacle as the paper models it: centre (metres) and radius R_o (metres)."""
 

@@ -16,13 +16,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
 
 import can
 
 from can_db.codec import (ENCODER_BITS, MAX_BEAMS, NO_ECHO_RAW_M, RANGE_FRAMES, Codec, CtrlPose, CtrlStatus,
                           CtrlTelem, Encoders, FrameError, Goal, RangePart, WheelCmd)
 from can_db.e2e import E2EStatus
+from firmware_py.frozen import frozen
 from firmware_py.geometry import Circle, Pose
 from firmware_py.params import ConfigError, Params
 from firmware_py.step import Inputs, StepResult, Target, initial_state, step
@@ -35,7 +35,7 @@ RECORD_COLUMNS = ("tick", "mode", "V", "k1", "v_m_s", "omega_rad_s", "w_left_rad
                   "active", "events", "saturated", "x_odom_m", "y_odom_m", "V_bs", "guarantee_void", "fault_bits")
 
 
-@dataclass(frozen=True)
+@frozen
 class Record:
     """The controller's own record of one tick (full precision; what SIL merges into trace.csv)."""
 

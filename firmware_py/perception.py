@@ -12,9 +12,10 @@ with many points the data decide. The result is clamped to [obstacle_radius_min_
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass
 
+from firmware_py.frozen import frozen
 from firmware_py.geometry import Circle, Pose
 from firmware_py.params import ControllerParams, RobotGeometry
 
@@ -25,7 +26,7 @@ _ALGEBRAIC_MIN_POINTS = 8   # below this the geometric fit is cheap anyway
 _GN_TOL_M = 1e-6     # stop when the update is below a micrometre
 
 
-@dataclass(frozen=True)
+@frozen
 class Track:
     id: int
     circle: Circle
@@ -40,32 +41,42 @@ def hit_points(pose: Pose, ranges_m: tuple[float, ...], robot: RobotGeometry) ->
     c, s = math.cos(pose.theta), math.sin(pose.theta)
     out = []
     r_max = robot.beam_max_range_m
-    for i, (rng, (mx, my, myaw)) in enumerate(zip(ranges_m, robot.sensor_poses)):
+    for i, (rng, (mx, my, cy, sy)) in enumerate(zip(ranges_m, _sensor_frames(robot.sensor_poses))):
         if not (0.0 <= rng < r_max):
             continue
-        bx = pose.x + c * mx - s * my
-        by = pose.y + s * mx + c * my
-        yaw = pose.theta + myaw
-        out.append((i, bx + rng * math.cos(yaw), by + rng * math.sin(yaw)))
+        # beam direction: rotate the sensor's (cos, sin) of yaw by theta (no per-beam trig)
+        ux, uy = c * cy - s * sy, s * cy + c * sy
+        out.append((i, pose.x + c * mx - s * my + rng * ux, pose.y + s * mx + c * my + rng * uy))
     return out
 
 
-def _solve3(a: list[list[float]], b: list[float]) -> list[float] | None:
-    """Gaussian elimination with partial pivoting for a 3x3 system; None when singular."""
-    m = [row[:] + [bv] for row, bv in zip(a, b)]
-    for col in range(3):
-        piv = max(range(col, 3), key=lambda r: abs(m[r][col]))
-        if abs(m[piv][col]) < 1e-12:
-            return None
-        m[col], m[piv] = m[piv], m[col]
-        for r in range(col + 1, 3):
-            f = m[r][col] / m[col][col]
-            for k in range(col, 4):
-                m[r][k] -= f * m[col][k]
-    x = [0.0, 0.0, 0.0]
-    for r in (2, 1, 0):
-        x[r] = (m[r][3] - sum(m[r][k] * x[k] for k in range(r + 1, 3))) / m[r][r]
-    return x
+@functools.lru_cache(maxsize=8)
+def _sensor_frames(sensor_poses: tuple[tuple[float, float, float], ...]) -> tuple[tuple[float, float, float, float], ...]:
+    """(x, y, cos yaw, sin yaw) per sensor: computed once per geometry (a pure cache of a constant)."""
+    return tuple((mx, my, math.cos(yaw), math.sin(yaw)) for mx, my, yaw in sensor_poses)
+
+
+def solve_sym3(a: float, b: float, c: float, d: float, e: float, f: float,
+               r0: float, r1: float, r2: float) -> tuple[float, float, float] | None:
+    """Solve [[a, b, c], [b, d, e], [c, e, f]] x = r for a symmetric positive (semi)definite matrix.
+
+    Closed form by cofactors: both fits solve 3x3 normal equations every refit, and a general
+    elimination in Python loops cost ~10 µs of a ~50 µs scan tick. None when the matrix is singular
+    to working precision (|det| <= 1e-12 of the product of the diagonal, which bounds det for these
+    matrices by Hadamard's inequality).
+    """
+    c00 = d * f - e * e
+    c01 = c * e - b * f
+    c02 = b * e - c * d
+    det = a * c00 + b * c01 + c * c02
+    if not abs(det) > 1e-12 * abs(a * d * f):
+        return None
+    c11 = a * f - c * c
+    c12 = b * c - a * e
+    c22 = a * d - b * b
+    return ((c00 * r0 + c01 * r1 + c02 * r2) / det,
+            (c01 * r0 + c11 * r1 + c12 * r2) / det,
+            (c02 * r0 + c12 * r1 + c22 * r2) / det)
 
 
 def initial_circle(points: tuple[tuple[float, float], ...], viewer: tuple[float, float], r: float) -> Circle:
@@ -111,7 +122,7 @@ def _fit_algebraic(s: tuple[float, ...]) -> tuple[float, float, float, float] | 
     ox, oy, n, sx, sy, sxx, syy, sxy, sxz, syz, sz = s
     if n < 3:
         return None
-    sol = _solve3([[sxx, sxy, sx], [sxy, syy, sy], [sx, sy, n]], [-sxz, -syz, -sz])
+    sol = solve_sym3(sxx, sxy, sx, syy, sy, n, -sxz, -syz, -sz)
     if sol is None:
         return None
     cx, cy = -0.5 * sol[0], -0.5 * sol[1]
@@ -161,7 +172,7 @@ def _fit_geometric(points: tuple[tuple[float, float], ...], guess: Circle, c: Co
                 b2 += res
             a22 += _PRIOR_WEIGHT
             b2 -= _PRIOR_WEIGHT * (r - r_prior)
-            step = _solve3([[a00, a01, a02], [a01, a11, a12], [a02, a12, a22]], [b0, b1, b2])
+            step = solve_sym3(a00, a01, a02, a11, a12, a22, b0, b1, b2)
             if step is None:
                 break
             cx, cy, r = cx + step[0], cy + step[1], r + step[2]

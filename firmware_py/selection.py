@@ -17,9 +17,9 @@ active obstacle to a nearer one, so a robot on a boundary does not chatter betwe
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 from firmware_py import limit_cycle
+from firmware_py.frozen import frozen
 from firmware_py.geometry import Pose, wrap_angle
 from firmware_py.params import Params
 from firmware_py.perception import Track
@@ -28,7 +28,7 @@ from firmware_py.telemetry import Event, Mode, Phase
 AVOIDING = (Mode.AVOIDANCE_ATTRACTIVE, Mode.AVOIDANCE_REPULSIVE)
 
 
-@dataclass(frozen=True)
+@frozen
 class Behaviour:
     mode: Mode
     active: int = -1

@@ -16,10 +16,9 @@ Sampled-data choices (the paper is continuous-time):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from firmware_py import control_law, gain, kinematics, limit_cycle
 from firmware_py.attraction import omega_r_attraction, target_distance, theta_tilde_attraction
+from firmware_py.frozen import frozen
 from firmware_py.geometry import Circle, Pose
 from firmware_py.odometry import update_odometry
 from firmware_py.params import Params
@@ -28,9 +27,10 @@ from firmware_py.selection import AVOIDING, Behaviour, select
 from firmware_py.telemetry import Event, Mode, Phase, Telemetry
 
 SWITCH_EVENTS = Event.CONTROLLER_SWITCH | Event.OBSTACLE_SWITCH | Event.PHASE_SWITCH
+_SWITCH_MASK = int(SWITCH_EVENTS)   # tested as a plain int: IntFlag's & runs Python code each tick
 
 
-@dataclass(frozen=True)
+@frozen
 class Target:
     """The goal: centre (x_T, y_T) and radius R_T, metres."""
 
@@ -39,7 +39,7 @@ class Target:
     radius_m: float
 
 
-@dataclass(frozen=True)
+@frozen
 class Inputs:
     """Everything sampled at tick k. Ranges >= the beam's max range mean 'no echo'; ``ranges_m = None``
     means no new scan arrived since the last tick (range sensors are often slower than the loop)."""
@@ -52,7 +52,7 @@ class Inputs:
     fault: bool = False                  #: the runtime found the inputs stale or invalid
 
 
-@dataclass(frozen=True)
+@frozen
 class WheelCommand:
     left_rad_s: float
     right_rad_s: float
@@ -61,7 +61,7 @@ class WheelCommand:
 ZERO = WheelCommand(0.0, 0.0)
 
 
-@dataclass(frozen=True)
+@frozen
 class ControllerState:
     tick: int
     pose: Pose
@@ -82,7 +82,7 @@ class ControllerState:
     wheels: tuple[float, float] = (0.0, 0.0)
 
 
-@dataclass(frozen=True)
+@frozen
 class StepResult:
     state: ControllerState
     command: WheelCommand
@@ -150,7 +150,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
 
     events = beh.events
     k1, V_bs, V_target, recovering, void = state.k1, state.V_bs, state.V_target, state.recovering, state.void
-    if events & SWITCH_EVENTS:
+    if int(events) & _SWITCH_MASK:
         # A switch during the recovery of the previous one inherits its pending target, so a chain
         # of switches cannot ratchet the reference V(t_bs) upwards.
         V_bs = min(state.V_prev, state.V_target) if recovering else state.V_prev

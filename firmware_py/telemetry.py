@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+
+from firmware_py.frozen import frozen
 
 
 class Mode(enum.IntEnum):
@@ -33,7 +34,7 @@ class Event(enum.IntFlag):
     RECOVERED = 8           #: V back under max(V(t_bs), V_min) after the last switch
 
 
-@dataclass(frozen=True)
+@frozen
 class Telemetry:
     """One tick's report. Angles in rad, V dimensionless (rad^2), speeds in m/s, rad/s."""
 
