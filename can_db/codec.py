@@ -12,8 +12,9 @@ whether or not a bus is in between.
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass, fields
-from typing import Any, ClassVar
+from typing import Any, Callable, ClassVar
 
 import can
 import cantools
@@ -186,29 +187,37 @@ class Codec:
         self._cls_by_name = {c.MESSAGE: c for c in SIMPLE}
         for i in range(RANGE_FRAMES):
             self._cls_by_name[f"RANGES_{i}"] = RangePart
-        self._layouts = {m.frame_id: MessageLayout(m) for m in self.db.messages} if backend == "compiled" else {}
-        # Per message: which frame field feeds each signal, in the DBC's signal order (None: the
-        # E2E CRC/Counter, set after packing), and how decoded values map back to the fields.
-        self._enc_plan: dict[str, tuple[MessageLayout | None, int, tuple[str | None, ...]]] = {}
-        self._dec_plan: dict[int, tuple[type, tuple[tuple[int, bool], ...]]] = {}
+        # Per typed frame (compiled backend): a layout over its fields' signals in the fields' own
+        # order, so encoding is one attrgetter and decoding feeds the constructor directly. The
+        # E2E CRC and Counter are left out of the encoding layout (raw 0; set after packing).
+        self._enc_plan: dict[str, tuple[MessageLayout, int, Callable[[Frame], tuple]]] = {}
+        self._dec_plan: dict[int, tuple[MessageLayout, type, tuple[type | None, ...] | None]] = {}
+        if backend != "compiled":
+            return
         for m in self.db.messages:
             cls = self._cls_by_name.get(m.name)
+            protected = self._data_ids[m.frame_id] is not None
             if cls is RangePart:
                 i = int(m.name.rsplit("_", 1)[1])
-                want = ("CRC", "Counter", "ScanIndex") + tuple(f"Beam{BEAMS_PER_FRAME * i + j}"
-                                                                for j in range(BEAMS_PER_FRAME))
-                if tuple(s.name for s in m.signals) != want:
-                    raise ValueError(f"{m.name}: signals must be {', '.join(want)} in this order")
+                beams = [f"Beam{BEAMS_PER_FRAME * i + j}" for j in range(BEAMS_PER_FRAME)]
+                if not {"ScanIndex", "Counter", *beams} <= {s.name for s in m.signals}:
+                    raise ValueError(f"{m.name}: needs signals ScanIndex, Counter, {', '.join(beams)}")
+                self._enc_plan[m.name] = (MessageLayout(m, ["ScanIndex", *beams]), m.frame_id, _range_values)
+                self._dec_plan[m.frame_id] = (MessageLayout(m, ["ScanIndex", *beams, "Counter"]), RangePart, None)
                 continue
             if cls is None:
                 continue
-            to_field = {sig: f for f, sig in cls.SIGNALS.items()}
-            protected = self._data_ids[m.frame_id] is not None
-            order = tuple(None if protected and s.name in ("CRC", "Counter") else to_field[s.name] for s in m.signals)
-            self._enc_plan[m.name] = (self._layouts.get(m.frame_id), m.frame_id, order)
-            names = [s.name for s in m.signals]
-            self._dec_plan[m.frame_id] = (cls, tuple((names.index(cls.SIGNALS[f.name]), f.type in ("int", int))
-                                                     for f in fields(cls)))
+            flds = [f for f in fields(cls) if f.name in cls.SIGNALS]
+            enc = [f.name for f in flds if not (protected and cls.SIGNALS[f.name] in ("CRC", "Counter"))]
+            getter = operator.attrgetter(*enc) if len(enc) > 1 else (lambda fr, a=operator.attrgetter(enc[0]): (a(fr),))
+            self._enc_plan[m.name] = (MessageLayout(m, [cls.SIGNALS[f] for f in enc]), m.frame_id, getter)
+            dec = MessageLayout(m, [cls.SIGNALS[f.name] for f in flds])
+            # decoded values are already int (identity signals) or float (scaled/float signals);
+            # convert only where the field's type says otherwise
+            want = [int if f.type in ("int", int) else float for f in flds]
+            have = [int if (sg.identity and not sg.is_float) else float for sg in dec.signals]
+            conv = None if want == have else tuple(w if w is not h else None for w, h in zip(want, have))
+            self._dec_plan[m.frame_id] = (dec, cls, conv)
 
     def frame_id(self, name: str) -> int:
         return self._by_name[name].frame_id
@@ -226,18 +235,13 @@ class Codec:
         strict = self.strict if strict is None else strict
         if self.backend == "cantools":
             fid, data = self._encode_cantools(frame, strict)
-        elif isinstance(frame, RangePart):
-            layout = self._layouts[self._by_name[f"RANGES_{frame.index}"].frame_id]
-            fid = layout.frame_id
-            b = frame.beams
-            data = layout.encode((0, 0, frame.scan_index & 0x0F, encode_range(b[0]), encode_range(b[1]),
-                                  encode_range(b[2]), encode_range(b[3])), strict)
         else:
-            layout, fid, order = self._enc_plan[frame.MESSAGE]  # type: ignore[assignment]
-            values = [0 if f is None else getattr(frame, f) for f in order]
-            if isinstance(frame, Encoders):
-                values = [v & ENCODER_MASK if f in ("ticks_left", "ticks_right") else v for f, v in zip(order, values)]
-            data = layout.encode(values, strict)  # type: ignore[union-attr]
+            layout, fid, getter = self._enc_plan[frame.MESSAGE if frame.__class__ is not RangePart
+                                                 else f"RANGES_{frame.index}"]  # type: ignore[attr-defined]
+            values = getter(frame)
+            if frame.__class__ is Encoders:
+                values = (values[0] & ENCODER_MASK, values[1] & ENCODER_MASK)
+            data = layout.encode(values, strict)
         sender = self._senders.get(fid)
         if sender is not None:
             if self.e2e_crc:
@@ -273,22 +277,28 @@ class Codec:
             raise FrameError("unknown_id", f"frame 0x{msg.arbitration_id:X} is not in the DBC")
         if len(msg.data) != m.length or msg.dlc != m.length:
             raise FrameError("dlc", f"{m.name}: DLC {msg.dlc} != {m.length}")
-        layout = self._layouts.get(m.frame_id)
-        if layout is not None:
-            values = layout.decode(msg.data)
-        else:
-            try:
-                sig = m.decode(bytes(msg.data), decode_choices=False, scaling=True)
-            except Exception as e:  # cantools raises several types for bad payloads
-                raise FrameError("decode", f"{m.name}: {e}") from None
-            values = [sig[s.name] for s in m.signals]
         plan = self._dec_plan.get(m.frame_id)
-        if plan is None:   # RANGES_i: CRC, Counter, ScanIndex, four beams
+        if plan is not None:
+            layout, cls, conv = plan
+            values = layout.decode(msg.data)
+            if cls is RangePart:
+                i = int(m.name.rsplit("_", 1)[1])
+                return RangePart(i, values[0], (decode_range(values[1]), decode_range(values[2]),
+                                                decode_range(values[3]), decode_range(values[4])), values[5])
+            if conv is not None:
+                values = [v if c is None else c(v) for v, c in zip(values, conv)]
+            return cls(*values)
+        try:
+            sig = m.decode(bytes(msg.data), decode_choices=False, scaling=True)
+        except Exception as e:  # cantools raises several types for bad payloads
+            raise FrameError("decode", f"{m.name}: {e}") from None
+        cls = self._cls_by_name[m.name]
+        if cls is RangePart:
             i = int(m.name.rsplit("_", 1)[1])
-            return RangePart(i, int(values[2]), (decode_range(values[3]), decode_range(values[4]),
-                                                 decode_range(values[5]), decode_range(values[6])), int(values[1]))
-        cls, conv = plan
-        return cls(*[int(values[idx]) if is_int else float(values[idx]) for idx, is_int in conv])
+            beams = tuple(decode_range(sig[f"Beam{BEAMS_PER_FRAME * i + j}"]) for j in range(BEAMS_PER_FRAME))
+            return RangePart(i, int(sig["ScanIndex"]), beams, int(sig["Counter"]))  # type: ignore[arg-type]
+        return cls(*[int(sig[cls.SIGNALS[f.name]]) if f.type in ("int", int) else float(sig[cls.SIGNALS[f.name]])
+                     for f in fields(cls)])
 
     def check(self, msg: can.Message) -> E2EStatus:
         """E2E check against this codec's receive state (OK for unprotected frames)."""
@@ -296,6 +306,11 @@ class Codec:
         if r is None or not self.e2e_crc:
             return E2EStatus.OK
         return r.check(msg.data)
+
+
+def _range_values(frame: RangePart) -> tuple[float, ...]:
+    b = frame.beams
+    return (frame.scan_index & 0x0F, encode_range(b[0]), encode_range(b[1]), encode_range(b[2]), encode_range(b[3]))
 
 
 def encode_range(r: float) -> float:

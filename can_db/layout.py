@@ -70,16 +70,22 @@ class SignalLayout:
 
 
 class MessageLayout:
-    """Encode a sequence of physical values (in ``signal_names`` order) to bytes, and back."""
+    """Encode a sequence of physical values (in ``signal_names`` order) to bytes, and back.
 
-    def __init__(self, message: cantools.database.can.Message):
+    ``signals`` picks and orders the signals (default: all, in the DBC's order). A signal left out
+    encodes as raw 0, so a codec can list a typed frame's fields in their own order and leave the
+    E2E CRC and counter, which are set after packing, to the E2E layer.
+    """
+
+    def __init__(self, message: cantools.database.can.Message, signals: Sequence[str] | None = None):
         if message.is_multiplexed() or message.is_container:
             raise NotImplementedError(f"{message.name}: multiplexed/container frames are not compiled")
         self.name = message.name
         self.frame_id = message.frame_id
         self.length = message.length
+        chosen = list(message.signals) if signals is None else [message.get_signal_by_name(n) for n in signals]
         sigs = []
-        for s in message.signals:
+        for s in chosen:
             if s.byte_order != "little_endian":
                 raise NotImplementedError(f"{message.name}.{s.name}: only little-endian signals are compiled")
             if s.is_float and s.length not in _FLOAT_FORMATS:
@@ -95,11 +101,14 @@ class MessageLayout:
         # scaled->raw arithmetic is cantools' (see cantools.database.conversion), inlined per kind:
         # 0 identity round(v), 1 linear round((v - offset) / scale), 2 anything else via cantools.
         enc = []
-        for s, m in zip(sigs, message.signals):
+        for s, m in zip(sigs, chosen):
+            conv = m.conversion
+            # a value table (NamedSignalConversion) wraps a numeric conversion that does the arithmetic
+            inner = getattr(conv, "_conversion", conv) if conv.choices else conv
             kind = 2
-            if not s.is_float and type(m.conversion).__name__ == "IdentityConversion":
+            if not s.is_float and type(inner).__name__ == "IdentityConversion":
                 kind = 0
-            elif not s.is_float and type(m.conversion).__name__ == "LinearConversion":
+            elif not s.is_float and type(inner).__name__ == "LinearConversion":
                 kind = 1
             tol = abs(s.scale) * 1e-6
             lo_phys = -math.inf if s.minimum is None else s.minimum - tol

@@ -99,7 +99,9 @@ class ControllerNode:
 
     def __init__(self, params: Params, period_s: float, *, start: Pose = Pose(0.0, 0.0, 0.0),
                  target: Target | None = None, codec: Codec | None = None, oracle: tuple[Circle, ...] = (),
-                 keep_record: bool = True):
+                 keep_record: bool = True, telemetry: bool = True):
+        """``telemetry=False`` leaves out CTRL_TELEM/CTRL_POSE (display-only frames no node acts on):
+        for the in-process loop, where nobody would decode them. CTRL_STATUS is always sent."""
         if oracle:
             self.params = dataclasses.replace(params, robot=dataclasses.replace(params.robot,
                                                                                 encoder_counter_bits=ENCODER_BITS))
@@ -127,6 +129,7 @@ class ControllerNode:
         self.overruns = 0
         self.last: StepResult | None = None
         self.records: list[Record] = [] if keep_record else None  # type: ignore[assignment]
+        self.telemetry = telemetry
         self._input_ids = {self.codec.frame_id(n) for n in ("ENCODERS", "GOAL", "RANGES_0", "RANGES_1",
                                                             "RANGES_2", "RANGES_3")}
         self._known_ids = {m.frame_id for m in self.codec.db.messages}
@@ -208,7 +211,7 @@ class ControllerNode:
                                          t.active_obstacle % 255, min(self.overruns, 4095), self._scan_used, tick16),
                               strict=False),
         ]
-        if self.k % rt.telemetry_every == 0:
+        if self.telemetry and self.k % rt.telemetry_every == 0:
             out.append(self.codec.encode(CtrlTelem(_clamp(t.theta_tilde, -3.1416, 3.1416), _clamp(t.k1, 0.0, 1310.7),
                                                    _clamp(t.V_bs, 0.0, 5.0)), strict=False))
             out.append(self.codec.encode(CtrlPose(_clamp(t.x_m, -524.287, 524.287), _clamp(t.y_m, -524.287, 524.287),

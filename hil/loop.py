@@ -111,9 +111,10 @@ def run_closed_loop(scenario: Scenario, params: Params, rate_hz: float = 100.0,
     oracle = tuple(Circle(o.x, o.y, o.radius) for o in scenario.world.obstacles) \
         if params.controller.perception == "oracle" else ()
     # No bus, so no frame can be corrupted: the codec keeps quantisation and alive counters but
-    # skips the CRCs (they change no decoded value; SIL and the unit tests exercise them).
+    # skips the CRCs (they change no decoded value; SIL and the unit tests exercise them). The
+    # display-only CTRL_TELEM/CTRL_POSE frames are not built: the plant ignores them.
     ctrl = ControllerNode(params, period, start=Pose(*scenario.start), target=Target(tx, ty, tr), oracle=oracle,
-                          codec=Codec(e2e_max_delta=params.runtime.e2e_max_delta, e2e_crc=False))
+                          codec=Codec(e2e_max_delta=params.runtime.e2e_max_delta, e2e_crc=False), telemetry=False)
     plant = PlantNode(scenario, period, Codec(e2e_crc=False), keep_views=False)
     run = Run(scenario, params, rate_hz)
     n_max = int(round(limit * rate_hz))

@@ -104,7 +104,7 @@ def test_unsupported_layouts_fail_when_compiled():
         MessageLayout(db.get_message_by_name("M"))
 
 
-def test_range_frames_must_keep_their_signal_order():
+def test_range_frames_need_their_signals():
     assert RangePart.MESSAGE == "RANGES_{index}"
     text = load_database().as_dbc_string()
     swapped = text.replace(" SG_ ScanIndex : 12|4@1+", " SG_ ScanIdx : 12|4@1+", 1)
