@@ -17,6 +17,7 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("-b", "--bitrate", type=int, default=500000, help="bit/s (default 500000)")
     b.add_argument("--rate", type=float, help="control rate in Hz for the per-tick frames (default: the DBC's 100 Hz)")
     b.add_argument("--telemetry-every", type=int, default=1, help="CTRL_TELEM/CTRL_POSE every n-th tick")
+    b.add_argument("--status-every", type=int, default=1, help="CTRL_STATUS every n-th tick")
     b.add_argument("--budget", type=float, help="exit 1 when the total exceeds this fraction (e.g. 0.25)")
     sub.add_parser("path", help="print the path of the installed DBC file (for cantools dump/plot, candump tools)")
     a = p.parse_args(argv)
@@ -24,9 +25,9 @@ def main(argv: list[str] | None = None) -> int:
         with resources.as_file(resources.files("can_db").joinpath(DBC_NAME)) as f:
             print(f)
         return 0
-    if a.bitrate <= 0 or (a.rate is not None and a.rate <= 0) or a.telemetry_every < 1:
-        p.error("--bitrate and --rate must be > 0, --telemetry-every >= 1")
-    text, total = report(load_database(), a.bitrate, a.rate, a.telemetry_every)
+    if a.bitrate <= 0 or (a.rate is not None and a.rate <= 0) or a.telemetry_every < 1 or a.status_every < 1:
+        p.error("--bitrate and --rate must be > 0, --telemetry-every and --status-every >= 1")
+    text, total = report(load_database(), a.bitrate, a.rate, a.telemetry_every, a.status_every)
     print(text)
     if a.budget is not None and total > a.budget:
         print(f"over budget: {100 * total:.2f} % > {100 * a.budget:.2f} %", file=sys.stderr)

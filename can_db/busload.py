@@ -34,16 +34,18 @@ class FrameLoad:
 
 
 def bus_load(db: cantools.database.can.Database, bitrate: int, rate_hz: float | None = None,
-             telemetry_every: int = 1) -> list[FrameLoad]:
+             telemetry_every: int = 1, status_every: int = 1) -> list[FrameLoad]:
     """Per-frame worst-case load. With ``rate_hz`` the per-tick frames (those at 10 ms in the DBC, the
-    100 Hz design rate) follow the control rate, and telemetry is decimated by ``telemetry_every``."""
+    100 Hz design rate) follow the control rate, telemetry is decimated by ``telemetry_every`` and
+    CTRL_STATUS by ``status_every``."""
     out = []
     for m in sorted(db.messages, key=lambda m: m.frame_id):
         cycle = float(m.cycle_time or 0)
         if not cycle:
             continue
         if rate_hz is not None and m.name in TICK_FRAMES:
-            cycle = 1000.0 / rate_hz * (telemetry_every if m.name in TELEMETRY_FRAMES else 1)
+            cycle = 1000.0 / rate_hz * (telemetry_every if m.name in TELEMETRY_FRAMES else
+                                        status_every if m.name == "CTRL_STATUS" else 1)
         bits = frame_bits(m.length, m.is_extended_frame)
         bps = bits * 1000.0 / cycle
         out.append(FrameLoad(m.name, m.frame_id, m.length, cycle, bits, bps, bps / bitrate))
@@ -51,8 +53,8 @@ def bus_load(db: cantools.database.can.Database, bitrate: int, rate_hz: float | 
 
 
 def report(db: cantools.database.can.Database, bitrate: int, rate_hz: float | None = None,
-           telemetry_every: int = 1) -> tuple[str, float]:
-    rows = bus_load(db, bitrate, rate_hz, telemetry_every)
+           telemetry_every: int = 1, status_every: int = 1) -> tuple[str, float]:
+    rows = bus_load(db, bitrate, rate_hz, telemetry_every, status_every)
     total = sum(r.load for r in rows)
     lines = [f"{'frame':<12} {'id':>6} {'dlc':>3} {'cycle ms':>9} {'bits':>5} {'bit/s':>9} {'load %':>7}"]
     for r in rows:

@@ -42,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("realtime", "lockstep"), default="realtime")
     p.add_argument("--rt", action="store_true", help="SCHED_FIFO, CPU affinity (--cpu) and gc.freeze(); warns if not permitted")
     p.add_argument("--cpu", type=int, help="CPU to pin to with --rt")
+    p.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority with --rt (1-99, default 50)")
     p.add_argument("--start", type=float, nargs=3, metavar=("X", "Y", "THETA"), default=(0.0, 0.0, 0.0),
                    help="initial odometry pose (m, m, rad)")
     p.add_argument("--goal", type=float, nargs=3, metavar=("X", "Y", "R"),
@@ -61,10 +62,14 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--rate: must be in (0, 10000] Hz, got {a.rate}")
     if a.goal is not None and not a.goal[2] > 0:
         p.error("--goal: R must be > 0")
+    if not 1 <= a.priority <= 99:
+        p.error(f"--priority: must be in 1..99, got {a.priority}")
     try:
         params = load_params(a.config) if a.config else Params().check()
         node = ControllerNode(params, 1.0 / a.rate, start=Pose(*a.start),
                               target=Target(*a.goal) if a.goal else None, keep_record=a.record is not None)
+        if a.mode == "lockstep" and params.runtime.status_every != 1:
+            raise ConfigError("runtime.status_every: lockstep needs 1 (the base steps on each tick's CTRL_STATUS)")
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -79,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     if a.rt:
-        request_realtime(a.cpu)
+        request_realtime(a.cpu, a.priority)
     rec_file = a.record.open("w", encoding="utf-8") if a.record else None
     rec = RecordWriter(rec_file)
     print("READY", flush=True)

@@ -130,6 +130,8 @@ class ControllerNode:
         self.last: StepResult | None = None
         self.records: list[Record] = [] if keep_record else None  # type: ignore[assignment]
         self.telemetry = telemetry
+        self._status_events = 0   # accumulated between CTRL_STATUS frames (status_every > 1)
+        self._status_faults = 0
         self._input_ids = {self.codec.frame_id(n) for n in ("ENCODERS", "GOAL", "RANGES_0", "RANGES_1",
                                                             "RANGES_2", "RANGES_3")}
         self._known_ids = {m.frame_id for m in self.codec.db.messages}
@@ -204,13 +206,19 @@ class ControllerNode:
                                        res.command.right_rad_s, t.theta_tilde, t.active_obstacle, t.events,
                                        t.saturated, t.x_m, t.y_m, t.V_bs, t.guarantee_void, faults))
         tick16 = self.k & 0xFFFF
-        out = [
-            self.codec.encode(WheelCmd(res.command.left_rad_s, res.command.right_rad_s, tick16, enc.counter)),
-            self.codec.encode(CtrlStatus(int(t.mode), int(t.phase), t.a, int(t.saturated), int(t.events) & 0xF,
-                                         int(t.guarantee_void), faults, 255 if t.active_obstacle < 0 else
-                                         t.active_obstacle % 255, min(self.overruns, 4095), self._scan_used, tick16),
-                              strict=False),
-        ]
+        out = [self.codec.encode(WheelCmd(res.command.left_rad_s, res.command.right_rad_s, tick16, enc.counter))]
+        if self.k % rt.status_every == 0:
+            # events and faults of skipped ticks are OR-ed into the next status sent, never lost
+            self._status_events |= int(t.events)
+            self._status_faults |= faults
+            out.append(self.codec.encode(CtrlStatus(
+                int(t.mode), int(t.phase), t.a, int(t.saturated), self._status_events & 0xF, int(t.guarantee_void),
+                self._status_faults, 255 if t.active_obstacle < 0 else t.active_obstacle % 255,
+                min(self.overruns, 4095), self._scan_used, tick16), strict=False))
+            self._status_events = self._status_faults = 0
+        else:
+            self._status_events |= int(t.events)
+            self._status_faults |= faults
         if self.telemetry and self.k % rt.telemetry_every == 0:
             out.append(self.codec.encode(CtrlTelem(_clamp(t.theta_tilde, -3.1416, 3.1416), _clamp(t.k1, 0.0, 1310.7),
                                                    _clamp(t.V_bs, 0.0, 5.0)), strict=False))

@@ -91,6 +91,7 @@ class RuntimeParams:
     stale_range_periods: int = _f(6, 1, 10000, doc="range data older than this many periods -> SAFE_STOP")
     e2e_max_delta: int = _f(1, 1, 14, doc="largest accepted E2E counter step (1: any lost frame is an error)")
     telemetry_every: int = _f(1, 1, 1000, doc="send CTRL_TELEM / CTRL_POSE every n-th tick (bus budget)")
+    status_every: int = _f(1, 1, 1000, doc="send CTRL_STATUS every n-th tick (realtime; lockstep needs 1)")
 
 
 @dataclass(frozen=True)

@@ -107,6 +107,8 @@ class LoopStats:
     exec_s_max: float = 0.0
     exec_hist: Histogram | None = None
     lateness: Histogram | None = None
+    #: the cycle split (realtime): drain + decode inputs / node.tick (step, encode) / bus sends
+    phases: dict[str, Histogram] | None = None
 
     def add_exec(self, dt: float) -> None:
         self.ticks += 1
@@ -121,7 +123,8 @@ class LoopStats:
         return {"ticks": self.ticks, "overruns": self.overruns, "skipped": self.skipped,
                 "send_errors": self.send_errors,
                 "exec": self.exec_hist.summary() if self.exec_hist else None,
-                "lateness": self.lateness.summary() if self.lateness else None}
+                "lateness": self.lateness.summary() if self.lateness else None,
+                "phases": {k: h.summary() for k, h in self.phases.items()} if self.phases else None}
 
 
 class RecordWriter:
@@ -169,6 +172,8 @@ def run_realtime(bus: can.BusABC, node: ControllerNode, stop: threading.Event, r
     stats = LoopStats()
     overrun = False
     perf = time.perf_counter
+    drain_h, tick_h, send_h = Histogram(), Histogram(), Histogram()
+    stats.phases = {"drain": drain_h, "tick": tick_h, "send": send_h}
     while not stop.is_set() and (max_ticks is None or stats.ticks < max_ticks):
         t0 = perf()
         while True:
@@ -176,8 +181,15 @@ def run_realtime(bus: can.BusABC, node: ControllerNode, stop: threading.Event, r
             if m is None:
                 break
             node.receive(m)
-        _send(bus, node.tick(overrun), stats)
-        stats.add_exec(perf() - t0)
+        t1 = perf()
+        out = node.tick(overrun)
+        t2 = perf()
+        _send(bus, out, stats)
+        t3 = perf()
+        drain_h.add(t1 - t0)
+        tick_h.add(t2 - t1)
+        send_h.add(t3 - t2)
+        stats.add_exec(t3 - t0)
         rec.write(node)
         if on_tick:
             on_tick()

@@ -28,8 +28,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="ENCODERS rate (default 100)")
     p.add_argument("--duration", type=float, default=10.0, metavar="S")
     p.add_argument("--ticks-per-period", type=int, default=20, help="encoder increment per period")
-    p.add_argument("--rt", action="store_true")
+    p.add_argument("--rt", action="store_true", help="SCHED_FIFO and gc.freeze()")
+    p.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority with --rt")
     a = p.parse_args(argv)
+    if not 1 <= a.priority <= 99:
+        p.error(f"--priority: must be in 1..99, got {a.priority}")
     codec = Codec()
     try:
         bus = create_bus_from_namespace(a, receive_own_messages=False)
@@ -37,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: cannot open the CAN bus: {e.__cause__ or e}", file=sys.stderr)
         return 3
     if a.rt:
-        request_realtime()
+        request_realtime(priority=a.priority)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -65,11 +65,16 @@ def quantiles(values: list[float]) -> dict[str, float | None]:
     return {"n": n, "p50": q(0.5), "p99": q(0.99), "p999": q(0.999), "max": v[-1], "mean": sum(v) / n}
 
 
-def parse_cyclictest(text: str) -> dict[str, Any]:
-    """Histogram lines '<us> <count>' and the '# Max Latencies' summary -> p50/p99/max in µs."""
+def parse_cyclictest(text: str, period_us: float | None = None) -> dict[str, Any]:
+    """Histogram lines '<us> <count>' and the '# Max Latencies' summary -> p50/p99/max in µs; with
+    ``period_us``, also ``over_period``: wake-ups late by a whole period or more (histogram overflows
+    included), i.e. the overruns an empty loop on this machine would have had."""
     hist = [(int(a), int(b)) for a, b in re.findall(r"^(\d+)\s+(\d+)\s*$", text, re.M)]
     total = sum(c for _, c in hist)
     out: dict[str, Any] = {"samples": total}
+    if period_us is not None:
+        m = re.search(r"# Histogram Overflows:\s+(\d+)", text)
+        out["over_period"] = sum(c for us, c in hist if us >= period_us) + (int(m.group(1)) if m else 0)
     m = re.search(r"# Max Latencies:\s+(\d+)", text)
     out["max_us"] = int(m.group(1)) if m else None
     m = re.search(r"# Avg Latencies:\s+(\d+)", text)
@@ -185,6 +190,7 @@ def markdown(rep: dict[str, Any]) -> str:
     j, lat = o["period"]["jitter_us"], o["latency_us"]
     ex = (c.get("stats") or {}).get("exec") or {}
     ln = (c.get("stats") or {}).get("lateness") or {}
+    ph = (c.get("stats") or {}).get("phases") or {}
 
     def f(v: Any, nd: int = 1) -> str:
         return "—" if v is None else (f"{v:.{nd}f}" if isinstance(v, float) else str(v))
@@ -198,25 +204,57 @@ def markdown(rep: dict[str, Any]) -> str:
          f"{f(lat['p50'])} / {f(lat['p99'])} / {f(lat['p999'])} / {f(lat['max'])}", f"unpaired {o['latency_unpaired']}"),
         ("execution time per tick mean / std / max [µs] (controller)", f"{f(ex.get('mean_us'))} / {f(ex.get('std_us'))} / "
          f"{f(ex.get('max_us'))}", f"p99 {f(ex.get('p99_us'))}"),
+        ("cycle split p50 / p99 [µs]: drain + decode / tick (step, encode) / send",
+         " / ".join(f"{f(ph.get(k, {}).get('p50_us'))}, {f(ph.get(k, {}).get('p99_us'))}" for k in ("drain", "tick", "send")),
+         "controller's histograms"),
         ("controller wake-up lateness p50 / p99 / max [µs]", f"{f(ln.get('p50_us'))} / {f(ln.get('p99_us'))} / "
          f"{f(ln.get('max_us'))}", f"x{f(rep['ratios'].get('lateness_p99_vs_cyclictest_p99'), 2)}"),
         ("cyclictest latency p50 / p99 / max [µs]", f"{f(cy.get('p50_us'))} / {f(cy.get('p99_us'))} / {f(cy.get('max_us'))}",
          cy.get("policy", "not run")),
+        ("cyclictest wake-ups late by >= 1 period (an empty loop's overruns)", f"{f(cy.get('over_period'))}",
+         f"vs controller overruns {f((c.get('stats') or {}).get('overruns'))}"),
         ("controller CPU share / RSS start / end / max [MB]", f"{f(c.get('cpu_share'), 3)} / {f(c.get('rss_mb_start'))} / "
          f"{f(c.get('rss_mb_end'))} / {f(c.get('rss_mb_max'))}", ""),
         ("bus load measured / DBC worst case", f"{f(100 * o['bus_load_measured'] if o['bus_load_measured'] else None, 2)} % / "
          f"{f(100 * rep['bus_load_dbc'], 2)} %", f"{rep['bitrate']} bit/s"),
     ]
     head = (f"timing: {rep['rate_hz']:g} Hz for {rep['duration_s']:g} s on {rep['bus']} "
-            f"(timestamps: {rep['timestamp_source']}), stimulus {rep['stimulus']}, rt={rep['rt']}; machine {rep['machine']}\n\n")
+            f"(timestamps: {rep['timestamp_source']}), stimulus {rep['stimulus']}, rt={rep['rt']}"
+            + (f", controller on CPU {pl['controller_cpu']}, rig on {pl['others_cpus']}" if (pl := rep.get('placement') or {}).get('others_cpus') else "")
+            + f"; machine {rep['machine']}\n\n")
     return head + "| measure | value | note |\n|---|---|---|\n" + "\n".join(f"| {a} | {b} | {n} |" for a, b, n in rows) + "\n"
 
 
+def cpu_plan(rt: bool, cpu: int | None, available: set[int] | None = None) -> tuple[int | None, set[int] | None]:
+    """(controller CPU, CPUs for everything else) for a run.
+
+    With ``--rt`` on more than one CPU the controller gets a CPU of its own (the last one unless
+    ``cpu`` says otherwise): the stimulus, the observer and its logger run on the others, so the
+    figures are the controller's and the machine's, not the test rig's contention on a shared core
+    (on a real rig they are separate hardware). cyclictest runs on the controller's CPU, one
+    priority above it, so its baseline is that CPU's wake-up latency.
+    """
+    avail = set(os.sched_getaffinity(0)) if available is None else set(available)
+    if not rt or len(avail) < 2:
+        return (cpu if rt else None), None
+    mine = max(avail) if cpu is None else cpu
+    if mine not in avail:
+        raise ValueError(f"--cpu {mine} is not one of the CPUs available: {sorted(avail)}")
+    return mine, avail - {mine}
+
+
 def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, duration_s: float, rt: bool,
-               stimulus: str, out: Path, telemetry_every: int, cyclictest: bool = True, warmup_s: float = 1.0) -> dict:
+               stimulus: str, out: Path, telemetry_every: int, cyclictest: bool = True, warmup_s: float = 1.0,
+               cpu: int | None = None, priority: int = 50) -> dict:
     out.mkdir(parents=True, exist_ok=True)
+    ctrl_cpu, others = cpu_plan(rt, cpu)
+    old_affinity = os.sched_getaffinity(0)
+    if others:
+        os.sched_setaffinity(0, others)   # the observer's notifier thread (started below) inherits it
     period = 1.0 / rate_hz
-    params = Params(runtime=RuntimeParams(telemetry_every=telemetry_every))
+    # CTRL_STATUS at the DBC's 100 Hz like the telemetry (its cycle time is 10 ms); every command
+    # still goes out each tick and names its inputs, which is what the pairing needs
+    params = Params(runtime=RuntimeParams(telemetry_every=telemetry_every, status_every=telemetry_every))
     (out / "params.toml").write_text(params_to_toml(params))
     bus_args = ["-i", iface, "-c", channel] + (["-b", str(bitrate)] if bitrate else [])
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -227,20 +265,22 @@ def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, du
     ctrl_cmd = [sys.executable, "-m", "firmware_py", *bus_args, "--mode", "realtime", "--rate", repr(rate_hz),
                 "--config", str(out / "params.toml"), "--goal", "1000", "0", "0.1", "--stats", str(out / "controller_stats.json")]
     if rt:
-        ctrl_cmd.append("--rt")
+        ctrl_cmd += ["--rt", "--priority", str(priority)] + (["--cpu", str(ctrl_cpu)] if ctrl_cpu is not None else [])
     ctrl = subprocess.Popen(ctrl_cmd, stdout=subprocess.PIPE, stderr=open(out / "controller.stderr", "w"), text=True, env=env)
     stim = cyc = None
     samples: list[tuple[float, float, float]] = []
     try:
         _wait_ready(ctrl, "the controller")
         if cyclictest and shutil.which("cyclictest"):
-            pol = ["--policy=fifo", "-p", "50"] if rt else ["--policy=other"]
+            pol = ["--policy=fifo", "-p", str(priority + 1)] if rt else ["--policy=other"]
+            if ctrl_cpu is not None:
+                pol += ["-a", str(ctrl_cpu)]
             cyc = subprocess.Popen(["cyclictest", "-q", "-m", "-D", f"{int(round(duration_s))}", "-i",
                                     str(int(round(period * 1e6))), "-h", "20000", *pol],
                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         if stimulus == "probe":
             stim_cmd = [sys.executable, "-m", "hil.probe", *bus_args, "--rate", repr(rate_hz), "--duration",
-                        repr(duration_s + warmup_s)] + (["--rt"] if rt else [])
+                        repr(duration_s + warmup_s)] + (["--rt", "--priority", str(priority)] if rt else [])
         else:
             sc = Path(__file__).with_name("scenarios") / "paper.toml"
             stim_cmd = [sys.executable, "-m", "plant_sim", str(sc), *bus_args, "--mode", "realtime", "--rate",
@@ -265,6 +305,7 @@ def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, du
         notifier.stop()
         logger.stop()
         obs.shutdown()
+        os.sched_setaffinity(0, old_affinity)
     frames = sorted(rec.frames)
     inputs = [f[0] for f in frames if f[1] == ENC_ID]
     t_from = inputs[0] + warmup_s if inputs else 0.0
@@ -273,19 +314,22 @@ def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, du
     observed = analyse(frames, period, t_from, t_to, br)
     stats_path = out / "controller_stats.json"
     cstats = json.loads(stats_path.read_text()) if stats_path.exists() else None
-    cy = parse_cyclictest(cyc_out) if cyc_out else None
+    cy = parse_cyclictest(cyc_out, period * 1e6) if cyc_out else None
     if cy is not None:
-        cy["policy"] = "SCHED_FIFO 50" if rt else "SCHED_OTHER"
+        cy["policy"] = (f"SCHED_FIFO {priority + 1}" + (f", CPU {ctrl_cpu}" if ctrl_cpu is not None else "")
+                        if rt else "SCHED_OTHER")
     cpu_share = None
     if len(samples) >= 2 and samples[-1][1] > samples[0][1]:
         # None when the kernel did not account the process's CPU time at all (seen in the UML VM)
         cpu_share = (samples[-1][1] - samples[0][1]) / (samples[-1][0] - samples[0][0])
-    _, dbc_total = busload_report(load_database(), br, rate_hz, telemetry_every)
+    _, dbc_total = busload_report(load_database(), br, rate_hz, telemetry_every, telemetry_every)
     lateness = (cstats or {}).get("lateness") or {}
     rep: dict[str, Any] = {
         "bus": f"{iface}:{channel}", "timestamp_source": "kernel SO_TIMESTAMP" if iface == "socketcan" else
         f"python-can ({iface})", "rate_hz": rate_hz, "duration_s": duration_s, "rt": rt, "stimulus": stimulus,
         "bitrate": br, "telemetry_every": telemetry_every,
+        "placement": {"controller_cpu": ctrl_cpu, "others_cpus": sorted(others) if others else None,
+                      "priority": priority if rt else None},
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}, Python {platform.python_version()}"
                    + (f", in VM {os.environ['VCAN_VM']}" if os.environ.get("VCAN_VM") else ""),
         "observed": observed,
@@ -317,10 +361,15 @@ def main(argv: list[str] | None = None) -> int:
     add_bus_arguments(p)
     p.add_argument("--rate", type=float, default=100.0, metavar="HZ")
     p.add_argument("--duration", type=float, default=10.0, metavar="S")
-    p.add_argument("--rt", action="store_true", help="controller, stimulus and cyclictest at SCHED_FIFO")
+    p.add_argument("--rt", action="store_true", help="controller, stimulus and cyclictest at SCHED_FIFO; with 2+ "
+                   "CPUs the controller gets one to itself (see --cpu)")
+    p.add_argument("--cpu", type=int, help="the controller's CPU with --rt (default: the last one); the stimulus "
+                   "and the observer run on the others, cyclictest on this one")
+    p.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority of controller and stimulus with "
+                   "--rt (cyclictest: one above)")
     p.add_argument("--stimulus", choices=("probe", "plant"), default="probe")
-    p.add_argument("--telemetry-every", type=int, help="CTRL_TELEM/POSE decimation (default: 1 up to 100 Hz, "
-                                                       "rate/100 above)")
+    p.add_argument("--telemetry-every", type=int, help="CTRL_STATUS/TELEM/POSE decimation (default: 1 up to "
+                                                       "100 Hz, rate/100 above)")
     p.add_argument("--no-cyclictest", action="store_true")
     p.add_argument("--out", type=Path, default=Path("out") / "timing")
     a = p.parse_args(argv)
@@ -352,8 +401,8 @@ def main(argv: list[str] | None = None) -> int:
         return rc
     try:
         run_timing(iface, channel, getattr(a, "bitrate", None), a.rate, a.duration, a.rt, a.stimulus, a.out, tel,
-                         not a.no_cyclictest)
-    except (RuntimeError, OSError, can.CanError) as e:
+                   not a.no_cyclictest, cpu=a.cpu, priority=a.priority)
+    except (RuntimeError, OSError, ValueError, can.CanError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 3
     print((a.out / "report.md").read_text())

@@ -193,3 +193,55 @@ def test_scheduler_absolute_deadlines_no_drift_and_skips_missed_ticks():
     # tick 5 ran from 5.0 to 8.5 periods: deadlines 6, 7, 8 are skipped, the next tick starts at 9
     assert rel[6:] == [9, 10, 11, 12, 13]
     assert s.overruns == 1 and s.skipped == 3
+
+
+def _status_run(status_every: int, drop_ticks: set[int], n: int = 12):
+    import dataclasses
+
+    from firmware_py.params import RuntimeParams
+    params = dataclasses.replace(Params(), runtime=RuntimeParams(status_every=status_every, stale_encoder_periods=1))
+    ctrl = ControllerNode(params, T, start=Pose(*SC.start), target=Target(*SC.target))
+    plant = PlantNode(SC, T)
+    codec = Codec()
+    statuses = []
+    for k in range(n):
+        for f in plant.frames():
+            if k not in drop_ticks:
+                ctrl.receive(f)
+        out = ctrl.tick()
+        assert out[0].arbitration_id == codec.frame_id("WHEEL_CMD")   # the command goes out every tick
+        statuses += [codec.decode(m) for m in out if m.arbitration_id == codec.frame_id("CTRL_STATUS")]
+        plant.advance()
+    return statuses
+
+
+def test_status_decimation_sends_every_nth_status_and_keeps_events_and_faults():
+    every = _status_run(1, {4, 5})
+    stale = [s.tick for s in every if s.fault_bits & FAULT_ENC_STALE]
+    # two ticks without ENCODERS: stale on the second, and on the next (the counter jumped: E2E rejects it)
+    assert stale == [5, 6]
+    fourth = _status_run(4, {4, 5})
+    assert [s.tick for s in fourth] == [0, 4, 8]
+    # the faults of ticks 5-6 reach the next status sent: OR-ed, not dropped
+    assert fourth[2].fault_bits & FAULT_ENC_STALE and not fourth[1].fault_bits & FAULT_ENC_STALE
+    # and so do the events of the ticks in between (same controller, same inputs: same events)
+    assert [s.events for s in fourth] == [every[0].events, _or(s.events for s in every[1:5]),
+                                         _or(s.events for s in every[5:9])]
+    assert every[7].events, "leaving SAFE_STOP at tick 7 (no status sent there) is a controller switch"
+
+
+def _or(values):
+    out = 0
+    for v in values:
+        out |= v
+    return out
+
+
+def test_lockstep_refuses_decimated_status(tmp_path):
+    import subprocess
+    import sys
+    cfg = tmp_path / "p.toml"
+    cfg.write_text("[runtime]\nstatus_every = 10\n")
+    r = subprocess.run([sys.executable, "-m", "firmware_py", "-i", "virtual", "-c", "x", "--mode", "lockstep",
+                        "--config", str(cfg), "--max-ticks", "1"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "status_every" in r.stderr

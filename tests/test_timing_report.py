@@ -1,0 +1,71 @@
+"""The timing harness's pure parts: cyclictest parsing and the per-phase cycle statistics."""
+
+import threading
+
+import can
+
+from firmware_py import Params
+from firmware_py.node import ControllerNode
+from firmware_py.runtime import RecordWriter, Scheduler, run_realtime
+from hil.timing import parse_cyclictest
+
+CYCLICTEST_OUT = """# /dev/cpu_dma_latency set to 0us
+000000 000000
+000010 000005
+000020 000090
+000999 000002
+001000 000001
+001500 000001
+# Total: 000000099
+# Min Latencies: 00010
+# Avg Latencies: 00025
+# Max Latencies: 23673
+# Histogram Overflows: 00003
+"""
+
+
+def test_parse_cyclictest_quantiles_and_stalls_over_a_period():
+    cy = parse_cyclictest(CYCLICTEST_OUT, period_us=1000.0)
+    assert cy["samples"] == 99 and cy["max_us"] == 23673 and cy["avg_us"] == 25
+    assert cy["p50_us"] == 20 and cy["p99_us"] == 1500
+    assert cy["over_period"] == 1 + 1 + 3        # the 1000 and 1500 µs buckets and the overflows
+    assert "over_period" not in parse_cyclictest(CYCLICTEST_OUT)
+
+
+class _Clock:
+    """A simulated clock: time advances only when the scheduler sleeps."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.t += max(0.0, s)
+
+
+def test_realtime_loop_reports_drain_tick_and_send_phases():
+    clock = _Clock()
+    bus = can.Bus(interface="virtual", channel="phases", receive_own_messages=False)
+    try:
+        node = ControllerNode(Params(), 0.01, keep_record=False)
+        stats = run_realtime(bus, node, threading.Event(), RecordWriter(None), max_ticks=25,
+                             scheduler=Scheduler(0.01, clock=clock.now, sleep=clock.sleep))
+    finally:
+        bus.shutdown()
+    d = stats.as_dict()
+    assert set(d["phases"]) == {"drain", "tick", "send"}
+    assert all(d["phases"][k]["n"] == 25 for k in d["phases"])
+    assert d["exec"]["n"] == 25
+
+
+def test_cpu_plan_gives_the_controller_a_cpu_of_its_own_with_rt():
+    from hil.timing import cpu_plan
+    assert cpu_plan(True, None, {0, 1}) == (1, {0})
+    assert cpu_plan(True, 0, {0, 1, 2}) == (0, {1, 2})
+    assert cpu_plan(False, None, {0, 1}) == (None, None)       # SCHED_OTHER runs: no placement
+    assert cpu_plan(True, None, {0}) == (None, None)            # one CPU: nothing to separate
+    import pytest
+    with pytest.raises(ValueError, match="not one of"):
+        cpu_plan(True, 5, {0, 1})
