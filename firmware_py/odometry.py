@@ -47,5 +47,8 @@ def update_odometry(pose: Pose, last_ticks: tuple[int, int], ticks: tuple[int, i
                     robot: RobotGeometry) -> tuple[Pose, float, float]:
     """New pose and the (ds_m, dtheta_rad) travelled since the previous encoder sample."""
     m = 1 << robot.encoder_counter_bits
-    ds, dth = wheel_travel(tick_delta(ticks[0], last_ticks[0], m), tick_delta(ticks[1], last_ticks[1], m), robot)
+    half = m >> 1
+    dl = (ticks[0] - last_ticks[0]) % m   # tick_delta, inlined: this runs every tick
+    dr = (ticks[1] - last_ticks[1]) % m
+    ds, dth = wheel_travel(dl - m if dl >= half else dl, dr - m if dr >= half else dr, robot)
     return integrate_arc(pose, ds, dth), ds, dth

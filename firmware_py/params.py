@@ -7,6 +7,7 @@ the field metadata, so that a bad file gets an error naming the key instead of a
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 try:
     import tomllib
@@ -53,6 +54,13 @@ class RobotGeometry:
     @property
     def max_speed_m_s(self) -> float:
         return self.max_wheel_speed_rad_s * self.wheel_radius_m
+
+    @functools.cached_property
+    def sensor_frames(self) -> tuple[tuple[float, float, float, float], ...]:
+        """(x_m, y_m, cos yaw, sin yaw) of each range sensor: derived once per geometry, not per scan.
+        (cached_property writes the instance __dict__, so it works on a frozen dataclass; it is
+        not a field, so eq, hash and replace() ignore it.)"""
+        return tuple((x, y, math.cos(yaw), math.sin(yaw)) for x, y, yaw in self.sensor_poses)
 
 
 @dataclass(frozen=True)

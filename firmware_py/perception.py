@@ -12,7 +12,6 @@ with many points the data decide. The result is clamped to [obstacle_radius_min_
 
 from __future__ import annotations
 
-import functools
 import math
 
 from firmware_py.frozen import frozen
@@ -36,24 +35,26 @@ class Track:
     sums: tuple[float, ...] = ()              #: the points' fit statistics (see point_sums)
 
 
+def find_track(tracks: tuple[Track, ...], track_id: int) -> Track | None:
+    """The track with ``track_id``, or None (a plain loop: this runs every tick)."""
+    for t in tracks:
+        if t.id == track_id:
+            return t
+    return None
+
+
 def hit_points(pose: Pose, ranges_m: tuple[float, ...], robot: RobotGeometry) -> list[tuple[int, float, float]]:
     """(beam index, x, y) in the world frame for every beam that reports an echo (< max range)."""
     c, s = math.cos(pose.theta), math.sin(pose.theta)
     out = []
     r_max = robot.beam_max_range_m
-    for i, (rng, (mx, my, cy, sy)) in enumerate(zip(ranges_m, _sensor_frames(robot.sensor_poses))):
+    for i, (rng, (mx, my, cy, sy)) in enumerate(zip(ranges_m, robot.sensor_frames)):
         if not (0.0 <= rng < r_max):
             continue
         # beam direction: rotate the sensor's (cos, sin) of yaw by theta (no per-beam trig)
         ux, uy = c * cy - s * sy, s * cy + c * sy
         out.append((i, pose.x + c * mx - s * my + rng * ux, pose.y + s * mx + c * my + rng * uy))
     return out
-
-
-@functools.lru_cache(maxsize=8)
-def _sensor_frames(sensor_poses: tuple[tuple[float, float, float], ...]) -> tuple[tuple[float, float, float, float], ...]:
-    """(x, y, cos yaw, sin yaw) per sensor: computed once per geometry (a pure cache of a constant)."""
-    return tuple((mx, my, math.cos(yaw), math.sin(yaw)) for mx, my, yaw in sensor_poses)
 
 
 def solve_sym3(a: float, b: float, c: float, d: float, e: float, f: float,
@@ -239,14 +240,17 @@ def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m:
     hits = hit_points(pose, ranges_m, robot)
     assigned: dict[int, list[tuple[float, float]]] = {}
     free: list[tuple[int, float, float]] = []
+    circles = [(t.id, t.circle.x, t.circle.y, t.circle.radius) for t in tracks]
+    hypot, gate = math.hypot, c.associate_gate_m
     for h in hits:
-        best, best_err = -1, c.associate_gate_m
-        for t in tracks:
-            err = abs(math.hypot(h[1] - t.circle.x, h[2] - t.circle.y) - t.circle.radius)
+        _, hx, hy = h
+        best, best_err = -1, gate
+        for tid, cx, cy, cr in circles:
+            err = abs(hypot(hx - cx, hy - cy) - cr)
             if err < best_err:
-                best, best_err = t.id, err
+                best, best_err = tid, err
         if best >= 0:
-            assigned.setdefault(best, []).append((h[1], h[2]))
+            assigned.setdefault(best, []).append((hx, hy))
         else:
             free.append(h)
     out: list[Track] = []

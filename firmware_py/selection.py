@@ -22,7 +22,7 @@ from firmware_py import limit_cycle
 from firmware_py.frozen import frozen
 from firmware_py.geometry import Pose, wrap_angle
 from firmware_py.params import Params
-from firmware_py.perception import Track
+from firmware_py.perception import Track, find_track
 from firmware_py.telemetry import Event, Mode, Phase
 
 AVOIDING = (Mode.AVOIDANCE_ATTRACTIVE, Mode.AVOIDANCE_REPULSIVE)
@@ -114,12 +114,12 @@ def select(pose: Pose, x_t: float, y_t: float, tracks: tuple[Track, ...], prev: 
     track = best_track
     if avoiding:
         if active_key is not None and active_key[0] <= best[0] and active_key[1] <= best[1] + c.hinder_hysteresis_m:
-            track = next(t for t in tracks if t.id == prev.active)
+            track = find_track(tracks, prev.active) or track
         if track.id == prev.active:
             if prev.phase == Phase.ATTRACTIVE and limit_cycle.passed_axis(pose, x_t, y_t, track.circle):
                 return Behaviour(Mode.AVOIDANCE_REPULSIVE, track.id, prev.a, Phase.REPULSIVE, Event.PHASE_SWITCH)
             return Behaviour(prev.mode, track.id, prev.a, prev.phase, Event.NONE)
-        old = next((t for t in tracks if t.id == prev.active), None)
+        old = find_track(tracks, prev.active)
         a = choose_direction(pose, x_t, y_t, track, tracks, params)
         if old is not None:
             r = params.robot.robot_radius_m

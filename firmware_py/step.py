@@ -22,7 +22,7 @@ from firmware_py.frozen import frozen
 from firmware_py.geometry import Circle, Pose
 from firmware_py.odometry import update_odometry
 from firmware_py.params import Params
-from firmware_py.perception import Track, oracle_tracks, update_tracks
+from firmware_py.perception import Track, find_track, oracle_tracks, update_tracks
 from firmware_py.selection import AVOIDING, Behaviour, select
 from firmware_py.telemetry import Event, Mode, Phase, Telemetry
 
@@ -133,14 +133,14 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     prev_mode = Mode.IDLE if new_goal and state.mode == Mode.GOAL_REACHED else state.mode
     beh = select(pose, target.x_m, target.y_m, tracks, Behaviour(prev_mode, state.active, state.a, state.phase), params)
 
-    v_cap = control_law.clearance_speed_cap(pose.x, pose.y, pose.theta, (t.circle for t in tracks),
+    v_cap = control_law.clearance_speed_cap(pose.x, pose.y, pose.theta, [t.circle for t in tracks],
                                             robot.robot_radius_m, c.epsilon_m, c.v_max_m_s)
     if beh.mode == Mode.ATTRACTION:
         theta_tilde = theta_tilde_attraction(pose, target.x_m, target.y_m)
         v = min(control_law.linear_velocity(theta_tilde, d, c), v_cap)
         omega_r = omega_r_attraction(v, theta_tilde, d)
     else:
-        circle = next(t.circle for t in tracks if t.id == beh.active)
+        circle = find_track(tracks, beh.active).circle  # type: ignore[union-attr]  # select chose it from tracks
         rcl = limit_cycle.r_cl(circle, robot.robot_radius_m, c.epsilon_m)
         r_c = rcl - c.xi_m if beh.phase == Phase.ATTRACTIVE else rcl + c.xi_m
         _, theta_tilde, omega_r_per_v = limit_cycle.setpoint(pose, circle, r_c, beh.a)

@@ -69,3 +69,18 @@ def test_cpu_plan_gives_the_controller_a_cpu_of_its_own_with_rt():
     import pytest
     with pytest.raises(ValueError, match="not one of"):
         cpu_plan(True, 5, {0, 1})
+
+
+def test_profile_tool_reports_step_and_loop_figures(tmp_path):
+    """hil.profile runs on a short scenario and reports the split it promises (figures, not limits)."""
+    from hil.profile import profile_loop, profile_step
+    sc = tmp_path / "s.toml"
+    sc.write_text('name = "short"\n[start]\nx = 0.0\ny = 0.0\ntheta = 0.0\n[target]\nx = 1.0\ny = 0.0\n'
+                  'radius = 0.1\n[[obstacle]]\nx = 0.5\ny = 0.45\nradius = 0.1\n')
+    st = profile_step(sc, repeat=1)
+    assert st["ticks"] > 10 and st["all"]["n"] == st["scan_ticks"]["n"] + st["between_scans"]["n"]
+    assert st["scan_ticks"]["n"] > 0 and st["between_scans"]["n"] > 0
+    lp = profile_loop(sc)
+    assert set(lp["per_tick_us"]) == {"plant_frames", "controller_receive", "controller_tick", "plant_receive",
+                                      "physics", "step_inside_tick"}
+    assert lp["real_time_factor"] > 0
