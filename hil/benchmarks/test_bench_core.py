@@ -116,9 +116,15 @@ def test_bench_full_cycle_no_scan_tick(benchmark):
     assert len(out) == 4
 
 
-def test_bench_codec_encode_decode(benchmark):
+import pytest  # noqa: E402
+
+
+@pytest.mark.parametrize("backend", ["compiled", "cantools"])
+def test_bench_codec_encode_decode(benchmark, backend):
+    """One WHEEL_CMD: encode (range-checked, E2E counter + CRC), E2E check, decode; both codec backends."""
     from can_db.codec import Codec, WheelCmd
-    tx, rx = Codec(), Codec()
+    _machine(benchmark)
+    tx, rx = Codec(backend=backend), Codec(backend=backend)
 
     def roundtrip():
         m = tx.encode(WheelCmd(1.0, -1.0, 7, 3))
