@@ -25,11 +25,11 @@ from can_db.e2e import E2EStatus
 from firmware_py.frozen import frozen
 from firmware_py.geometry import Circle, Pose
 from firmware_py.params import ConfigError, Params
-from firmware_py.step import Inputs, StepResult, Target, initial_state, step
+from firmware_py.step import ZERO, Inputs, StepResult, Target, initial_state, step
 from firmware_py.telemetry import Event, Mode
 
-FAULT_ENC_STALE, FAULT_RANGE_STALE, FAULT_ENC_E2E, FAULT_RANGE_E2E, FAULT_GOAL, FAULT_MALFORMED, FAULT_OVERRUN = \
-    (1 << i for i in range(7))
+FAULT_ENC_STALE, FAULT_RANGE_STALE, FAULT_ENC_E2E, FAULT_RANGE_E2E, FAULT_GOAL, FAULT_MALFORMED, FAULT_OVERRUN, \
+    FAULT_NONFINITE = (1 << i for i in range(8))
 
 RECORD_COLUMNS = ("tick", "mode", "V", "k1", "v_m_s", "omega_rad_s", "w_left_rad_s", "w_right_rad_s", "theta_tilde",
                   "active", "events", "saturated", "x_odom_m", "y_odom_m", "V_bs", "guarantee_void", "fault_bits")
@@ -197,6 +197,12 @@ class ControllerNode:
         res = step(self.params, self.state, Inputs(enc.ticks_left, enc.ticks_right, ranges, self.oracle,
                                                    self._goal, fault), self.period_s)
         self._goal = None
+        if not (math.isfinite(res.command.left_rad_s) and math.isfinite(res.command.right_rad_s)):
+            # never put a NaN/inf on the bus (it would not encode, and the loop would die): stop the
+            # wheels and say so; the state keeps what the core returned, so the fault persists
+            # until the core produces finite commands again
+            res = dataclasses.replace(res, command=ZERO)
+            faults |= FAULT_NONFINITE
         self.state, self.last = res.state, res
         t = res.telemetry
         if overrun:

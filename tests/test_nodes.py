@@ -245,3 +245,31 @@ def test_lockstep_refuses_decimated_status(tmp_path):
     r = subprocess.run([sys.executable, "-m", "firmware_py", "-i", "virtual", "-c", "x", "--mode", "lockstep",
                         "--config", str(cfg), "--max-ticks", "1"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "status_every" in r.stderr
+
+
+def test_non_finite_command_is_replaced_by_zero_and_reported(monkeypatch):
+    import dataclasses
+    import math
+
+    import firmware_py.node as node_mod
+    from firmware_py.node import FAULT_NONFINITE
+    from firmware_py.step import WheelCommand
+    ctrl, plant = pair()
+    real = node_mod.step
+
+    def broken(*a):
+        res = real(*a)
+        return dataclasses.replace(res, command=WheelCommand(math.nan, 1.0))
+    exchange(ctrl, plant)
+    monkeypatch.setattr(node_mod, "step", broken)
+    rec, out = exchange(ctrl, plant)
+    codec = Codec()
+    cmd = codec.decode(out[0])
+    status = next(codec.decode(m) for m in out if m.arbitration_id == codec.frame_id("CTRL_STATUS"))
+    assert (cmd.left_rad_s, cmd.right_rad_s) == (0.0, 0.0)
+    assert status.fault_bits & FAULT_NONFINITE
+    assert rec.w_left_rad_s == 0.0 and rec.fault_bits & FAULT_NONFINITE
+    monkeypatch.setattr(node_mod, "step", real)
+    _, out = exchange(ctrl, plant)
+    status = next(codec.decode(m) for m in out if m.arbitration_id == codec.frame_id("CTRL_STATUS"))
+    assert not status.fault_bits & FAULT_NONFINITE
