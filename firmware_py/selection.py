@@ -94,15 +94,17 @@ def select(pose: Pose, x_t: float, y_t: float, tracks: tuple[Track, ...], prev: 
     best: tuple[bool, float, int] | None = None
     best_track: Track | None = None
     active_key: tuple[bool, float, int] | None = None
+    rr, eps, detection, hysteresis = params.robot.robot_radius_m, c.epsilon_m, c.detection_range_m, c.hinder_hysteresis_m
     for t in tracks:
-        edge = math.hypot(t.circle.x - pose.x, t.circle.y - pose.y) - t.circle.radius
-        if edge > c.detection_range_m:
+        o = t.circle
+        edge = math.hypot(o.x - pose.x, o.y - pose.y) - o.radius
+        if edge > detection:
             continue
-        rcl = limit_cycle.r_cl(t.circle, params.robot.robot_radius_m, c.epsilon_m)
+        rcl = limit_cycle.r_cl(o, rr, eps)
         is_active = avoiding and t.id == prev.active
-        margin = 0.0 if is_active else c.hinder_hysteresis_m
-        intr = limit_cycle.intrudes(pose, t.circle, rcl + c.xi_m)
-        if intr or limit_cycle.hinders(pose, x_t, y_t, t.circle, rcl, margin):
+        margin = 0.0 if is_active else hysteresis
+        intr = limit_cycle.intrudes(pose, o, rcl + c.xi_m)
+        if intr or limit_cycle.hinders(pose, x_t, y_t, o, rcl, margin):
             key = (not intr, edge, t.id)
             if is_active:
                 active_key = key
