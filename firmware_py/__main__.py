@@ -14,7 +14,7 @@ from can.cli import add_bus_arguments, create_bus_from_namespace
 from firmware_py.geometry import Pose
 from firmware_py.node import ControllerNode
 from firmware_py.params import ConfigError, Params, load_params
-from firmware_py.runtime import RecordWriter, request_realtime, run_lockstep, run_realtime
+from firmware_py.runtime import RecordWriter, Scheduler, request_realtime, run_lockstep, run_realtime
 from firmware_py.step import Target
 
 
@@ -43,6 +43,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rt", action="store_true", help="SCHED_FIFO, CPU affinity (--cpu) and gc.freeze(); warns if not permitted")
     p.add_argument("--cpu", type=int, help="CPU to pin to with --rt")
     p.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority with --rt (1-99, default 50)")
+    p.add_argument("--spin-us", type=float, default=0.0, metavar="US",
+                   help="realtime: wake up US before each deadline and poll the clock up to it (tick starts within "
+                        "~1 µs of the deadline unless the wake-up itself is later than US; costs up to US of CPU "
+                        "per period; for a controller on a CPU of its own). Default 0: sleep to the deadline")
     p.add_argument("--start", type=float, nargs=3, metavar=("X", "Y", "THETA"), default=(0.0, 0.0, 0.0),
                    help="initial odometry pose (m, m, rad)")
     p.add_argument("--goal", type=float, nargs=3, metavar=("X", "Y", "R"),
@@ -64,6 +68,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--goal: R must be > 0")
     if not 1 <= a.priority <= 99:
         p.error(f"--priority: must be in 1..99, got {a.priority}")
+    if not 0.0 <= a.spin_us < 1e6 / a.rate:
+        p.error(f"--spin-us: must be in [0, period) = [0, {1e6 / a.rate:g}) µs, got {a.spin_us:g}")
     try:
         params = load_params(a.config) if a.config else Params().check()
         node = ControllerNode(params, 1.0 / a.rate, start=Pose(*a.start),
@@ -91,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     rc = 0
     try:
         if a.mode == "realtime":
-            stats = run_realtime(bus, node, stop, rec, a.max_ticks)
+            stats = run_realtime(bus, node, stop, rec, a.max_ticks,
+                                 scheduler=Scheduler(1.0 / a.rate, spin_s=a.spin_us * 1e-6))
         else:
             stats = run_lockstep(bus, node, stop, rec, a.idle_exit, a.max_ticks)
     except can.CanError as e:

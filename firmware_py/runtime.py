@@ -68,8 +68,15 @@ class Scheduler:
     """Absolute-deadline periodic timing with an injectable clock, so its logic is testable exactly."""
 
     def __init__(self, period_s: float, clock: Callable[[], float] = time.monotonic,
-                 sleep: Callable[[float], None] = time.sleep):
+                 sleep: Callable[[float], None] = time.sleep, spin_s: float = 0.0):
+        """``spin_s`` > 0: sleep until ``spin_s`` before each deadline, then poll the clock up to it.
+        The kernel's wake-up latency (tens of µs, more under load) then delays only the early
+        wake-up, not the tick, at the cost of up to ``spin_s`` of CPU per period; for a controller
+        with a CPU of its own (``--rt --cpu``)."""
+        if not 0.0 <= spin_s < period_s:
+            raise ValueError(f"spin must be in [0, period): {spin_s} s with a period of {period_s} s")
         self.period_s = period_s
+        self.spin_s = spin_s
         self.clock, self.sleep = clock, sleep
         self.next = clock() + period_s
         self.overruns = 0
@@ -84,8 +91,16 @@ class Scheduler:
         """
         now = self.clock()
         if now <= self.next:
-            self.sleep(self.next - now)
-            self.lateness.add(max(0.0, self.clock() - self.next))
+            if self.spin_s > 0.0:
+                if self.next - now > self.spin_s:
+                    self.sleep(self.next - self.spin_s - now)
+                t = self.clock()
+                while t < self.next:
+                    t = self.clock()
+            else:
+                self.sleep(self.next - now)
+                t = self.clock()
+            self.lateness.add(max(0.0, t - self.next))
             self.next += self.period_s
             return False
         self.overruns += 1

@@ -221,6 +221,7 @@ def markdown(rep: dict[str, Any]) -> str:
     head = (f"timing: {rep['rate_hz']:g} Hz for {rep['duration_s']:g} s on {rep['bus']} "
             f"(timestamps: {rep['timestamp_source']}), stimulus {rep['stimulus']}, rt={rep['rt']}"
             + (f", controller on CPU {pl['controller_cpu']}, rig on {pl['others_cpus']}" if (pl := rep.get('placement') or {}).get('others_cpus') else "")
+            + (f", spin {pl['spin_us']:g} µs" if pl.get('spin_us') else "")
             + f"; machine {rep['machine']}\n\n")
     return head + "| measure | value | note |\n|---|---|---|\n" + "\n".join(f"| {a} | {b} | {n} |" for a, b, n in rows) + "\n"
 
@@ -245,7 +246,7 @@ def cpu_plan(rt: bool, cpu: int | None, available: set[int] | None = None) -> tu
 
 def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, duration_s: float, rt: bool,
                stimulus: str, out: Path, telemetry_every: int, cyclictest: bool = True, warmup_s: float = 1.0,
-               cpu: int | None = None, priority: int = 50) -> dict:
+               cpu: int | None = None, priority: int = 50, spin_us: float = 0.0) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     ctrl_cpu, others = cpu_plan(rt, cpu)
     old_affinity = os.sched_getaffinity(0)
@@ -266,6 +267,8 @@ def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, du
                 "--config", str(out / "params.toml"), "--goal", "1000", "0", "0.1", "--stats", str(out / "controller_stats.json")]
     if rt:
         ctrl_cmd += ["--rt", "--priority", str(priority)] + (["--cpu", str(ctrl_cpu)] if ctrl_cpu is not None else [])
+    if spin_us:
+        ctrl_cmd += ["--spin-us", repr(spin_us)]
     ctrl = subprocess.Popen(ctrl_cmd, stdout=subprocess.PIPE, stderr=open(out / "controller.stderr", "w"), text=True, env=env)
     stim = cyc = None
     samples: list[tuple[float, float, float]] = []
@@ -329,7 +332,7 @@ def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, du
         f"python-can ({iface})", "rate_hz": rate_hz, "duration_s": duration_s, "rt": rt, "stimulus": stimulus,
         "bitrate": br, "telemetry_every": telemetry_every,
         "placement": {"controller_cpu": ctrl_cpu, "others_cpus": sorted(others) if others else None,
-                      "priority": priority if rt else None},
+                      "priority": priority if rt else None, "spin_us": spin_us},
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}, Python {platform.python_version()}"
                    + (f", in VM {os.environ['VCAN_VM']}" if os.environ.get("VCAN_VM") else ""),
         "observed": observed,
@@ -367,6 +370,8 @@ def main(argv: list[str] | None = None) -> int:
                    "and the observer run on the others, cyclictest on this one")
     p.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority of controller and stimulus with "
                    "--rt (cyclictest: one above)")
+    p.add_argument("--spin-us", type=float, default=0.0, metavar="US", help="the controller's --spin-us (wake up "
+                   "US early and poll to the deadline); default 0")
     p.add_argument("--stimulus", choices=("probe", "plant"), default="probe")
     p.add_argument("--telemetry-every", type=int, help="CTRL_STATUS/TELEM/POSE decimation (default: 1 up to "
                                                        "100 Hz, rate/100 above)")
@@ -401,7 +406,7 @@ def main(argv: list[str] | None = None) -> int:
         return rc
     try:
         run_timing(iface, channel, getattr(a, "bitrate", None), a.rate, a.duration, a.rt, a.stimulus, a.out, tel,
-                   not a.no_cyclictest, cpu=a.cpu, priority=a.priority)
+                   not a.no_cyclictest, cpu=a.cpu, priority=a.priority, spin_us=a.spin_us)
     except (RuntimeError, OSError, ValueError, can.CanError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 3

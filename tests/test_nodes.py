@@ -195,6 +195,51 @@ def test_scheduler_absolute_deadlines_no_drift_and_skips_missed_ticks():
     assert s.overruns == 1 and s.skipped == 3
 
 
+class LateClock(FakeClock):
+    """Sleeps overshoot by ``late_s`` (the kernel's wake-up latency); each clock read takes ``read_s``."""
+
+    def __init__(self, late_s, read_s=1e-6):
+        super().__init__()
+        self.late_s, self.read_s, self.sleeps = late_s, read_s, []
+
+    def __call__(self):
+        self.t += self.read_s
+        return self.t
+
+    def sleep(self, dt):
+        self.sleeps.append(dt)
+        self.t += dt + self.late_s
+
+
+def test_scheduler_spin_absorbs_wake_up_latency_smaller_than_the_spin():
+    clk = LateClock(late_s=40e-6)
+    s = Scheduler(0.001, clk, clk.sleep, spin_s=100e-6)
+    starts = []
+    for _ in range(20):
+        clk.t += 200e-6            # the tick's work
+        s.wait()
+        starts.append(clk.t)
+    # every sleep ends 100 µs early (plus the 40 µs latency): the tick starts within a clock read
+    deadlines = [s.next - s.period_s * (20 - i) for i in range(20)]
+    assert all(0.0 <= t - d <= 2e-6 for t, d in zip(starts, deadlines))
+    assert s.overruns == 0 and s.lateness.quantile(0.99) <= 2.0   # µs (1 µs buckets)
+    assert all(abs(x - (1000e-6 - 200e-6 - 100e-6)) < 5e-6 for x in clk.sleeps[1:])
+
+
+def test_scheduler_without_spin_is_late_by_the_wake_up_latency():
+    clk = LateClock(late_s=40e-6)
+    s = Scheduler(0.001, clk, clk.sleep)
+    for _ in range(20):
+        clk.t += 200e-6
+        s.wait()
+    assert 39.0 <= s.lateness.quantile(0.5) <= 42.0
+
+
+def test_scheduler_spin_is_bounded_by_the_period():
+    with pytest.raises(ValueError, match="spin"):
+        Scheduler(0.001, spin_s=0.001)
+
+
 def _status_run(status_every: int, drop_ticks: set[int], n: int = 12):
     import dataclasses
 
