@@ -15,7 +15,7 @@ def run(*args, timeout=60):
 
 
 @pytest.mark.parametrize("module", ["firmware_py", "plant_sim", "hil.sil", "hil.closed_loop", "hil.paper_figures",
-                                    "hil.campaign", "can_db"])
+                                    "hil.campaign", "can_db", "hil.timing", "hil.probe", "hil.profile"])
 def test_help(module):
     r = run(module, "--help")
     assert r.returncode == 0 and "usage" in r.stdout
@@ -26,6 +26,20 @@ def test_controller_bad_config_exits_2(tmp_path):
     cfg.write_text("[runtime]\nstale_encoder_periods = 0\n")
     r = run("firmware_py", "-i", "virtual", "-c", "x", "--config", str(cfg), "--max-ticks", "1")
     assert r.returncode == 2 and "runtime.stale_encoder_periods" in r.stderr
+
+
+def test_controller_bad_spin_or_priority_exits_2():
+    r = run("firmware_py", "-i", "virtual", "-c", "x", "--rate", "1000", "--spin-us", "1000", "--max-ticks", "1")
+    assert r.returncode == 2 and "--spin-us" in r.stderr
+    r = run("firmware_py", "-i", "virtual", "-c", "x", "--priority", "0", "--max-ticks", "1")
+    assert r.returncode == 2 and "--priority" in r.stderr
+
+
+def test_profile_bad_scenario_exits_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = 3\n")
+    r = run("hil.profile", "step", str(bad))
+    assert r.returncode == 2 and "bad.toml" in r.stderr
 
 
 def test_controller_unusable_bus_exits_3():
