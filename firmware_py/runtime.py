@@ -64,6 +64,33 @@ class Histogram:
                 "p50_us": self.quantile(0.5), "p99_us": self.quantile(0.99), "p999_us": self.quantile(0.999)}
 
 
+class GcMonitor:
+    """Counts the garbage collector's runs per generation and their pauses (via ``gc.callbacks``):
+    a collection inside a tick is a pause the control step did not cause, and at 1 kHz a long one
+    is an overrun. Diagnostic only; ``close()`` removes the callback."""
+
+    def __init__(self, clock: Callable[[], float] = time.perf_counter):
+        self.clock = clock
+        self.count = [0, 0, 0]
+        self.pauses = Histogram()
+        self._t0 = 0.0
+        gc.callbacks.append(self._cb)
+
+    def _cb(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._t0 = self.clock()
+        else:
+            self.count[min(2, info.get("generation", 0))] += 1
+            self.pauses.add(self.clock() - self._t0)
+
+    def close(self) -> None:
+        if self._cb in gc.callbacks:
+            gc.callbacks.remove(self._cb)
+
+    def summary(self) -> dict:
+        return {"collections_by_generation": list(self.count), "pause": self.pauses.summary()}
+
+
 class Scheduler:
     """Absolute-deadline periodic timing with an injectable clock, so its logic is testable exactly."""
 
@@ -124,6 +151,7 @@ class LoopStats:
     lateness: Histogram | None = None
     #: the cycle split (realtime): drain + decode inputs / node.tick (step, encode) / bus sends
     phases: dict[str, Histogram] | None = None
+    gc: GcMonitor | None = None
 
     def add_exec(self, dt: float) -> None:
         self.ticks += 1
@@ -139,7 +167,8 @@ class LoopStats:
                 "send_errors": self.send_errors,
                 "exec": self.exec_hist.summary() if self.exec_hist else None,
                 "lateness": self.lateness.summary() if self.lateness else None,
-                "phases": {k: h.summary() for k, h in self.phases.items()} if self.phases else None}
+                "phases": {k: h.summary() for k, h in self.phases.items()} if self.phases else None,
+                "gc": self.gc.summary() if self.gc else None}
 
 
 class RecordWriter:
@@ -185,10 +214,22 @@ def run_realtime(bus: can.BusABC, node: ControllerNode, stop: threading.Event, r
                  on_tick: Callable[[], None] | None = None) -> LoopStats:
     sched = scheduler or Scheduler(node.period_s)
     stats = LoopStats()
+    stats.phases = {"drain": Histogram(), "tick": Histogram(), "send": Histogram()}
+    stats.gc = GcMonitor()
+    try:
+        _realtime_loop(bus, node, stop, rec, max_ticks, sched, stats, on_tick)
+    finally:
+        stats.gc.close()
+    stats.overruns, stats.skipped, stats.lateness = sched.overruns, sched.skipped, sched.lateness
+    return stats
+
+
+def _realtime_loop(bus: can.BusABC, node: ControllerNode, stop: threading.Event, rec: RecordWriter,
+                   max_ticks: int | None, sched: Scheduler, stats: LoopStats,
+                   on_tick: Callable[[], None] | None) -> None:
     overrun = False
     perf = time.perf_counter
-    drain_h, tick_h, send_h = Histogram(), Histogram(), Histogram()
-    stats.phases = {"drain": drain_h, "tick": tick_h, "send": send_h}
+    drain_h, tick_h, send_h = stats.phases["drain"], stats.phases["tick"], stats.phases["send"]  # type: ignore[index]
     while not stop.is_set() and (max_ticks is None or stats.ticks < max_ticks):
         t0 = perf()
         while True:
@@ -209,8 +250,6 @@ def run_realtime(bus: can.BusABC, node: ControllerNode, stop: threading.Event, r
         if on_tick:
             on_tick()
         overrun = sched.wait()
-    stats.overruns, stats.skipped, stats.lateness = sched.overruns, sched.skipped, sched.lateness
-    return stats
 
 
 def run_lockstep(bus: can.BusABC, node: ControllerNode, stop: threading.Event, rec: RecordWriter,

@@ -103,6 +103,31 @@ def proc_sample(pid: int) -> tuple[float, float] | None:
         return None
 
 
+def steal_seconds(stat_text: str) -> dict[str, float]:
+    """Per-CPU steal time in seconds from /proc/stat text (the 8th value of each 'cpuN' line): time
+    the hypervisor ran something else while this VM's vCPU had work. Empty when not reported."""
+    hz = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    out = {}
+    for line in stat_text.splitlines():
+        parts = line.split()
+        if parts and parts[0].startswith("cpu") and len(parts) > 8:
+            out[parts[0]] = int(parts[8]) / hz
+    return out
+
+
+def _steal_delta(before: str, after: str) -> dict[str, float] | None:
+    a, b = steal_seconds(before), steal_seconds(after)
+    d = {k: round(b[k] - a[k], 3) for k in b if k in a}
+    return d or None
+
+
+def _read_stat() -> str:
+    try:
+        return Path("/proc/stat").read_text()
+    except OSError:
+        return ""
+
+
 def analyse(frames: list[tuple[float, int, bytes]], period_s: float, t_from: float, t_to: float,
             bitrate: int) -> dict[str, Any]:
     win = [f for f in frames if t_from <= f[0] <= t_to]
@@ -185,12 +210,19 @@ def _ratio(a: float | None, b: float | None) -> float | None:
     return round(a / b, 2) if a is not None and b else None
 
 
+def _ms(seconds: float | None) -> float | None:
+    return None if seconds is None else round(1000.0 * seconds, 1)
+
+
 def markdown(rep: dict[str, Any]) -> str:
     o, c, cy = rep["observed"], rep["controller"], rep.get("cyclictest") or {}
     j, lat = o["period"]["jitter_us"], o["latency_us"]
     ex = (c.get("stats") or {}).get("exec") or {}
     ln = (c.get("stats") or {}).get("lateness") or {}
     ph = (c.get("stats") or {}).get("phases") or {}
+    gcs = (c.get("stats") or {}).get("gc") or {}
+    st = rep.get("steal_s") or {}
+    cpu_ctl = (rep.get("placement") or {}).get("controller_cpu")
 
     def f(v: Any, nd: int = 1) -> str:
         return "—" if v is None else (f"{v:.{nd}f}" if isinstance(v, float) else str(v))
@@ -207,12 +239,18 @@ def markdown(rep: dict[str, Any]) -> str:
         ("cycle split p50 / p99 [µs]: drain + decode / tick (step, encode) / send",
          " / ".join(f"{f(ph.get(k, {}).get('p50_us'))}, {f(ph.get(k, {}).get('p99_us'))}" for k in ("drain", "tick", "send")),
          "controller's histograms"),
+        ("garbage collections gen 0 / 1 / 2; pause p99 / max [µs] (controller)",
+         f"{' / '.join(str(x) for x in (gcs.get('collections_by_generation') or ['—'] * 3))}; "
+         f"{f((gcs.get('pause') or {}).get('p99_us'))} / {f((gcs.get('pause') or {}).get('max_us'))}", ""),
         ("controller wake-up lateness p50 / p99 / max [µs]", f"{f(ln.get('p50_us'))} / {f(ln.get('p99_us'))} / "
          f"{f(ln.get('max_us'))}", f"x{f(rep['ratios'].get('lateness_p99_vs_cyclictest_p99'), 2)}"),
         ("cyclictest latency p50 / p99 / max [µs]", f"{f(cy.get('p50_us'))} / {f(cy.get('p99_us'))} / {f(cy.get('max_us'))}",
          cy.get("policy", "not run")),
         ("cyclictest wake-ups late by >= 1 period (an empty loop's overruns)", f"{f(cy.get('over_period'))}",
          f"vs controller overruns {f((c.get('stats') or {}).get('overruns'))}"),
+        ("hypervisor steal during the run, controller's CPU / all [ms]",
+         f"{f(_ms(st.get(f'cpu{cpu_ctl}')) if cpu_ctl is not None else None)} / {f(_ms(st.get('cpu')))}",
+         "a VM's vCPU not running while it had work: /proc/stat"),
         ("controller CPU share / RSS start / end / max [MB]", f"{f(c.get('cpu_share'), 3)} / {f(c.get('rss_mb_start'))} / "
          f"{f(c.get('rss_mb_end'))} / {f(c.get('rss_mb_max'))}", ""),
         ("bus load measured / DBC worst case", f"{f(100 * o['bus_load_measured'] if o['bus_load_measured'] else None, 2)} % / "
@@ -272,6 +310,7 @@ def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, du
     ctrl = subprocess.Popen(ctrl_cmd, stdout=subprocess.PIPE, stderr=open(out / "controller.stderr", "w"), text=True, env=env)
     stim = cyc = None
     samples: list[tuple[float, float, float]] = []
+    stat0 = stat1 = ""
     try:
         _wait_ready(ctrl, "the controller")
         if cyclictest and shutil.which("cyclictest"):
@@ -291,11 +330,13 @@ def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, du
         stim = subprocess.Popen(stim_cmd, stdout=subprocess.PIPE, stderr=open(out / "stimulus.stderr", "w"), text=True, env=env)
         _wait_ready(stim, "the stimulus")
         t0 = time.time()
+        stat0 = _read_stat()
         while stim.poll() is None:
             s = proc_sample(ctrl.pid)
             if s:
                 samples.append((time.time() - t0, *s))
             time.sleep(0.5)
+        stat1 = _read_stat()
         ctrl.send_signal(signal.SIGTERM)
         ctrl_rc = _stop(ctrl, 20.0)
         cyc_out = cyc.communicate(timeout=duration_s + 30)[0] if cyc else ""
@@ -341,6 +382,7 @@ def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, du
                        "rss_mb_max": max(s[2] for s in samples) if samples else None,
                        "rss_series": [(round(t, 2), round(r, 2)) for t, _, r in samples]},
         "cyclictest": cy, "bus_load_dbc": dbc_total,
+        "steal_s": _steal_delta(stat0, stat1),
     }
     rep["ratios"] = {
         "jitter_p99_vs_cyclictest_p99": _ratio(observed["period"]["jitter_us"]["p99"], (cy or {}).get("p99_us")),

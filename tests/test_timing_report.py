@@ -58,6 +58,27 @@ def test_realtime_loop_reports_drain_tick_and_send_phases():
     assert set(d["phases"]) == {"drain", "tick", "send"}
     assert all(d["phases"][k]["n"] == 25 for k in d["phases"])
     assert d["exec"]["n"] == 25
+    assert len(d["gc"]["collections_by_generation"]) == 3
+    import gc as _gc
+    assert not any(getattr(cb, "__self__", None) is stats.gc for cb in _gc.callbacks)   # removed at the end
+
+
+def test_gc_monitor_counts_collections_and_pauses():
+    import gc
+
+    from firmware_py.runtime import GcMonitor
+    mon = GcMonitor()
+    try:
+        gc.collect(0)
+        gc.collect(2)
+    finally:
+        mon.close()
+    s = mon.summary()
+    assert s["collections_by_generation"][0] >= 1 and s["collections_by_generation"][2] >= 1
+    assert s["pause"]["n"] >= 2
+    n = s["pause"]["n"]
+    gc.collect(0)
+    assert mon.summary()["pause"]["n"] == n      # closed: no longer counting
 
 
 def test_cpu_plan_gives_the_controller_a_cpu_of_its_own_with_rt():
@@ -84,3 +105,16 @@ def test_profile_tool_reports_step_and_loop_figures(tmp_path):
     assert set(lp["per_tick_us"]) == {"plant_frames", "controller_receive", "controller_tick", "plant_receive",
                                       "physics", "step_inside_tick"}
     assert lp["real_time_factor"] > 0
+
+
+def test_steal_time_from_proc_stat():
+    import os
+
+    from hil.timing import _steal_delta, steal_seconds
+    hz = os.sysconf("SC_CLK_TCK")
+    before = "cpu  449134 0 56445 1752942 1149 0 3474 909 0 0\ncpu0 1 0 1 1 0 0 0 450 0 0\ncpu1 1 0 1 1 0 0 0 458 0 0\n"
+    after = "cpu  449135 0 56448 1754936 1149 0 3474 912 0 0\ncpu0 1 0 1 1 0 0 0 450 0 0\ncpu1 1 0 1 1 0 0 0 461 0 0\n"
+    assert steal_seconds(before)["cpu1"] == 458 / hz
+    d = _steal_delta(before, after)
+    assert d == {"cpu": round(3 / hz, 3), "cpu0": 0.0, "cpu1": round(3 / hz, 3)}
+    assert _steal_delta("", "") is None
