@@ -11,25 +11,12 @@ from pathlib import Path
 import can
 from can.cli import add_bus_arguments, create_bus_from_namespace
 
+from can_db.link import BusLink
 from firmware_py.geometry import Pose
 from firmware_py.node import ControllerNode
 from firmware_py.params import ConfigError, Params, load_params
 from firmware_py.runtime import RecordWriter, Scheduler, request_realtime, run_lockstep, run_realtime
 from firmware_py.step import Target
-
-
-def use_kernel_filters(bus: can.BusABC, ids) -> bool:
-    """Let the kernel (SocketCAN) or the adapter drop the frames the controller does not consume.
-
-    Only where the backend filters below python-can: BusABC's software filtering makes
-    ``recv(timeout=0)`` return None on a filtered-out frame, which would end the non-blocking drain
-    of a tick early and let inputs queue up; ``ControllerNode.receive`` discards such frames itself.
-    """
-    bus.set_filters([{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in sorted(ids)])
-    if getattr(bus, "_is_filtered", False):
-        return True
-    bus.set_filters(None)
-    return False
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -79,13 +66,16 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    def open_bus() -> can.BusABC:
+        return create_bus_from_namespace(a, receive_own_messages=False)
     try:
-        bus = create_bus_from_namespace(a, receive_own_messages=False)
+        bus = open_bus()
     except (argparse.ArgumentError, can.CanError, OSError, ValueError) as e:
         cause = e.__cause__ or e
         print(f"error: cannot open the CAN bus: {cause}", file=sys.stderr)
         return 3
-    use_kernel_filters(bus, node.listen_ids)
+    link = BusLink(bus, open_bus)
+    link.use_kernel_filters(node.listen_ids)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -97,26 +87,21 @@ def main(argv: list[str] | None = None) -> int:
     rc = 0
     try:
         if a.mode == "realtime":
-            stats = run_realtime(bus, node, stop, rec, a.max_ticks,
+            stats = run_realtime(link, node, stop, rec, a.max_ticks,
                                  scheduler=Scheduler(1.0 / a.rate, spin_s=a.spin_us * 1e-6))
         else:
-            stats = run_lockstep(bus, node, stop, rec, a.idle_exit, a.max_ticks)
-    except can.CanError as e:
-        print(f"error: the CAN bus failed: {e}", file=sys.stderr)
-        stats, rc = None, 3
+            stats = run_lockstep(link, node, stop, rec, a.idle_exit, a.max_ticks)
     finally:
-        try:
-            bus.send(node.zero_command(), timeout=0.05)   # stop the base now, not after its timeout
-        except (can.CanError, OSError):
-            pass
+        link.send(node.zero_command(), timeout=0.05)   # stop the base now, not after its timeout
         rec.close(node)
         if rec_file:
             rec_file.close()
-        bus.shutdown()
+        link.shutdown()
     if stats is not None and a.stats:
         import json
         d = stats.as_dict()
-        d.update(malformed=node.malformed, e2e_errors=node.e2e_errors, rate_hz=a.rate, mode=a.mode)
+        d.update(malformed=node.malformed, e2e_errors=node.e2e_errors, rate_hz=a.rate, mode=a.mode,
+                 link=link.stats.as_dict())
         a.stats.write_text(json.dumps(d, indent=2) + "\n", encoding="utf-8")
     if stats is not None:
         mean_us = 1e6 * stats.exec_s_sum / max(1, stats.ticks)

@@ -21,6 +21,7 @@ from typing import Callable, TextIO
 import can
 
 from can_db.codec import BaseStatus, FrameError
+from can_db.link import BusLink
 from firmware_py.node import ControllerNode
 
 ENDED_STATE = 3
@@ -201,15 +202,13 @@ class RecordWriter:
             self.f.flush()
 
 
-def _send(bus: can.BusABC, msgs: list[can.Message], stats: LoopStats) -> None:
+def _send(link: BusLink, msgs: list[can.Message], stats: LoopStats) -> None:
     for m in msgs:
-        try:
-            bus.send(m, timeout=0.01)
-        except can.CanError:
+        if not link.send(m, timeout=0.01):
             stats.send_errors += 1
 
 
-def run_realtime(bus: can.BusABC, node: ControllerNode, stop: threading.Event, rec: RecordWriter,
+def run_realtime(link: BusLink, node: ControllerNode, stop: threading.Event, rec: RecordWriter,
                  max_ticks: int | None = None, scheduler: Scheduler | None = None,
                  on_tick: Callable[[], None] | None = None) -> LoopStats:
     sched = scheduler or Scheduler(node.period_s)
@@ -217,30 +216,27 @@ def run_realtime(bus: can.BusABC, node: ControllerNode, stop: threading.Event, r
     stats.phases = {"drain": Histogram(), "tick": Histogram(), "send": Histogram()}
     stats.gc = GcMonitor()
     try:
-        _realtime_loop(bus, node, stop, rec, max_ticks, sched, stats, on_tick)
+        _realtime_loop(link, node, stop, rec, max_ticks, sched, stats, on_tick)
     finally:
         stats.gc.close()
     stats.overruns, stats.skipped, stats.lateness = sched.overruns, sched.skipped, sched.lateness
     return stats
 
 
-def _realtime_loop(bus: can.BusABC, node: ControllerNode, stop: threading.Event, rec: RecordWriter,
+def _realtime_loop(link: BusLink, node: ControllerNode, stop: threading.Event, rec: RecordWriter,
                    max_ticks: int | None, sched: Scheduler, stats: LoopStats,
                    on_tick: Callable[[], None] | None) -> None:
     overrun = False
     perf = time.perf_counter
     drain_h, tick_h, send_h = stats.phases["drain"], stats.phases["tick"], stats.phases["send"]  # type: ignore[index]
+    receive = node.receive
     while not stop.is_set() and (max_ticks is None or stats.ticks < max_ticks):
         t0 = perf()
-        while True:
-            m = bus.recv(timeout=0.0)
-            if m is None:
-                break
-            node.receive(m)
+        link.drain(receive)
         t1 = perf()
         out = node.tick(overrun)
         t2 = perf()
-        _send(bus, out, stats)
+        _send(link, out, stats)
         t3 = perf()
         drain_h.add(t1 - t0)
         tick_h.add(t2 - t1)
@@ -252,7 +248,7 @@ def _realtime_loop(bus: can.BusABC, node: ControllerNode, stop: threading.Event,
         overrun = sched.wait()
 
 
-def run_lockstep(bus: can.BusABC, node: ControllerNode, stop: threading.Event, rec: RecordWriter,
+def run_lockstep(link: BusLink, node: ControllerNode, stop: threading.Event, rec: RecordWriter,
                  idle_exit_s: float = 10.0, max_ticks: int | None = None) -> LoopStats:
     stats = LoopStats()
     sync_id = node.codec.frame_id("SYNC")
@@ -262,7 +258,7 @@ def run_lockstep(bus: can.BusABC, node: ControllerNode, stop: threading.Event, r
     idle_since = time.monotonic()
     perf = time.perf_counter
     while not stop.is_set() and (max_ticks is None or stats.ticks < max_ticks):
-        m = bus.recv(timeout=0.2)
+        m = link.recv(timeout=0.2)
         if m is None:
             if time.monotonic() - idle_since > idle_exit_s:
                 break
@@ -275,11 +271,11 @@ def run_lockstep(bus: can.BusABC, node: ControllerNode, stop: threading.Event, r
                 node.receive(m)
                 continue
             if k == last_sync:      # the base did not get our reply: send it again
-                _send(bus, last_out, stats)
+                _send(link, last_out, stats)
                 continue
             t0 = perf()
             last_out = node.tick()
-            _send(bus, last_out, stats)
+            _send(link, last_out, stats)
             stats.add_exec(perf() - t0)
             last_sync = k
             rec.write(node)

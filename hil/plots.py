@@ -49,16 +49,20 @@ def plot_trajectory(path: Path, scenario, series: Sequence[tuple[str, list[float
 
 
 def plot_lyapunov(path: Path, t: list[float], V: list[float], modes: list[str], k1: list[float] | None = None,
-                  title: str = "") -> None:
-    """Figs. 4 and 6: V over time with the active controller, and k1 when given."""
+                  title: str = "", gaps: Sequence[tuple[float, float]] = (), note: str = "") -> None:
+    """Figs. 4 and 6: V over time with the active controller, and k1 when given. ``gaps`` (time
+    spans with no data, e.g. frames missing from a bus log) are shaded red; ``note`` goes under the title."""
     plt = _plt()
     n = 3 if k1 is not None else 2
     fig, axes = plt.subplots(n, 1, figsize=(7.5, 2.2 * n + 0.6), sharex=True)
+    for ax in axes:
+        for a, b in gaps:
+            ax.axvspan(a, b, color="tab:red", alpha=0.25, lw=0)
     axes[0].plot(t, V, lw=1.2)
     axes[0].set_ylabel("V = θ̃²/2")
     axes[0].set_yscale("symlog", linthresh=1e-4)
     axes[0].grid(alpha=0.3)
-    axes[1].step(t, [MODE_LEVEL.get(m, -1) for m in modes], where="post", lw=1.2, color="tab:orange")
+    axes[1].step(t, [MODE_LEVEL.get(m, -1) if m else float("nan") for m in modes], where="post", lw=1.2, color="tab:orange")
     axes[1].set_yticks([1, 2, 3, 4], ["attraction", "avoid (attr.)", "avoid (rep.)", "goal"])
     axes[1].set_ylabel("controller")
     axes[1].grid(alpha=0.3)
@@ -67,8 +71,9 @@ def plot_lyapunov(path: Path, t: list[float], V: list[float], modes: list[str], 
         axes[2].set_ylabel("k1")
         axes[2].grid(alpha=0.3)
     axes[-1].set_xlabel("t [s]")
-    if title:
-        axes[0].set_title(title)
+    if title or note:
+        axes[0].set_title(title + (f"\n{note} (shaded: no data)" if note else ""),
+                          color="tab:red" if note else "black")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import signal
@@ -27,6 +28,7 @@ from pathlib import Path
 import can
 
 from firmware_py.node import Record, bus_params
+from hil.buslog import DEFAULT_RCVBUF, check_log, controller_frame_ids, describe, expected_frames
 from firmware_py.params import ConfigError, load_params, params_to_toml
 from hil.closed_loop import add_run_arguments, overrides
 from hil.loop import controller_params, default_time_limit, make_summary, trace_csv, trace_row
@@ -90,7 +92,8 @@ def resolve_bus(choice: str) -> tuple[str, str] | None:
     return "socketcan", choice
 
 
-def _wait_ready(proc: subprocess.Popen, what: str, timeout_s: float = 60.0) -> None:
+def _wait_ready(proc: subprocess.Popen, what: str, timeout_s: float = 60.0) -> str:
+    """Wait for the child's READY line (which may carry a JSON object after the word); returns it."""
     t0 = time.monotonic()
     assert proc.stdout is not None
     while time.monotonic() - t0 < timeout_s:
@@ -99,8 +102,8 @@ def _wait_ready(proc: subprocess.Popen, what: str, timeout_s: float = 60.0) -> N
             if proc.poll() is not None:
                 raise RuntimeError(f"{what} exited with code {proc.returncode} before it was ready")
             continue
-        if line.strip() == "READY":
-            return
+        if line.strip() == "READY" or line.startswith("READY "):
+            return line.strip()
     raise RuntimeError(f"{what} did not become ready in {timeout_s:.0f} s")
 
 
@@ -123,30 +126,46 @@ def merge_trace(truth_csv: Path, record_csv: Path) -> tuple[list[tuple], list[Re
     return [trace_row(truth[i], recs[i]) for i in range(n)], recs[:n]   # type: ignore[arg-type]
 
 
-def plot_bus_figures(out: Path, log: Path, scenario, params, rate_hz: float) -> dict:
+def plot_bus_figures(out: Path, log: Path, scenario, params, rate_hz: float, check: dict | None = None) -> dict:
     """Figs. 4-6 and 5 from the bus log alone; time is the controller's tick (CTRL_STATUS.Tick) / rate,
-    i.e. simulated time, also in lockstep where the bus runs faster than real time."""
-    from hil.buslog import read_bus_log
+    i.e. simulated time, also in lockstep where the bus runs faster than real time. Where the log
+    lacks ticks the curves break and the gap is shaded; an incomplete log says so in the title."""
+    from hil.buslog import read_bus_log, with_breaks
     from hil.plots import plot_lyapunov, plot_trajectory
     bt = read_bus_log(log)
+    note = ""
+    gaps_s: list[tuple[float, float]] = []
+    if check is not None and not check["complete"]:
+        note = f"bus log INCOMPLETE: {check['log_frames_missing']} of {check['log_frames_expected']} frames missing"
+        gaps_s = [(a / rate_hz, (b + 1) / rate_hz) for a, b in check["missing_controller_ticks"]]
     if bt.t:
-        t0 = bt.tick[0]
-        plot_lyapunov(out / "bus_lyapunov.png", [(k - t0) / rate_hz for k in bt.tick], bt.V, bt.mode, bt.k1,
-                      "from the bus log: V, controller, k1")
+        ticks, V, k1 = with_breaks(bt.tick, bt.V, bt.k1)
+        modes_idx = with_breaks(bt.tick, list(range(len(bt.mode))))[1]
+        modes = [bt.mode[int(i)] if i == i else "" for i in modes_idx]
+        plot_lyapunov(out / "bus_lyapunov.png", [k / rate_hz for k in ticks], V, modes, k1,
+                      "from the bus log: V, controller, k1", gaps=gaps_s, note=note)
     if bt.x:
-        plot_trajectory(out / "bus_trajectory.png", scenario, [("odometry (CTRL_POSE)", bt.x, bt.y)], (),
-                        params.robot.robot_radius_m, params.controller.epsilon_m, "from the bus log: CTRL_POSE")
+        _, xs, ys = with_breaks(bt.pose_tick, bt.x, bt.y)
+        plot_trajectory(out / "bus_trajectory.png", scenario, [("odometry (CTRL_POSE)", xs, ys)], (),
+                        params.robot.robot_radius_m, params.controller.epsilon_m,
+                        "from the bus log: CTRL_POSE" + (f"\n{note}" if note else ""))
     span = (bt.last_ts - bt.first_ts) if bt.first_ts is not None and bt.last_ts is not None else 0.0
-    return {"frames": bt.frames, "undecodable": bt.undecodable, "span_s": round(span, 6),
+    info = {"frames": bt.frames, "undecodable": bt.undecodable, "span_s": round(span, 6),
             "frames_per_s": round(bt.frames / span, 1) if span > 0 else None,
             "by_id": {f"0x{k:03X}": v for k, v in sorted(bt.by_id.items())}}
+    if check is not None:
+        info.update({k: v for k, v in check.items() if k != "frames"})
+    return info
 
 
 def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, rate_hz: float, out: Path,
             time_limit_s: float | None = None, bitrate: int | None = None, kill_after_s: float | None = None,
-            kill_signal: str = "KILL") -> dict:
+            kill_signal: str = "KILL", log_rcvbuf: int = DEFAULT_RCVBUF, stall_logger_s: float | None = None,
+            echo=lambda line: None) -> dict:
     sc = load_scenario(scenario_path)
     out.mkdir(parents=True, exist_ok=True)
+    for stale in ("summary.json", "trace.csv", "bus.log", "controller_stats.json"):
+        (out / stale).unlink(missing_ok=True)   # never mistake a previous run's files for this one's
     (out / "params.toml").write_text(params_to_toml(params), encoding="utf-8")
     limit = default_time_limit(sc, params) if time_limit_s is None else time_limit_s
     bus_args = ["-i", iface, "-c", channel] + (["-b", str(bitrate)] if bitrate else [])
@@ -158,28 +177,41 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
     plant_cmd = [sys.executable, "-m", "plant_sim", str(scenario_path), *bus_args, "--mode", mode, "--rate",
                  repr(rate_hz), "--time-limit", repr(limit), "--v-min", repr(params.controller.V_min),
                  "--out", str(out / "plant")]
-    log_bus = can.Bus(interface=iface, channel=channel, receive_own_messages=False,
-                      **({"bitrate": bitrate} if bitrate else {}))
-    # candump's format names an interface per line: the SocketCAN one, or "udp0" for the multicast bus.
-    logger = can.Logger(str(out / "bus.log"), channel=channel if iface == "socketcan" else "udp0")
-    notifier = can.Notifier(log_bus, [logger], timeout=0.1)
-    ctrl = subprocess.Popen(ctrl_cmd, stdout=subprocess.PIPE, stderr=open(out / "controller.stderr", "w"),
-                            text=True, env=env)
-    plant = None
-    t0 = time.monotonic()
+    # The observer: its own process with a large kernel buffer, started first, drained last.
+    rec_cmd = [sys.executable, "-m", "hil.buslog", "record", "-i", iface, "-c", channel, "--out",
+               str(out / "bus.log"), "--rcvbuf", str(log_rcvbuf)]
+    recorder = subprocess.Popen(rec_cmd, stdout=subprocess.PIPE, stderr=open(out / "recorder.stderr", "w"),
+                                text=True, env=env)
+    ctrl = plant = None
+    rec_info: dict = {}
+    stalled = False
     try:
+        ready = _wait_ready(recorder, "the bus recorder")
+        rec_info = json.loads(ready[len("READY"):] or "{}")
+        t0 = time.monotonic()   # the real-time factor includes the processes' start-up
+        ctrl = subprocess.Popen(ctrl_cmd, stdout=subprocess.PIPE, stderr=open(out / "controller.stderr", "w"),
+                                text=True, env=env)
         _wait_ready(ctrl, "the controller")
         plant = subprocess.Popen(plant_cmd, stdout=subprocess.PIPE, stderr=open(out / "plant.stderr", "w"),
                                  text=True, env=env)
         _wait_ready(plant, "the plant")
-        if kill_after_s is not None:   # fault injection: the controller dies mid-run
-            try:
-                plant_rc = plant.wait(kill_after_s)
-            except subprocess.TimeoutExpired:
-                ctrl.send_signal(getattr(signal, f"SIG{kill_signal}"))
-                plant_rc = plant.wait()
-        else:
-            plant_rc = plant.wait()
+        t_plant = time.monotonic()
+        if stall_logger_s is not None:   # fault injection: the recorder is not scheduled for a while
+            recorder.send_signal(signal.SIGSTOP)
+            stalled = True
+        deadline_kill = t_plant + kill_after_s if kill_after_s is not None else math.inf
+        deadline_cont = t_plant + stall_logger_s if stall_logger_s is not None else math.inf
+        while plant.poll() is None:
+            now = time.monotonic()
+            if now >= deadline_kill:
+                ctrl.send_signal(getattr(signal, f"SIG{kill_signal}"))   # fault injection: the controller dies
+                deadline_kill = math.inf
+            if stalled and now >= deadline_cont:
+                recorder.send_signal(signal.SIGCONT)
+                stalled = False
+            time.sleep(max(0.0, min(0.05, deadline_kill - now, deadline_cont - now)))
+        plant_rc = plant.returncode
+        wall = time.monotonic() - t0
         if mode == "realtime" and ctrl.poll() is None:
             ctrl.send_signal(signal.SIGTERM)   # a realtime controller runs until told to stop
         ctrl_rc = _stop(ctrl, 30.0)
@@ -188,11 +220,20 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
             if p is not None and p.poll() is None:
                 p.terminate()
                 _stop(p, 5.0)
-        time.sleep(0.2)
-        notifier.stop()
-        logger.stop()
-        log_bus.shutdown()
-    wall = time.monotonic() - t0
+        if stalled:
+            recorder.send_signal(signal.SIGCONT)
+        if recorder.poll() is None:
+            recorder.send_signal(signal.SIGTERM)   # drain what the kernel holds, then close the log
+        try:
+            rec_out, _ = recorder.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            recorder.kill()
+            rec_out, _ = recorder.communicate()
+    for line in reversed((rec_out or "").splitlines()):
+        if line.startswith("{"):
+            rec_info.update(json.loads(line))
+            break
+    rec_info["rc"] = recorder.returncode
     plant_summary = json.loads((out / "plant" / "summary.json").read_text())
     shutil.copy(out / "plant" / "truth.csv", out / "truth.csv")
     rows, recs = merge_trace(out / "truth.csv", out / "controller.csv")
@@ -200,13 +241,18 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
     summary = make_summary(sc, params, rate_hz, plant_summary["outcome"], plant_summary["time_s"],
                            plant_summary["min_clearance_m"], plant_summary["path_length_m"], rows,
                            switch_table(recs, params.controller.V_min, 1.0 / rate_hz))
-    bus_info = plot_bus_figures(out, out / "bus.log", sc, params, rate_hz)
+    stats_path = out / "controller_stats.json"
+    cstats = json.loads(stats_path.read_text()) if stats_path.exists() else None
+    n_ctrl_ticks = cstats["ticks"] if cstats else sum(1 for _ in (out / "controller.csv").open()) - 1
+    expected, source = expected_frames(cstats, plant_summary, controller_frame_ids())
+    check = check_log(out / "bus.log", expected, source, n_ctrl_ticks - 1 if n_ctrl_ticks > 0 else None, rec_info)
+    bus_info = plot_bus_figures(out, out / "bus.log", sc, params, rate_hz, check)
+    echo(describe(check))
     summary["sil"] = {"bus": f"{iface}:{channel}", "mode": mode, "wall_s": round(wall, 3),
                       "real_time_factor": round(plant_summary["time_s"] / wall, 2) if wall > 0 else None,
                       "plant_rc": plant_rc, "controller_rc": ctrl_rc, "cmd_timeouts": plant_summary["cmd_timeouts"],
-                      "cmd_e2e_errors": plant_summary["cmd_e2e_errors"],
-                      "controller_stats": json.loads((out / "controller_stats.json").read_text())
-                      if (out / "controller_stats.json").exists() else None, "controller_stderr":
+                      "cmd_e2e_errors": plant_summary["cmd_e2e_errors"], "controller_stats": cstats,
+                      "last_controller_tick": n_ctrl_ticks - 1, "controller_stderr":
                       (out / "controller.stderr").read_text().strip().splitlines()[-1:], "bus_log": bus_info}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return summary
@@ -225,6 +271,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--kill-controller-after", type=float, metavar="S",
                    help="fault injection: signal the controller S seconds (wall) after the plant started")
     p.add_argument("--kill-signal", choices=("KILL", "TERM", "INT"), default="KILL")
+    p.add_argument("--log-rcvbuf", type=int, default=DEFAULT_RCVBUF, metavar="BYTES",
+                   help=f"the bus recorder's kernel receive buffer (default {DEFAULT_RCVBUF >> 20} MiB; 0: the "
+                        "kernel's minimum)")
+    p.add_argument("--stall-logger", type=float, metavar="S",
+                   help="fault injection: stop the bus recorder (SIGSTOP) for S seconds (wall) from the plant's "
+                        "start; what it loses is reported, the run does not depend on it")
     a = p.parse_args(argv)
     try:
         sc = load_scenario(a.scenario)
@@ -248,14 +300,15 @@ def main(argv: list[str] | None = None) -> int:
     out = a.out or Path("out") / "sil" / sc.name
     try:
         s = run_sil(Path(a.scenario), params, bus[0], bus[1], a.mode, a.rate, out, a.time_limit, a.bitrate,
-                    a.kill_controller_after, a.kill_signal)
+                    a.kill_controller_after, a.kill_signal, a.log_rcvbuf, a.stall_logger, echo=print)
     except (RuntimeError, OSError, can.CanError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 3
     si = s["sil"]
     print(f"{sc.name}: {s['outcome']} in {s['time_s']:.2f} s over {si['bus']} ({si['mode']}), min clearance "
-          f"{s['min_clearance_m']:.3f} m, {len(s['switches'])} switches, {si['bus_log']['frames']} frames, "
-          f"real-time factor {si['real_time_factor']} -> {out}")
+          f"{s['min_clearance_m']:.3f} m, {len(s['switches'])} switches, {si['bus_log']['frames']} frames logged"
+          f"{'' if si['bus_log']['complete'] else ' (INCOMPLETE, see above)'}, real-time factor "
+          f"{si['real_time_factor']} -> {out}")
     return 0
 
 

@@ -1,8 +1,9 @@
 """python -m hil.timing: scripted timing and latency test of the controller on a real bus.
 
-Starts the controller in realtime mode, a stimulus node (``hil.probe``, or the plant) and, in this
-process, an independent observer that records every frame with its receive timestamp (the
-kernel's SO_TIMESTAMP on SocketCAN; python-can's timestamp elsewhere). From the observer's record,
+Starts the controller in realtime mode, a stimulus node (``hil.probe``, or the plant) and an
+independent observer (``hil.buslog record``, its own process) that records every frame with its
+receive timestamp (the kernel's SO_TIMESTAMP on SocketCAN; python-can's timestamp elsewhere); the
+frames it missed are counted against the controller's own transmit counters. From the observer's record,
 not the controller's word alone, it measures:
 
 - period: intervals between successive WHEEL_CMD frames -> jitter p50/p99/p99.9/max, overruns
@@ -44,14 +45,9 @@ from hil.sil import VCAN_HELP, _stop, _wait_ready, in_private_netns, reexec_in_n
 CMD_ID, ENC_ID, STATUS_ID = 0x100, 0x200, 0x110
 
 
-class Recorder(can.Listener):
-    """The observer: (timestamp, id, data) of every frame, appended from the notifier thread."""
-
-    def __init__(self) -> None:
-        self.frames: list[tuple[float, int, bytes]] = []
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self.frames.append((msg.timestamp, msg.arbitration_id, bytes(msg.data)))
+def read_frames(log: Path) -> list[tuple[float, int, bytes]]:
+    """(timestamp, id, data) of every frame in the observer's log, in time order."""
+    return sorted((m.timestamp, m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(log)))
 
 
 def quantiles(values: list[float]) -> dict[str, float | None]:
@@ -223,6 +219,7 @@ def markdown(rep: dict[str, Any]) -> str:
     gcs = (c.get("stats") or {}).get("gc") or {}
     st = rep.get("steal_s") or {}
     cpu_ctl = (rep.get("placement") or {}).get("controller_cpu")
+    ob = rep.get("observer") or {}
 
     def f(v: Any, nd: int = 1) -> str:
         return "—" if v is None else (f"{v:.{nd}f}" if isinstance(v, float) else str(v))
@@ -253,6 +250,11 @@ def markdown(rep: dict[str, Any]) -> str:
          "a VM's vCPU not running while it had work: /proc/stat"),
         ("controller CPU share / RSS start / end / max [MB]", f"{f(c.get('cpu_share'), 3)} / {f(c.get('rss_mb_start'))} / "
          f"{f(c.get('rss_mb_end'))} / {f(c.get('rss_mb_max'))}", ""),
+        ("observer: controller frames logged / sent by it (missing)",
+         f"{f(ob.get('controller_frames_logged'))} / {f(ob.get('controller_frames_sent'))} "
+         f"({f(ob.get('controller_frames_missing'))})",
+         "the figures above are from the log; a frame it lacks is a gap in them" +
+         ("" if not ob.get("controller_frames_missing") else ": LOG INCOMPLETE")),
         ("bus load measured / DBC worst case", f"{f(100 * o['bus_load_measured'] if o['bus_load_measured'] else None, 2)} % / "
          f"{f(100 * rep['bus_load_dbc'], 2)} %", f"{rep['bitrate']} bit/s"),
     ]
@@ -289,7 +291,7 @@ def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, du
     ctrl_cpu, others = cpu_plan(rt, cpu)
     old_affinity = os.sched_getaffinity(0)
     if others:
-        os.sched_setaffinity(0, others)   # the observer's notifier thread (started below) inherits it
+        os.sched_setaffinity(0, others)   # the recorder, stimulus and cyclictest started below inherit it
     period = 1.0 / rate_hz
     # CTRL_STATUS at the DBC's 100 Hz like the telemetry (its cycle time is 10 ms); every command
     # still goes out each tick and names its inputs, which is what the pairing needs
@@ -297,21 +299,25 @@ def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, du
     (out / "params.toml").write_text(params_to_toml(params))
     bus_args = ["-i", iface, "-c", channel] + (["-b", str(bitrate)] if bitrate else [])
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    rec = Recorder()
-    obs = can.Bus(interface=iface, channel=channel, receive_own_messages=False, **({"bitrate": bitrate} if bitrate else {}))
-    logger = can.Logger(str(out / "bus.log"), channel=channel if iface == "socketcan" else "udp0")
-    notifier = can.Notifier(obs, [rec, logger], timeout=0.05)
+    # The observer: hil.buslog's recorder process (large kernel buffer, drained at the end), on the
+    # rig's CPUs; what it still loses is counted against the controller's own transmit counters.
+    (out / "bus.log").unlink(missing_ok=True)
+    recorder = subprocess.Popen([sys.executable, "-m", "hil.buslog", "record", "-i", iface, "-c", channel, "--out",
+                                 str(out / "bus.log")], stdout=subprocess.PIPE,
+                                stderr=open(out / "recorder.stderr", "w"), text=True, env=env)
     ctrl_cmd = [sys.executable, "-m", "firmware_py", *bus_args, "--mode", "realtime", "--rate", repr(rate_hz),
                 "--config", str(out / "params.toml"), "--goal", "1000", "0", "0.1", "--stats", str(out / "controller_stats.json")]
     if rt:
         ctrl_cmd += ["--rt", "--priority", str(priority)] + (["--cpu", str(ctrl_cpu)] if ctrl_cpu is not None else [])
     if spin_us:
         ctrl_cmd += ["--spin-us", repr(spin_us)]
-    ctrl = subprocess.Popen(ctrl_cmd, stdout=subprocess.PIPE, stderr=open(out / "controller.stderr", "w"), text=True, env=env)
-    stim = cyc = None
+    ctrl = stim = cyc = None
     samples: list[tuple[float, float, float]] = []
     stat0 = stat1 = ""
     try:
+        _wait_ready(recorder, "the bus recorder")
+        ctrl = subprocess.Popen(ctrl_cmd, stdout=subprocess.PIPE, stderr=open(out / "controller.stderr", "w"),
+                                text=True, env=env)
         _wait_ready(ctrl, "the controller")
         if cyclictest and shutil.which("cyclictest"):
             pol = ["--policy=fifo", "-p", str(priority + 1)] if rt else ["--policy=other"]
@@ -345,12 +351,16 @@ def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, du
             if p is not None and p.poll() is None:
                 p.terminate()
                 _stop(p, 5.0)
-        time.sleep(0.1)
-        notifier.stop()
-        logger.stop()
-        obs.shutdown()
+        if recorder.poll() is None:
+            recorder.send_signal(signal.SIGTERM)   # drain what the kernel holds, then close the log
+        try:
+            rec_out = recorder.communicate(timeout=60)[0]
+        except subprocess.TimeoutExpired:
+            recorder.kill()
+            rec_out = recorder.communicate()[0]
         os.sched_setaffinity(0, old_affinity)
-    frames = sorted(rec.frames)
+    frames = read_frames(out / "bus.log")
+    rec_info = next((json.loads(x) for x in reversed((rec_out or "").splitlines()) if x.startswith("{")), {})
     inputs = [f[0] for f in frames if f[1] == ENC_ID]
     t_from = inputs[0] + warmup_s if inputs else 0.0
     t_to = inputs[-1] if inputs else 0.0
@@ -367,6 +377,14 @@ def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, du
         # None when the kernel did not account the process's CPU time at all (seen in the UML VM)
         cpu_share = (samples[-1][1] - samples[0][1]) / (samples[-1][0] - samples[0][0])
     _, dbc_total = busload_report(load_database(), br, rate_hz, telemetry_every, telemetry_every)
+    sent = {int(k, 16): v for k, v in (((cstats or {}).get("link") or {}).get("tx_by_id") or {}).items()}
+    seen: dict[int, int] = {}
+    for _, fid, _ in frames:
+        seen[fid] = seen.get(fid, 0) + 1
+    observer = {"controller_frames_sent": sum(sent.values()) if sent else None,
+                "controller_frames_logged": sum(seen.get(k, 0) for k in sent) if sent else None,
+                "controller_frames_missing": sum(max(0, n - seen.get(k, 0)) for k, n in sent.items()) if sent else None,
+                "recorder": rec_info}
     lateness = (cstats or {}).get("lateness") or {}
     rep: dict[str, Any] = {
         "bus": f"{iface}:{channel}", "timestamp_source": "kernel SO_TIMESTAMP" if iface == "socketcan" else
@@ -383,6 +401,7 @@ def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, du
                        "rss_series": [(round(t, 2), round(r, 2)) for t, _, r in samples]},
         "cyclictest": cy, "bus_load_dbc": dbc_total,
         "steal_s": _steal_delta(stat0, stat1),
+        "observer": observer,
     }
     rep["ratios"] = {
         "jitter_p99_vs_cyclictest_p99": _ratio(observed["period"]["jitter_us"]["p99"], (cy or {}).get("p99_us")),

@@ -20,6 +20,7 @@ import can
 from can.cli import add_bus_arguments, create_bus_from_namespace
 
 from can_db.codec import Codec
+from can_db.link import BusLink
 from can_db.report import BusRecord, switch_table
 from plant_sim.node import PlantNode
 from plant_sim.runtime import run_lockstep, run_realtime
@@ -71,11 +72,15 @@ def main(argv: list[str] | None = None) -> int:
     period = 1.0 / a.rate
     limit = a.time_limit if a.time_limit is not None else default_time_limit_s(sc, a.v_max)
     node = PlantNode(sc, period, Codec(), a.cmd_timeout)
+    def open_bus() -> can.BusABC:
+        return create_bus_from_namespace(a, receive_own_messages=False)
     try:
-        bus = create_bus_from_namespace(a, receive_own_messages=False)
+        bus = open_bus()
     except (argparse.ArgumentError, can.CanError, OSError, ValueError) as e:
         print(f"error: cannot open the CAN bus: {e.__cause__ or e}", file=sys.stderr)
         return 3
+    link = BusLink(bus, open_bus)
+    link.use_kernel_filters(node.listen_ids)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -84,18 +89,16 @@ def main(argv: list[str] | None = None) -> int:
     outcome = "aborted"
     try:
         run = run_realtime if a.mode == "realtime" else run_lockstep
-        outcome = run(bus, node, int(round(limit * a.rate)), stop)
-    except can.CanError as e:
-        print(f"error: the CAN bus failed: {e}", file=sys.stderr)
-        rc = 3
+        outcome = run(link, node, int(round(limit * a.rate)), stop)
     finally:
-        bus.shutdown()
+        link.shutdown()
         a.out.mkdir(parents=True, exist_ok=True)
         with (a.out / "truth.csv").open("w", encoding="utf-8") as f:
             f.write(",".join(TRUTH_COLUMNS) + "\n")
             for row in node.truth:
                 f.write(",".join(repr(v) for v in row) + "\n")
         s = summary(node, outcome, a.v_min)
+        s["link"] = link.stats.as_dict()
         (a.out / "summary.json").write_text(json.dumps(s, indent=2) + "\n", encoding="utf-8")
     print(f"{sc.name}: {outcome} in {s['time_s']:.2f} s, min clearance {s['min_clearance_m']:.3f} m, "
           f"cmd timeouts {node.cmd_timeouts}", file=sys.stderr)

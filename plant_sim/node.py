@@ -45,6 +45,8 @@ class PlantNode:
         self.plant = Plant(self.scenario.robot, self.scenario.world, *self.scenario.start)
         cycle_ms = self.codec.message("RANGES_0").cycle_time or 0
         self.range_every = max(1, round(cycle_ms / 1000.0 / self.period_s)) if cycle_ms else 1
+        hb_ms = self.codec.message("BASE_STATUS").cycle_time or 100
+        self.heartbeat_every = max(1, round(hb_ms / 1000.0 / self.period_s))
         self.k = 0
         self.cmd: tuple[float, float] | None = None
         self.cmd_tick = -1
@@ -61,6 +63,8 @@ class PlantNode:
         self._timed_out = False
         names = ("WHEEL_CMD", "CTRL_STATUS") + (("CTRL_TELEM",) if self.keep_views else ())
         self._wanted = frozenset(self.codec.frame_id(n) for n in names)
+        #: the frames the base process consumes: its bus filter
+        self.listen_ids = self._wanted
 
     # -- out ------------------------------------------------------------------------------------
     def frames(self) -> list[can.Message]:
@@ -75,6 +79,10 @@ class PlantNode:
 
     def sync(self) -> can.Message:
         return self.codec.encode(Sync(self.k))
+
+    def heartbeat_due(self) -> bool:
+        """BASE_STATUS goes out every ``heartbeat_every`` ticks (its DBC cycle), from the loop."""
+        return self.k % self.heartbeat_every == 0
 
     def heartbeat(self) -> can.Message:
         return self.codec.encode(BaseStatus(self.state, min(self.cmd_timeouts, 65535),

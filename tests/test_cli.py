@@ -15,7 +15,7 @@ def run(*args, timeout=60):
 
 
 @pytest.mark.parametrize("module", ["firmware_py", "plant_sim", "hil.sil", "hil.closed_loop", "hil.paper_figures",
-                                    "hil.campaign", "can_db", "hil.timing", "hil.probe", "hil.profile"])
+                                    "hil.campaign", "can_db", "hil.timing", "hil.probe", "hil.profile", "hil.buslog"])
 def test_help(module):
     r = run(module, "--help")
     assert r.returncode == 0 and "usage" in r.stdout
@@ -89,7 +89,9 @@ def test_runtime_record_does_not_grow_without_a_file():
 def test_software_filtered_buses_get_no_filters():
     """python-can's software filtering would end a non-blocking drain early: the controller must not use it."""
     import can
-    from firmware_py.__main__ import use_kernel_filters
+
+    from can_db.link import BusLink
     with can.Bus(interface="virtual", channel="f") as bus:
-        assert use_kernel_filters(bus, {0x200}) is False
-        assert not bus.filters
+        link = BusLink(bus)
+        assert link.use_kernel_filters({0x200}) is False
+        assert not bus.filters and link.filters is None

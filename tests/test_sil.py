@@ -46,6 +46,30 @@ def sil(tmp_path: Path, scenario: str, bus: str, *extra: str) -> tuple[dict, Pat
     return json.loads((out / "summary.json").read_text()), out
 
 
+def _status_ticks(log: Path) -> list[int]:
+    from can_db.codec import Codec, CtrlStatus
+    codec = Codec()
+    ticks = [codec.decode(m).tick for m in can.LogReader(str(log)) if m.arbitration_id == codec.frame_id("CTRL_STATUS")]
+    assert all(isinstance(t, int) for t in ticks)
+    return ticks   # the scenarios end before tick 65536: no unwrapping needed
+
+
+def assert_log_accounted(s: dict, out: Path, n_ticks: int) -> set[int]:
+    """Whatever the machine's load did to the recorder: the log's account adds up, and the ticks it
+    says are missing are exactly those without a CTRL_STATUS in the log. Returns the logged ticks."""
+    log = s["sil"]["bus_log"]
+    for k, n in log["expected_by_id"].items():
+        assert log["logged_by_id"].get(k, 0) + log["missing_by_id"].get(k, 0) == n, k
+    assert log["unclaimed_by_id"] == {}
+    assert log["log_frames_expected"] == sum(log["expected_by_id"].values())
+    assert log["log_frames_missing"] == sum(log["missing_by_id"].values())
+    assert log["complete"] == (log["log_frames_missing"] == 0)
+    present = set(_status_ticks(out / "bus.log"))
+    reported = {k for a, b in log["missing_controller_ticks"] for k in range(a, b + 1)}
+    assert present.isdisjoint(reported) and present | reported == set(range(n_ticks))
+    return present
+
+
 @pytest.mark.parametrize("bus", [UDP, VCAN])
 @pytest.mark.parametrize("scenario", ["paper", "gap", "corridor"])
 def test_lockstep_over_the_bus_equals_the_in_process_loop(tmp_path, bus, scenario):
@@ -58,16 +82,45 @@ def test_lockstep_over_the_bus_equals_the_in_process_loop(tmp_path, bus, scenari
     assert s["sil"]["cmd_e2e_errors"] == 0 and s["sil"]["cmd_timeouts"] == 0
     cs = s["sil"]["controller_stats"]
     assert cs["malformed"] == 0 and cs["e2e_errors"] == 0 and cs["ticks"] == len(ref.rows)
+    # every tick's command went out (+ the zero command at exit; a resent reply adds more)
+    assert s["sil"]["bus_log"]["expected_by_id"]["0x100"] >= len(ref.rows) + 1
     # the bus log is candump format, readable by python-can, and the figures were redrawn from it
     frames = list(can.LogReader(str(out / "bus.log")))
-    assert len(frames) == s["sil"]["bus_log"]["frames"] > 1000
+    assert len(frames) == s["sil"]["bus_log"]["frames"]
     assert (out / "bus_lyapunov.png").exists() and (out / "bus_trajectory.png").exists()
-    # ...and the bus alone carries the figures' data: every tick's V (= ThetaTilde^2 / 2) and k1
+    present = assert_log_accounted(s, out, len(ref.rows))
+    # ...and the bus alone carries the figures' data: V (= ThetaTilde^2 / 2) and k1 of every tick it has
     from hil.buslog import read_bus_log
     bt = read_bus_log(out / "bus.log")
-    assert bt.tick == list(range(len(ref.records)))
-    for rec, V, k1 in zip(ref.records, bt.V, bt.k1):
+    if s["sil"]["bus_log"]["complete"]:
+        assert bt.tick == list(range(len(ref.records)))
+    else:
+        print(f"bus log incomplete on this run: {s['sil']['bus_log']['missing_by_id']}")
+        assert set(bt.tick) <= present
+    for k, V, k1 in zip(bt.tick, bt.V, bt.k1):
+        rec = ref.records[k]
         assert abs(V - rec.V) <= 0.5e-4 * abs(rec.theta_tilde) + 1e-8 and abs(k1 - rec.k1) <= 0.01 + 1e-9
+
+
+@pytest.mark.parametrize("bus", [UDP, VCAN])
+def test_a_recorder_that_cannot_keep_up_is_reported_and_the_run_does_not_depend_on_it(tmp_path, bus):
+    """The recorder is stopped for the whole run with the kernel's smallest buffer: nearly everything
+    is lost, deterministically. The run is unaffected; the loss is counted, located and said."""
+    out = tmp_path / "stalled"
+    r = subprocess.run([sys.executable, "-m", "hil.sil", str(SCEN / "paper.toml"), "--bus", bus, "--out", str(out),
+                        "--stall-logger", "100000", "--log-rcvbuf", "0"], capture_output=True, text=True, cwd=ROOT,
+                       timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    sc = load_scenario(SCEN / "paper.toml")
+    ref = run_closed_loop(sc, controller_params(sc))
+    assert (out / "trace.csv").read_text() == trace_csv(ref.rows) and s["outcome"] == "reached"
+    log = s["sil"]["bus_log"]
+    assert not log["complete"] and log["log_frames_missing"] > 0.9 * log["log_frames_expected"]
+    assert "bus log INCOMPLETE" in r.stdout and "INCOMPLETE" in r.stdout.splitlines()[-1]
+    assert_log_accounted(s, out, len(ref.rows))
+    from hil.buslog import main as buslog_main
+    assert buslog_main(["check", str(out)]) == 1   # the stand-alone check agrees
 
 
 @pytest.mark.parametrize("bus", [UDP, VCAN])

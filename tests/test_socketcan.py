@@ -1,5 +1,9 @@
 """SocketCAN features the product relies on, on a real vcan0 (tier 'socketcan'; CI runs it in the vcan VM)."""
 
+import json
+import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -7,12 +11,10 @@ import can
 import pytest
 
 from can_db.codec import Codec, Encoders, WheelCmd
+from can_db.link import BusLink
 from firmware_py import Params
 from firmware_py.node import ControllerNode
 from hil.sil import socketcan_available
-from plant_sim import load_scenario
-from plant_sim.node import PlantNode
-from plant_sim.runtime import _start_heartbeat
 
 pytestmark = [pytest.mark.socketcan, pytest.mark.skipif(
     not socketcan_available("vcan0"), reason="no SocketCAN vcan0 here (the host kernel has no AF_CAN); "
@@ -20,30 +22,11 @@ pytestmark = [pytest.mark.socketcan, pytest.mark.skipif(
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_base_heartbeat_goes_through_the_kernel_bcm_and_modify_data_works():
-    node = PlantNode(load_scenario(ROOT / "hil" / "scenarios" / "paper.toml"), 0.01)
-    with can.Bus(interface="socketcan", channel="vcan0") as tx, \
-            can.Bus(interface="socketcan", channel="vcan0", can_filters=[{"can_id": 0x400, "can_mask": 0x7FF}]) as rx:
-        task = _start_heartbeat(tx, node)
-        assert type(task).__module__.startswith("can.interfaces.socketcan")   # the BCM task, not a thread
-        time.sleep(1.05)
-        node.state = 1
-        task.modify_data(node.heartbeat())
-        time.sleep(0.5)
-        task.stop()
-        frames = []
-        while (m := rx.recv(0.05)) is not None:
-            frames.append(m)
-    assert 13 <= len(frames) <= 18                       # 100 ms cycle over ~1.55 s
-    assert frames[0].data[0] & 3 == 0 and frames[-1].data[0] & 3 == 1
-
-
 def test_controller_filters_drop_frames_it_does_not_consume_in_the_kernel():
-    from firmware_py.__main__ import use_kernel_filters
     node = ControllerNode(Params(), 0.01)
     codec = Codec()
     with can.Bus(interface="socketcan", channel="vcan0") as tx, can.Bus(interface="socketcan", channel="vcan0") as rx:
-        assert use_kernel_filters(rx, node.listen_ids)   # SocketCAN filters in the kernel
+        assert BusLink(rx).use_kernel_filters(node.listen_ids)   # SocketCAN filters in the kernel
         tx.send(codec.encode(WheelCmd(1.0, 1.0)))
         tx.send(can.Message(arbitration_id=0x555, data=b"\x00", is_extended_id=False))
         t0 = time.time()
@@ -53,3 +36,35 @@ def test_controller_filters_drop_frames_it_does_not_consume_in_the_kernel():
     assert [m.arbitration_id for m in got] == [0x200]
     # kernel receive timestamps (SO_TIMESTAMP): after the send, before we read it
     assert t0 <= got[0].timestamp <= t1
+
+
+def test_bus_recorder_stopped_during_a_burst_still_logs_every_frame(tmp_path):
+    """The recorder's enlarged kernel buffer holds a 20k-frame burst sent while the recorder is not
+    running at all (SIGSTOP); with the default buffer about a fifth of such a burst is lost."""
+    log = tmp_path / "bus.log"
+    rec = subprocess.Popen([sys.executable, "-m", "hil.buslog", "record", "-i", "socketcan", "-c", "vcan0",
+                            "--out", str(log)], stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        ready = rec.stdout.readline()
+        assert ready.startswith("READY"), ready
+        assert json.loads(ready[5:])["rcvbuf_bytes"] >= 32 << 20
+        rec.send_signal(signal.SIGSTOP)
+        n = 20000
+        with can.Bus(interface="socketcan", channel="vcan0") as tx:
+            for i in range(n):
+                while True:
+                    try:
+                        tx.send(can.Message(arbitration_id=0x123, data=i.to_bytes(4, "little"), is_extended_id=False))
+                        break
+                    except can.CanOperationError:   # ENOBUFS: the sender's own queue is full; pace it
+                        time.sleep(0.001)
+        rec.send_signal(signal.SIGCONT)
+        rec.send_signal(signal.SIGTERM)
+        out, _ = rec.communicate(timeout=120)
+    finally:
+        if rec.poll() is None:
+            rec.kill()
+    info = json.loads(out.strip().splitlines()[-1])
+    frames = list(can.LogReader(str(log)))
+    assert info["frames"] == len(frames) == n
+    assert [int.from_bytes(m.data, "little") for m in frames] == list(range(n))

@@ -6,6 +6,7 @@ import can
 
 from firmware_py import Params
 from firmware_py.node import ControllerNode
+from can_db.link import BusLink
 from firmware_py.runtime import RecordWriter, Scheduler, run_realtime
 from hil.timing import parse_cyclictest
 
@@ -50,7 +51,7 @@ def test_realtime_loop_reports_drain_tick_and_send_phases():
     bus = can.Bus(interface="virtual", channel="phases", receive_own_messages=False)
     try:
         node = ControllerNode(Params(), 0.01, keep_record=False)
-        stats = run_realtime(bus, node, threading.Event(), RecordWriter(None), max_ticks=25,
+        stats = run_realtime(BusLink(bus), node, threading.Event(), RecordWriter(None), max_ticks=25,
                              scheduler=Scheduler(0.01, clock=clock.now, sleep=clock.sleep))
     finally:
         bus.shutdown()
