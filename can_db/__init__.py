@@ -1,14 +1,14 @@
-"""The CAN database: the single contract between the controller and the base (``robot.dbc``).
+"""The CAN database: the contract between the controller and the base.
 
-``load_database()`` reads the DBC shipped as package data (so an installed wheel works); ``codec``
-has typed encode/decode with AUTOSAR E2E (profile 2) protection and checking; ``busload`` the
-worst-case bus-load report (``python -m can_db busload``).
+``robot.dbc`` (package data) has lcnav's own frames; ``bases/<profile>.dbc`` each base protocol
+(``can_db.bases``). ``load_database()`` is the default bus (profile lcnav, default IDs);
+``can_db.bases.build_database(cfg)`` any other. ``codec`` has typed encode/decode with AUTOSAR E2E
+(profile 2); ``link`` the guarded bus edge both nodes share; ``busload`` the worst-case bus-load report.
 """
 
 from __future__ import annotations
 
 import functools
-from importlib import resources
 
 import cantools
 
@@ -16,13 +16,15 @@ DBC_NAME = "robot.dbc"
 
 
 def dbc_text() -> str:
-    return resources.files(__package__).joinpath(DBC_NAME).read_text(encoding="utf-8")
+    from can_db.bases import dbc_text as _text
+    return _text(None)
 
 
 @functools.lru_cache(maxsize=1)
 def load_database() -> cantools.database.can.Database:
-    """The parsed DBC (strict: overlapping signals or bad layouts fail here, not on the bus)."""
-    return cantools.database.load_string(dbc_text(), database_format="dbc", strict=True)
+    """The default bus: lcnav's frames and the lcnav base protocol, default IDs."""
+    from can_db.bases import BaseConfig, build_database
+    return build_database(BaseConfig())
 
 
 __all__ = ["DBC_NAME", "dbc_text", "load_database"]

@@ -6,7 +6,7 @@ import argparse
 import sys
 from importlib import resources
 
-from can_db import DBC_NAME, load_database
+from can_db.bases import BASES, BaseConfig, ProfileError, base_from_table, build_database, dbc_path
 from can_db.busload import report
 
 
@@ -19,20 +19,65 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--telemetry-every", type=int, default=1, help="CTRL_TELEM/CTRL_POSE every n-th tick")
     b.add_argument("--status-every", type=int, default=1, help="CTRL_STATUS every n-th tick")
     b.add_argument("--budget", type=float, help="exit 1 when the total exceeds this fraction (e.g. 0.25)")
-    sub.add_parser("path", help="print the path of the installed DBC file (for cantools dump/plot, candump tools)")
+    b.add_argument("--base", choices=BASES, default=None, help="base profile (default: the config's, else lcnav)")
+    b.add_argument("--config", help="params TOML whose [base] table (profile, node IDs, [base.ids]) describes the bus")
+    b.add_argument("--auth", default="", metavar="FRAMES",
+                   help="comma-separated frames sent with an authenticator (e.g. WHEEL_CMD,GOAL): their *_AUTH "
+                        "frames are counted")
+    pp = sub.add_parser("path", help="print the path of an installed DBC file (for cantools dump/plot, candump tools)")
+    pp.add_argument("--base", choices=BASES, help="the base protocol's DBC instead of lcnav's own frames (robot.dbc)")
     a = p.parse_args(argv)
     if a.cmd == "path":
-        with resources.as_file(resources.files("can_db").joinpath(DBC_NAME)) as f:
+        with resources.as_file(dbc_path(a.base)) as f:
             print(f)
         return 0
-    if a.bitrate <= 0 or (a.rate is not None and a.rate <= 0) or a.telemetry_every < 1 or a.status_every < 1:
-        p.error("--bitrate and --rate must be > 0, --telemetry-every and --status-every >= 1")
-    text, total = report(load_database(), a.bitrate, a.rate, a.telemetry_every, a.status_every)
+    if not (a.bitrate > 0) or (a.rate is not None and not (0 < a.rate <= 10000)) or a.telemetry_every < 1 \
+            or a.status_every < 1 or (a.budget is not None and not (0 < a.budget <= 1)):
+        p.error("--bitrate must be > 0, --rate in (0, 10000], --telemetry-every and --status-every >= 1, "
+                "--budget in (0, 1]")
+    try:
+        cfg = _base_config(a.config)
+        if a.base:
+            cfg = base_from_table({**_as_table(cfg), "profile": a.base})
+        db = build_database(cfg)
+    except (ProfileError, OSError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    auth = {x.strip() for x in a.auth.split(",") if x.strip()}
+    unknown = sorted(x for x in auth if f"{x}_AUTH" not in {m.name for m in db.messages})
+    if unknown:
+        p.error(f"--auth: no authenticator frame for {', '.join(unknown)} on this bus")
+    text, total = report(db, a.bitrate, a.rate, a.telemetry_every, a.status_every, frozenset(auth))
     print(text)
     if a.budget is not None and total > a.budget:
         print(f"over budget: {100 * total:.2f} % > {100 * a.budget:.2f} %", file=sys.stderr)
         return 1
     return 0
+
+
+def _base_config(path: str | None) -> BaseConfig:
+    if path is None:
+        return BaseConfig()
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib  # type: ignore[no-redef]
+    from pathlib import Path
+    try:
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path}: not valid TOML: {e}") from None
+    try:
+        return base_from_table(data.get("base"), "base")
+    except ProfileError as e:
+        raise ProfileError(f"{path}: {e}") from None
+
+
+def _as_table(cfg: BaseConfig) -> dict:
+    from dataclasses import fields
+    t = {f.name: getattr(cfg, f.name) for f in fields(cfg) if f.name != "ids"}
+    t["ids"] = dict(cfg.ids)
+    return t
 
 
 if __name__ == "__main__":

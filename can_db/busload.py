@@ -12,8 +12,11 @@ from dataclasses import dataclass
 
 import cantools
 
-TICK_FRAMES = ("SYNC", "WHEEL_CMD", "CTRL_STATUS", "CTRL_TELEM", "CTRL_POSE", "ENCODERS")
+#: frames sent once per control tick (their DBC cycle is the 100 Hz design rate): they follow --rate
+TICK_FRAMES = ("SYNC", "WHEEL_CMD", "WHEEL_CMD_AUTH", "CTRL_STATUS", "CTRL_TELEM", "CTRL_POSE", "ENCODERS",
+               "ENCODERS_AUTH", "Left_Set_Input_Vel", "Right_Set_Input_Vel", "MOTION_COMMAND")
 TELEMETRY_FRAMES = ("CTRL_TELEM", "CTRL_POSE")
+AUTH_SUFFIX = "_AUTH"
 
 
 def frame_bits(dlc: int, extended: bool = False) -> int:
@@ -34,14 +37,18 @@ class FrameLoad:
 
 
 def bus_load(db: cantools.database.can.Database, bitrate: int, rate_hz: float | None = None,
-             telemetry_every: int = 1, status_every: int = 1) -> list[FrameLoad]:
+             telemetry_every: int = 1, status_every: int = 1, auth: frozenset[str] | set[str] = frozenset(),
+             ) -> list[FrameLoad]:
     """Per-frame worst-case load. With ``rate_hz`` the per-tick frames (those at 10 ms in the DBC, the
     100 Hz design rate) follow the control rate, telemetry is decimated by ``telemetry_every`` and
-    CTRL_STATUS by ``status_every``."""
+    CTRL_STATUS by ``status_every``. An authenticator frame (``X_AUTH``) counts only when ``X`` is
+    in ``auth`` (it is sent only with a key configured)."""
     out = []
     for m in sorted(db.messages, key=lambda m: m.frame_id):
         cycle = float(m.cycle_time or 0)
         if not cycle:
+            continue
+        if m.name.endswith(AUTH_SUFFIX) and m.name[:-len(AUTH_SUFFIX)] not in auth:
             continue
         if rate_hz is not None and m.name in TICK_FRAMES:
             cycle = 1000.0 / rate_hz * (telemetry_every if m.name in TELEMETRY_FRAMES else
@@ -53,16 +60,19 @@ def bus_load(db: cantools.database.can.Database, bitrate: int, rate_hz: float | 
 
 
 def report(db: cantools.database.can.Database, bitrate: int, rate_hz: float | None = None,
-           telemetry_every: int = 1, status_every: int = 1) -> tuple[str, float]:
-    rows = bus_load(db, bitrate, rate_hz, telemetry_every, status_every)
+           telemetry_every: int = 1, status_every: int = 1, auth: frozenset[str] | set[str] = frozenset(),
+           ) -> tuple[str, float]:
+    rows = bus_load(db, bitrate, rate_hz, telemetry_every, status_every, auth)
     total = sum(r.load for r in rows)
     lines = [f"{'frame':<12} {'id':>6} {'dlc':>3} {'cycle ms':>9} {'bits':>5} {'bit/s':>9} {'load %':>7}"]
     for r in rows:
         lines.append(f"{r.name:<12} 0x{r.frame_id:03X} {r.dlc:>4} {r.cycle_ms:>9.2f} {r.bits:>5} {r.bits_per_s:>9.0f} "
                      f"{100 * r.load:>7.2f}")
-    events = [m.name for m in db.messages if not m.cycle_time]
+    events = [m.name for m in db.messages if not m.cycle_time and not (m.name.endswith(AUTH_SUFFIX)
+                                                                     and m.name[:-len(AUTH_SUFFIX)] not in auth)]
     lines.append(f"{'total':<12} {'':>6} {'':>3} {'':>9} {'':>5} {sum(r.bits_per_s for r in rows):>9.0f} "
                  f"{100 * total:>7.2f}")
     lines.append(f"bitrate {bitrate} bit/s, worst-case stuffing; event frames not counted: {', '.join(events) or 'none'};"
-                 " SYNC is sent in lockstep mode only.")
+                 " SYNC is sent in lockstep mode only; authenticators "
+                 + (f"of {', '.join(sorted(auth))} counted" if auth else "not counted (no key configured)") + ".")
     return "\n".join(lines), total

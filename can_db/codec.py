@@ -1,12 +1,14 @@
 """Typed frames and their codec: the plain data model beside the DBC (like cantools' Message/Signal).
 
-``Codec.encode(frame)`` -> ``can.Message`` (range-checked by cantools, E2E-protected where the DBC
-says so, with the codec's own per-frame alive counters); ``Codec.decode(msg)`` -> frame, raising
+``Codec.encode(frame)`` -> ``can.Message`` (range-checked, E2E-protected where the DBC says so,
+with the codec's own per-frame alive counters); ``Codec.decode(msg)`` -> frame, raising
 ``FrameError`` for an unknown ID, a wrong DLC or an undecodable payload. E2E checking is stateful
 per receiver: ``Codec.check(msg)`` returns an ``E2EStatus``.
 
-Both processes and the in-process loop use this one codec, so the same quantisation applies
-whether or not a bus is in between.
+This module has lcnav's own frames (``robot.dbc``); each base protocol's frames are beside its DBC
+in ``can_db.bases``. A ``Codec`` knows every frame of the database it is given (default: the
+lcnav profile; ``can_db.bases.build_database`` for the others). Both processes and the in-process
+loop use it, so the same quantisation applies whether or not a bus is in between.
 """
 
 from __future__ import annotations
@@ -16,52 +18,29 @@ import operator
 from dataclasses import dataclass, fields
 from typing import Any, Callable, ClassVar
 
+__all__ = ["Codec", "Frame", "FrameError", "Sync", "CtrlStatus", "CtrlTelem", "CtrlPose", "CtrlFault", "RangePart",
+           "Goal", "Auth", "WheelCmd", "Encoders", "BaseStatus", "ENCODER_BITS", "ENCODER_MASK", "FRAMES",
+           "split_scan", "encode_range", "decode_range", "e2e_data_ids"]
+
 import can
 import cantools
 
 from can_db import load_database
+from can_db.bases import FRAME_CLASSES
+from can_db.bases.lcnav import ENCODER_BITS, ENCODER_MASK, BaseStatus, Encoders, WheelCmd
 from can_db.e2e import E2EReceiver, E2ESender, E2EStatus
+from can_db.frame import Frame, FrameError
 from can_db.layout import MessageLayout
 
 NO_ECHO_RAW_M = 4.095     #: RANGES code for "no echo within max range"
 BEAMS_PER_FRAME = 4
 RANGE_FRAMES = 4
 MAX_BEAMS = BEAMS_PER_FRAME * RANGE_FRAMES
-ENCODER_BITS = 24         #: the ENCODERS frame carries the low 24 bits of the base's counters
-ENCODER_MASK = (1 << ENCODER_BITS) - 1
-
-
-class FrameError(ValueError):
-    """A received frame that cannot be used; ``kind`` is one of unknown_id, dlc, decode, range."""
-
-    def __init__(self, kind: str, msg: str):
-        super().__init__(msg)
-        self.kind = kind
-
-
-@dataclass(frozen=True)
-class Frame:
-    MESSAGE: ClassVar[str] = ""
-    SIGNALS: ClassVar[dict[str, str]] = {}   # field -> signal
-
-
 @dataclass(frozen=True)
 class Sync(Frame):
     tick: int
     MESSAGE: ClassVar[str] = "SYNC"
     SIGNALS: ClassVar[dict[str, str]] = {"tick": "Tick"}
-
-
-@dataclass(frozen=True)
-class WheelCmd(Frame):
-    left_rad_s: float
-    right_rad_s: float
-    tick: int = 0
-    enc_counter_used: int = 0
-    counter: int = 0
-    MESSAGE: ClassVar[str] = "WHEEL_CMD"
-    SIGNALS: ClassVar[dict[str, str]] = {"left_rad_s": "WheelLeft", "right_rad_s": "WheelRight", "tick": "Tick",
-                                         "enc_counter_used": "EncCounterUsed", "counter": "Counter"}
 
 
 @dataclass(frozen=True)
@@ -105,15 +84,6 @@ class CtrlPose(Frame):
 
 
 @dataclass(frozen=True)
-class Encoders(Frame):
-    ticks_left: int
-    ticks_right: int
-    counter: int = 0
-    MESSAGE: ClassVar[str] = "ENCODERS"
-    SIGNALS: ClassVar[dict[str, str]] = {"ticks_left": "TicksLeft", "ticks_right": "TicksRight", "counter": "Counter"}
-
-
-@dataclass(frozen=True)
 class RangePart(Frame):
     """One of the RANGES_<index> frames: beams 4*index .. 4*index+3 (inf = no echo)."""
 
@@ -122,6 +92,7 @@ class RangePart(Frame):
     beams: tuple[float, float, float, float]
     counter: int = 0
     MESSAGE: ClassVar[str] = "RANGES_{index}"
+    KEYS: ClassVar[tuple[str, ...]] = ("index",)
 
 
 @dataclass(frozen=True)
@@ -135,17 +106,35 @@ class Goal(Frame):
 
 
 @dataclass(frozen=True)
-class BaseStatus(Frame):
-    state: int
-    cmd_timeouts: int = 0
-    e2e_errors: int = 0
-    tick: int = 0
-    MESSAGE: ClassVar[str] = "BASE_STATUS"
-    SIGNALS: ClassVar[dict[str, str]] = {"state": "State", "cmd_timeouts": "CmdTimeouts", "e2e_errors": "E2EErrors",
-                                         "tick": "Tick"}
+class CtrlFault(Frame):
+    """The fault the controller is reacting to (``Source`` values below), with the device's details."""
+
+    source: int
+    axis: int = 255
+    code: int = 0
+    state: int = 255
+    count: int = 0
+    MESSAGE: ClassVar[str] = "CTRL_FAULT"
+    SIGNALS: ClassVar[dict[str, str]] = {"source": "Source", "axis": "Axis", "code": "Code", "state": "State",
+                                         "count": "Count"}
 
 
-SIMPLE = (Sync, WheelCmd, CtrlStatus, CtrlTelem, CtrlPose, Encoders, Goal, BaseStatus)
+@dataclass(frozen=True)
+class Auth(Frame):
+    """The authenticator of the ``target`` frame just sent: low 32 bits of the freshness value, truncated MAC."""
+
+    target: str
+    freshness: int
+    mac: int
+    MESSAGE: ClassVar[str] = "{target}_AUTH"
+    KEYS: ClassVar[tuple[str, ...]] = ("target",)
+    SIGNALS: ClassVar[dict[str, str]] = {"freshness": "Freshness", "mac": "MAC"}
+
+
+OWN_FRAMES = (Sync, CtrlStatus, CtrlTelem, CtrlPose, CtrlFault, RangePart, Goal, Auth)
+#: every typed frame class a Codec knows, lcnav's and each base protocol's
+FRAMES = OWN_FRAMES + FRAME_CLASSES
+SIMPLE = tuple(c for c in FRAMES if c is not RangePart)   # one signal per field
 
 
 def e2e_data_ids(msg: cantools.database.can.Message) -> tuple[int, ...] | None:
@@ -158,8 +147,20 @@ def e2e_data_ids(msg: cantools.database.can.Message) -> tuple[int, ...] | None:
     return ids
 
 
+def _resolve(name: str, classes) -> tuple[type | None, tuple]:
+    """The frame class serving message ``name`` and its key values (from the name), converted to
+    the key fields' types."""
+    for cls in classes:
+        keys = cls.match(name)
+        if keys is None:
+            continue
+        types = {f.name: f.type for f in fields(cls)}
+        return cls, tuple(int(keys[k]) if types[k] in ("int", int) else keys[k] for k in cls.KEYS)
+    return None, ()
+
+
 class Codec:
-    """Encoder/decoder for every frame of the DBC, with E2E send counters and receive checks.
+    """Encoder/decoder for every frame of the database, with E2E send counters and receive checks.
 
     ``backend="compiled"`` (default) encodes with ``can_db.layout`` (the DBC's layout compiled to
     shifts and masks, checked bit for bit against cantools in the tests); ``backend="cantools"``
@@ -171,7 +172,8 @@ class Codec:
     def __init__(self, db: cantools.database.can.Database | None = None, *, strict: bool = True,
                  e2e_max_delta: int = 1, e2e_crc: bool = True, backend: str = "compiled"):
         """``e2e_crc=False`` keeps the alive counters but neither computes nor checks CRCs: for the
-        in-process loop, where no frame can be corrupted and the CRC changes no decoded value."""
+        in-process loop, where no frame can be corrupted and the CRC changes no decoded value.
+        ``e2e_max_delta``: the largest counter step still accepted (as "some data lost", see e2e)."""
         if backend not in self.BACKENDS:
             raise ValueError(f"codec backend must be one of {self.BACKENDS}, got {backend!r}")
         self.db = db or load_database()
@@ -184,28 +186,27 @@ class Codec:
         self._senders = {fid: E2ESender(ids) for fid, ids in self._data_ids.items() if ids is not None}
         self._receivers = {fid: E2EReceiver(ids, e2e_max_delta) for fid, ids in self._data_ids.items()
                            if ids is not None}
-        self._cls_by_name = {c.MESSAGE: c for c in SIMPLE}
-        for i in range(RANGE_FRAMES):
-            self._cls_by_name[f"RANGES_{i}"] = RangePart
+        #: message name -> (frame class, key values from the name)
+        self._cls_by_name = {m.name: _resolve(m.name, FRAMES) for m in self.db.messages}
         # Per typed frame (compiled backend): a layout over its fields' signals in the fields' own
         # order, so encoding is one attrgetter and decoding feeds the constructor directly. The
         # E2E CRC and Counter are left out of the encoding layout (raw 0; set after packing).
         self._enc_plan: dict[str, tuple[MessageLayout, int, Callable[[Frame], tuple]]] = {}
-        self._dec_plan: dict[int, tuple[MessageLayout, type, tuple[type | None, ...] | None]] = {}
-        if backend != "compiled":
-            return
+        self._dec_plan: dict[int, tuple[MessageLayout, type, tuple[type | None, ...] | None, tuple]] = {}
         for m in self.db.messages:
-            cls = self._cls_by_name.get(m.name)
+            cls, keys = self._cls_by_name[m.name]
             protected = self._data_ids[m.frame_id] is not None
             if cls is RangePart:
-                i = int(m.name.rsplit("_", 1)[1])
+                i = keys[0]
                 beams = [f"Beam{BEAMS_PER_FRAME * i + j}" for j in range(BEAMS_PER_FRAME)]
                 if not {"ScanIndex", "Counter", *beams} <= {s.name for s in m.signals}:
                     raise ValueError(f"{m.name}: needs signals ScanIndex, Counter, {', '.join(beams)}")
-                self._enc_plan[m.name] = (MessageLayout(m, ["ScanIndex", *beams]), m.frame_id, _range_values)
-                self._dec_plan[m.frame_id] = (MessageLayout(m, ["ScanIndex", *beams, "Counter"]), RangePart, None)
+                if backend == "compiled":
+                    self._enc_plan[m.name] = (MessageLayout(m, ["ScanIndex", *beams]), m.frame_id, _range_values)
+                    self._dec_plan[m.frame_id] = (MessageLayout(m, ["ScanIndex", *beams, "Counter"]), RangePart, None,
+                                                  keys)
                 continue
-            if cls is None:
+            if cls is None or backend != "compiled":
                 continue
             flds = [f for f in fields(cls) if f.name in cls.SIGNALS]
             enc = [f.name for f in flds if not (protected and cls.SIGNALS[f.name] in ("CRC", "Counter"))]
@@ -217,10 +218,13 @@ class Codec:
             want = [int if f.type in ("int", int) else float for f in flds]
             have = [int if (sg.identity and not sg.is_float) else float for sg in dec.signals]
             conv = None if want == have else tuple(w if w is not h else None for w, h in zip(want, have))
-            self._dec_plan[m.frame_id] = (dec, cls, conv)
+            self._dec_plan[m.frame_id] = (dec, cls, conv, keys)
 
     def frame_id(self, name: str) -> int:
         return self._by_name[name].frame_id
+
+    def has(self, name: str) -> bool:
+        return name in self._by_name
 
     def message(self, name: str) -> cantools.database.can.Message:
         return self._by_name[name]
@@ -228,16 +232,22 @@ class Codec:
     def is_protected(self, frame_id: int) -> bool:
         return self._data_ids.get(frame_id) is not None
 
+    def receiver(self, frame_id: int) -> E2EReceiver | None:
+        return self._receivers.get(frame_id)
+
     # -- encoding -------------------------------------------------------------------------------
     def encode(self, frame: Frame, strict: bool | None = None) -> can.Message:
         """``strict=False`` skips the DBC range check (for values the caller already clamped); a
         value that does not fit its bit field raises ``EncodeError`` either way."""
         strict = self.strict if strict is None else strict
+        name = frame.MESSAGE if not frame.KEYS else frame.message_name()
         if self.backend == "cantools":
-            fid, data = self._encode_cantools(frame, strict)
+            fid, data = self._encode_cantools(frame, name, strict)
         else:
-            layout, fid, getter = self._enc_plan[frame.MESSAGE if frame.__class__ is not RangePart
-                                                 else f"RANGES_{frame.index}"]  # type: ignore[attr-defined]
+            try:
+                layout, fid, getter = self._enc_plan[name]
+            except KeyError:
+                raise KeyError(f"{name}: not a frame of this bus's database") from None
             values = getter(frame)
             if frame.__class__ is Encoders:
                 values = (values[0] & ENCODER_MASK, values[1] & ENCODER_MASK)
@@ -252,14 +262,12 @@ class Codec:
                 sender.counter = (sender.counter + 1) & 0x0F
         return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
 
-    def _encode_cantools(self, frame: Frame, strict: bool) -> tuple[int, bytes | bytearray]:
+    def _encode_cantools(self, frame: Frame, name: str, strict: bool) -> tuple[int, bytes | bytearray]:
         if isinstance(frame, RangePart):
-            name = f"RANGES_{frame.index}"
             sig: dict[str, Any] = {"ScanIndex": frame.scan_index & 0x0F}
             for j, r in enumerate(frame.beams):
                 sig[f"Beam{BEAMS_PER_FRAME * frame.index + j}"] = encode_range(r)
         else:
-            name = frame.MESSAGE
             sig = {s: getattr(frame, f) for f, s in frame.SIGNALS.items()}
             if isinstance(frame, Encoders):
                 sig["TicksLeft"] &= ENCODER_MASK
@@ -279,32 +287,36 @@ class Codec:
             raise FrameError("dlc", f"{m.name}: DLC {msg.dlc} != {m.length}")
         plan = self._dec_plan.get(m.frame_id)
         if plan is not None:
-            layout, cls, conv = plan
+            layout, cls, conv, keys = plan
             values = layout.decode(msg.data)
             if cls is RangePart:
-                i = int(m.name.rsplit("_", 1)[1])
-                return RangePart(i, values[0], (decode_range(values[1]), decode_range(values[2]),
-                                                decode_range(values[3]), decode_range(values[4])), values[5])
+                return RangePart(keys[0], values[0], (decode_range(values[1]), decode_range(values[2]),
+                                                      decode_range(values[3]), decode_range(values[4])), values[5])
             if conv is not None:
                 values = [v if c is None else c(v) for v, c in zip(values, conv)]
-            return cls(*values)
+            return cls(*keys, *values) if keys else cls(*values)
+        cls, keys = self._cls_by_name[m.name]
+        if cls is None:
+            raise FrameError("unknown_id", f"{m.name}: no typed frame for this message")
         try:
             sig = m.decode(bytes(msg.data), decode_choices=False, scaling=True)
         except Exception as e:  # cantools raises several types for bad payloads
             raise FrameError("decode", f"{m.name}: {e}") from None
-        cls = self._cls_by_name[m.name]
         if cls is RangePart:
-            i = int(m.name.rsplit("_", 1)[1])
+            i = keys[0]
             beams = tuple(decode_range(sig[f"Beam{BEAMS_PER_FRAME * i + j}"]) for j in range(BEAMS_PER_FRAME))
             return RangePart(i, int(sig["ScanIndex"]), beams, int(sig["Counter"]))  # type: ignore[arg-type]
-        return cls(*[int(sig[cls.SIGNALS[f.name]]) if f.type in ("int", int) else float(sig[cls.SIGNALS[f.name]])
-                     for f in fields(cls)])
+        vals = [int(sig[cls.SIGNALS[f.name]]) if f.type in ("int", int) else float(sig[cls.SIGNALS[f.name]])
+                for f in fields(cls) if f.name in cls.SIGNALS]
+        return cls(*keys, *vals)
 
     def check(self, msg: can.Message) -> E2EStatus:
         """E2E check against this codec's receive state (OK for unprotected frames)."""
         r = self._receivers.get(msg.arbitration_id)
-        if r is None or not self.e2e_crc:
+        if r is None:
             return E2EStatus.OK
+        if not self.e2e_crc:
+            return r.check_counter(msg.data)
         return r.check(msg.data)
 
 

@@ -9,8 +9,11 @@ tolerance (``scale * 1e-6``, value-table entries exempt), the same raw->scaled a
 check it against cantools bit for bit (``tests/test_layout.py``), so cantools remains the
 reference and the fallback (``Codec(backend="cantools")``).
 
-Only what the DBC uses is supported (little-endian signals, integer and IEEE float signals, no
-multiplexing); anything else raises ``NotImplementedError`` when the layout is built, not on the bus.
+Little-endian (Intel) and big-endian (Motorola, as AgileX uses) integer and IEEE float signals are
+supported; a big-endian signal is a contiguous bit range of the payload read as one big-endian
+integer (its DBC start bit is the MSB in the "sawtooth" numbering), so it costs the same shifts and
+masks. Multiplexing is not supported; it raises ``NotImplementedError`` when the layout is built,
+not on the bus.
 """
 
 from __future__ import annotations
@@ -26,6 +29,15 @@ EncodeError = cantools.database.errors.EncodeError
 
 _FLOAT_FORMATS = {32: struct.Struct("<f"), 64: struct.Struct("<d")}
 _UINT_FORMATS = {32: struct.Struct("<I"), 64: struct.Struct("<Q")}
+
+
+def _lsb_position(start: int, length: int, byte_order: str, n_bytes: int) -> int:
+    """Bit position of the signal's LSB in the payload read as one integer: little-endian for Intel
+    signals (DBC start bit = LSB), big-endian for Motorola ones (DBC start bit = MSB, sawtooth)."""
+    if byte_order == "little_endian":
+        return start
+    msb = 8 * (n_bytes - 1 - start // 8) + start % 8
+    return msb - length + 1
 
 
 @dataclass(frozen=True)
@@ -86,16 +98,19 @@ class MessageLayout:
         chosen = list(message.signals) if signals is None else [message.get_signal_by_name(n) for n in signals]
         sigs = []
         for s in chosen:
-            if s.byte_order != "little_endian":
-                raise NotImplementedError(f"{message.name}.{s.name}: only little-endian signals are compiled")
+            if _lsb_position(s.start, s.length, s.byte_order, message.length) < 0:
+                raise NotImplementedError(f"{message.name}.{s.name}: does not fit the frame")
             if s.is_float and s.length not in _FLOAT_FORMATS:
                 raise NotImplementedError(f"{message.name}.{s.name}: float signals must be 32 or 64 bits")
             conv = s.conversion
             sigs.append(SignalLayout(
-                s.name, s.start, s.length, s.is_signed, s.is_float, conv.scale, conv.offset, s.minimum, s.maximum,
-                frozenset(conv.choices or ()), conv.numeric_scaled_to_raw,
-                conv.scale == 1 and conv.offset == 0))
+                s.name, _lsb_position(s.start, s.length, s.byte_order, message.length), s.length, s.is_signed,
+                s.is_float, conv.scale, conv.offset, s.minimum, s.maximum, frozenset(conv.choices or ()),
+                conv.numeric_scaled_to_raw, conv.scale == 1 and conv.offset == 0))
         self.signals: tuple[SignalLayout, ...] = tuple(sigs)
+        #: per signal: True when it is big-endian (its ``start`` counts in the big-endian reading)
+        self._be = tuple(m.byte_order == "big_endian" for m in chosen)
+        self._any_be = any(self._be)
         self.signal_names = tuple(s.name for s in sigs)
         # Flat plans (tuples unpacked in the loops) keep per-signal overhead to a few bytecodes. The
         # scaled->raw arithmetic is cantools' (see cantools.database.conversion), inlined per kind:
@@ -116,20 +131,26 @@ class MessageLayout:
             enc.append((s.start, s.mask, *s.raw_range, kind, s.offset, s.scale, lo_phys, hi_phys, s.is_float, s))
         self._enc = tuple(enc)
         self._dec = tuple((s.start, s.mask, 1 << (s.length - 1) if s.is_signed else 0, 1 << s.length,
-                           s.is_float, s.identity, s.scale, s.offset, s.length) for s in sigs)
+                           s.is_float, s.identity, s.scale, s.offset, s.length, be) for s, be in zip(sigs, self._be))
 
     def encode(self, values: Sequence[float], strict: bool = True) -> bytearray:
         """Physical values -> payload. ``strict`` adds the DBC min/max check; a raw value that does
         not fit its bit field raises ``EncodeError`` either way (never wrapped silently)."""
         acc = 0
+        acc_be = 0
+        be_flags = self._be
         try:
-            for (start, mask, lo, hi, kind, offset, scale, lo_phys, hi_phys, is_float, sig), value \
-                    in zip(self._enc, values):
+            for i, ((start, mask, lo, hi, kind, offset, scale, lo_phys, hi_phys, is_float, sig), value) \
+                    in enumerate(zip(self._enc, values)):
                 if is_float:
                     raw_f = float(value)
                     if strict and (raw_f < lo_phys or raw_f > hi_phys):
                         sig.check_range(raw_f, raw_f, self.name)
-                    acc |= _UINT_FORMATS[sig.length].unpack(_FLOAT_FORMATS[sig.length].pack(raw_f))[0] << start
+                    bits = _UINT_FORMATS[sig.length].unpack(_FLOAT_FORMATS[sig.length].pack(raw_f))[0] << start
+                    if be_flags[i]:
+                        acc_be |= bits
+                    else:
+                        acc |= bits
                     continue
                 if value.__class__ is not float and value.__class__ is not int and not isinstance(value, (int, float)):
                     raise EncodeError(f'Unable to encode signal "{sig.name}" with type "{type(value).__name__}".')
@@ -139,17 +160,23 @@ class MessageLayout:
                 if raw < lo or raw > hi:
                     raise EncodeError(f'"{sig.name}" raw value {raw} does not fit {sig.length} bits '
                                       f'in message "{self.name}".')
-                acc |= (raw & mask) << start
+                if be_flags[i]:
+                    acc_be |= (raw & mask) << start
+                else:
+                    acc |= (raw & mask) << start
         except (ValueError, OverflowError) as e:   # round(nan), round(inf)
             raise EncodeError(f'message "{self.name}": {e}') from None
+        if acc_be:
+            acc |= int.from_bytes(acc_be.to_bytes(self.length, "big"), "little")
         return bytearray(acc.to_bytes(self.length, "little"))
 
     def decode(self, data: bytes | bytearray) -> list[float]:
         """Payload (exactly ``length`` bytes; the caller checks) -> physical values in signal order."""
         n = int.from_bytes(data, "little")
+        n_be = int.from_bytes(data, "big") if self._any_be else 0
         out: list[float] = []
-        for start, mask, sign_bit, span, is_float, identity, scale, offset, length in self._dec:
-            raw = (n >> start) & mask
+        for start, mask, sign_bit, span, is_float, identity, scale, offset, length, be in self._dec:
+            raw = ((n_be if be else n) >> start) & mask
             if is_float:
                 out.append(_FLOAT_FORMATS[length].unpack(_UINT_FORMATS[length].pack(raw))[0])
                 continue

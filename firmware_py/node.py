@@ -3,36 +3,70 @@
 No clock and no bus here: ``receive`` takes frames as they arrive, ``tick`` runs one period. The
 realtime and lockstep loops (``runtime.py``) and the in-process closed loop (``hil.loop``) all drive
 this same object, so every value that crosses the bus goes through the same DBC codec whether or
-not a bus is in between.
+not a bus is in between. The base's protocol is the adapter's (``firmware_py.bases``); what is the
+same for every base is here.
 
-Safety reactions (defined, never a crash): a frame that does not decode (unknown ID, wrong DLC,
-bad payload) is counted and ignored; a protected frame that fails its E2E check (CRC, repeated or
-skipped counter) is rejected and puts the controller in SAFE_STOP for that tick; encoder or range
-data older than the configured number of periods keeps it in SAFE_STOP until fresh valid data
-returns. SAFE_STOP commands zero wheel speed and sets the fault bits in CTRL_STATUS.
+Safety reactions (defined, never a crash; bits in ``firmware_py.fault_bits``):
+
+- a frame that does not decode (unknown ID, wrong DLC, bad payload) is counted and ignored;
+- a protected frame failing its E2E check, its authenticator or the plausibility checks is
+  rejected and counted; a counter jump within ``e2e_max_delta`` is "some data lost": the frame is
+  used. One bad frame is not a reason to stop: SAFE_STOP (zero command) follows from *staleness*
+  (base feedback or range data older than the configured limit) or from a base that is not ready
+  or reports a fault, and lasts until fresh valid data returns;
+- wheel feedback is plausible only if each wheel moved, since the last accepted sample, within what
+  the commands sent allow (the envelope of the commands over ``feedback_lag_s``, plus
+  ``feedback_tolerance_rad_s`` for at most ``feedback_lag_s``, plus the sensor's resolution and one
+  period of arrival jitter). A stream that jumps (a base reboot, a replay of old frames, a pushed
+  robot) or moves while the wheels are commanded to stand still is not odometry: it is rejected,
+  and while it stays rejected the feedback goes stale: SAFE_STOP;
+- a RANGES scan with a part missing is used with the beams it has, once its parts stop coming (a
+  newer scan starts, or a period passed): the missing beams are *unknown*, never free space.
+  Perception only ever uses echoes (a beam without one adds nothing), so an unknown beam adds no
+  hit and removes none; holding the scan instead would throw away the beams that did arrive;
+- a goal must be finite, inside ``goal_workspace_m``, within ``goal_max_distance_m`` of the robot,
+  with R_T in ``goal_radius_range_m``, and authenticated when a key is configured; otherwise it is
+  rejected (the first one too) and reported in CTRL_STATUS and CTRL_FAULT.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from array import array
 
 import can
 
-from can_db.codec import (ENCODER_BITS, MAX_BEAMS, NO_ECHO_RAW_M, RANGE_FRAMES, Codec, CtrlPose, CtrlStatus,
-                          CtrlTelem, Encoders, FrameError, Goal, RangePart, WheelCmd)
-from can_db.e2e import E2EStatus
+from can_db.bases import build_database
+from can_db.codec import (MAX_BEAMS, NO_ECHO_RAW_M, RANGE_FRAMES, Auth, Codec, CtrlFault, CtrlPose, CtrlStatus,
+                          CtrlTelem, FrameError, Goal, RangePart)
+from can_db.e2e import ACCEPTED, E2EStatus
+from can_db.secoc import Authenticator
+from firmware_py.bases import (AXIS_BASE, AXIS_NONE, SRC_AUTH_FAILED, SRC_BUS_ERROR, SRC_FEEDBACK_IMPLAUSIBLE,
+                               SRC_GOAL_REJECTED, SRC_NONE, BaseFault, Feedback, make_adapter)
+from firmware_py.fault_bits import (FAULT_BASE, FAULT_BUS, FAULT_ENC_E2E, FAULT_ENC_REJECTED, FAULT_ENC_STALE,
+                                    FAULT_GOAL, FAULT_LOST, FAULT_MALFORMED, FAULT_NONFINITE, FAULT_OVERRUN,
+                                    FAULT_RANGE_E2E, FAULT_RANGE_REJECTED, FAULT_RANGE_STALE, STOPPING)
 from firmware_py.frozen import frozen
 from firmware_py.geometry import Circle, Pose
 from firmware_py.params import ConfigError, Params
 from firmware_py.step import ZERO, Inputs, StepResult, Target, initial_state, step
 from firmware_py.telemetry import Event, Mode
 
-FAULT_ENC_STALE, FAULT_RANGE_STALE, FAULT_ENC_E2E, FAULT_RANGE_E2E, FAULT_GOAL, FAULT_MALFORMED, FAULT_OVERRUN, \
-    FAULT_NONFINITE = (1 << i for i in range(8))
+__all__ = ["ControllerNode", "Record", "RECORD_COLUMNS", "bus_params", "FAULT_ENC_STALE", "FAULT_RANGE_STALE",
+           "FAULT_ENC_E2E", "FAULT_RANGE_E2E", "FAULT_ENC_REJECTED", "FAULT_RANGE_REJECTED", "FAULT_GOAL",
+           "FAULT_MALFORMED", "FAULT_OVERRUN", "FAULT_NONFINITE", "FAULT_BASE", "FAULT_BUS", "FAULT_LOST",
+           "GOAL_NOT_FINITE", "GOAL_RADIUS", "GOAL_OUTSIDE", "GOAL_TOO_FAR", "GOAL_NOT_AUTHENTIC"]
 
 RECORD_COLUMNS = ("tick", "mode", "V", "k1", "v_m_s", "omega_rad_s", "w_left_rad_s", "w_right_rad_s", "theta_tilde",
-                  "active", "events", "saturated", "x_odom_m", "y_odom_m", "V_bs", "guarantee_void", "fault_bits")
+                  "active", "events", "saturated", "x_odom_m", "y_odom_m", "V_bs", "guarantee_void", "fault_bits",
+                  "fault_source")
+
+#: CTRL_FAULT.Code of a rejected goal
+GOAL_NOT_FINITE, GOAL_RADIUS, GOAL_OUTSIDE, GOAL_TOO_FAR, GOAL_NOT_AUTHENTIC = range(1, 6)
+FAULT_HOLD_S = 1.0          #: a transient fault (a rejected frame) stays in CTRL_FAULT this long
+FAULT_EVERY_S = 0.1         #: CTRL_FAULT cycle
+_RING = 1 << 16             #: ticks of command history kept for the plausibility check
 
 
 @frozen
@@ -56,35 +90,37 @@ class Record:
     V_bs: float
     guarantee_void: bool
     fault_bits: int
+    fault_source: int = 0
 
     def csv(self) -> str:
         return ",".join((str(self.tick), self.mode.name, repr(self.V), repr(self.k1), repr(self.v_m_s),
                          repr(self.omega_rad_s), repr(self.w_left_rad_s), repr(self.w_right_rad_s),
                          repr(self.theta_tilde), str(self.active_obstacle), str(int(self.events)),
                          str(int(self.saturated)), repr(self.x_m), repr(self.y_m), repr(self.V_bs),
-                         str(int(self.guarantee_void)), str(self.fault_bits)))
+                         str(int(self.guarantee_void)), str(self.fault_bits), str(self.fault_source)))
 
     @classmethod
     def parse(cls, line: str) -> "Record":
         f = line.rstrip("\n").split(",")
         return cls(int(f[0]), Mode[f[1]], float(f[2]), float(f[3]), float(f[4]), float(f[5]), float(f[6]),
                    float(f[7]), float(f[8]), int(f[9]), Event(int(f[10])), f[11] == "1", float(f[12]), float(f[13]),
-                   float(f[14]), f[15] == "1", int(f[16]))
+                   float(f[14]), f[15] == "1", int(f[16]), int(f[17]) if len(f) > 17 else 0)
 
 
-def bus_params(params: Params) -> Params:
-    """The parameters as the controller must use them behind the DBC: 24-bit encoder counters, and
-    a check that the beams, ranges and wheel speeds fit the frames."""
+def bus_params(params: Params, counter_bits: int | None = None) -> Params:
+    """The parameters as the controller must use them behind the DBC: the adapter's encoder counter
+    width (lcnav's ENCODERS carry 24 bits), and a check that beams, ranges and speeds fit the frames."""
     r = params.robot
     if len(r.sensor_poses) > MAX_BEAMS:
         raise ConfigError(f"robot.sensor_poses: the DBC carries at most {MAX_BEAMS} beams, got {len(r.sensor_poses)}")
     if r.beam_max_range_m >= NO_ECHO_RAW_M:
         raise ConfigError(f"robot.beam_max_range_m: the RANGES frames carry < {NO_ECHO_RAW_M} m, got {r.beam_max_range_m}")
-    if r.max_wheel_speed_rad_s > 32.767:
+    if params.base.profile == "lcnav" and r.max_wheel_speed_rad_s > 32.767:
         raise ConfigError(f"robot.max_wheel_speed_rad_s: WHEEL_CMD carries at most 32.767 rad/s, got {r.max_wheel_speed_rad_s}")
     if params.controller.perception != "ranges":
         raise ConfigError("controller.perception: only 'ranges' works over CAN (the oracle has no frame)")
-    return dataclasses.replace(params, robot=dataclasses.replace(r, encoder_counter_bits=ENCODER_BITS))
+    bits = counter_bits if counter_bits is not None else (24 if params.base.profile == "lcnav" else 32)
+    return dataclasses.replace(params, robot=dataclasses.replace(r, encoder_counter_bits=bits))
 
 
 def _clamp(v: float, lo: float, hi: float) -> float:
@@ -95,28 +131,39 @@ def _clamp(v: float, lo: float, hi: float) -> float:
 
 
 class ControllerNode:
-    """Codec + core. ``receive(msg)`` as frames arrive; ``tick()`` once per period -> frames to send."""
+    """Codec + adapter + core. ``receive(msg)`` as frames arrive; ``tick()`` once per period -> frames to send."""
 
     def __init__(self, params: Params, period_s: float, *, start: Pose = Pose(0.0, 0.0, 0.0),
                  target: Target | None = None, codec: Codec | None = None, oracle: tuple[Circle, ...] = (),
-                 keep_record: bool = True, telemetry: bool = True):
+                 keep_record: bool = True, telemetry: bool = True, auth: Authenticator | None = None):
         """``telemetry=False`` leaves out CTRL_TELEM/CTRL_POSE (display-only frames no node acts on):
-        for the in-process loop, where nobody would decode them. CTRL_STATUS is always sent."""
-        if oracle:
-            self.params = dataclasses.replace(params, robot=dataclasses.replace(params.robot,
-                                                                                encoder_counter_bits=ENCODER_BITS))
-        else:
-            self.params = bus_params(params)
+        for the in-process loop, where nobody would decode them. CTRL_STATUS is always sent.
+        ``auth``: the key material when ``params.security`` names a key (the shell loads it)."""
         self.period_s = period_s
-        self.codec = codec or Codec(e2e_max_delta=params.runtime.e2e_max_delta)
-        self.state = initial_state(self.params, start, target)
+        self.codec = codec or Codec(build_database(params.base), e2e_max_delta=params.runtime.e2e_max_delta)
+        self.auth = auth
+        adapter = make_adapter(params.base, params.robot, self.codec, period_s, auth)
+        if oracle:
+            self.params = dataclasses.replace(params, robot=dataclasses.replace(
+                params.robot, encoder_counter_bits=adapter.counter_bits))
+        else:
+            self.params = bus_params(params, adapter.counter_bits)
+        adapter.robot = self.params.robot
+        self.base = adapter
+        self.state = initial_state(self.params, start, None)
         self.oracle = oracle
         self.k = 0
+        rt = self.params.runtime
         self.n_beams = len(self.params.robot.sensor_poses)
-        self._enc: Encoders | None = None
-        self._enc_tick = -1
+        # a base that sends feedback slower than the control rate: at least 3 of its own periods
+        fb_period = adapter.feedback_period_s
+        self.stale_enc_ticks = rt.stale_encoder_periods if fb_period is None else \
+            max(rt.stale_encoder_periods, math.ceil(3.0 * fb_period / period_s - 1e-9))
+        self._fb: Feedback | None = None           #: the last accepted feedback sample
+        self._fb_history: list[Feedback] = []
         self._parts: dict[int, RangePart] = {}
         self._scan_index = -1
+        self._scan_first_k = -1
         self._scan: tuple[float, ...] | None = None
         self._scan_new = False
         self._scan_tick = -1
@@ -125,77 +172,252 @@ class ControllerNode:
         self._pending_faults = 0
         self.malformed = 0
         self.e2e_errors = 0
+        self.lost_frames = 0
+        self.partial_scans = 0
         self.goals_rejected = 0
+        self.implausible = 0
+        self.auth_failures = 0
         self.overruns = 0
         self.last: StepResult | None = None
         self.records: list[Record] = [] if keep_record else None  # type: ignore[assignment]
         self.telemetry = telemetry
         self._status_events = 0   # accumulated between CTRL_STATUS frames (status_every > 1)
         self._status_faults = 0
-        self._input_ids = {self.codec.frame_id(n) for n in ("ENCODERS", "GOAL", "RANGES_0", "RANGES_1",
-                                                            "RANGES_2", "RANGES_3")}
-        self._known_ids = {m.frame_id for m in self.codec.db.messages}
-        #: every frame the controller process needs (inputs, SYNC, the base's heartbeat): its bus filter
-        self.listen_ids = frozenset(self._input_ids | {self.codec.frame_id("SYNC"), self.codec.frame_id("BASE_STATUS")})
+        c = self.codec
+        self._range_ids = {c.frame_id(f"RANGES_{i}") for i in range(RANGE_FRAMES)}
+        self._goal_id = c.frame_id("GOAL")
+        self._goal_auth_id = c.frame_id("GOAL_AUTH")
+        self.auth_goal = auth is not None and "GOAL" in auth.frames
+        self._pending_goals: dict[bytes, Goal] = {}
+        self._input_ids = self._range_ids | {self._goal_id} | ({self._goal_auth_id} if self.auth_goal else set())
+        self._base_ids = adapter.listen_ids
+        self._known_ids = {m.frame_id for m in c.db.messages}
+        #: every frame the controller process needs (inputs, the base's, SYNC): its bus filter
+        self.listen_ids = frozenset(self._input_ids | self._base_ids | {c.frame_id("SYNC")})
+        #: frames whose arrival completes a base feedback sample (the feedback-triggered tick)
+        self.feedback_ids = adapter.feedback_ids
+        # plausibility: command history as cumulative per-tick envelopes (rad of wheel travel)
+        self._cmd_hist: list[tuple[float, float]] = []
+        self._lag_ticks = max(1, math.ceil(rt.feedback_lag_s / period_s - 1e-9))
+        self._cum = [array("d", [0.0]) * _RING for _ in range(4)]   # lo_l, hi_l, lo_r, hi_r
+        self._cum_k = 0
+        self._ticks_per_rad = self.params.robot.ticks_per_rev / (2.0 * math.pi)
+        # reporting: the fault in CTRL_FAULT
+        self._fault: BaseFault | None = None
+        self._fault_until = -1
+        self._fault_sent: tuple | None = None
+        self._fault_count = 0
+        self.fault_every = max(1, round(FAULT_EVERY_S / period_s))
+        self._hold_ticks = max(1, round(FAULT_HOLD_S / period_s))
+        self.last_fault_text = ""
+        if target is not None:
+            reason = self._goal_problem(Target(*target) if not isinstance(target, Target) else target, start)
+            if reason:
+                raise ConfigError(f"goal {tuple(target)}: rejected: {reason}")
+            self.state = initial_state(self.params, start, target)
+
+    # -- goals ----------------------------------------------------------------------------------
+    def _goal_problem(self, g: Target, pose: Pose) -> str:
+        rt = self.params.runtime
+        if not all(math.isfinite(v) for v in (g.x_m, g.y_m, g.radius_m)):
+            return "not finite"
+        lo, hi = rt.goal_radius_range_m
+        if not lo <= g.radius_m <= hi:
+            return f"R_T {g.radius_m} outside runtime.goal_radius_range_m [{lo}, {hi}]"
+        x0, y0, x1, y1 = rt.goal_workspace_m
+        if not (x0 <= g.x_m <= x1 and y0 <= g.y_m <= y1):
+            return f"outside runtime.goal_workspace_m {list(rt.goal_workspace_m)}"
+        d = math.hypot(g.x_m - pose.x, g.y_m - pose.y)
+        if d > rt.goal_max_distance_m:
+            return f"{d:.2f} m away, farther than runtime.goal_max_distance_m = {rt.goal_max_distance_m}"
+        return ""
+
+    def _offer_goal(self, frame: Goal) -> None:
+        g = Target(frame.x_m, frame.y_m, frame.radius_m)
+        why = self._goal_problem(g, self.state.pose)
+        if why:
+            code = (GOAL_NOT_FINITE if why == "not finite" else GOAL_RADIUS if why.startswith("R_T") else
+                    GOAL_OUTSIDE if why.startswith("outside") else GOAL_TOO_FAR)
+            self._reject_goal(code, f"goal ({g.x_m:.3f}, {g.y_m:.3f}, {g.radius_m:.3f}) rejected: {why}")
+            return
+        self._goal = g
+
+    def _reject_goal(self, code: int, text: str) -> None:
+        self.goals_rejected += 1
+        self._pending_faults |= FAULT_GOAL
+        self._raise(BaseFault(SRC_GOAL_REJECTED, AXIS_NONE, code, text=text, blocking=False))
+
+    def _raise(self, f: BaseFault) -> None:
+        """A transient fault for CTRL_FAULT (held FAULT_HOLD_S unless something more important is active)."""
+        self._fault = f
+        self._fault_until = self.k + self._hold_ticks
 
     # -- inputs ---------------------------------------------------------------------------------
     def receive(self, msg: can.Message) -> None:
-        if msg.arbitration_id not in self._input_ids and not msg.is_extended_id:
-            if msg.arbitration_id not in self._known_ids:
+        fid = msg.arbitration_id
+        if msg.is_extended_id or (fid not in self._input_ids and fid not in self._base_ids):
+            if msg.is_extended_id or fid not in self._known_ids:
                 self.malformed += 1
                 self._pending_faults |= FAULT_MALFORMED
-            return   # our own frames, the base's heartbeat, SYNC (handled by the loop): no decoding
+            return   # our own frames (udp_multicast delivers them back), SYNC (the loop's): no decoding
         try:
             frame = self.codec.decode(msg)
         except FrameError:
             self.malformed += 1
             self._pending_faults |= FAULT_MALFORMED
             return
-        if not isinstance(frame, (Encoders, RangePart, Goal)):
-            return   # our own frames, the base's heartbeat, SYNC (handled by the loop)
-        status = self.codec.check(msg)
-        if status not in (E2EStatus.OK, E2EStatus.INITIAL):
-            self.e2e_errors += 1
-            self._pending_faults |= (FAULT_ENC_E2E if isinstance(frame, Encoders)
-                                     else FAULT_RANGE_E2E if isinstance(frame, RangePart) else FAULT_GOAL)
-            if isinstance(frame, RangePart):
-                self._parts.clear()   # this scan is incomplete now
+        if fid in self._base_ids:
+            bits = self.base.receive(frame, msg, self.k)
+            if bits & FAULT_ENC_REJECTED:
+                self.e2e_errors += 1
+            if bits & FAULT_LOST:
+                self.lost_frames += 1
+            self._pending_faults |= bits
             return
-        if isinstance(frame, Encoders):
-            self._enc, self._enc_tick = frame, self.k
-        elif isinstance(frame, RangePart):
+        if isinstance(frame, Auth):   # GOAL_AUTH
+            payload = self.auth.verifier.verify(self._goal_id, frame.freshness, frame.mac)  # type: ignore[union-attr]
+            goal = self._pending_goals.pop(payload, None) if payload is not None else None
+            if goal is None:
+                self.auth_failures += 1
+                self._reject_goal(GOAL_NOT_AUTHENTIC, "a GOAL failed its authenticator (bad MAC or stale freshness)")
+                return
+            self._offer_goal(goal)
+            return
+        status = self.codec.check(msg)
+        if status not in ACCEPTED:
+            self.e2e_errors += 1
+            if isinstance(frame, RangePart):
+                self._pending_faults |= FAULT_RANGE_REJECTED
+            else:
+                self._reject_goal(0, f"a GOAL failed its E2E check ({status.value})")
+            return
+        if status is E2EStatus.OK_SOME_LOST:
+            self.lost_frames += 1
+            self._pending_faults |= FAULT_LOST
+        if isinstance(frame, RangePart):
             if frame.scan_index != self._scan_index:
-                self._parts.clear()
+                if self._parts:
+                    self._complete_scan(partial=True)
                 self._scan_index = frame.scan_index
+                self._scan_first_k = self.k
             self._parts[frame.index] = frame
             if len(self._parts) == RANGE_FRAMES:
-                beams = tuple(b for i in range(RANGE_FRAMES) for b in self._parts[i].beams)
-                self._scan = beams[:self.n_beams]
-                self._scan_new, self._scan_tick, self._scan_used = True, self.k, frame.scan_index
-                self._parts.clear()
+                self._complete_scan(partial=False)
+        elif self.auth_goal:
+            self.auth.verifier.hold(self._goal_id, msg.data)  # type: ignore[union-attr]
+            self._pending_goals[bytes(msg.data)] = frame
+            if len(self._pending_goals) > 8:
+                self._pending_goals.pop(next(iter(self._pending_goals)))
         else:
-            if (all(math.isfinite(v) for v in (frame.x_m, frame.y_m, frame.radius_m)) and frame.radius_m > 0.0):
-                self._goal = Target(frame.x_m, frame.y_m, frame.radius_m)
-            else:
-                self.goals_rejected += 1
-                self._pending_faults |= FAULT_GOAL
+            self._offer_goal(frame)
+
+    def _complete_scan(self, partial: bool) -> None:
+        parts = self._parts
+        nan = math.nan
+        beams: list[float] = []
+        for i in range(RANGE_FRAMES):
+            p = parts.get(i)
+            beams.extend(p.beams if p is not None else (nan, nan, nan, nan))
+        self._scan = tuple(beams[:self.n_beams])
+        self._scan_new, self._scan_tick, self._scan_used = True, self.k, self._scan_index
+        if partial:
+            self.partial_scans += 1
+            self._pending_faults |= FAULT_LOST
+        self._parts = {}
+
+    # -- plausibility of the base's feedback -----------------------------------------------------
+    def _record_command(self, left: float, right: float) -> None:
+        """Append this tick's command envelope (over the lag window) to the cumulative sums."""
+        h = self._cmd_hist
+        h.append((left, right))
+        if len(h) > self._lag_ticks + 1:
+            del h[0]
+        ls = [c[0] for c in h]
+        rs = [c[1] for c in h]
+        T = self.period_s
+        i, j = self._cum_k % _RING, (self._cum_k + 1) % _RING
+        c = self._cum
+        c[0][j] = c[0][i] + min(ls) * T
+        c[1][j] = c[1][i] + max(ls) * T
+        c[2][j] = c[2][i] + min(rs) * T
+        c[3][j] = c[3][i] + max(rs) * T
+        self._cum_k += 1
+
+    def _plausible(self, s: Feedback) -> str:
+        """'' when the sample fits what the commands allow since the last accepted one, else why not."""
+        ref = self._fb
+        if ref is None:
+            return ""
+        a, b = ref.k, s.k   # the commands of ticks a .. b-1 moved the wheels between the two samples
+        if b < a:
+            return "older than the last accepted sample"
+        if b - a >= _RING - 1 or a < self._cum_k - _RING + 2:
+            return "the last accepted sample is too old to compare with"
+        bits = self.params.robot.encoder_counter_bits
+        m = 1 << bits
+        half = m >> 1
+        tpr = self._ticks_per_rad
+        c = self._cum
+        ia, ib = a % _RING, min(b, self._cum_k) % _RING
+        elapsed = (b - a) * self.period_s
+        rt = self.params.runtime
+        # the base may run off its command by the tolerance while it follows (the lag), the sample
+        # may have arrived one period late or early (jitter), and the sensor quantises
+        w_peak = max((max(abs(x), abs(y)) for x, y in self._cmd_hist), default=0.0)
+        slack = (rt.feedback_tolerance_rad_s * min(elapsed + self.period_s, rt.feedback_lag_s)
+                 + 2.0 * self.period_s * w_peak + 3.0 / tpr)
+        for side, (lo_i, hi_i), now, then in (("left", (0, 1), s.ticks_left, ref.ticks_left),
+                                              ("right", (2, 3), s.ticks_right, ref.ticks_right)):
+            d = (now - then) % m
+            if d >= half:
+                d -= m
+            travel = d / tpr
+            lo = c[lo_i][ib] - c[lo_i][ia] - slack
+            hi = c[hi_i][ib] - c[hi_i][ia] + slack
+            if not lo <= travel <= hi:
+                return (f"{side} wheel moved {travel:+.3f} rad in {elapsed:.3f} s; the commands allow "
+                        f"[{lo:+.3f}, {hi:+.3f}] rad")
+        return ""
+
+    def _accept_feedback(self, k: int) -> int:
+        faults = 0
+        for s in self.base.take_samples():
+            why = self._plausible(s)
+            if why:
+                self.implausible += 1
+                faults |= FAULT_ENC_REJECTED
+                self._raise(BaseFault(SRC_FEEDBACK_IMPLAUSIBLE, AXIS_BASE, text=f"feedback rejected: {why}",
+                                      blocking=False))
+                continue
+            self._fb = s
+        return faults
 
     # -- one period -----------------------------------------------------------------------------
-    def tick(self, overrun: bool = False) -> list[can.Message]:
+    def tick(self, overrun: bool = False, bus_error: bool = False) -> list[can.Message]:
         rt = self.params.runtime
-        faults = self._pending_faults | (FAULT_OVERRUN if overrun else 0)
+        k = self.k
+        faults = self._pending_faults | (FAULT_OVERRUN if overrun else 0) | (FAULT_BUS if bus_error else 0)
         self._pending_faults = 0
-        if self._enc is None or self.k - self._enc_tick > rt.stale_encoder_periods:
+        if bus_error:
+            self._raise(BaseFault(SRC_BUS_ERROR, AXIS_NONE, text="the bus is down or refusing frames", blocking=False))
+        faults |= self._accept_feedback(k)
+        health = self.base.health(k)
+        if health is not None:
+            faults |= FAULT_BASE if health.blocking else 0
+        fb = self._fb
+        if fb is None or k - fb.k > self.stale_enc_ticks:
             faults |= FAULT_ENC_STALE
+        if self._parts and k > self._scan_first_k:
+            self._complete_scan(partial=True)    # its other parts did not come within a period
         if self.params.controller.perception == "ranges" and (
-                self._scan is None or self.k - self._scan_tick > rt.stale_range_periods):
+                self._scan is None or k - self._scan_tick > rt.stale_range_periods):
             faults |= FAULT_RANGE_STALE
-        fault = bool(faults & (FAULT_ENC_STALE | FAULT_RANGE_STALE | FAULT_ENC_E2E | FAULT_RANGE_E2E))
-        enc = self._enc or Encoders(0, 0)
+        stop = bool(faults & STOPPING)
         ranges = self._scan if self._scan_new else None
         self._scan_new = False
-        res = step(self.params, self.state, Inputs(enc.ticks_left, enc.ticks_right, ranges, self.oracle,
-                                                   self._goal, fault), self.period_s)
+        ticks_l, ticks_r = (fb.ticks_left, fb.ticks_right) if fb is not None else (0, 0)
+        res = step(self.params, self.state, Inputs(ticks_l, ticks_r, ranges, self.oracle, self._goal, stop),
+                   self.period_s)
         self._goal = None
         if not (math.isfinite(res.command.left_rad_s) and math.isfinite(res.command.right_rad_s)):
             # never put a NaN/inf on the bus (it would not encode, and the loop would die): stop the
@@ -204,28 +426,43 @@ class ControllerNode:
             res = dataclasses.replace(res, command=ZERO)
             faults |= FAULT_NONFINITE
         self.state, self.last = res.state, res
+        cmd = res.command
+        self._record_command(cmd.left_rad_s, cmd.right_rad_s)
         t = res.telemetry
         if overrun:
             self.overruns += 1
+        # the fault CTRL_FAULT reports: the base's own (while it lasts), else the latest transient one
+        shown = health if health is not None else (self._fault if k <= self._fault_until else None)
+        if shown is not None and health is None and shown.blocking:
+            shown = None
         if self.records is not None:
-            self.records.append(Record(self.k, t.mode, t.V, t.k1, t.v_m_s, t.omega_rad_s, res.command.left_rad_s,
-                                       res.command.right_rad_s, t.theta_tilde, t.active_obstacle, t.events,
-                                       t.saturated, t.x_m, t.y_m, t.V_bs, t.guarantee_void, faults))
-        tick16 = self.k & 0xFFFF
-        out = [self.codec.encode(WheelCmd(res.command.left_rad_s, res.command.right_rad_s, tick16, enc.counter))]
-        if self.k % rt.status_every == 0:
+            self.records.append(Record(k, t.mode, t.V, t.k1, t.v_m_s, t.omega_rad_s, cmd.left_rad_s,
+                                       cmd.right_rad_s, t.theta_tilde, t.active_obstacle, t.events,
+                                       t.saturated, t.x_m, t.y_m, t.V_bs, t.guarantee_void, faults,
+                                       shown.source if shown is not None else SRC_NONE))
+        tick16 = k & 0xFFFF
+        out = self.base.command(cmd.left_rad_s, cmd.right_rad_s, k, fb.seq if fb is not None else 0)
+        if k % rt.status_every == 0:
             # events and faults of skipped ticks are OR-ed into the next status sent, never lost
             self._status_events |= int(t.events)
             self._status_faults |= faults
             out.append(self.codec.encode(CtrlStatus(
                 int(t.mode), int(t.phase), t.a, int(t.saturated), self._status_events & 0xF, int(t.guarantee_void),
-                self._status_faults, 255 if t.active_obstacle < 0 else t.active_obstacle % 255,
+                self._status_faults & 0x7FF, 255 if t.active_obstacle < 0 else t.active_obstacle % 255,
                 min(self.overruns, 4095), self._scan_used, tick16), strict=False))
             self._status_events = self._status_faults = 0
         else:
             self._status_events |= int(t.events)
             self._status_faults |= faults
-        if self.telemetry and self.k % rt.telemetry_every == 0:
+        key = None if shown is None else (shown.source, shown.axis, shown.code, shown.state)
+        if key != self._fault_sent or k % self.fault_every == 0:
+            if key != self._fault_sent and key is not None:
+                self._fault_count += 1
+                self.last_fault_text = shown.text  # type: ignore[union-attr]
+            self._fault_sent = key
+            out.append(self.codec.encode(CtrlFault(*(key or (SRC_NONE, AXIS_NONE, 0, 255)),
+                                                   self._fault_count & 0xFF), strict=False))
+        if self.telemetry and k % rt.telemetry_every == 0:
             out.append(self.codec.encode(CtrlTelem(_clamp(t.theta_tilde, -3.1416, 3.1416), _clamp(t.k1, 0.0, 1310.7),
                                                    _clamp(t.V_bs, 0.0, 5.0)), strict=False))
             out.append(self.codec.encode(CtrlPose(_clamp(t.x_m, -524.287, 524.287), _clamp(t.y_m, -524.287, 524.287),
@@ -234,7 +471,14 @@ class ControllerNode:
         self.k += 1
         return out
 
-    def zero_command(self) -> can.Message:
-        """A zero WHEEL_CMD (sent on shutdown so the base stops at once, not after its timeout)."""
-        enc = self._enc or Encoders(0, 0)
-        return self.codec.encode(WheelCmd(0.0, 0.0, self.k & 0xFFFF, enc.counter))
+    def zero_command(self) -> list[can.Message]:
+        """What to send on exit, so the base stops at once, not after its timeout (ODrive: then IDLE)."""
+        return self.base.stop_frames(self.k)
+
+    def summary(self) -> dict:
+        """Counters for the stats file: what was rejected, lost, implausible, and the base's state."""
+        return {"malformed": self.malformed, "e2e_errors": self.e2e_errors, "lost_frames": self.lost_frames,
+                "partial_scans": self.partial_scans, "goals_rejected": self.goals_rejected,
+                "feedback_implausible": self.implausible, "auth_failures": self.auth_failures
+                + (self.auth.verifier.rejected_mac + self.auth.verifier.rejected_stale if self.auth else 0),
+                "faults_raised": self._fault_count, "last_fault": self.last_fault_text, "base": self.base.summary()}

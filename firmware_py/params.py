@@ -17,6 +17,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+from can_db.bases import BaseConfig, ProfileError, base_from_table
+from can_db.config import base_table
+from can_db.secoc import SecurityConfig, SecurityError, security_from_table
+
 
 class ConfigError(ValueError):
     """A parameter file or table is invalid; the message names the source and the key."""
@@ -95,11 +99,21 @@ class ControllerParams:
 class RuntimeParams:
     """The I/O shell's safety settings (not used by the pure step)."""
 
-    stale_encoder_periods: int = _f(3, 1, 10000, doc="encoder data older than this many periods -> SAFE_STOP")
+    stale_encoder_periods: int = _f(3, 1, 10000, doc="base feedback older than this many periods (or 3 of the "
+                                                      "base's own feedback periods, if longer) -> SAFE_STOP")
     stale_range_periods: int = _f(6, 1, 10000, doc="range data older than this many periods -> SAFE_STOP")
-    e2e_max_delta: int = _f(1, 1, 14, doc="largest accepted E2E counter step (1: any lost frame is an error)")
+    e2e_max_delta: int = _f(3, 1, 14, doc="largest accepted E2E counter step: 2..n is 'OK, some data lost' "
+                                          "(the frame is used), more is a wrong sequence (rejected)")
     telemetry_every: int = _f(1, 1, 1000, doc="send CTRL_TELEM / CTRL_POSE every n-th tick (bus budget)")
     status_every: int = _f(1, 1, 1000, doc="send CTRL_STATUS every n-th tick (realtime; lockstep needs 1)")
+    feedback_tolerance_rad_s: float = _f(2.0, 0.0, 1e4, doc="feedback plausibility: how far a wheel may run from "
+                                                             "what it was commanded, for up to feedback_lag_s")
+    feedback_lag_s: float = _f(0.1, 0.0, 10.0, doc="feedback plausibility: how long a wheel may take to follow a command")
+    goal_workspace_m: tuple[float, float, float, float] = field(
+        default=(-100.0, -100.0, 100.0, 100.0),
+        metadata={"doc": "[x_min, y_min, x_max, y_max]: a goal outside is rejected (the first one too)"})
+    goal_max_distance_m: float = _f(20.0, 0.0, 1e4, lo_open=True, doc="a goal farther than this from the robot is rejected")
+    goal_radius_range_m: tuple[float, float] = field(default=(0.01, 2.55), metadata={"doc": "[min, max] R_T accepted"})
 
 
 @dataclass(frozen=True)
@@ -109,6 +123,8 @@ class Params:
     robot: RobotGeometry = field(default_factory=RobotGeometry)
     controller: ControllerParams = field(default_factory=ControllerParams)
     runtime: RuntimeParams = field(default_factory=RuntimeParams)
+    base: BaseConfig = field(default_factory=BaseConfig)
+    security: SecurityConfig = field(default_factory=SecurityConfig)
 
     def check(self) -> "Params":
         """Cross-field checks that single-field ranges cannot express."""
@@ -126,6 +142,15 @@ class Params:
                               f"({self.t_min_s:.3f} s), got {c.lag_margin_s}")
         if not r.sensor_poses:
             raise ConfigError("robot.sensor_poses: at least one range sensor is needed")
+        ws = self.runtime.goal_workspace_m
+        if not (ws[0] < ws[2] and ws[1] < ws[3]):
+            raise ConfigError(f"runtime.goal_workspace_m: must be [x_min, y_min, x_max, y_max] with min < max, got {list(ws)}")
+        lo, hi = self.runtime.goal_radius_range_m
+        if not 0.0 < lo <= hi:
+            raise ConfigError(f"runtime.goal_radius_range_m: must be [min, max] with 0 < min <= max, got {[lo, hi]}")
+        if self.security.key_file and "ENCODERS" in self.security.authenticate and self.base.profile != "lcnav":
+            raise ConfigError(f"security.authenticate: ENCODERS is lcnav's frame; base profile {self.base.profile!r} "
+                              "has no authenticator")
         return self
 
     @property
@@ -137,6 +162,16 @@ class Params:
 def _check_value(where: str, f: dataclasses.Field, value: Any) -> Any:
     ftype = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
     md = f.metadata
+    if ftype.startswith("tuple[float"):
+        n = ftype.count("float")
+        if (not isinstance(value, list) or len(value) != n
+                or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) for v in value)):
+            raise ConfigError(f"{where}: expected a list of {n} finite numbers, got {value!r}")
+        return tuple(float(v) for v in value)
+    if ftype.startswith("tuple[str"):
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise ConfigError(f"{where}: expected a list of strings, got {value!r}")
+        return tuple(value)
     if ftype == "bool":
         if not isinstance(value, bool):
             raise ConfigError(f"{where}: expected true/false, got {value!r}")
@@ -192,10 +227,15 @@ def dataclass_from_table(cls: type, table: Mapping[str, Any], where: str, base: 
     return dataclasses.replace(base, **values) if base is not None else cls(**values)
 
 
+TABLES = ("robot", "controller", "runtime", "base", "security")
+
+
 def params_from_tables(robot: Mapping[str, Any] | None = None, controller: Mapping[str, Any] | None = None,
                        base: Params | None = None, where: str = "",
-                       runtime: Mapping[str, Any] | None = None) -> Params:
-    """Apply ``[robot]``, ``[controller]`` and ``[runtime]`` tables to ``base`` (default parameters) and check them."""
+                       runtime: Mapping[str, Any] | None = None, base_table: Mapping[str, Any] | None = None,
+                       security: Mapping[str, Any] | None = None, relative_to: Path | None = None) -> Params:
+    """Apply ``[robot]``, ``[controller]``, ``[runtime]``, ``[base]`` and ``[security]`` tables to ``base``
+    (default parameters) and check them."""
     base = base or Params()
     prefix = f"{where}: " if where else ""
     try:
@@ -204,9 +244,31 @@ def params_from_tables(robot: Mapping[str, Any] | None = None, controller: Mappi
             if controller is not None else base.controller
         rt = dataclass_from_table(RuntimeParams, runtime, "runtime", base.runtime) \
             if runtime is not None else base.runtime
-        return Params(robot=rob, controller=ctl, runtime=rt).check()
+        try:
+            sec = security_from_table(security, "security", base.security, relative_to) \
+                if security is not None else base.security
+        except SecurityError as e:
+            raise ConfigError(str(e)) from None
+        try:
+            bc = base_from_table(_merge_base(base.base, base_table), "base") if base_table is not None else base.base
+        except ProfileError as e:
+            raise ConfigError(str(e)) from None
+        return Params(robot=rob, controller=ctl, runtime=rt, base=bc, security=sec).check()
     except ConfigError as e:
         raise ConfigError(f"{prefix}{e}") from None
+
+
+def _merge_base(cfg: BaseConfig, table: Mapping[str, Any]) -> dict[str, Any]:
+    """``table`` over ``cfg`` as one [base] table (so a later file overrides single keys)."""
+    if not isinstance(table, Mapping):
+        raise ConfigError("base: expected a table")
+    merged = base_table(cfg)
+    for k, v in table.items():
+        if k == "ids" and isinstance(v, Mapping):
+            merged["ids"] = {**merged["ids"], **v}
+        else:
+            merged[k] = v
+    return merged
 
 
 def load_params(path: str | Path, base: Params | None = None) -> Params:
@@ -218,11 +280,13 @@ def load_params(path: str | Path, base: Params | None = None) -> Params:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    unknown = set(data) - {"robot", "controller", "runtime"}
+    unknown = set(data) - set(TABLES)
     if unknown:
-        raise ConfigError(f"{path}: {sorted(unknown)[0]}: unknown table (known: robot, controller, runtime)")
+        raise ConfigError(f"{path}: {sorted(unknown)[0]}: unknown table (known: {', '.join(TABLES)})")
+    # file names in a params file ([security]) are relative to the file, not to wherever the tool runs
     return params_from_tables(data.get("robot"), data.get("controller"), base, where=str(path),
-                              runtime=data.get("runtime"))
+                              runtime=data.get("runtime"), base_table=data.get("base"), security=data.get("security"),
+                              relative_to=path.parent)
 
 
 def params_to_toml(p: Params) -> str:
@@ -236,10 +300,16 @@ def params_to_toml(p: Params) -> str:
             return "[" + ", ".join(val(x) for x in v) + "]"
         return repr(v)
     out = []
-    for name in ("robot", "controller", "runtime"):
+    for name in TABLES:
         out.append(f"[{name}]")
         obj = getattr(p, name)
         for f in dataclasses.fields(obj):
+            if name == "base" and f.name == "ids":
+                continue
             out.append(f"{f.name} = {val(getattr(obj, f.name))}")
+        out.append("")
+    if p.base.ids:
+        out.append("[base.ids]")
+        out += [f"{n} = {i}" for n, i in p.base.ids]
         out.append("")
     return "\n".join(out)

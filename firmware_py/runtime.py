@@ -20,11 +20,12 @@ from typing import Callable, TextIO
 
 import can
 
-from can_db.codec import BaseStatus, FrameError
+from can_db.codec import FrameError
 from can_db.link import BusLink
 from firmware_py.node import ControllerNode
 
-ENDED_STATE = 3
+#: SYNC.Tick that ends a lockstep run (the simulated base sends it when its run is over)
+SYNC_END = 0xFFFFFFFF
 
 
 class Histogram:
@@ -140,12 +141,55 @@ class Scheduler:
         return True
 
 
+class FeedbackTrigger:
+    """Ticks on the arrival of the base's feedback instead of at fixed deadlines (``--trigger feedback``).
+
+    ``wait()`` receives frames (each handed to the node as it arrives) until one of ``trigger_ids``
+    completes a feedback sample, or until 1.5 periods after the last tick: then the tick runs anyway
+    and the staleness rules decide (a ``watchdog`` tick). The controller then acts on feedback that
+    is microseconds old instead of up to a period old, at the cost of following the base's clock.
+    ``lateness`` is the time from the trigger frame's receive timestamp to the wake-up.
+    """
+
+    def __init__(self, period_s: float, link: BusLink, node: ControllerNode, trigger_ids,
+                 clock: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time):
+        self.period_s = period_s
+        self.link, self.node, self.trigger_ids = link, node, frozenset(trigger_ids)
+        self.clock, self.wall = clock, wall
+        self.overruns = 0            # (a tick never misses a deadline here; kept for the stats' shape)
+        self.skipped = 0
+        self.watchdog_ticks = 0
+        self.lateness = Histogram()
+        self._last = clock()
+
+    def wait(self) -> bool:
+        deadline = self._last + 1.5 * self.period_s
+        recv, receive, ids = self.link.recv, self.node.receive, self.trigger_ids
+        while True:
+            timeout = deadline - self.clock()
+            if timeout <= 0.0:
+                self.watchdog_ticks += 1
+                break
+            m = recv(timeout)
+            if m is None:
+                continue
+            receive(m)
+            if m.arbitration_id in ids and self.node.base.has_samples():
+                if m.timestamp:
+                    self.lateness.add(max(0.0, self.wall() - m.timestamp))
+                break
+        self._last = self.clock()
+        return False
+
+
 @dataclass
 class LoopStats:
     ticks: int = 0
     overruns: int = 0
     skipped: int = 0
     send_errors: int = 0
+    watchdog_ticks: int = 0      #: feedback trigger: ticks run because no feedback came within 1.5 periods
+    end_reason: str = ""
     exec_s_sum: float = 0.0
     exec_s_max: float = 0.0
     exec_hist: Histogram | None = None
@@ -165,7 +209,7 @@ class LoopStats:
 
     def as_dict(self) -> dict:
         return {"ticks": self.ticks, "overruns": self.overruns, "skipped": self.skipped,
-                "send_errors": self.send_errors,
+                "send_errors": self.send_errors, "watchdog_ticks": self.watchdog_ticks, "end_reason": self.end_reason,
                 "exec": self.exec_hist.summary() if self.exec_hist else None,
                 "lateness": self.lateness.summary() if self.lateness else None,
                 "phases": {k: h.summary() for k, h in self.phases.items()} if self.phases else None,
@@ -210,8 +254,10 @@ def _send(link: BusLink, msgs: list[can.Message], stats: LoopStats) -> None:
 
 def run_realtime(link: BusLink, node: ControllerNode, stop: threading.Event, rec: RecordWriter,
                  max_ticks: int | None = None, scheduler: Scheduler | None = None,
-                 on_tick: Callable[[], None] | None = None) -> LoopStats:
-    sched = scheduler or Scheduler(node.period_s)
+                 on_tick: Callable[[], None] | None = None, trigger_ids=None) -> LoopStats:
+    """``trigger_ids``: tick on the base's feedback (``FeedbackTrigger``) instead of the scheduler."""
+    sched = FeedbackTrigger(node.period_s, link, node, trigger_ids) if trigger_ids else \
+        (scheduler or Scheduler(node.period_s))
     stats = LoopStats()
     stats.phases = {"drain": Histogram(), "tick": Histogram(), "send": Histogram()}
     stats.gc = GcMonitor()
@@ -220,11 +266,13 @@ def run_realtime(link: BusLink, node: ControllerNode, stop: threading.Event, rec
     finally:
         stats.gc.close()
     stats.overruns, stats.skipped, stats.lateness = sched.overruns, sched.skipped, sched.lateness
+    stats.watchdog_ticks = getattr(sched, "watchdog_ticks", 0)
+    stats.end_reason = "stopped" if stop.is_set() else "max ticks"
     return stats
 
 
 def _realtime_loop(link: BusLink, node: ControllerNode, stop: threading.Event, rec: RecordWriter,
-                   max_ticks: int | None, sched: Scheduler, stats: LoopStats,
+                   max_ticks: int | None, sched, stats: LoopStats,
                    on_tick: Callable[[], None] | None) -> None:
     overrun = False
     perf = time.perf_counter
@@ -234,7 +282,7 @@ def _realtime_loop(link: BusLink, node: ControllerNode, stop: threading.Event, r
         t0 = perf()
         link.drain(receive)
         t1 = perf()
-        out = node.tick(overrun)
+        out = node.tick(overrun, bus_error=not link.up)
         t2 = perf()
         _send(link, out, stats)
         t3 = perf()
@@ -250,45 +298,45 @@ def _realtime_loop(link: BusLink, node: ControllerNode, stop: threading.Event, r
 
 def run_lockstep(link: BusLink, node: ControllerNode, stop: threading.Event, rec: RecordWriter,
                  idle_exit_s: float = 10.0, max_ticks: int | None = None) -> LoopStats:
+    """One step per SYNC(k). Ends on SYNC(end) (the base's run is over), on SIGTERM/``stop``, or when no
+    SYNC came for ``idle_exit_s`` of wall time (the base is gone: ``end_reason`` says so)."""
     stats = LoopStats()
     sync_id = node.codec.frame_id("SYNC")
-    status_id = node.codec.frame_id("BASE_STATUS")
     last_out: list[can.Message] = []
     last_sync = -1
     idle_since = time.monotonic()
     perf = time.perf_counter
-    while not stop.is_set() and (max_ticks is None or stats.ticks < max_ticks):
+    stats.end_reason = "stopped"
+    while not stop.is_set():
+        if max_ticks is not None and stats.ticks >= max_ticks:
+            stats.end_reason = "max ticks"
+            break
         m = link.recv(timeout=0.2)
-        if m is None:
+        if m is None or m.arbitration_id != sync_id:
+            if m is not None:
+                node.receive(m)
             if time.monotonic() - idle_since > idle_exit_s:
+                stats.end_reason = f"base lost: no SYNC for {idle_exit_s:g} s"
                 break
             continue
-        idle_since = time.monotonic()
-        if m.arbitration_id == sync_id:
-            try:
-                k = node.codec.decode(m).tick  # type: ignore[union-attr]
-            except FrameError:
-                node.receive(m)
-                continue
-            if k == last_sync:      # the base did not get our reply: send it again
-                _send(link, last_out, stats)
-                continue
-            t0 = perf()
-            last_out = node.tick()
-            _send(link, last_out, stats)
-            stats.add_exec(perf() - t0)
-            last_sync = k
-            rec.write(node)
-        elif m.arbitration_id == status_id:
-            try:
-                st = node.codec.decode(m)
-            except FrameError:
-                node.receive(m)
-                continue
-            if isinstance(st, BaseStatus) and st.state == ENDED_STATE:
-                break
-        else:
+        try:
+            k = node.codec.decode(m).tick  # type: ignore[union-attr]
+        except FrameError:
             node.receive(m)
+            continue
+        idle_since = time.monotonic()
+        if k == SYNC_END:       # the simulated base's run is over
+            stats.end_reason = "run over (SYNC end)"
+            break
+        if k == last_sync:      # the base did not get our reply: send it again
+            _send(link, last_out, stats)
+            continue
+        t0 = perf()
+        last_out = node.tick(bus_error=not link.up)
+        _send(link, last_out, stats)
+        stats.add_exec(perf() - t0)
+        last_sync = k
+        rec.write(node)
     return stats
 
 

@@ -32,7 +32,9 @@ from typing import Any, Mapping
 
 import can
 
+from can_db.bases import build_database
 from can_db.codec import Codec, CtrlPose, CtrlStatus, CtrlTelem, FrameError, Sync
+from can_db.config import BusConfigError, load_bus_config
 from can_db.report import MODE_NAMES
 
 DEFAULT_RCVBUF = 64 << 20     #: bytes asked for the recorder's socket: a whole SIL run's frames fit
@@ -182,10 +184,11 @@ def _unwrap(values: list[int], bits: int) -> list[int]:
 
 
 def check_log(log: Path, expected: Mapping[int, int], expected_source: Mapping[str, str] | None = None,
-              last_tick: int | None = None, recorder: Mapping[str, Any] | None = None) -> dict[str, Any]:
+              last_tick: int | None = None, recorder: Mapping[str, Any] | None = None, db=None) -> dict[str, Any]:
     """The bus log against the senders' counts: per ID expected / logged / missing (and frames no
-    sender claimed), plus the controller ticks (CTRL_STATUS.Tick) missing from the log."""
-    codec = Codec(strict=False)
+    sender claimed), plus the controller ticks (CTRL_STATUS.Tick) missing from the log. ``db``: the
+    run's bus database (default: the lcnav profile's)."""
+    codec = Codec(db, strict=False)
     logged: dict[int, int] = {}
     status_ticks16: list[int] = []
     sync_ticks: list[int] = []
@@ -271,8 +274,8 @@ class BusTrace:
         return [(a, b) for a, b in _gaps(self.tick)]
 
 
-def read_bus_log(path: Path) -> BusTrace:
-    codec = Codec(strict=False)
+def read_bus_log(path: Path, db=None) -> BusTrace:
+    codec = Codec(db, strict=False)
     bt = BusTrace()
     pending: CtrlStatus | None = None
     pending_tick = -1
@@ -350,14 +353,18 @@ def _cmd_check(a: argparse.Namespace) -> int:
         return 2
     stats_p = run / "controller_stats.json"
     stats = json.loads(stats_p.read_text()) if stats_p.exists() else None
-    exp, src = expected_frames(stats, plant, controller_frame_ids())
-    chk = check_log(run / "bus.log", exp, src, (summary.get("sil") or {}).get("last_controller_tick"))
+    try:
+        db = build_database(load_bus_config(run / "params.toml")[0])
+    except (BusConfigError, OSError):
+        db = None
+    exp, src = expected_frames(stats, plant, controller_frame_ids(db))
+    chk = check_log(run / "bus.log", exp, src, (summary.get("sil") or {}).get("last_controller_tick"), db=db)
     print(json.dumps(chk, indent=2) if a.json else describe(chk))
     return 0 if chk["complete"] else 1
 
 
-def controller_frame_ids() -> set[int]:
-    codec = Codec()
+def controller_frame_ids(db=None) -> set[int]:
+    codec = Codec(db)
     return {m.frame_id for m in codec.db.messages if "Controller" in m.senders}
 
 

@@ -11,9 +11,14 @@ import json
 import sys
 from pathlib import Path
 
-from firmware_py.params import ConfigError, load_params
+import dataclasses
+
+from can_db import cliargs
+from can_db.bases import BASES
+from firmware_py.params import ConfigError, load_params, params_from_tables
 from hil.loop import controller_params, run_closed_loop, trace_csv
 from plant_sim import ScenarioError, load_scenario
+from plant_sim.bases import EmulationError, emulation_from_table, emulation_table, parse_assignments
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
@@ -22,9 +27,29 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gain", choices=("constant", "paper", "discrete"), help="k1 adaptation (default: discrete)")
     p.add_argument("--velocity-law", choices=("bounded", "paper"), help="linear velocity law (default: bounded)")
     p.add_argument("--perception", choices=("ranges", "oracle"), help="obstacles from range beams or true circles")
-    p.add_argument("--config", type=Path, help="controller params TOML ([robot], [controller]) applied last")
-    p.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="control rate (default: 100)")
-    p.add_argument("--time-limit", type=float, metavar="S", help="simulated seconds before 'timeout'")
+    p.add_argument("--config", type=Path, help="controller params TOML ([robot], [controller], [runtime], [base], "
+                                               "[security]) applied last")
+    p.add_argument("--base", choices=BASES, help="base profile, both sides (default: the scenario's [base], else lcnav)")
+    p.add_argument("--emulation", action="append", default=[], metavar="KEY=VALUE",
+                   help="emulated base's behaviour / fault switch (plant_sim.bases.EmulationConfig), repeatable")
+    p.add_argument("--rate", type=cliargs.rate_hz, default=100.0, metavar="HZ", help="control rate (default: 100)")
+    p.add_argument("--time-limit", type=cliargs.positive, metavar="S", help="simulated seconds before 'timeout'")
+
+
+def run_setup(args: argparse.Namespace):
+    """(scenario, params) for the run options, with --config, --base and --emulation applied; raises
+    ScenarioError / ConfigError / EmulationError for bad input."""
+    scenario = load_scenario(args.scenario)
+    params = controller_params(scenario, overrides(args))
+    if args.config:
+        params = load_params(args.config, params)
+    if getattr(args, "base", None):
+        params = params_from_tables(base=params, base_table={"profile": args.base})
+    emu = scenario.emulation
+    if getattr(args, "emulation", None):
+        emu = emulation_from_table({**emulation_table(emu), **parse_assignments(args.emulation)}, "--emulation")
+    scenario = dataclasses.replace(scenario, base=params.base, emulation=emu)
+    return scenario, params
 
 
 def overrides(args: argparse.Namespace) -> dict:
@@ -55,18 +80,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=None, help="output directory (default: out/closed_loop/NAME)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     args = p.parse_args(argv)
-    if not (0.0 < args.rate <= 10000.0):
-        p.error(f"--rate: must be in (0, 10000] Hz, got {args.rate}")
+    cliargs.check_out_dir(p, args.out)
     try:
-        scenario = load_scenario(args.scenario)
-        params = controller_params(scenario, overrides(args))
-        if args.config:
-            params = load_params(args.config, params)
-    except (ScenarioError, ConfigError) as e:
+        scenario, params = run_setup(args)
+    except (ScenarioError, ConfigError, EmulationError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    run = run_closed_loop(scenario, params, args.rate, args.time_limit)
     out = args.out or Path("out") / "closed_loop" / scenario.name
+    cliargs.check_out_dir(p, out)
+    try:
+        run = run_closed_loop(scenario, params, args.rate, args.time_limit)
+    except ConfigError as e:   # e.g. the scenario's target outside the configured goal limits
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     s = write_outputs(out, run, plots=not args.no_plots)
     print(f"{scenario.name}: {s['outcome']} in {s['time_s']:.2f} s, min clearance {s['min_clearance_m']:.3f} m, "
           f"path {s['path_length_m']:.2f} m, {len(s['switches'])} switches -> {out}")

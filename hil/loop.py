@@ -17,6 +17,7 @@ from firmware_py.node import ControllerNode, Record
 from firmware_py.params import RobotGeometry, params_from_tables
 from firmware_py.step import Target
 from firmware_py.telemetry import Mode
+from can_db.bases import build_database
 from can_db.codec import Codec
 from can_db.report import switch_table
 from plant_sim import Scenario
@@ -39,7 +40,7 @@ def controller_params(scenario: Scenario, controller_overrides: Mapping[str, Any
     robot = {k: v for k, v in scenario.robot_table.items() if k in geo_keys}
     ctl = dict(scenario.controller_table)
     ctl.update(controller_overrides or {})
-    return params_from_tables(robot, ctl, base, where=f"{scenario.name}")
+    return params_from_tables(robot, ctl, base, where=f"{scenario.name}", base_table=scenario.base_table)
 
 
 def default_time_limit(scenario: Scenario, params: Params) -> float:
@@ -113,9 +114,10 @@ def run_closed_loop(scenario: Scenario, params: Params, rate_hz: float = 100.0,
     # No bus, so no frame can be corrupted: the codec keeps quantisation and alive counters but
     # skips the CRCs (they change no decoded value; SIL and the unit tests exercise them). The
     # display-only CTRL_TELEM/CTRL_POSE frames are not built: the plant ignores them.
+    db = build_database(params.base)
     ctrl = ControllerNode(params, period, start=Pose(*scenario.start), target=Target(tx, ty, tr), oracle=oracle,
-                          codec=Codec(e2e_max_delta=params.runtime.e2e_max_delta, e2e_crc=False), telemetry=False)
-    plant = PlantNode(scenario, period, Codec(e2e_crc=False), keep_views=False)
+                          codec=Codec(db, e2e_max_delta=params.runtime.e2e_max_delta, e2e_crc=False), telemetry=False)
+    plant = PlantNode(scenario, period, Codec(db, e2e_crc=False), keep_views=False, base=params.base)
     run = Run(scenario, params, rate_hz)
     n_max = int(round(limit * rate_hz))
     for k in range(n_max + 1):

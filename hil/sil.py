@@ -27,13 +27,16 @@ from pathlib import Path
 
 import can
 
-from firmware_py.node import Record, bus_params
-from hil.buslog import DEFAULT_RCVBUF, check_log, controller_frame_ids, describe, expected_frames
-from firmware_py.params import ConfigError, load_params, params_to_toml
-from hil.closed_loop import add_run_arguments, overrides
-from hil.loop import controller_params, default_time_limit, make_summary, trace_csv, trace_row
+from can_db import cliargs
+from can_db.bases import build_database
 from can_db.report import switch_table
+from firmware_py.node import Record, bus_params
+from firmware_py.params import ConfigError, params_to_toml
+from hil.buslog import DEFAULT_RCVBUF, check_log, controller_frame_ids, describe, expected_frames
+from hil.closed_loop import add_run_arguments, run_setup
+from hil.loop import default_time_limit, make_summary, trace_csv, trace_row
 from plant_sim import ScenarioError, load_scenario
+from plant_sim.bases import EmulationError
 
 UDP_GROUP = "239.74.163.2"
 NETNS_ENV = "LCNAV_PRIVATE_NETNS"
@@ -132,7 +135,7 @@ def plot_bus_figures(out: Path, log: Path, scenario, params, rate_hz: float, che
     lacks ticks the curves break and the gap is shaded; an incomplete log says so in the title."""
     from hil.buslog import read_bus_log, with_breaks
     from hil.plots import plot_lyapunov, plot_trajectory
-    bt = read_bus_log(log)
+    bt = read_bus_log(log, build_database(params.base))
     note = ""
     gaps_s: list[tuple[float, float]] = []
     if check is not None and not check["complete"]:
@@ -161,7 +164,7 @@ def plot_bus_figures(out: Path, log: Path, scenario, params, rate_hz: float, che
 def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, rate_hz: float, out: Path,
             time_limit_s: float | None = None, bitrate: int | None = None, kill_after_s: float | None = None,
             kill_signal: str = "KILL", log_rcvbuf: int = DEFAULT_RCVBUF, stall_logger_s: float | None = None,
-            echo=lambda line: None) -> dict:
+            echo=lambda line: None, emulation: list[str] | None = None, trigger: str = "period") -> dict:
     sc = load_scenario(scenario_path)
     out.mkdir(parents=True, exist_ok=True)
     for stale in ("summary.json", "trace.csv", "bus.log", "controller_stats.json"):
@@ -173,10 +176,12 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
     ctrl_cmd = [sys.executable, "-m", "firmware_py", *bus_args, "--mode", mode, "--rate", repr(rate_hz),
                 "--config", str(out / "params.toml"), "--start", *map(repr, sc.start),
                 "--goal", *map(repr, sc.target), "--record", str(out / "controller.csv"), "--idle-exit", "20",
-                "--stats", str(out / "controller_stats.json")]
+                "--stats", str(out / "controller_stats.json"), "--trigger", trigger]
     plant_cmd = [sys.executable, "-m", "plant_sim", str(scenario_path), *bus_args, "--mode", mode, "--rate",
                  repr(rate_hz), "--time-limit", repr(limit), "--v-min", repr(params.controller.V_min),
-                 "--out", str(out / "plant")]
+                 "--config", str(out / "params.toml"), "--out", str(out / "plant")]
+    for e in emulation or []:
+        plant_cmd += ["--emulation", e]
     # The observer: its own process with a large kernel buffer, started first, drained last.
     rec_cmd = [sys.executable, "-m", "hil.buslog", "record", "-i", iface, "-c", channel, "--out",
                str(out / "bus.log"), "--rcvbuf", str(log_rcvbuf)]
@@ -244,8 +249,10 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
     stats_path = out / "controller_stats.json"
     cstats = json.loads(stats_path.read_text()) if stats_path.exists() else None
     n_ctrl_ticks = cstats["ticks"] if cstats else sum(1 for _ in (out / "controller.csv").open()) - 1
-    expected, source = expected_frames(cstats, plant_summary, controller_frame_ids())
-    check = check_log(out / "bus.log", expected, source, n_ctrl_ticks - 1 if n_ctrl_ticks > 0 else None, rec_info)
+    db = build_database(params.base)
+    expected, source = expected_frames(cstats, plant_summary, controller_frame_ids(db))
+    check = check_log(out / "bus.log", expected, source, n_ctrl_ticks - 1 if n_ctrl_ticks > 0 else None, rec_info,
+                      db=db)
     bus_info = plot_bus_figures(out, out / "bus.log", sc, params, rate_hz, check)
     echo(describe(check))
     summary["sil"] = {"bus": f"{iface}:{channel}", "mode": mode, "wall_s": round(wall, 3),
@@ -265,26 +272,26 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bus", default="auto",
                    help="auto (vcan0, else udp_multicast in a private netns), udp_multicast, a SocketCAN "
                         "channel (vcan0, can0) or INTERFACE:CHANNEL")
-    p.add_argument("-b", "--bitrate", type=int, help="bitrate for real interfaces")
+    p.add_argument("-b", "--bitrate", type=cliargs.positive_int, help="bitrate for real interfaces")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--out", type=Path, default=None, help="output directory (default: out/sil/NAME)")
-    p.add_argument("--kill-controller-after", type=float, metavar="S",
+    p.add_argument("--kill-controller-after", type=cliargs.non_negative, metavar="S",
                    help="fault injection: signal the controller S seconds (wall) after the plant started")
     p.add_argument("--kill-signal", choices=("KILL", "TERM", "INT"), default="KILL")
-    p.add_argument("--log-rcvbuf", type=int, default=DEFAULT_RCVBUF, metavar="BYTES",
+    p.add_argument("--log-rcvbuf", type=cliargs.non_negative_int, default=DEFAULT_RCVBUF, metavar="BYTES",
                    help=f"the bus recorder's kernel receive buffer (default {DEFAULT_RCVBUF >> 20} MiB; 0: the "
                         "kernel's minimum)")
-    p.add_argument("--stall-logger", type=float, metavar="S",
+    p.add_argument("--stall-logger", type=cliargs.non_negative, metavar="S",
                    help="fault injection: stop the bus recorder (SIGSTOP) for S seconds (wall) from the plant's "
                         "start; what it loses is reported, the run does not depend on it")
+    p.add_argument("--trigger", choices=("period", "feedback"), default="period",
+                   help="the controller's --trigger (realtime): fixed deadlines, or on the base's feedback")
     a = p.parse_args(argv)
+    cliargs.check_out_dir(p, a.out)
     try:
-        sc = load_scenario(a.scenario)
-        params = controller_params(sc, overrides(a))
-        if a.config:
-            params = load_params(a.config, params)
+        sc, params = run_setup(a)
         bus_params(params)
-    except (ScenarioError, ConfigError) as e:
+    except (ScenarioError, ConfigError, EmulationError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     bus = resolve_bus(a.bus)
@@ -300,7 +307,8 @@ def main(argv: list[str] | None = None) -> int:
     out = a.out or Path("out") / "sil" / sc.name
     try:
         s = run_sil(Path(a.scenario), params, bus[0], bus[1], a.mode, a.rate, out, a.time_limit, a.bitrate,
-                    a.kill_controller_after, a.kill_signal, a.log_rcvbuf, a.stall_logger, echo=print)
+                    a.kill_controller_after, a.kill_signal, a.log_rcvbuf, a.stall_logger, echo=print,
+                    emulation=a.emulation, trigger=a.trigger)
     except (RuntimeError, OSError, can.CanError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 3

@@ -19,9 +19,15 @@ from pathlib import Path
 import can
 from can.cli import add_bus_arguments, create_bus_from_namespace
 
+from can_db import cliargs
+from can_db.bases import BASES, ProfileError, base_from_table
+from can_db.bases import build_database
 from can_db.codec import Codec
 from can_db.link import BusLink
 from can_db.report import BusRecord, switch_table
+from can_db.config import BusConfigError, base_table, load_bus_config
+from can_db.secoc import KeyError_, make_authenticator
+from plant_sim.bases import EmulationError, emulation_from_table, emulation_table, parse_assignments
 from plant_sim.node import PlantNode
 from plant_sim.runtime import run_lockstep, run_realtime
 from plant_sim.scenario import ScenarioError, default_time_limit_s, load_scenario
@@ -54,24 +60,41 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("scenario", help="scenario TOML file")
     add_bus_arguments(p)
     p.add_argument("--mode", choices=("realtime", "lockstep"), default="realtime")
-    p.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="plant tick rate (default 100)")
-    p.add_argument("--cmd-timeout", type=int, default=3, metavar="PERIODS",
-                   help="stop the wheels after this many periods without a valid command (default 3)")
-    p.add_argument("--time-limit", type=float, metavar="S", help="simulated seconds before 'timeout'")
-    p.add_argument("--v-max", type=float, default=0.4, help="for the default time limit only (m/s)")
-    p.add_argument("--v-min", type=float, default=1e-3, help="V_min for the switch table (default 1e-3)")
+    p.add_argument("--rate", type=cliargs.rate_hz, default=100.0, metavar="HZ", help="plant tick rate (default 100)")
+    p.add_argument("--base", choices=BASES, help="the base to emulate (default: the scenario's [base], else lcnav)")
+    p.add_argument("--config", type=Path, help="params TOML: its [base] and [security] tables apply here too")
+    p.add_argument("--emulation", action="append", default=[], metavar="KEY=VALUE",
+                   help="emulated base's behaviour / fault switch (see plant_sim.bases.EmulationConfig), repeatable")
+    p.add_argument("--cmd-timeout", type=cliargs.positive_int, default=3, metavar="PERIODS",
+                   help="lcnav: stop the wheels after this many periods without a valid command (default 3)")
+    p.add_argument("--time-limit", type=cliargs.positive, metavar="S", help="simulated seconds before 'timeout'")
+    p.add_argument("--v-max", type=cliargs.positive, default=0.4, help="for the default time limit only (m/s)")
+    p.add_argument("--v-min", type=cliargs.positive, default=1e-3, help="V_min for the switch table (default 1e-3)")
+    p.add_argument("--partner-timeout", type=cliargs.positive, default=5.0, metavar="S",
+                   help="lockstep: end the run as controller_lost when it has not replied for S s of wall time")
+    p.add_argument("--watchdog-ms", type=cliargs.non_negative, default=100.0, metavar="MS",
+                   help="realtime: the base's loop watchdog (0: off); it fires when the loop stalls this long")
     p.add_argument("--out", type=Path, default=Path("out") / "plant", help="output directory")
     a = p.parse_args(argv)
-    if not (0.0 < a.rate <= 10000.0) or a.cmd_timeout < 1:
-        p.error("--rate must be in (0, 10000], --cmd-timeout >= 1")
+    cliargs.check_out_dir(p, a.out)
     try:
         sc = load_scenario(a.scenario)
-    except ScenarioError as e:
+        base, security = sc.base, None
+        if a.config:
+            base, security = load_bus_config(a.config)
+        if a.base:
+            base = base_from_table({**base_table(base), "profile": a.base})
+        emu = sc.emulation
+        if a.emulation:
+            emu = emulation_from_table({**emulation_table(emu), **parse_assignments(a.emulation)}, "--emulation")
+        auth = make_authenticator(security, "base")
+    except (ScenarioError, BusConfigError, ProfileError, EmulationError, KeyError_) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     period = 1.0 / a.rate
     limit = a.time_limit if a.time_limit is not None else default_time_limit_s(sc, a.v_max)
-    node = PlantNode(sc, period, Codec(), a.cmd_timeout)
+    node = PlantNode(sc, period, Codec(build_database(base)), a.cmd_timeout, base=base, emulation=emu, auth=auth)
+
     def open_bus() -> can.BusABC:
         return create_bus_from_namespace(a, receive_own_messages=False)
     try:
@@ -85,11 +108,12 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     print("READY", flush=True)
-    rc = 0
     outcome = "aborted"
     try:
-        run = run_realtime if a.mode == "realtime" else run_lockstep
-        outcome = run(link, node, int(round(limit * a.rate)), stop)
+        if a.mode == "realtime":
+            outcome = run_realtime(link, node, int(round(limit * a.rate)), stop, a.watchdog_ms / 1000.0 or None)
+        else:
+            outcome = run_lockstep(link, node, int(round(limit * a.rate)), stop, a.partner_timeout)
     finally:
         link.shutdown()
         a.out.mkdir(parents=True, exist_ok=True)
@@ -99,10 +123,12 @@ def main(argv: list[str] | None = None) -> int:
                 f.write(",".join(repr(v) for v in row) + "\n")
         s = summary(node, outcome, a.v_min)
         s["link"] = link.stats.as_dict()
+        s["base"] = node.base.summary()
+        s["watchdog_fired"] = getattr(node, "watchdog_fired", 0)
         (a.out / "summary.json").write_text(json.dumps(s, indent=2) + "\n", encoding="utf-8")
     print(f"{sc.name}: {outcome} in {s['time_s']:.2f} s, min clearance {s['min_clearance_m']:.3f} m, "
-          f"cmd timeouts {node.cmd_timeouts}", file=sys.stderr)
-    return rc
+          f"cmd timeouts {node.cmd_timeouts}, base {node.base.state_name() or node.base_cfg.profile}", file=sys.stderr)
+    return 0
 
 
 if __name__ == "__main__":

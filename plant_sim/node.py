@@ -1,27 +1,30 @@
-"""The simulated base's CAN node logic: physics state -> frames, frames -> wheel commands.
+"""The simulated robot's CAN node logic: physics + range sensor + the emulated base's protocol.
 
-No clock and no bus here (``plant_sim.runtime`` has the loops). Behaves like a real base: it
-publishes ENCODERS every tick and a RANGES scan at the DBC's cycle time, applies WHEEL_CMD frames
-that pass their E2E check, and stops the wheels when no valid command arrived for
-``cmd_timeout_periods`` periods. It also keeps the ground truth and what the controller said about
-itself (CTRL_STATUS / CTRL_TELEM from the bus), to end the run and write the summary.
+No clock and no bus here (``plant_sim.runtime`` has the loops). The base's protocol (commands in,
+feedback and status out, its state machine) is the emulation's (``plant_sim.bases``); this node
+adds what every simulated robot has: the range sensor (RANGES frames at their cycle time), the
+physics, the ground truth, and the simulation harness (SYNC in lockstep, what the controller said
+about itself from CTRL_STATUS / CTRL_TELEM, to end the run and write the summary).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import can
 
-from can_db.codec import (BaseStatus, Codec, CtrlStatus, CtrlTelem, Encoders, FrameError, Sync, WheelCmd,
-                          split_scan)
-from can_db.e2e import E2EStatus
+from can_db.bases import BaseConfig, build_database
+from can_db.codec import Codec, CtrlStatus, CtrlTelem, FrameError, Sync, split_scan
+from plant_sim.bases import EmulationConfig, make_emulation
 from plant_sim.physics import Plant
 from plant_sim.scenario import Scenario
 
 GOAL_REACHED_MODE = 4
-STATE_RUNNING, STATE_CMD_TIMEOUT, STATE_COLLISION, STATE_ENDED = range(4)
+#: SYNC.Tick that tells a lockstep controller the run is over (firmware_py.runtime.SYNC_END)
+SYNC_END = 0xFFFFFFFF
+# kept for callers of the lcnav base's states
+from can_db.bases.lcnav import STATE_CMD_TIMEOUT, STATE_COLLISION, STATE_ENDED, STATE_RUNNING  # noqa: E402,F401
 
 
 @dataclass
@@ -33,46 +36,53 @@ class BusView:
     telem: CtrlTelem | None = None
 
 
-@dataclass
 class PlantNode:
-    scenario: Scenario
-    period_s: float
-    codec: Codec = field(default_factory=Codec)
-    cmd_timeout_periods: int = 3
-    keep_views: bool = True   #: decode CTRL_TELEM for the bus-side summary (the in-process loop needs none)
-
-    def __post_init__(self) -> None:
-        self.plant = Plant(self.scenario.robot, self.scenario.world, *self.scenario.start)
+    def __init__(self, scenario: Scenario, period_s: float, codec: Codec | None = None, cmd_timeout_periods: int = 3,
+                 keep_views: bool = True, base: BaseConfig | None = None, emulation: EmulationConfig | None = None,
+                 auth=None):
+        """``keep_views``: decode CTRL_TELEM for the bus-side summary (the in-process loop needs none).
+        ``base`` / ``emulation``: default the scenario's [base] / [emulation] tables."""
+        self.scenario = scenario
+        self.period_s = period_s
+        self.base_cfg = base if base is not None else scenario.base
+        self.codec = codec or Codec(build_database(self.base_cfg))
+        self.cmd_timeout_periods = cmd_timeout_periods
+        self.keep_views = keep_views
+        self.plant = Plant(scenario.robot, scenario.world, *scenario.start)
+        self.base = make_emulation(self.base_cfg, emulation if emulation is not None else scenario.emulation,
+                                   scenario.robot, self.codec, period_s, auth)
+        if hasattr(self.base, "cmd_timeout_periods"):
+            self.base.cmd_timeout_periods = cmd_timeout_periods
         cycle_ms = self.codec.message("RANGES_0").cycle_time or 0
         self.range_every = max(1, round(cycle_ms / 1000.0 / self.period_s)) if cycle_ms else 1
-        hb_ms = self.codec.message("BASE_STATUS").cycle_time or 100
-        self.heartbeat_every = max(1, round(hb_ms / 1000.0 / self.period_s))
         self.k = 0
-        self.cmd: tuple[float, float] | None = None
-        self.cmd_tick = -1
-        self.cmd_tick16 = -1        #: the Tick field of the last valid WHEEL_CMD
-        self.cmd_timeouts = 0
-        self.cmd_e2e_errors = 0
         self.malformed = 0
-        self.state = STATE_RUNNING
         self.truth: list[tuple[float, float, float, float]] = []
         self.views: dict[int, BusView] = {}
         self.last_status: CtrlStatus | None = None
+        self.status_k = -1            #: plant tick at which the last CTRL_STATUS arrived
         self.path_length_m = 0.0
         self.min_clearance_m = self.plant.clearance()
-        self._timed_out = False
-        names = ("WHEEL_CMD", "CTRL_STATUS") + (("CTRL_TELEM",) if self.keep_views else ())
-        self._wanted = frozenset(self.codec.frame_id(n) for n in names)
+        self.collided = False
+        self._status_id = self.codec.frame_id("CTRL_STATUS")
+        self._telem_id = self.codec.frame_id("CTRL_TELEM")
+        self._base_ids = self.base.listen_ids
+        self._wanted = frozenset(self._base_ids | {self._status_id} | ({self._telem_id} if keep_views else set()))
+        self._known = {m.frame_id for m in self.codec.db.messages}
         #: the frames the base process consumes: its bus filter
         self.listen_ids = self._wanted
 
+    @property
+    def t(self) -> float:
+        return self.k * self.period_s
+
     # -- out ------------------------------------------------------------------------------------
     def frames(self) -> list[can.Message]:
-        """The inputs of tick k: ENCODERS, and a RANGES scan on the range sensor's cycle. Records the truth."""
+        """The frames of tick k: the base's (on its own cycles) and a RANGES scan on the sensor's cycle.
+        Records the ground truth."""
         s = self.plant.state
         self.truth.append((self.k * self.period_s, s.x, s.y, s.theta))
-        el, er = self.plant.encoders()
-        out = [self.codec.encode(Encoders(el, er), strict=False)]   # counters are masked to 24 bits
+        out = self.base.publish(self.t, (s.angle_left, s.angle_right), (s.w_left, s.w_right))
         if self.k % self.range_every == 0:   # encode_range maps every value into the signal's span
             out += [self.codec.encode(p, strict=False) for p in split_scan(self.plant.ranges(), self.k // self.range_every)]
         return out
@@ -80,33 +90,28 @@ class PlantNode:
     def sync(self) -> can.Message:
         return self.codec.encode(Sync(self.k))
 
-    def heartbeat_due(self) -> bool:
-        """BASE_STATUS goes out every ``heartbeat_every`` ticks (its DBC cycle), from the loop."""
-        return self.k % self.heartbeat_every == 0
-
-    def heartbeat(self) -> can.Message:
-        return self.codec.encode(BaseStatus(self.state, min(self.cmd_timeouts, 65535),
-                                            min(self.cmd_e2e_errors, 65535), self.k & 0xFFFFFF))
+    def end_frames(self, lockstep: bool = False) -> list[can.Message]:
+        """When the run ends: the base's (lcnav: BASE_STATUS ENDED), and in lockstep SYNC(end)."""
+        return self.base.end(self.t) + ([self.codec.encode(Sync(SYNC_END))] if lockstep else [])
 
     # -- in -------------------------------------------------------------------------------------
     def receive(self, msg: can.Message) -> None:
         fid = msg.arbitration_id
-        if fid not in self._wanted:
-            return   # CTRL_POSE, our own frames: nothing the base acts on
+        if fid not in self._wanted or msg.is_extended_id:
+            if msg.is_extended_id or fid not in self._known:
+                self.malformed += 1
+            return   # frames nobody here acts on (CTRL_POSE, our own): ignored
         try:
             frame = self.codec.decode(msg)
         except FrameError:
             self.malformed += 1
             return
-        if isinstance(frame, WheelCmd):
-            if self.codec.check(msg) in (E2EStatus.OK, E2EStatus.INITIAL):
-                self.cmd, self.cmd_tick = (frame.left_rad_s, frame.right_rad_s), self.k
-                self.cmd_tick16 = frame.tick
-            else:
-                self.cmd_e2e_errors += 1
+        if fid in self._base_ids:
+            self.base.receive(frame, msg, self.t)
         elif isinstance(frame, CtrlStatus):
-            self.last_status = frame
-            self._view(frame.tick).status = frame
+            self.last_status, self.status_k = frame, self.k
+            if self.keep_views:
+                self._view(frame.tick).status = frame
         elif isinstance(frame, CtrlTelem):
             # CTRL_TELEM follows CTRL_STATUS of the same tick
             if self.last_status is not None:
@@ -119,28 +124,18 @@ class PlantNode:
         return v
 
     def has_reply(self, k: int) -> bool:
-        """Lockstep: have the command and the status of tick k arrived?"""
+        """Lockstep: have the command and the status of tick k arrived (this tick)?"""
         st = self.last_status
-        return (self.cmd_tick == self.k and self.cmd_tick16 == (k & 0xFFFF)
-                and st is not None and st.tick == (k & 0xFFFF))
+        return (st is not None and st.tick == (k & 0xFFFF) and self.status_k == self.k
+                and self.base.reply_seen(k))
 
     def goal_reached(self) -> bool:
         return self.last_status is not None and self.last_status.mode == GOAL_REACHED_MODE
 
     # -- physics --------------------------------------------------------------------------------
     def advance(self) -> bool:
-        """Apply the command (or stop on timeout) for one period; True when the robot collided."""
-        if self.cmd is None or self.k - self.cmd_tick > self.cmd_timeout_periods:
-            if not self._timed_out and self.cmd is not None:
-                self.cmd_timeouts += 1
-            self._timed_out = self.cmd is not None or self._timed_out
-            self.plant.command(0.0, 0.0)
-            if self.cmd is not None:
-                self.state = STATE_CMD_TIMEOUT
-        else:
-            self._timed_out = False
-            self.state = STATE_RUNNING
-            self.plant.command(*self.cmd)
+        """Apply what the base decided for one period; True when the robot collided."""
+        self.plant.command(*self.base.setpoints(self.t))
         s = self.plant.state
         px, py = s.x, s.y
         self.plant.advance(self.period_s)
@@ -149,6 +144,15 @@ class PlantNode:
         self.min_clearance_m = min(self.min_clearance_m, clr)
         self.k += 1
         if clr < 0.0:
-            self.state = STATE_COLLISION
+            self.collided = True
             return True
         return False
+
+    # -- what the summary reports ---------------------------------------------------------------
+    @property
+    def cmd_timeouts(self) -> int:
+        return self.base.cmd_timeouts
+
+    @property
+    def cmd_e2e_errors(self) -> int:
+        return self.base.rejected

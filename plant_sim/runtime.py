@@ -1,41 +1,83 @@
 """The simulated base's I/O shell: the loops around ``PlantNode`` on a guarded bus (``can_db.link``).
 
-realtime: every period the base applies the latest valid command (received during the period),
-integrates the physics, then publishes the new inputs and, on its cycle, the heartbeat. Every
-frame, the heartbeat included, is sent by the loop itself: each instance must carry a new E2E
-alive counter, and a heartbeat sent by a timer (the kernel's BCM) would go on saying RUNNING while
-the loop that runs the physics is frozen. BASE_STATUS.Tick is the loop's own counter, so a
-receiver sees a stalled base as a heartbeat that stops or a Tick that stops advancing.
-lockstep: per tick the inputs and SYNC(k), then wait for the controller's WHEEL_CMD and
-CTRL_STATUS of tick k (SYNC is re-sent if they do not come), then one physics period.
+realtime: every period the base applies what its emulation decided from the commands received
+during the period, integrates the physics, then publishes the frames due (the emulated device's
+feedback and status on its own cycles, the range scan). Every frame, the heartbeat included, is
+sent by the loop itself: each instance must carry a fresh E2E counter, and a heartbeat sent by a
+timer (the kernel's BCM) would go on saying RUNNING while the loop that runs the physics is frozen.
+A watchdog thread (``LoopWatchdog``) watches the loop: when it has not completed a period for
+``watchdog_s``, it stops the base following its last command and says so on the bus (lcnav:
+BASE_STATUS WATCHDOG), even though the loop itself is stuck.
+lockstep: per tick the frames due and SYNC(k), then wait for the controller's reply of tick k
+(SYNC is re-sent if it does not come; a controller silent for ``partner_timeout_s`` of wall time
+ends the run as "controller_lost"), then one physics period.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from typing import Callable
 
 from can_db.link import BusLink
-from plant_sim.node import STATE_ENDED, PlantNode
+from plant_sim.node import PlantNode
+
+
+class LoopWatchdog:
+    """Fires once when ``progress()`` has not been called for ``timeout_s`` (clock injectable)."""
+
+    def __init__(self, timeout_s: float, on_fire: Callable[[], None], clock: Callable[[], float] = time.monotonic):
+        self.timeout_s, self.on_fire, self.clock = timeout_s, on_fire, clock
+        self.last = clock()
+        self.fired = 0
+        self._armed = True
+
+    def progress(self) -> None:
+        self.last = self.clock()
+        self._armed = True
+
+    def check(self) -> bool:
+        """True when it fired now (once per stall)."""
+        if self._armed and self.clock() - self.last > self.timeout_s:
+            self._armed = False
+            self.fired += 1
+            self.on_fire()
+            return True
+        return False
+
+    def run(self, stop: threading.Event, poll_s: float) -> threading.Thread:
+        def loop() -> None:
+            while not stop.wait(poll_s):
+                self.check()
+        th = threading.Thread(target=loop, name="base-watchdog", daemon=True)
+        th.start()
+        return th
 
 
 def _publish(link: BusLink, node: PlantNode) -> None:
     for f in node.frames():
         link.send(f)
-    if node.heartbeat_due():
-        link.send(node.heartbeat())
 
 
-def _end(link: BusLink, node: PlantNode) -> None:
-    node.state = STATE_ENDED
-    msg = node.heartbeat()
-    for _ in range(3):
-        link.send(msg, timeout=0.05)
+def _end(link: BusLink, node: PlantNode, lockstep: bool) -> None:
+    for m in node.end_frames(lockstep) * 3:
+        link.send(m, timeout=0.05)
 
 
-def run_realtime(link: BusLink, node: PlantNode, n_max: int, stop: threading.Event) -> str:
+def run_realtime(link: BusLink, node: PlantNode, n_max: int, stop: threading.Event,
+                 watchdog_s: float | None = None) -> str:
     outcome = "timeout"
     receive = node.receive
+    wd_stop = threading.Event()
+    wd = None
+    if watchdog_s:
+        def fire() -> None:
+            hb = getattr(node.base, "watchdog", None)
+            if hb is not None:
+                hb()
+                link.send(node.base.heartbeat(node.t), timeout=0.01)   # type: ignore[attr-defined]
+        wd = LoopWatchdog(watchdog_s, fire)
+        wd.run(wd_stop, min(0.01, watchdog_s / 4))
     try:
         _publish(link, node)
         nxt = time.monotonic() + node.period_s
@@ -50,6 +92,8 @@ def run_realtime(link: BusLink, node: PlantNode, n_max: int, stop: threading.Eve
                 outcome = "collision"
                 break
             _publish(link, node)
+            if wd is not None:
+                wd.progress()
             now = time.monotonic()
             if nxt > now:
                 time.sleep(nxt - now)
@@ -57,12 +101,14 @@ def run_realtime(link: BusLink, node: PlantNode, n_max: int, stop: threading.Eve
             else:
                 nxt += node.period_s * (int((now - nxt) / node.period_s) + 1)
     finally:
-        _end(link, node)
+        wd_stop.set()
+        _end(link, node, lockstep=False)
+    node.watchdog_fired = wd.fired if wd is not None else 0   # type: ignore[attr-defined]
     return outcome
 
 
 def run_lockstep(link: BusLink, node: PlantNode, n_max: int, stop: threading.Event,
-                 reply_timeout_s: float = 30.0, resend_s: float = 0.5) -> str:
+                 partner_timeout_s: float = 5.0, resend_s: float = 0.25) -> str:
     outcome = "timeout"
     try:
         while not stop.is_set():
@@ -71,27 +117,30 @@ def run_lockstep(link: BusLink, node: PlantNode, n_max: int, stop: threading.Eve
             link.send(node.sync())
             t_sent = t0 = time.monotonic()
             while not node.has_reply(k) and not stop.is_set():
-                m = link.recv(timeout=0.05)
+                m = link.recv(timeout=0.02)
                 if m is not None:
                     node.receive(m)
                     continue
                 now = time.monotonic()
-                if now - t0 > reply_timeout_s:
-                    break   # the controller is gone: the command timeout stops the wheels
+                if now - t0 > partner_timeout_s:
+                    break   # the controller is gone
                 if now - t_sent > resend_s:
                     link.send(node.sync())
                     t_sent = now
+            if stop.is_set():
+                outcome = "aborted"
+                break
+            if not node.has_reply(k):
+                outcome = "controller_lost"
+                break
             if node.goal_reached():
                 outcome = "reached"
                 break
             if k >= n_max:
                 break
-            if not node.has_reply(k) and node.k - node.cmd_tick > 10 * node.cmd_timeout_periods:
-                outcome = "controller_lost"
-                break
             if node.advance():
                 outcome = "collision"
                 break
     finally:
-        _end(link, node)
+        _end(link, node, lockstep=True)
     return outcome

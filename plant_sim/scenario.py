@@ -20,6 +20,8 @@
     y2 = -1.0
     [robot]            # optional PlantParams overrides (also the controller's robot geometry)
     [controller]       # optional controller overrides (validated by the controller)
+    [base]             # optional: the base profile (can_db.bases.BaseConfig), shared with the controller
+    [emulation]        # optional: how the emulated base behaves (plant_sim.bases.EmulationConfig)
     [sim]              # optional: time_limit_s
 """
 
@@ -35,6 +37,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+from can_db.bases import BaseConfig, ProfileError, base_from_table
+from plant_sim.bases import EmulationConfig, EmulationError, emulation_from_table
 from plant_sim.physics import PlantParams
 from plant_sim.world import Obstacle, Wall, World
 
@@ -53,6 +57,9 @@ class Scenario:
     robot_table: Mapping[str, Any] = field(default_factory=dict)       #: raw [robot] overrides
     controller_table: Mapping[str, Any] = field(default_factory=dict)  #: raw [controller] overrides
     time_limit_s: float = 0.0                   #: 0: derived from the start-target distance
+    base: BaseConfig = field(default_factory=BaseConfig)
+    base_table: Mapping[str, Any] | None = None        #: raw [base] (the controller validates it too)
+    emulation: EmulationConfig = field(default_factory=EmulationConfig)
 
 
 def _num(where: str, table: Mapping[str, Any], key: str, default: float | None = None, *, positive: bool = False,
@@ -112,7 +119,7 @@ def _robot(where: str, table: Mapping[str, Any]) -> PlantParams:
 def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     """Validate an already-parsed TOML document."""
     w = source
-    _table(w, data, {"name", "start", "target", "obstacle", "wall", "robot", "controller", "sim"})
+    _table(w, data, {"name", "start", "target", "obstacle", "wall", "robot", "controller", "base", "emulation", "sim"})
     name = data.get("name")
     if not isinstance(name, str) or not name:
         raise ScenarioError(f"{w}: name: missing or not a non-empty string")
@@ -144,6 +151,15 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
     ctl = data.get("controller", {})
     if not isinstance(ctl, Mapping):
         raise ScenarioError(f"{w}: controller: expected a table")
+    base_table = data.get("base")
+    try:
+        base = base_from_table(base_table, "base")
+    except ProfileError as e:
+        raise ScenarioError(f"{w}: {e}") from None
+    try:
+        emulation = emulation_from_table(data.get("emulation"), "emulation")
+    except EmulationError as e:
+        raise ScenarioError(f"{w}: {e}") from None
     sim = _table(f"{w}: sim", data.get("sim", {}), {"time_limit_s"})
     time_limit = _num(f"{w}: sim", sim, "time_limit_s", 0.0, nonneg=True)
     world = World(tuple(obstacles), tuple(walls))
@@ -152,7 +168,8 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
     for i, o in enumerate(obstacles):
         if math.hypot(o.x - target[0], o.y - target[1]) < o.radius:
             raise ScenarioError(f"{w}: target: lies inside obstacle[{i}]")
-    return Scenario(name, start, target, world, robot, dict(robot_table), dict(ctl), time_limit)
+    return Scenario(name, start, target, world, robot, dict(robot_table), dict(ctl), time_limit, base,
+                    dict(base_table) if isinstance(base_table, Mapping) else None, emulation)
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -24,7 +24,7 @@ def frames_of_a_run(n_ticks=60):
     plant = PlantNode(SC, 0.01)
     out = []
     for k in range(n_ticks):
-        inputs = plant.frames() + ([plant.heartbeat()] if plant.heartbeat_due() else []) + [plant.sync()]
+        inputs = plant.frames() + [plant.sync()]
         for f in inputs:
             out.append((k, f))
             ctrl.receive(f)

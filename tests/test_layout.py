@@ -11,15 +11,23 @@ from can_db import load_database
 from can_db.codec import Codec, Encoders, RangePart, WheelCmd, split_scan
 from can_db.layout import EncodeError, MessageLayout, profile2_crc
 
+from can_db.bases import BASES, BaseConfig, build_database
+
+DBS = {p: build_database(BaseConfig(profile=p)) for p in BASES}
 DB = load_database()
-MESSAGES = [m.name for m in DB.messages]
+#: every message of every profile (lcnav's own frames once), big-endian AgileX and float32 ODrive included
+MESSAGES = [(p, m.name) for p, db in DBS.items() for m in db.messages
+            if p == "lcnav" or m.name not in {x.name for x in DB.messages}]
 
 
 def _physical(sig, data):
     """Any value a caller might pass: on the raw grid, off it, near and beyond min/max, big."""
     span = (sig.maximum - sig.minimum) or 1.0
     if sig.is_float:
-        return data.draw(st.one_of(st.floats(sig.minimum - span, sig.maximum + span, allow_nan=False, width=32),
+        import struct
+        f32 = lambda x: struct.unpack("<f", struct.pack("<f", x))[0]   # noqa: E731 - bounds a float32 can hold
+        lo, hi = f32(max(sig.minimum - span, -3.0e38)), f32(min(sig.maximum + span, 3.0e38))
+        return data.draw(st.one_of(st.floats(lo, hi, allow_nan=False, width=32),
                                    st.sampled_from([math.nan, math.inf, -math.inf])), label=sig.name)
     lo, hi = sig.minimum - 0.1 * span - 2 * sig.scale, sig.maximum + 0.1 * span + 2 * sig.scale
     return data.draw(st.one_of(
@@ -43,22 +51,22 @@ def _compiled(layout, values, strict):
         return None
 
 
-@pytest.mark.parametrize("name", MESSAGES)
+@pytest.mark.parametrize("profile,name", MESSAGES)
 @settings(max_examples=150, deadline=None)
 @given(data=st.data(), strict=st.booleans())
-def test_encode_matches_cantools_bit_for_bit(name, data, strict):
-    m = DB.get_message_by_name(name)
+def test_encode_matches_cantools_bit_for_bit(profile, name, data, strict):
+    m = DBS[profile].get_message_by_name(name)
     layout = MessageLayout(m)
     values = [_physical(s, data) for s in m.signals]
     want, got = _reference(m, values, strict), _compiled(layout, values, strict)
     assert got == want, f"{values} strict={strict}: cantools {want!r}, compiled {got!r}"
 
 
-@pytest.mark.parametrize("name", MESSAGES)
+@pytest.mark.parametrize("profile,name", MESSAGES)
 @settings(max_examples=150, deadline=None)
 @given(payload=st.binary(min_size=8, max_size=8))
-def test_decode_matches_cantools_exactly(name, payload):
-    m = DB.get_message_by_name(name)
+def test_decode_matches_cantools_exactly(profile, name, payload):
+    m = DBS[profile].get_message_by_name(name)
     payload = payload[:m.length]
     want = m.decode(payload, decode_choices=False, scaling=True)
     got = MessageLayout(m).decode(payload)
@@ -99,8 +107,9 @@ def test_strict_refusal_and_field_overflow():
 def test_unsupported_layouts_fail_when_compiled():
     import cantools
     db = cantools.database.load_string(
-        'VERSION ""\nBS_:\nBU_: A\nBO_ 1 M: 2 A\n SG_ S : 7|16@0+ (1,0) [0|65535] "" A\n', database_format="dbc")
-    with pytest.raises(NotImplementedError, match="little-endian"):
+        'VERSION ""\nBS_:\nBU_: A\nBO_ 1 M: 2 A\n SG_ Mux M : 0|8@1+ (1,0) [0|255] "" A\n'
+        ' SG_ S m0 : 8|8@1+ (1,0) [0|255] "" A\n', database_format="dbc")
+    with pytest.raises(NotImplementedError, match="multiplexed"):
         MessageLayout(db.get_message_by_name("M"))
 
 

@@ -8,8 +8,8 @@ import pytest
 from can_db.codec import Codec, Goal, WheelCmd
 from firmware_py import Mode, Params
 from firmware_py.geometry import Pose
-from firmware_py.node import (FAULT_ENC_E2E, FAULT_ENC_STALE, FAULT_MALFORMED, FAULT_RANGE_STALE, ControllerNode,
-                              bus_params)
+from firmware_py.node import (FAULT_ENC_E2E, FAULT_ENC_STALE, FAULT_LOST, FAULT_MALFORMED, FAULT_RANGE_STALE,
+                              ControllerNode, bus_params)
 from firmware_py.params import ConfigError, RobotGeometry
 from firmware_py.runtime import Scheduler
 from firmware_py.step import Target
@@ -40,7 +40,7 @@ def exchange(ctrl, plant, drop=lambda f: False):
 
 
 def decode_status(out):
-    return next(Codec().decode(m) for m in out if m.arbitration_id == 0x110)
+    return next(Codec().decode(m) for m in out if m.arbitration_id == 0x110)   # CTRL_STATUS
 
 
 def test_encoder_staleness_safe_stop_within_configured_periods_and_recovery():
@@ -72,12 +72,14 @@ def test_range_staleness_safe_stop():
     n = ctrl.params.runtime.stale_range_periods
     for _ in range(10):
         exchange(ctrl, plant)
-    modes = [exchange(ctrl, plant, drop=lambda f: 0x210 <= f.arbitration_id <= 0x213)[0] for _ in range(n + 3)]
+    ranges = {ctrl.codec.frame_id(f"RANGES_{i}") for i in range(4)}
+    modes = [exchange(ctrl, plant, drop=lambda f: f.arbitration_id in ranges)[0] for _ in range(n + 3)]
     assert any(r.mode == Mode.SAFE_STOP and r.fault_bits & FAULT_RANGE_STALE for r in modes)
     assert all(r.mode != Mode.SAFE_STOP for r in modes[:n - 1])
 
 
-def test_corrupted_encoder_frame_gives_safe_stop_for_that_tick():
+def test_one_corrupted_encoder_frame_is_rejected_and_counted_but_does_not_stop():
+    """SAFE_STOP follows staleness, not one bad frame: the last sample is one period old, still fresh."""
     ctrl, plant = pair()
     for _ in range(10):
         exchange(ctrl, plant)
@@ -91,10 +93,32 @@ def test_corrupted_encoder_frame_gives_safe_stop_for_that_tick():
         plant.receive(f)
     plant.advance()
     rec = ctrl.records[-1]
-    assert rec.mode == Mode.SAFE_STOP and rec.fault_bits & FAULT_ENC_E2E and ctrl.e2e_errors == 1
-    rec, _ = exchange(ctrl, plant)   # next valid frame: its counter is +2 from the last accepted one
+    assert rec.mode != Mode.SAFE_STOP and rec.fault_bits & FAULT_ENC_E2E and ctrl.e2e_errors == 1
+    rec, _ = exchange(ctrl, plant)   # next valid frame: its counter is +2 from the last accepted one: some lost
+    assert rec.mode != Mode.SAFE_STOP and rec.fault_bits & FAULT_LOST and not rec.fault_bits & FAULT_ENC_E2E
     rec, _ = exchange(ctrl, plant)
-    assert rec.mode != Mode.SAFE_STOP
+    assert rec.mode != Mode.SAFE_STOP and rec.fault_bits == 0
+
+
+def test_corrupted_frames_long_enough_give_safe_stop_by_staleness():
+    ctrl, plant = pair()
+    for _ in range(10):
+        exchange(ctrl, plant)
+    n = ctrl.stale_enc_ticks
+    modes = []
+    for _ in range(n + 2):
+        frames = plant.frames()
+        bad = bytearray(frames[0].data)
+        bad[5] ^= 0x10
+        ctrl.receive(can.Message(arbitration_id=0x200, data=bytes(bad), is_extended_id=False))
+        for f in frames[1:]:
+            ctrl.receive(f)
+        for f in ctrl.tick():
+            plant.receive(f)
+        plant.advance()
+        modes.append(ctrl.records[-1].mode)
+    assert all(m != Mode.SAFE_STOP for m in modes[:n]) and modes[n] == Mode.SAFE_STOP
+    assert ctrl.records[-1].fault_bits & FAULT_ENC_STALE
 
 
 def test_malformed_frames_are_counted_and_ignored():
@@ -131,14 +155,14 @@ def test_plant_stops_after_command_timeout():
     ctrl, plant = pair()
     for _ in range(30):
         exchange(ctrl, plant)
-    assert plant.state == STATE_RUNNING and abs(plant.plant.state.w_left) > 1.0
+    assert plant.base.state == STATE_RUNNING and abs(plant.plant.state.w_left) > 1.0
     for i in range(plant.cmd_timeout_periods):   # commands stop arriving: wheels keep the last set-point
         plant.frames()
         plant.advance()
-        assert plant.state == STATE_RUNNING
+        assert plant.base.state == STATE_RUNNING
     plant.frames()
     plant.advance()
-    assert plant.state == STATE_CMD_TIMEOUT and plant.plant._cmd == (0.0, 0.0) and plant.cmd_timeouts == 1
+    assert plant.base.state == STATE_CMD_TIMEOUT and plant.plant._cmd == (0.0, 0.0) and plant.cmd_timeouts == 1
     for _ in range(20):
         plant.frames()
         plant.advance()
@@ -150,12 +174,34 @@ def test_plant_rejects_commands_failing_e2e():
     tx = Codec()
     good = tx.encode(WheelCmd(1.0, 1.0))
     plant.receive(good)
-    assert plant.cmd == (1.0, 1.0)
+    assert plant.base.cmd == (1.0, 1.0)
     plant.receive(good)   # repeated
     bad = bytearray(tx.encode(WheelCmd(5.0, 5.0)).data)
     bad[2] ^= 1
     plant.receive(can.Message(arbitration_id=0x100, data=bytes(bad), is_extended_id=False))
-    assert plant.cmd == (1.0, 1.0) and plant.cmd_e2e_errors == 2
+    assert plant.base.cmd == (1.0, 1.0) and plant.cmd_e2e_errors == 2
+
+
+def test_plant_stops_following_after_three_rejected_commands_in_a_row():
+    """A sender whose frames keep failing must not leave the base driving on the last good command."""
+    from can_db.bases.lcnav import STATE_CMD_REJECTED
+    plant = PlantNode(SC, T)
+    tx = Codec()
+    plant.receive(tx.encode(WheelCmd(2.0, 2.0)))
+    plant.frames()
+    plant.advance()
+    forged = can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=False)   # bad CRC
+    for i in range(plant.base.emu.reject_limit):
+        assert plant.base.cmd == (2.0, 2.0)
+        plant.receive(forged)
+    assert plant.base.cmd is None and plant.base.state == STATE_CMD_REJECTED and plant.base.rejected_stops == 1
+    plant.frames()
+    plant.advance()
+    assert plant.plant._cmd == (0.0, 0.0)
+    plant.receive(tx.encode(WheelCmd(1.0, 1.0)))   # the next valid command is followed again
+    plant.frames()
+    plant.advance()
+    assert plant.base.state == STATE_RUNNING and plant.plant._cmd == (1.0, 1.0)
 
 
 def test_bus_params_refuse_what_the_frames_cannot_carry():
@@ -263,8 +309,10 @@ def _status_run(status_every: int, drop_ticks: set[int], n: int = 12):
 def test_status_decimation_sends_every_nth_status_and_keeps_events_and_faults():
     every = _status_run(1, {4, 5})
     stale = [s.tick for s in every if s.fault_bits & FAULT_ENC_STALE]
-    # two ticks without ENCODERS: stale on the second, and on the next (the counter jumped: E2E rejects it)
-    assert stale == [5, 6]
+    # two ticks without ENCODERS: stale on the second; the next one's counter jumped by 3, within
+    # e2e_max_delta: "some data lost", accepted, fresh again
+    assert stale == [5]
+    assert every[6].fault_bits & FAULT_LOST
     fourth = _status_run(4, {4, 5})
     assert [s.tick for s in fourth] == [0, 4, 8]
     # the faults of ticks 5-6 reach the next status sent: OR-ed, not dropped
@@ -272,7 +320,7 @@ def test_status_decimation_sends_every_nth_status_and_keeps_events_and_faults():
     # and so do the events of the ticks in between (same controller, same inputs: same events)
     assert [s.events for s in fourth] == [every[0].events, _or(s.events for s in every[1:5]),
                                          _or(s.events for s in every[5:9])]
-    assert every[7].events, "leaving SAFE_STOP at tick 7 (no status sent there) is a controller switch"
+    assert every[6].events, "leaving SAFE_STOP at tick 6 (no status sent there) is a controller switch"
 
 
 def _or(values):

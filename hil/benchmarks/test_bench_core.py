@@ -85,35 +85,42 @@ def _node_pair():
     return ctrl, plant
 
 
-def test_bench_full_cycle_scan_tick(benchmark):
-    """Controller side of one tick with a fresh scan: decode + E2E-check 5 frames, step, encode 4 frames."""
-    _machine(benchmark)
+def _cycle_bench(benchmark, scan: bool):
+    """The controller's side of consecutive real ticks; the plant is stepped in the (untimed) setup,
+    so every round gets fresh frames (replaying one tick's frames would be stale data, rightly rejected)."""
     ctrl, plant = _node_pair()
-    while plant.k % plant.range_every:
-        plant.frames(), plant.advance()
-    frames = plant.frames()
+    box = {"out": []}
 
-    def cycle():
+    def setup():
+        while True:
+            for f in box["out"]:
+                plant.receive(f)
+            plant.advance()
+            if (plant.k % plant.range_every == 0) == scan:
+                return (plant.frames(),), {}
+            for f in plant.frames():   # a tick of the other kind: run it, untimed
+                ctrl.receive(f)
+            box["out"] = ctrl.tick()
+
+    def cycle(frames):
         for f in frames:
-            ctrl.codec._receivers[f.arbitration_id].last = None   # replaying: do not count repeats
             ctrl.receive(f)
-        return ctrl.tick()
-    out = benchmark(cycle)
-    assert len(out) == 4
+        box["out"] = out = ctrl.tick()
+        return out
+    out = benchmark.pedantic(cycle, setup=setup, rounds=300, iterations=1)
+    assert len(out) >= 4 and ctrl.records is None and ctrl.e2e_errors == 0 and ctrl.implausible == 0
+
+
+def test_bench_full_cycle_scan_tick(benchmark):
+    """Controller side of one tick with a fresh scan: decode + E2E-check 5 frames, step, encode 4-5 frames."""
+    _machine(benchmark)
+    _cycle_bench(benchmark, scan=True)
 
 
 def test_bench_full_cycle_no_scan_tick(benchmark):
-    """Controller side of one tick between scans: decode + check ENCODERS, step, encode 4 frames."""
+    """Controller side of one tick between scans: decode + check ENCODERS, step, encode 4-5 frames."""
     _machine(benchmark)
-    ctrl, plant = _node_pair()
-    frame = plant.frames()[0]
-
-    def cycle():
-        ctrl.codec._receivers[frame.arbitration_id].last = None
-        ctrl.receive(frame)
-        return ctrl.tick()
-    out = benchmark(cycle)
-    assert len(out) == 4
+    _cycle_bench(benchmark, scan=False)
 
 
 import pytest  # noqa: E402

@@ -1,0 +1,81 @@
+"""argparse value types shared by every tool: each numeric option is finite and in range.
+
+A bad value is an argparse error, so it exits 2 with "argument --rate: ..." naming the option, and
+no traceback (``--rate 0`` used to give a ZeroDivisionError in some tools, ``--goal inf`` a robot
+driving at full speed forever). Here, beside the codec, because both the controller and the plant
+use them and neither may import the other.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+from pathlib import Path
+from typing import Callable
+
+
+def _number(text: str, kind: type = float) -> float:
+    try:
+        v = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, got {text!r}") from None
+    if kind is float and not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return v
+
+
+def number(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False, hi_open: bool = False,
+           kind: type = float) -> Callable[[str], float]:
+    """A finite number (or integer) in [lo, hi] (bounds open where asked; None: unbounded)."""
+    def parse(text: str) -> float:
+        v = _number(text, kind)
+        if lo is not None and (v < lo or (lo_open and v == lo)):
+            raise argparse.ArgumentTypeError(f"must be {'>' if lo_open else '>='} {lo:g}, got {text}")
+        if hi is not None and (v > hi or (hi_open and v == hi)):
+            raise argparse.ArgumentTypeError(f"must be {'<' if hi_open else '<='} {hi:g}, got {text}")
+        return v
+    parse.__name__ = "number"
+    return parse
+
+
+finite = number()
+positive = number(0.0, lo_open=True)
+non_negative = number(0.0)
+rate_hz = number(0.0, 10000.0, lo_open=True)
+positive_int = number(1, kind=int)
+non_negative_int = number(0, kind=int)
+priority = number(1, 99, kind=int)
+
+
+def check_out_dir(parser: argparse.ArgumentParser, path: Path | None, option: str = "--out") -> None:
+    """--out must be a directory this process could create and write, checked before any work starts
+    and without creating anything (a run refused for bad input leaves nothing behind)."""
+    if path is None:
+        return
+    if path.exists():
+        if not path.is_dir():
+            parser.error(f"{option}: {path} exists and is not a directory")
+        if not os.access(path, os.W_OK | os.X_OK):
+            parser.error(f"{option}: cannot write to {path}")
+        return
+    parent = path.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        parser.error(f"{option}: {parent} is not a directory, {path} cannot be created")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        parser.error(f"{option}: cannot create {path}: {parent} is not writable")
+
+
+def check_out_file(parser: argparse.ArgumentParser, path: Path | None, option: str) -> None:
+    """A file option (--record, --stats): its directory must be writable and it must not be a directory."""
+    if path is None:
+        return
+    if path.is_dir():
+        parser.error(f"{option}: {path} is a directory")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        parser.error(f"{option}: directory {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        parser.error(f"{option}: cannot write to {parent}")

@@ -1,0 +1,46 @@
+"""The tables of a params file that describe the bus, shared by the controller and the plant.
+
+``[base]`` (``can_db.bases.BaseConfig``: the base's protocol, node IDs, lcnav's frame IDs) and
+``[security]`` (``can_db.secoc.SecurityConfig``: the key). The controller reads the whole file
+(``firmware_py.params``); the plant, which has its own [robot], reads only these two from it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields
+from pathlib import Path
+from typing import Any
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+from can_db.bases import BaseConfig, ProfileError, base_from_table
+from can_db.secoc import SecurityConfig, SecurityError, security_from_table
+
+
+class BusConfigError(ValueError):
+    """The file cannot be read, or its [base] / [security] table is bad; names the file and key."""
+
+
+def base_table(cfg: BaseConfig) -> dict[str, Any]:
+    """``cfg`` as a [base] table (to override single keys, e.g. the profile from --base)."""
+    t = {f.name: getattr(cfg, f.name) for f in fields(cfg) if f.name != "ids"}
+    t["ids"] = dict(cfg.ids)
+    return t
+
+
+def load_bus_config(path: str | Path) -> tuple[BaseConfig, SecurityConfig]:
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except OSError as e:
+        raise BusConfigError(f"{p}: cannot read: {e.strerror or e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise BusConfigError(f"{p}: not valid TOML: {e}") from None
+    try:
+        return (base_from_table(data.get("base"), "base"),
+                security_from_table(data.get("security"), "security", relative_to=p.parent))
+    except (ProfileError, SecurityError) as e:
+        raise BusConfigError(f"{p}: {e}") from None

@@ -1,0 +1,102 @@
+"""The lcnav base protocol, controller side: ENCODERS in, WHEEL_CMD out, BASE_STATUS watched."""
+
+from __future__ import annotations
+
+import math
+
+import can
+
+from can_db.bases.lcnav import (STATE_CMD_REJECTED, STATE_CMD_TIMEOUT, STATE_COLLISION, STATE_ENDED, STATE_RUNNING,
+                                STATE_WATCHDOG, BaseStatus, Encoders, WheelCmd)
+from can_db.codec import Auth
+from can_db.e2e import ACCEPTED, E2EStatus
+from firmware_py.bases import (AXIS_BASE, SRC_BASE_ERROR, SRC_BASE_LOST, SRC_BASE_STOPPED,
+                               SRC_WAITING, BaseAdapter, BaseFault, Feedback)
+from firmware_py.fault_bits import FAULT_ENC_REJECTED, FAULT_LOST
+
+
+class LcnavAdapter(BaseAdapter):
+    """ENCODERS (E2E-checked; authenticated when configured) are the feedback; BASE_STATUS, sent
+    by the base's own loop, is its health: none for ``heartbeat_timeout_s`` means the base is gone."""
+
+    profile = "lcnav"
+    counter_bits = 24
+
+    def __init__(self, cfg, robot, codec, period_s, auth=None):
+        super().__init__(cfg, robot, codec, period_s)
+        self.auth = auth          #: the node's Authenticator (signer + verifier), or None
+        self.enc_id = codec.frame_id("ENCODERS")
+        self.status_id = codec.frame_id("BASE_STATUS")
+        self.enc_auth_id = codec.frame_id("ENCODERS_AUTH")
+        self.auth_enc = auth is not None and "ENCODERS" in auth.frames
+        self.sign_cmd = auth is not None and "WHEEL_CMD" in auth.frames
+        ids = {self.enc_id, self.status_id} | ({self.enc_auth_id} if self.auth_enc else set())
+        self.listen_ids = frozenset(ids)
+        self.feedback_ids = frozenset({self.enc_auth_id if self.auth_enc else self.enc_id})
+        self._pending_enc: dict[bytes, Encoders] = {}
+        self.status: BaseStatus | None = None
+        self.status_k = -1
+        self.timeout_ticks = max(1, math.ceil(cfg.heartbeat_timeout_s / period_s))
+        self.stale_heartbeats = 0
+
+    def receive(self, frame, msg, k):
+        if isinstance(frame, Encoders):
+            st = self.codec.check(msg)
+            if st not in ACCEPTED:
+                self.rejected += 1
+                return FAULT_ENC_REJECTED
+            if self.auth_enc:
+                self.auth.verifier.hold(self.enc_id, msg.data)
+                self._pending_enc[bytes(msg.data)] = frame
+            else:
+                self._samples.append(Feedback(frame.ticks_left, frame.ticks_right, k, frame.counter))
+            return FAULT_LOST if st is E2EStatus.OK_SOME_LOST else 0
+        if isinstance(frame, Auth):
+            payload = self.auth.verifier.verify(self.enc_id, frame.freshness, frame.mac)
+            enc = self._pending_enc.pop(payload, None) if payload is not None else None
+            if len(self._pending_enc) > 8:
+                self._pending_enc.clear()
+            if enc is None:
+                self.rejected += 1
+                return FAULT_ENC_REJECTED
+            self._samples.append(Feedback(enc.ticks_left, enc.ticks_right, k, enc.counter))
+            return 0
+        if isinstance(frame, BaseStatus):
+            if self.status is not None and ((frame.tick - self.status.tick) % (1 << 24)) >= (1 << 23):
+                self.stale_heartbeats += 1   # its loop counter went backwards: an old frame, replayed
+                return 0
+            self.status, self.status_k = frame, k
+        return 0
+
+    def health(self, k):
+        st = self.status
+        if st is None:
+            return BaseFault(SRC_WAITING, AXIS_BASE, text="no BASE_STATUS from the base yet")
+        if k - self.status_k > self.timeout_ticks:
+            return BaseFault(SRC_BASE_LOST, AXIS_BASE, state=st.state,
+                             text=f"no BASE_STATUS for {(k - self.status_k) * self.period_s:.2f} s")
+        if st.state == STATE_RUNNING:
+            return None
+        if st.state in (STATE_COLLISION, STATE_ENDED):
+            return BaseFault(SRC_BASE_ERROR, AXIS_BASE, st.state, st.state,
+                             "the base reports a collision" if st.state == STATE_COLLISION else "the base's run ended")
+        why = {STATE_CMD_TIMEOUT: "no valid command", STATE_CMD_REJECTED: "rejected commands",
+               STATE_WATCHDOG: "its watchdog fired"}.get(st.state, f"state {st.state}")
+        # the base stopped itself; it resumes on the next valid command, which this controller sends
+        return BaseFault(SRC_BASE_STOPPED, AXIS_BASE, st.state, st.state, f"the base stopped: {why}", blocking=False)
+
+    def command(self, left_rad_s, right_rad_s, k, seq):
+        msg = self.codec.encode(WheelCmd(left_rad_s, right_rad_s, k & 0xFFFF, seq & 0x0F))
+        if not self.sign_cmd:
+            return [msg]
+        fv, tag = self.auth.signer.sign(msg.arbitration_id, msg.data)
+        return [msg, self.codec.encode(Auth("WHEEL_CMD", fv, tag))]
+
+    def stop_frames(self, k):
+        return self.command(0.0, 0.0, k, 0)
+
+    def summary(self):
+        d = super().summary()
+        d.update(heartbeat_state=None if self.status is None else self.status.state,
+                 stale_heartbeats=self.stale_heartbeats)
+        return d

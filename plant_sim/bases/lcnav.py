@@ -1,0 +1,144 @@
+"""The simulated base that speaks lcnav's own protocol (WHEEL_CMD / ENCODERS / BASE_STATUS).
+
+It applies WHEEL_CMD frames that pass their E2E check (and their authenticator, with a key), stops
+the wheels when no valid command came for ``cmd_timeout_periods`` periods and after
+``reject_limit`` rejected ones in a row (a forged or broken sender must not keep it driving on the
+last good command), publishes ENCODERS every period and BASE_STATUS every 100 ms with its loop
+counter, so a frozen base loop shows as a heartbeat that stops.
+"""
+
+from __future__ import annotations
+
+import math
+
+from can_db.bases.lcnav import (STATE_CMD_REJECTED, STATE_CMD_TIMEOUT, STATE_ENDED, STATE_RUNNING, STATE_WATCHDOG,
+                                BaseStatus, Encoders, WheelCmd)
+from can_db.codec import Auth
+from can_db.e2e import ACCEPTED
+from plant_sim.bases import BaseEmulation, Cycle
+
+
+class LcnavEmulation(BaseEmulation):
+    profile = "lcnav"
+
+    def __init__(self, cfg, emu, robot, codec, period_s, auth=None, cmd_timeout_periods: int = 3):
+        super().__init__(cfg, emu, robot, codec, period_s)
+        self.auth = auth
+        self.verify_cmd = auth is not None and "WHEEL_CMD" in auth.frames
+        self.sign_enc = auth is not None and "ENCODERS" in auth.frames
+        self.cmd_id = codec.frame_id("WHEEL_CMD")
+        self.listen_ids = frozenset({self.cmd_id} | ({codec.frame_id("WHEEL_CMD_AUTH")} if self.verify_cmd else set()))
+        self.cmd_timeout_periods = cmd_timeout_periods
+        self.cmd: tuple[float, float] | None = None
+        self.cmd_k = -1            #: plant tick of the last valid command
+        self.cmd_tick16 = -1       #: the Tick field of the last valid WHEEL_CMD
+        self.reject_run = 0        #: rejected WHEEL_CMD frames in a row
+        self.rejected_stops = 0
+        self.state = STATE_RUNNING
+        self.watchdog_trips = 0
+        self._timed_out = False
+        self._pending: dict[bytes, WheelCmd] = {}
+        hb_ms = codec.message("BASE_STATUS").cycle_time or 100
+        self.hb = Cycle(hb_ms / 1000.0, emu.clock_offset_s)
+        self.loop_tick = 0
+
+    def _k(self, t: float) -> int:
+        return round(t / self.period_s)
+
+    # -- commands -------------------------------------------------------------------------------
+    def _reject(self) -> None:
+        self.rejected += 1
+        self.reject_run += 1
+        if self.reject_run >= self.emu.reject_limit and self.cmd is not None:
+            self.cmd = None          # stop following: the wheels stop at the next period
+            self.rejected_stops += 1
+            self.state = STATE_CMD_REJECTED
+
+    def _apply(self, f: WheelCmd, t: float) -> None:
+        self.cmd, self.cmd_k, self.cmd_tick16 = (f.left_rad_s, f.right_rad_s), self._k(t), f.tick
+        self.reject_run = 0
+
+    def receive(self, frame, msg, t):
+        if isinstance(frame, WheelCmd):
+            if self.codec.check(msg) not in ACCEPTED:
+                self._reject()
+                return
+            if self.verify_cmd:
+                self.auth.verifier.hold(self.cmd_id, msg.data)
+                self._pending[bytes(msg.data)] = frame
+                if len(self._pending) > 8:
+                    self._pending.pop(next(iter(self._pending)))
+            else:
+                self._apply(frame, t)
+        elif isinstance(frame, Auth) and self.verify_cmd:
+            payload = self.auth.verifier.verify(self.cmd_id, frame.freshness, frame.mac)
+            cmd = self._pending.pop(payload, None) if payload is not None else None
+            if cmd is None:
+                self._reject()
+            else:
+                self._apply(cmd, t)
+
+    def reply_seen(self, k: int) -> bool:
+        return self.cmd_tick16 == (k & 0xFFFF) and self.cmd_k == self.loop_tick
+
+    def watchdog(self) -> None:
+        """The base's watchdog fired (its loop stalled): stop following the last command."""
+        self.cmd = None
+        self.state = STATE_WATCHDOG
+        self.watchdog_trips += 1
+
+    # -- physics --------------------------------------------------------------------------------
+    def setpoints(self, t):
+        k = self._k(t)
+        self.loop_tick = k
+        if self.cmd is None or k - self.cmd_k > self.cmd_timeout_periods:
+            if not self._timed_out and self.cmd is not None:
+                self.cmd_timeouts += 1
+            self._timed_out = self.cmd is not None or self._timed_out
+            if self.cmd is not None:
+                self.state = STATE_CMD_TIMEOUT
+            return 0.0, 0.0
+        self._timed_out = False
+        self.state = STATE_RUNNING
+        l, r = self.cmd
+        if self.emu.wheel_backwards == "left":
+            l = -l
+        elif self.emu.wheel_backwards == "right":
+            r = -r
+        return l, r
+
+    # -- out ------------------------------------------------------------------------------------
+    def heartbeat(self, t: float, state: int | None = None):
+        return self.codec.encode(BaseStatus(self.state if state is None else state, min(self.cmd_timeouts, 65535),
+                                            min(self.rejected, 65535), self._k(t) & 0xFFFFFF))
+
+    def publish(self, t, wheel_angles_rad, wheel_speeds_rad_s):
+        self.loop_tick = self._k(t)
+        out = []
+        if self.emu.feedback_lost_at_s < 0 or t < self.emu.feedback_lost_at_s - 1e-9:
+            p = self.robot
+            kk = p.ticks_per_rev / (2.0 * math.pi)
+            el = (math.floor(wheel_angles_rad[0] * kk) + p.encoder_offset_ticks) % (1 << 32)
+            er = (math.floor(wheel_angles_rad[1] * kk) + p.encoder_offset_ticks) % (1 << 32)
+            m = self.codec.encode(Encoders(el, er), strict=False)   # counters are masked to 24 bits
+            out.append(m)
+            if self.sign_enc:
+                fv, tag = self.auth.signer.sign(m.arbitration_id, m.data)
+                out.append(self.codec.encode(Auth("ENCODERS", fv, tag)))
+        if self.hb.due(t) and (self.emu.heartbeat_lost_at_s < 0 or t < self.emu.heartbeat_lost_at_s - 1e-9):
+            out.append(self.heartbeat(t))
+        return out
+
+    def end(self, t):
+        return [self.heartbeat(t, STATE_ENDED)]
+
+    def state_name(self):
+        return ("running", "command timeout", "collision", "ended", "stopped: rejected commands",
+                "stopped: watchdog")[self.state]
+
+    def summary(self):
+        d = super().summary()
+        d.update(rejected_stops=self.rejected_stops, watchdog_trips=self.watchdog_trips,
+                 auth_rejected=(self.auth.verifier.rejected_mac + self.auth.verifier.rejected_stale)
+                 if self.verify_cmd else None)
+        return d
