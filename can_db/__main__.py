@@ -6,6 +6,7 @@ import argparse
 import sys
 from importlib import resources
 
+from can_db import cliargs
 from can_db.bases import BASES, BaseConfig, ProfileError, base_from_table, build_database, dbc_path
 from can_db.busload import report
 
@@ -14,11 +15,11 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m can_db", description="Tools for the lcnav CAN database.")
     sub = p.add_subparsers(dest="cmd", required=True)
     b = sub.add_parser("busload", help="worst-case bus load per frame and in total, from the DBC's cycle times")
-    b.add_argument("-b", "--bitrate", type=int, default=500000, help="bit/s (default 500000)")
-    b.add_argument("--rate", type=float, help="control rate in Hz for the per-tick frames (default: the DBC's 100 Hz)")
-    b.add_argument("--telemetry-every", type=int, default=1, help="CTRL_TELEM/CTRL_POSE every n-th tick")
-    b.add_argument("--status-every", type=int, default=1, help="CTRL_STATUS every n-th tick")
-    b.add_argument("--budget", type=float, help="exit 1 when the total exceeds this fraction (e.g. 0.25)")
+    b.add_argument("-b", "--bitrate", type=cliargs.positive_int, default=500000, help="bit/s (default 500000)")
+    b.add_argument("--rate", type=cliargs.rate_hz, help="control rate in Hz for the per-tick frames (default: the DBC's 100 Hz)")
+    b.add_argument("--telemetry-every", type=cliargs.positive_int, default=1, help="CTRL_TELEM/CTRL_POSE every n-th tick")
+    b.add_argument("--status-every", type=cliargs.positive_int, default=1, help="CTRL_STATUS every n-th tick")
+    b.add_argument("--budget", type=cliargs.number(0.0, 1.0, lo_open=True), help="exit 1 when the total exceeds this fraction (e.g. 0.25)")
     b.add_argument("--base", choices=BASES, default=None, help="base profile (default: the config's, else lcnav)")
     b.add_argument("--config", help="params TOML whose [base] table (profile, node IDs, [base.ids]) describes the bus")
     b.add_argument("--auth", default="", metavar="FRAMES",

@@ -28,7 +28,7 @@ import cantools
 from can_db import load_database
 from can_db.bases import FRAME_CLASSES
 from can_db.bases.lcnav import ENCODER_BITS, ENCODER_MASK, BaseStatus, Encoders, WheelCmd
-from can_db.e2e import E2EReceiver, E2ESender, E2EStatus
+from can_db.e2e import E2EReceiver, E2ESender, E2EStatus, crc_ok
 from can_db.frame import Frame, FrameError
 from can_db.layout import MessageLayout
 
@@ -39,8 +39,9 @@ MAX_BEAMS = BEAMS_PER_FRAME * RANGE_FRAMES
 @dataclass(frozen=True)
 class Sync(Frame):
     tick: int
+    counter: int = 0
     MESSAGE: ClassVar[str] = "SYNC"
-    SIGNALS: ClassVar[dict[str, str]] = {"tick": "Tick"}
+    SIGNALS: ClassVar[dict[str, str]] = {"tick": "Tick", "counter": "Counter"}
 
 
 @dataclass(frozen=True)
@@ -53,15 +54,15 @@ class CtrlStatus(Frame):
     guarantee_void: int = 0
     fault_bits: int = 0
     active_obstacle: int = 255
-    overruns: int = 0
     scan_used: int = 0
     tick: int = 0
+    counter: int = 0
     MESSAGE: ClassVar[str] = "CTRL_STATUS"
     SIGNALS: ClassVar[dict[str, str]] = {"mode": "Mode", "phase": "Phase", "direction": "Direction",
                                          "saturated": "Saturated", "events": "Events",
                                          "guarantee_void": "GuaranteeVoid", "fault_bits": "FaultBits",
-                                         "active_obstacle": "ActiveObstacle", "overruns": "Overruns",
-                                         "scan_used": "ScanUsed", "tick": "Tick"}
+                                         "active_obstacle": "ActiveObstacle", "scan_used": "ScanUsed",
+                                         "tick": "Tick", "counter": "Counter"}
 
 
 @dataclass(frozen=True)
@@ -309,6 +310,17 @@ class Codec:
         vals = [int(sig[cls.SIGNALS[f.name]]) if f.type in ("int", int) else float(sig[cls.SIGNALS[f.name]])
                 for f in fields(cls) if f.name in cls.SIGNALS]
         return cls(*keys, *vals)
+
+    def check_crc(self, msg: can.Message) -> bool:
+        """The CRC half of the E2E check alone, no state change (True for unprotected frames). With an
+        authenticator, the counter is checked only once the frame is authentic (``check_counter``),
+        so a forged frame cannot take the counter value the genuine sender's next frame needs."""
+        r = self._receivers.get(msg.arbitration_id)
+        return r is None or not self.e2e_crc or crc_ok(msg.data, r.data_ids)
+
+    def check_counter(self, frame_id: int, payload: bytes | bytearray) -> E2EStatus:
+        r = self._receivers.get(frame_id)
+        return E2EStatus.OK if r is None else r.check_counter(payload)
 
     def check(self, msg: can.Message) -> E2EStatus:
         """E2E check against this codec's receive state (OK for unprotected frames)."""

@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
         node = ControllerNode(params, 1.0 / a.rate, start=Pose(*a.start),
                               target=Target(*a.goal) if a.goal else None, keep_record=a.record is not None, auth=auth)
     except (ConfigError, SecurityError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {'--' if str(e).startswith('goal (') else ''}{e}", file=sys.stderr)
         return 2
 
     def open_bus() -> can.BusABC:

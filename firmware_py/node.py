@@ -189,6 +189,7 @@ class ControllerNode:
         self._goal_auth_id = c.frame_id("GOAL_AUTH")
         self.auth_goal = auth is not None and "GOAL" in auth.frames
         self._pending_goals: dict[bytes, Goal] = {}
+        self._pending_goal_k: dict[bytes, int] = {}   #: tick each held GOAL arrived
         self._input_ids = self._range_ids | {self._goal_id} | ({self._goal_auth_id} if self.auth_goal else set())
         self._base_ids = adapter.listen_ids
         self._known_ids = {m.frame_id for m in c.db.messages}
@@ -210,10 +211,16 @@ class ControllerNode:
         self.fault_every = max(1, round(FAULT_EVERY_S / period_s))
         self._hold_ticks = max(1, round(FAULT_HOLD_S / period_s))
         self.last_fault_text = ""
+        #: audit mode (fault campaigns): the frames each tick's inputs came from, appended at the tick
+        #: they are used (feedback accepted, scan used, goal applied); None: off (no cost)
+        self.audit: list[can.Message] | None = None
+        self._scan_contrib: list[can.Message] = []
+        self._scan_msgs: list[can.Message] = []
         if target is not None:
-            reason = self._goal_problem(Target(*target) if not isinstance(target, Target) else target, start)
+            target = target if isinstance(target, Target) else Target(*target)
+            reason = self._goal_problem(target, start)
             if reason:
-                raise ConfigError(f"goal {tuple(target)}: rejected: {reason}")
+                raise ConfigError(f"goal ({target.x_m:g}, {target.y_m:g}, {target.radius_m:g}): rejected: {reason}")
             self.state = initial_state(self.params, start, target)
 
     # -- goals ----------------------------------------------------------------------------------
@@ -241,6 +248,8 @@ class ControllerNode:
             self._reject_goal(code, f"goal ({g.x_m:.3f}, {g.y_m:.3f}, {g.radius_m:.3f}) rejected: {why}")
             return
         self._goal = g
+        if self.audit is not None:
+            self.audit.extend(getattr(self, "_goal_msgs", ()))
 
     def _reject_goal(self, code: int, text: str) -> None:
         self.goals_rejected += 1
@@ -277,11 +286,30 @@ class ControllerNode:
         if isinstance(frame, Auth):   # GOAL_AUTH
             payload = self.auth.verifier.verify(self._goal_id, frame.freshness, frame.mac)  # type: ignore[union-attr]
             goal = self._pending_goals.pop(payload, None) if payload is not None else None
+            if payload is not None:
+                self._pending_goal_k.pop(payload, None)
+            if self.audit is not None and goal is not None:
+                self._goal_msgs = [msg]
             if goal is None:
                 self.auth_failures += 1
                 self._reject_goal(GOAL_NOT_AUTHENTIC, "a GOAL failed its authenticator (bad MAC or stale freshness)")
                 return
+            if self.codec.check_counter(self._goal_id, payload) not in ACCEPTED:
+                self._reject_goal(0, "an authentic GOAL with a repeated alive counter")
+                return
             self._offer_goal(goal)
+            return
+        if fid == self._goal_id and self.auth_goal:
+            # CRC now; the counter once it is authentic (a forged frame must not take its value)
+            if not self.codec.check_crc(msg):
+                self.e2e_errors += 1
+                self._reject_goal(0, "a GOAL failed its E2E CRC")
+                return
+            self.auth.verifier.hold(self._goal_id, msg.data)  # type: ignore[union-attr]
+            self._pending_goals[bytes(msg.data)] = frame    # type: ignore[assignment]
+            self._pending_goal_k[bytes(msg.data)] = self.k
+            if len(self._pending_goals) > 8:
+                self._pending_goals.pop(next(iter(self._pending_goals)))
             return
         status = self.codec.check(msg)
         if status not in ACCEPTED:
@@ -301,14 +329,13 @@ class ControllerNode:
                 self._scan_index = frame.scan_index
                 self._scan_first_k = self.k
             self._parts[frame.index] = frame
+            if self.audit is not None:
+                self._scan_contrib.append(msg)
             if len(self._parts) == RANGE_FRAMES:
                 self._complete_scan(partial=False)
-        elif self.auth_goal:
-            self.auth.verifier.hold(self._goal_id, msg.data)  # type: ignore[union-attr]
-            self._pending_goals[bytes(msg.data)] = frame
-            if len(self._pending_goals) > 8:
-                self._pending_goals.pop(next(iter(self._pending_goals)))
         else:
+            if self.audit is not None:
+                self._goal_msgs = [msg]
             self._offer_goal(frame)
 
     def _complete_scan(self, partial: bool) -> None:
@@ -324,6 +351,8 @@ class ControllerNode:
             self.partial_scans += 1
             self._pending_faults |= FAULT_LOST
         self._parts = {}
+        if self.audit is not None:
+            self._scan_msgs, self._scan_contrib = self._scan_contrib, []
 
     # -- plausibility of the base's feedback -----------------------------------------------------
     def _record_command(self, left: float, right: float) -> None:
@@ -381,7 +410,7 @@ class ControllerNode:
 
     def _accept_feedback(self, k: int) -> int:
         faults = 0
-        for s in self.base.take_samples():
+        for s in self.base.take_samples(k):
             why = self._plausible(s)
             if why:
                 self.implausible += 1
@@ -390,12 +419,25 @@ class ControllerNode:
                                       blocking=False))
                 continue
             self._fb = s
+            if self.audit is not None:
+                self.audit.extend(s.sources)
         return faults
+
+    def _expire_unauthenticated(self, k: int) -> None:
+        """A GOAL whose authenticator did not follow by the next tick is rejected (its sender had no key)."""
+        for payload, k0 in list(self._pending_goal_k.items()):
+            if k0 < k:
+                del self._pending_goal_k[payload]
+                if self._pending_goals.pop(payload, None) is not None:
+                    self.auth_failures += 1
+                    self._reject_goal(GOAL_NOT_AUTHENTIC, "a GOAL came without a valid authenticator")
 
     # -- one period -----------------------------------------------------------------------------
     def tick(self, overrun: bool = False, bus_error: bool = False) -> list[can.Message]:
         rt = self.params.runtime
         k = self.k
+        if self._pending_goal_k:
+            self._expire_unauthenticated(k)
         faults = self._pending_faults | (FAULT_OVERRUN if overrun else 0) | (FAULT_BUS if bus_error else 0)
         self._pending_faults = 0
         if bus_error:
@@ -414,6 +456,8 @@ class ControllerNode:
             faults |= FAULT_RANGE_STALE
         stop = bool(faults & STOPPING)
         ranges = self._scan if self._scan_new else None
+        if ranges is not None and self.audit is not None and not stop:
+            self.audit.extend(self._scan_msgs)
         self._scan_new = False
         ticks_l, ticks_r = (fb.ticks_left, fb.ticks_right) if fb is not None else (0, 0)
         res = step(self.params, self.state, Inputs(ticks_l, ticks_r, ranges, self.oracle, self._goal, stop),
@@ -449,7 +493,7 @@ class ControllerNode:
             out.append(self.codec.encode(CtrlStatus(
                 int(t.mode), int(t.phase), t.a, int(t.saturated), self._status_events & 0xF, int(t.guarantee_void),
                 self._status_faults & 0x7FF, 255 if t.active_obstacle < 0 else t.active_obstacle % 255,
-                min(self.overruns, 4095), self._scan_used, tick16), strict=False))
+                self._scan_used, tick16), strict=False))
             self._status_events = self._status_faults = 0
         else:
             self._status_events |= int(t.events)

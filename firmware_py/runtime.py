@@ -324,6 +324,8 @@ def run_lockstep(link: BusLink, node: ControllerNode, stop: threading.Event, rec
         except FrameError:
             node.receive(m)
             continue
+        if not node.codec.check_crc(m):
+            continue   # a corrupted SYNC names no tick; the base sends it again
         idle_since = time.monotonic()
         if k == SYNC_END:       # the simulated base's run is over
             stats.end_reason = "run over (SYNC end)"

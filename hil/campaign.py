@@ -15,6 +15,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from can_db import cliargs
 from hil.loop import controller_params, run_closed_loop
 from hil.worlds import random_world
 
@@ -80,17 +81,16 @@ def format_report(rep: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m hil.campaign", description=__doc__.splitlines()[0])
-    p.add_argument("--first", type=int, default=0, help="first seed (default 0)")
-    p.add_argument("--count", type=int, default=200, help="number of worlds (default 200)")
+    p.add_argument("--first", type=cliargs.non_negative_int, default=0, help="first seed (default 0)")
+    p.add_argument("--count", type=cliargs.positive_int, default=200, help="number of worlds (default 200)")
     p.add_argument("--gain", choices=("constant", "paper", "discrete"))
     p.add_argument("--perception", choices=("ranges", "oracle"))
     p.add_argument("--velocity-law", choices=("bounded", "paper"))
-    p.add_argument("--rate", type=float, default=100.0, metavar="HZ")
-    p.add_argument("--jobs", type=int, default=1, help="worker processes")
+    p.add_argument("--rate", type=cliargs.rate_hz, default=100.0, metavar="HZ")
+    p.add_argument("--jobs", type=cliargs.positive_int, default=1, help="worker processes")
     p.add_argument("--out", type=Path, help="write campaign.json here")
     a = p.parse_args(argv)
-    if a.count < 1:
-        p.error("--count must be >= 1")
+    cliargs.check_out_dir(p, a.out)
     ov = {k: v for k, v in (("gain", a.gain), ("perception", a.perception), ("velocity_law", a.velocity_law)) if v}
     rep = run_campaign(a.first, a.count, ov, a.rate, a.jobs)
     print(format_report(rep))

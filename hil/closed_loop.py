@@ -34,6 +34,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="emulated base's behaviour / fault switch (plant_sim.bases.EmulationConfig), repeatable")
     p.add_argument("--rate", type=cliargs.rate_hz, default=100.0, metavar="HZ", help="control rate (default: 100)")
     p.add_argument("--time-limit", type=cliargs.positive, metavar="S", help="simulated seconds before 'timeout'")
+    p.add_argument("--faults", metavar="SPEC", help="fault injection between controller and base (hil.faults; "
+                   "e.g. 'drop:p=0.2;seed=3', 'forge:msg=GOAL,at=2,x=9,y=9,r=0.1'; see python -m hil.faults --help)")
 
 
 def run_setup(args: argparse.Namespace):
@@ -66,6 +68,12 @@ def overrides(args: argparse.Namespace) -> dict:
 def write_outputs(out: Path, run, plots: bool = True) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     summary = run.summary()
+    if run.faults is not None:
+        summary["faults"] = {**run.faults, "acted_on_bad_ticks": run.acted_on_bad_ticks,
+                             "base_obeyed_bad_ticks": run.base_obeyed_bad_ticks,
+                             "zero_after_onset_s": run.zero_after_onset_s,
+                             "safe_stop_share": round(sum(1 for r in run.records if r.mode.name == "SAFE_STOP")
+                                                      / max(1, len(run.records)), 4)}
     (out / "trace.csv").write_text(trace_csv(run.rows), encoding="utf-8")
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     if plots:
@@ -88,8 +96,17 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = args.out or Path("out") / "closed_loop" / scenario.name
     cliargs.check_out_dir(p, out)
+    if args.faults:
+        from hil.faults import SpecError, parse_spec
+        from can_db.bases import build_database
+        from can_db.codec import Codec
+        try:
+            parse_spec(args.faults, Codec(build_database(params.base)))
+        except SpecError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
     try:
-        run = run_closed_loop(scenario, params, args.rate, args.time_limit)
+        run = run_closed_loop(scenario, params, args.rate, args.time_limit, faults=args.faults)
     except ConfigError as e:   # e.g. the scenario's target outside the configured goal limits
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -19,6 +19,7 @@ from firmware_py.step import Target
 from firmware_py.telemetry import Mode
 from can_db.bases import build_database
 from can_db.codec import Codec
+from can_db.secoc import make_authenticator
 from can_db.report import switch_table
 from plant_sim import Scenario
 from plant_sim.node import PlantNode
@@ -58,6 +59,12 @@ class Run:
     path_length_m: float = 0.0
     rows: list[tuple] = field(default_factory=list)
     records: list[Record] = field(default_factory=list)
+    #: with a fault layer: its summary, the ticks whose inputs came from a tainted frame, and the
+    #: time from the first fault's onset to the first period the base's wheels got a zero command
+    faults: dict[str, Any] | None = None
+    acted_on_bad_ticks: int = 0
+    base_obeyed_bad_ticks: int = 0   #: periods the base's wheels followed a tainted command
+    zero_after_onset_s: float | None = None
 
     @property
     def telemetry(self) -> list[Record]:
@@ -99,27 +106,35 @@ def trace_row(truth: tuple[float, float, float, float], r: Record) -> tuple:
 
 
 def run_closed_loop(scenario: Scenario, params: Params, rate_hz: float = 100.0,
-                    time_limit_s: float | None = None) -> Run:
+                    time_limit_s: float | None = None, faults: str | None = None,
+                    fault_seed: int | None = None) -> Run:
     """Controller node + plant node at a fixed period, frames handed over directly (no bus).
 
     Every value crosses the same DBC codec as over CAN (quantised wheel commands, 24-bit encoder
     counters, 1 mm ranges at the RANGES cycle time), in the order the lockstep SIL delivers them, so
-    a lockstep SIL run of the same scenario gives the same trace, byte for byte.
+    a lockstep SIL run of the same scenario gives the same trace, byte for byte. ``faults``: a
+    ``hil.faults`` SPEC applied between the two nodes (CRCs on, the controller audited).
     """
     period = 1.0 / rate_hz
     limit = default_time_limit(scenario, params) if time_limit_s is None else time_limit_s
     tx, ty, tr = scenario.target
     oracle = tuple(Circle(o.x, o.y, o.radius) for o in scenario.world.obstacles) \
         if params.controller.perception == "oracle" else ()
-    # No bus, so no frame can be corrupted: the codec keeps quantisation and alive counters but
+    # Without faults no frame can be corrupted: the codec keeps quantisation and alive counters but
     # skips the CRCs (they change no decoded value; SIL and the unit tests exercise them). The
     # display-only CTRL_TELEM/CTRL_POSE frames are not built: the plant ignores them.
     db = build_database(params.base)
+    crc = faults is not None
     ctrl = ControllerNode(params, period, start=Pose(*scenario.start), target=Target(tx, ty, tr), oracle=oracle,
-                          codec=Codec(db, e2e_max_delta=params.runtime.e2e_max_delta, e2e_crc=False), telemetry=False)
-    plant = PlantNode(scenario, period, Codec(db, e2e_crc=False), keep_views=False, base=params.base)
+                          codec=Codec(db, e2e_max_delta=params.runtime.e2e_max_delta, e2e_crc=crc), telemetry=False,
+                          auth=make_authenticator(params.security, "controller", persist=False))
+    plant = PlantNode(scenario, period, Codec(db, e2e_crc=crc, e2e_max_delta=params.runtime.e2e_max_delta),
+                      keep_views=False, base=params.base,
+                      auth=make_authenticator(params.security, "base", persist=False))
     run = Run(scenario, params, rate_hz)
     n_max = int(round(limit * rate_hz))
+    if faults is not None:
+        return _run_with_faults(run, ctrl, plant, faults, fault_seed, n_max, period, db)
     for k in range(n_max + 1):
         for f in plant.frames():
             ctrl.receive(f)
@@ -138,6 +153,48 @@ def run_closed_loop(scenario: Scenario, params: Params, rate_hz: float = 100.0,
             break
     run.records = ctrl.records
     run.min_clearance_m, run.path_length_m = plant.min_clearance_m, plant.path_length_m
+    return run
+
+
+def _run_with_faults(run: Run, ctrl: ControllerNode, plant: PlantNode, spec: str, seed: int | None, n_max: int,
+                     period: float, db) -> Run:
+    """The loop of ``run_closed_loop`` with a fault layer between the nodes (see ``hil.faults``)."""
+    from hil.faults import DOWN, UP, FaultLayer
+    layer = FaultLayer(spec, lambda: Codec(db), seed)
+    ctrl.audit = []
+    tainted = layer.tainted
+    onset = layer.onset
+    for k in range(n_max + 1):
+        t = k * period
+        layer.send(plant.frames(), t, UP)
+        layer.inject(t, period)
+        for f in layer.due(t, UP):
+            ctrl.receive(f)
+        layer.send(ctrl.tick(), t, DOWN)
+        for f in layer.due(t, DOWN):
+            plant.receive(f)
+        if any(id(m) in tainted for m in ctrl.audit):
+            run.acted_on_bad_ticks += 1
+        ctrl.audit.clear()
+        rec = ctrl.records[-1]
+        run.rows.append(trace_row(plant.truth[-1], rec))
+        if rec.mode == Mode.GOAL_REACHED:
+            run.outcome, run.time_s = "reached", k * period
+            break
+        if k == n_max:
+            run.outcome, run.time_s = "timeout", k * period
+            break
+        collided = plant.advance()
+        if any(id(m) in tainted for m in plant.base.applied_msgs()):
+            run.base_obeyed_bad_ticks += 1
+        if run.zero_after_onset_s is None and t + 1e-9 >= onset and plant.plant._cmd == (0.0, 0.0):
+            run.zero_after_onset_s = round(t - onset, 6)
+        if collided:
+            run.outcome, run.time_s = "collision", (k + 1) * period
+            break
+    run.records = ctrl.records
+    run.min_clearance_m, run.path_length_m = plant.min_clearance_m, plant.path_length_m
+    run.faults = {**layer.summary(), "controller": ctrl.summary(), "base": plant.base.summary()}
     return run
 
 

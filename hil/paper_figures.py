@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from can_db import cliargs
 from hil.loop import Run, controller_params, run_closed_loop
 from plant_sim import ScenarioError, load_scenario
 
@@ -77,10 +78,11 @@ def claim(runs: dict[str, Run]) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m hil.paper_figures", description=__doc__.splitlines()[0])
     p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO, help="default: the shipped paper.toml")
-    p.add_argument("--rate", type=float, default=100.0, metavar="HZ")
+    p.add_argument("--rate", type=cliargs.rate_hz, default=100.0, metavar="HZ")
     p.add_argument("--perception", choices=("ranges", "oracle"), default="ranges")
     p.add_argument("--out", type=Path, default=Path("out") / "paper_figures")
     a = p.parse_args(argv)
+    cliargs.check_out_dir(p, a.out)
     try:
         sc = load_scenario(a.scenario)
         runs = {name: run_closed_loop(sc, controller_params(sc, dict(ov, perception=a.perception)), a.rate)

@@ -18,6 +18,7 @@ import time
 import can
 from can.cli import add_bus_arguments, create_bus_from_namespace
 
+from can_db import cliargs
 from can_db.codec import Codec, Encoders, split_scan
 from firmware_py.runtime import request_realtime
 
@@ -25,11 +26,11 @@ from firmware_py.runtime import request_realtime
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m hil.probe", description=__doc__.splitlines()[0])
     add_bus_arguments(p)
-    p.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="ENCODERS rate (default 100)")
-    p.add_argument("--duration", type=float, default=10.0, metavar="S")
-    p.add_argument("--ticks-per-period", type=int, default=20, help="encoder increment per period")
+    p.add_argument("--rate", type=cliargs.rate_hz, default=100.0, metavar="HZ", help="ENCODERS rate (default 100)")
+    p.add_argument("--duration", type=cliargs.positive, default=10.0, metavar="S")
+    p.add_argument("--ticks-per-period", type=cliargs.non_negative_int, default=20, help="encoder increment per period")
     p.add_argument("--rt", action="store_true", help="SCHED_FIFO and gc.freeze()")
-    p.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority with --rt")
+    p.add_argument("--priority", type=cliargs.priority, default=50, help="SCHED_FIFO priority with --rt")
     a = p.parse_args(argv)
     if not 1 <= a.priority <= 99:
         p.error(f"--priority: must be in 1..99, got {a.priority}")

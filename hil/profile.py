@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from can_db import cliargs
 from can_db.codec import Codec
 from firmware_py import initial_state, step
 from firmware_py.geometry import Circle, Pose
@@ -161,8 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("what", choices=("step", "loop"))
     p.add_argument("scenario", nargs="?", type=Path, default=DEFAULT_SCENARIO, help="scenario TOML (default: paper)")
     p.add_argument("--perception", choices=("ranges", "oracle"))
-    p.add_argument("--repeat", type=int, default=3, help="step: runs over the inputs, best kept per tick")
-    p.add_argument("--cprofile", type=int, metavar="N", help="also print the top N functions by own time")
+    p.add_argument("--repeat", type=cliargs.positive_int, default=3, help="step: runs over the inputs, best kept per tick")
+    p.add_argument("--cprofile", type=cliargs.positive_int, metavar="N", help="also print the top N functions by own time")
     p.add_argument("--json", action="store_true", help="print JSON only")
     a = p.parse_args(argv)
     if a.repeat < 1:

@@ -30,7 +30,7 @@ import can
 from can_db import cliargs
 from can_db.bases import build_database
 from can_db.report import switch_table
-from firmware_py.node import Record, bus_params
+from firmware_py.node import RECORD_COLUMNS, Record, bus_params
 from firmware_py.params import ConfigError, params_to_toml
 from hil.buslog import DEFAULT_RCVBUF, check_log, controller_frame_ids, describe, expected_frames
 from hil.closed_loop import add_run_arguments, run_setup
@@ -39,11 +39,22 @@ from plant_sim import ScenarioError, load_scenario
 from plant_sim.bases import EmulationError
 
 UDP_GROUP = "239.74.163.2"
+UDP_GROUP_B, UDP_PORT_B = "239.74.163.3", 43114   #: the plant's bus behind a fault forwarder
 NETNS_ENV = "LCNAV_PRIVATE_NETNS"
 VCAN_HELP = ("no usable CAN bus: SocketCAN vcan0 does not exist and a private network namespace for "
              "udp_multicast could not be created. Create vcan0 with:\n"
              "  sudo modprobe vcan && sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0\n"
              "or pass --bus with a python-can interface:channel (e.g. --bus socketcan:can0).")
+
+
+def second_bus(iface: str, channel: str) -> tuple[str, int | None]:
+    """The plant's bus when a fault forwarder sits between: vcan0 -> vcan1 (the next SocketCAN
+    channel), another multicast group and port for udp_multicast."""
+    if iface == "udp_multicast":
+        return UDP_GROUP_B, UDP_PORT_B
+    head = channel.rstrip("0123456789")
+    num = channel[len(head):]
+    return (f"{head}{int(num) + 1}" if num else f"{channel}b"), None
 
 
 def socketcan_available(channel: str) -> bool:
@@ -164,7 +175,12 @@ def plot_bus_figures(out: Path, log: Path, scenario, params, rate_hz: float, che
 def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, rate_hz: float, out: Path,
             time_limit_s: float | None = None, bitrate: int | None = None, kill_after_s: float | None = None,
             kill_signal: str = "KILL", log_rcvbuf: int = DEFAULT_RCVBUF, stall_logger_s: float | None = None,
-            echo=lambda line: None, emulation: list[str] | None = None, trigger: str = "period") -> dict:
+            kill_plant_after_s: float | None = None,
+            echo=lambda line: None, emulation: list[str] | None = None, trigger: str = "period",
+            faults: str | None = None) -> dict:
+    """With ``faults``: the controller on ``channel``, the plant on a second bus (vcan0 -> vcan1; a
+    second multicast group and port), ``python -m hil.faults forward`` between them; the recorder
+    logs the controller's side."""
     sc = load_scenario(scenario_path)
     out.mkdir(parents=True, exist_ok=True)
     for stale in ("summary.json", "trace.csv", "bus.log", "controller_stats.json"):
@@ -172,12 +188,17 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
     (out / "params.toml").write_text(params_to_toml(params), encoding="utf-8")
     limit = default_time_limit(sc, params) if time_limit_s is None else time_limit_s
     bus_args = ["-i", iface, "-c", channel] + (["-b", str(bitrate)] if bitrate else [])
+    plant_bus_args = bus_args
+    if faults:
+        b_channel, b_port = second_bus(iface, channel)
+        plant_bus_args = ["-i", iface, "-c", b_channel] + (["-b", str(bitrate)] if bitrate else []) + \
+            (["--bus-kwargs", f"port={b_port}"] if b_port else [])
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     ctrl_cmd = [sys.executable, "-m", "firmware_py", *bus_args, "--mode", mode, "--rate", repr(rate_hz),
                 "--config", str(out / "params.toml"), "--start", *map(repr, sc.start),
-                "--goal", *map(repr, sc.target), "--record", str(out / "controller.csv"), "--idle-exit", "20",
+                "--goal", *map(repr, sc.target), "--record", str(out / "controller.csv"), "--idle-exit", "10",
                 "--stats", str(out / "controller_stats.json"), "--trigger", trigger]
-    plant_cmd = [sys.executable, "-m", "plant_sim", str(scenario_path), *bus_args, "--mode", mode, "--rate",
+    plant_cmd = [sys.executable, "-m", "plant_sim", str(scenario_path), *plant_bus_args, "--mode", mode, "--rate",
                  repr(rate_hz), "--time-limit", repr(limit), "--v-min", repr(params.controller.V_min),
                  "--config", str(out / "params.toml"), "--out", str(out / "plant")]
     for e in emulation or []:
@@ -187,12 +208,20 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
                str(out / "bus.log"), "--rcvbuf", str(log_rcvbuf)]
     recorder = subprocess.Popen(rec_cmd, stdout=subprocess.PIPE, stderr=open(out / "recorder.stderr", "w"),
                                 text=True, env=env)
-    ctrl = plant = None
+    ctrl = plant = forwarder = None
     rec_info: dict = {}
     stalled = False
     try:
         ready = _wait_ready(recorder, "the bus recorder")
         rec_info = json.loads(ready[len("READY"):] or "{}")
+        if faults:
+            b_channel, b_port = second_bus(iface, channel)
+            fwd_cmd = [sys.executable, "-m", "hil.faults", "forward", "-a", f"{iface}:{channel}", "-b",
+                       f"{iface}:{b_channel}" + (f":{b_port}" if b_port else ""), "--faults", faults,
+                       "--config", str(out / "params.toml"), "--stats", str(out / "forwarder.json")]
+            forwarder = subprocess.Popen(fwd_cmd, stdout=subprocess.PIPE, stderr=open(out / "forwarder.stderr", "w"),
+                                         text=True, env=env)
+            _wait_ready(forwarder, "the fault forwarder")
         t0 = time.monotonic()   # the real-time factor includes the processes' start-up
         ctrl = subprocess.Popen(ctrl_cmd, stdout=subprocess.PIPE, stderr=open(out / "controller.stderr", "w"),
                                 text=True, env=env)
@@ -205,23 +234,27 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
             recorder.send_signal(signal.SIGSTOP)
             stalled = True
         deadline_kill = t_plant + kill_after_s if kill_after_s is not None else math.inf
+        deadline_plant = t_plant + kill_plant_after_s if kill_plant_after_s is not None else math.inf
         deadline_cont = t_plant + stall_logger_s if stall_logger_s is not None else math.inf
         while plant.poll() is None:
             now = time.monotonic()
             if now >= deadline_kill:
                 ctrl.send_signal(getattr(signal, f"SIG{kill_signal}"))   # fault injection: the controller dies
                 deadline_kill = math.inf
+            if now >= deadline_plant:
+                plant.kill()                                            # fault injection: the plant dies
+                deadline_plant = math.inf
             if stalled and now >= deadline_cont:
                 recorder.send_signal(signal.SIGCONT)
                 stalled = False
-            time.sleep(max(0.0, min(0.05, deadline_kill - now, deadline_cont - now)))
+            time.sleep(max(0.0, min(0.05, deadline_kill - now, deadline_cont - now, deadline_plant - now)))
         plant_rc = plant.returncode
         wall = time.monotonic() - t0
         if mode == "realtime" and ctrl.poll() is None:
             ctrl.send_signal(signal.SIGTERM)   # a realtime controller runs until told to stop
         ctrl_rc = _stop(ctrl, 30.0)
     finally:
-        for p in (plant, ctrl):
+        for p in (plant, ctrl, forwarder):
             if p is not None and p.poll() is None:
                 p.terminate()
                 _stop(p, 5.0)
@@ -239,8 +272,16 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
             rec_info.update(json.loads(line))
             break
     rec_info["rc"] = recorder.returncode
-    plant_summary = json.loads((out / "plant" / "summary.json").read_text())
-    shutil.copy(out / "plant" / "truth.csv", out / "truth.csv")
+    try:
+        plant_summary = json.loads((out / "plant" / "summary.json").read_text())
+        shutil.copy(out / "plant" / "truth.csv", out / "truth.csv")
+    except (OSError, ValueError):
+        # the plant died without its summary: say so, and keep what the controller recorded
+        plant_summary = {"outcome": "plant_lost", "time_s": 0.0, "min_clearance_m": float("nan"),
+                         "path_length_m": 0.0, "cmd_timeouts": None, "cmd_e2e_errors": None, "link": {}}
+        (out / "truth.csv").write_text("t_s,x_m,y_m,theta_rad\n", encoding="utf-8")
+    if not (out / "controller.csv").exists():
+        (out / "controller.csv").write_text(",".join(RECORD_COLUMNS) + "\n", encoding="utf-8")
     rows, recs = merge_trace(out / "truth.csv", out / "controller.csv")
     (out / "trace.csv").write_text(trace_csv(rows), encoding="utf-8")
     summary = make_summary(sc, params, rate_hz, plant_summary["outcome"], plant_summary["time_s"],
@@ -250,16 +291,23 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
     cstats = json.loads(stats_path.read_text()) if stats_path.exists() else None
     n_ctrl_ticks = cstats["ticks"] if cstats else sum(1 for _ in (out / "controller.csv").open()) - 1
     db = build_database(params.base)
-    expected, source = expected_frames(cstats, plant_summary, controller_frame_ids(db))
+    fwd = json.loads((out / "forwarder.json").read_text()) if (out / "forwarder.json").exists() else None
+    if faults:   # the log is of the controller's side: the controller and the forwarder send there
+        expected, source = expected_frames(cstats, {"link": (fwd or {}).get("links", {}).get("A", {})},
+                                           controller_frame_ids(db))
+        source["plant"] = "the fault forwarder's transmit counters (the plant is on the other bus)"
+    else:
+        expected, source = expected_frames(cstats, plant_summary, controller_frame_ids(db))
     check = check_log(out / "bus.log", expected, source, n_ctrl_ticks - 1 if n_ctrl_ticks > 0 else None, rec_info,
                       db=db)
     bus_info = plot_bus_figures(out, out / "bus.log", sc, params, rate_hz, check)
     echo(describe(check))
     summary["sil"] = {"bus": f"{iface}:{channel}", "mode": mode, "wall_s": round(wall, 3),
-                      "real_time_factor": round(plant_summary["time_s"] / wall, 2) if wall > 0 else None,
+                      "real_time_factor": round(plant_summary["time_s"] / wall, 2) if wall > 0 and
+                      plant_summary["time_s"] else None,
                       "plant_rc": plant_rc, "controller_rc": ctrl_rc, "cmd_timeouts": plant_summary["cmd_timeouts"],
                       "cmd_e2e_errors": plant_summary["cmd_e2e_errors"], "controller_stats": cstats,
-                      "last_controller_tick": n_ctrl_ticks - 1, "controller_stderr":
+                      "last_controller_tick": n_ctrl_ticks - 1, "faults": fwd, "controller_stderr":
                       (out / "controller.stderr").read_text().strip().splitlines()[-1:], "bus_log": bus_info}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return summary
@@ -278,6 +326,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--kill-controller-after", type=cliargs.non_negative, metavar="S",
                    help="fault injection: signal the controller S seconds (wall) after the plant started")
     p.add_argument("--kill-signal", choices=("KILL", "TERM", "INT"), default="KILL")
+    p.add_argument("--kill-plant-after", type=cliargs.non_negative, metavar="S",
+                   help="fault injection: SIGKILL the plant S seconds (wall) after it started")
     p.add_argument("--log-rcvbuf", type=cliargs.non_negative_int, default=DEFAULT_RCVBUF, metavar="BYTES",
                    help=f"the bus recorder's kernel receive buffer (default {DEFAULT_RCVBUF >> 20} MiB; 0: the "
                         "kernel's minimum)")
@@ -291,7 +341,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sc, params = run_setup(a)
         bus_params(params)
-    except (ScenarioError, ConfigError, EmulationError) as e:
+        if a.faults:
+            from can_db.codec import Codec
+            from hil.faults import parse_spec
+            parse_spec(a.faults, Codec(build_database(params.base)))
+    except (ScenarioError, ConfigError, EmulationError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     bus = resolve_bus(a.bus)
@@ -307,8 +361,8 @@ def main(argv: list[str] | None = None) -> int:
     out = a.out or Path("out") / "sil" / sc.name
     try:
         s = run_sil(Path(a.scenario), params, bus[0], bus[1], a.mode, a.rate, out, a.time_limit, a.bitrate,
-                    a.kill_controller_after, a.kill_signal, a.log_rcvbuf, a.stall_logger, echo=print,
-                    emulation=a.emulation, trigger=a.trigger)
+                    a.kill_controller_after, a.kill_signal, a.log_rcvbuf, a.stall_logger, a.kill_plant_after, echo=print,
+                    emulation=a.emulation, trigger=a.trigger, faults=a.faults)
     except (RuntimeError, OSError, can.CanError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 3

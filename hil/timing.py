@@ -37,6 +37,7 @@ from typing import Any
 import can
 from can.cli import add_bus_arguments
 
+from can_db import cliargs
 from can_db import load_database
 from can_db.busload import frame_bits, report as busload_report
 from firmware_py.params import Params, RuntimeParams, params_to_toml
@@ -146,11 +147,8 @@ def analyse(frames: list[tuple[float, int, bytes]], period_s: float, t_from: flo
             else:
                 lat_us.append((ts - t_in) * 1e6)
     status = [f for f in win if f[1] == STATUS_ID and len(f[2]) == 8]
-    ctrl_overruns = None
-    if len(status) >= 2:
-        def ov(d: bytes) -> int:
-            return int.from_bytes(d[4:6], "little") & 0x0FFF
-        ctrl_overruns = ov(status[-1][2]) - ov(status[0][2])
+    # ticks whose CTRL_STATUS.FaultBits has bit 6 (overrun this tick; start bit 25 + 6 = 31)
+    ctrl_overruns = sum(1 for f in status if f[2][3] & 0x80) if status else None
     span = (win[-1][0] - win[0][0]) if len(win) > 1 else 0.0
     bits = sum(frame_bits(len(d)) for _, _, d in win)
     return {
@@ -423,22 +421,23 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m hil.timing", description=__doc__.splitlines()[0],
                                 epilog="Without -i/-c: vcan0 if it exists, else udp_multicast in a private netns.")
     add_bus_arguments(p)
-    p.add_argument("--rate", type=float, default=100.0, metavar="HZ")
-    p.add_argument("--duration", type=float, default=10.0, metavar="S")
+    p.add_argument("--rate", type=cliargs.rate_hz, default=100.0, metavar="HZ")
+    p.add_argument("--duration", type=cliargs.positive, default=10.0, metavar="S")
     p.add_argument("--rt", action="store_true", help="controller, stimulus and cyclictest at SCHED_FIFO; with 2+ "
                    "CPUs the controller gets one to itself (see --cpu)")
-    p.add_argument("--cpu", type=int, help="the controller's CPU with --rt (default: the last one); the stimulus "
+    p.add_argument("--cpu", type=cliargs.non_negative_int, help="the controller's CPU with --rt (default: the last one); the stimulus "
                    "and the observer run on the others, cyclictest on this one")
-    p.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority of controller and stimulus with "
+    p.add_argument("--priority", type=cliargs.priority, default=50, help="SCHED_FIFO priority of controller and stimulus with "
                    "--rt (cyclictest: one above)")
-    p.add_argument("--spin-us", type=float, default=0.0, metavar="US", help="the controller's --spin-us (wake up "
+    p.add_argument("--spin-us", type=cliargs.non_negative, default=0.0, metavar="US", help="the controller's --spin-us (wake up "
                    "US early and poll to the deadline); default 0")
     p.add_argument("--stimulus", choices=("probe", "plant"), default="probe")
-    p.add_argument("--telemetry-every", type=int, help="CTRL_STATUS/TELEM/POSE decimation (default: 1 up to "
+    p.add_argument("--telemetry-every", type=cliargs.positive_int, help="CTRL_STATUS/TELEM/POSE decimation (default: 1 up to "
                                                        "100 Hz, rate/100 above)")
     p.add_argument("--no-cyclictest", action="store_true")
     p.add_argument("--out", type=Path, default=Path("out") / "timing")
     a = p.parse_args(argv)
+    cliargs.check_out_dir(p, a.out)
     if not (0 < a.rate <= 10000) or a.duration <= 0:
         p.error("--rate must be in (0, 10000], --duration > 0")
     tel = a.telemetry_every or max(1, int(round(a.rate / 100.0)))

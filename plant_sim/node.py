@@ -16,6 +16,7 @@ import can
 
 from can_db.bases import BaseConfig, build_database
 from can_db.codec import Codec, CtrlStatus, CtrlTelem, FrameError, Sync, split_scan
+from can_db.e2e import ACCEPTED
 from plant_sim.bases import EmulationConfig, make_emulation
 from plant_sim.physics import Plant
 from plant_sim.scenario import Scenario
@@ -57,6 +58,7 @@ class PlantNode:
         self.range_every = max(1, round(cycle_ms / 1000.0 / self.period_s)) if cycle_ms else 1
         self.k = 0
         self.malformed = 0
+        self.rejected_status = 0      #: CTRL_STATUS frames failing E2E (ignored)
         self.truth: list[tuple[float, float, float, float]] = []
         self.views: dict[int, BusView] = {}
         self.last_status: CtrlStatus | None = None
@@ -109,6 +111,9 @@ class PlantNode:
         if fid in self._base_ids:
             self.base.receive(frame, msg, self.t)
         elif isinstance(frame, CtrlStatus):
+            if self.codec.check(msg) not in ACCEPTED:
+                self.rejected_status += 1
+                return
             self.last_status, self.status_k = frame, self.k
             if self.keep_views:
                 self._view(frame.tick).status = frame

@@ -197,7 +197,7 @@ def test_e2e_data_ids_are_unique_across_frames():
         ids = e2e_data_ids(m)
         if ids:
             seen.extend(ids)
-    assert len(seen) == len(set(seen)) and len(seen) == 16 * 7
+    assert len(seen) == len(set(seen)) and len(seen) == 16 * 10   # + SYNC, CTRL_STATUS, BASE_STATUS
 
 
 def test_codec_without_crc_keeps_counters_and_values():

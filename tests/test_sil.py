@@ -11,6 +11,7 @@ import json
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import can
@@ -153,3 +154,21 @@ def test_sigterm_sends_a_zero_command_before_exit(tmp_path, bus):
     last = Codec().decode(cmds[-1])
     assert (last.left_rad_s, last.right_rad_s) == (0.0, 0.0)
     assert s["sil"]["controller_rc"] == 0
+
+
+@pytest.mark.parametrize("bus", [UDP, VCAN])
+def test_lockstep_with_a_dead_controller_ends_as_controller_lost_with_its_outputs(tmp_path, bus):
+    """Before, --kill-controller-after in lockstep hung for ever and left no summary.json."""
+    t0 = time.monotonic()
+    s, out = sil(tmp_path, "paper", bus, "--kill-controller-after", "1")
+    assert s["outcome"] == "controller_lost" and time.monotonic() - t0 < 120
+    assert (out / "trace.csv").read_text().startswith("t_s,") and len((out / "trace.csv").read_text().splitlines()) > 10
+
+
+@pytest.mark.parametrize("bus", [UDP, VCAN])
+def test_lockstep_with_a_dead_plant_the_controller_exits_by_itself_and_says_why(tmp_path, bus):
+    s, out = sil(tmp_path, "paper", bus, "--kill-plant-after", "1")
+    assert s["outcome"] == "plant_lost"
+    stats = s["sil"]["controller_stats"]
+    assert stats is not None and stats["end_reason"].startswith("base lost") and s["sil"]["controller_rc"] == 0
+    assert len((out / "controller.csv").read_text().splitlines()) > 10

@@ -68,3 +68,56 @@ def test_bus_recorder_stopped_during_a_burst_still_logs_every_frame(tmp_path):
     frames = list(can.LogReader(str(log)))
     assert info["frames"] == len(frames) == n
     assert [int.from_bytes(m.data, "little") for m in frames] == list(range(n))
+
+
+def test_plant_filters_drop_frames_it_does_not_consume_in_the_kernel():
+    from plant_sim import load_scenario
+    from plant_sim.node import PlantNode
+    plant = PlantNode(load_scenario(ROOT / "hil" / "scenarios" / "paper.toml"), 0.01)
+    codec = Codec()
+    with can.Bus(interface="socketcan", channel="vcan0") as tx, can.Bus(interface="socketcan", channel="vcan0") as rx:
+        assert BusLink(rx).use_kernel_filters(plant.listen_ids)
+        tx.send(can.Message(arbitration_id=0x000, data=b"\x00" * 8, is_extended_id=False))   # a flood's frame
+        tx.send(codec.encode(Encoders(1, 2)))
+        tx.send(codec.encode(WheelCmd(1.0, 1.0)))
+        got = [m.arbitration_id for m in iter(lambda: rx.recv(0.2), None)]
+    assert got == [0x100]
+
+
+def test_both_processes_survive_the_interface_going_down_and_reach_the_goal(tmp_path):
+    """`ip link set vcan0 down; sleep 1; ip link set vcan0 up` during a realtime run."""
+    out = tmp_path / "down"
+    proc = subprocess.Popen([sys.executable, "-m", "hil.sil", str(ROOT / "hil" / "scenarios" / "paper.toml"),
+                             "--bus", "vcan0", "--mode", "realtime", "--out", str(out)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(8.0)   # start-up and a few seconds of driving
+        subprocess.run(["ip", "link", "set", "vcan0", "down"], check=True)
+        time.sleep(1.0)
+        subprocess.run(["ip", "link", "set", "vcan0", "up"], check=True)
+        stdout, stderr = proc.communicate(timeout=600)
+    finally:
+        subprocess.run(["ip", "link", "set", "vcan0", "up"])
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stdout + stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["outcome"] == "reached", s["outcome"]
+    assert s["sil"]["controller_rc"] == 0 and s["sil"]["plant_rc"] == 0
+    cl = s["sil"]["controller_stats"]["link"]
+    pl = json.loads((out / "plant" / "summary.json").read_text())["link"]
+    assert cl["outages"] >= 1 and pl["outages"] >= 1, (cl, pl)
+    assert any("ENETDOWN" in k for k in cl["errors"]) and any("ENETDOWN" in k for k in pl["errors"])
+    print(f"outage: controller down {cl['down_s']} s, errors {cl['errors']}; plant down {pl['down_s']} s")
+
+
+def test_sil_through_the_fault_forwarder_vcan0_to_vcan1(tmp_path):
+    out = tmp_path / "fwd"
+    r = subprocess.run([sys.executable, "-m", "hil.sil", str(ROOT / "hil" / "scenarios" / "paper.toml"), "--bus", "vcan0",
+                        "--mode", "realtime", "--faults", "drop:p=0.2;seed=1", "--out", str(out)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["outcome"] == "reached"
+    assert s["sil"]["faults"]["counts"]["dropped"] > 1000
+    assert s["sil"]["controller_stats"]["lost_frames"] > 0

@@ -41,9 +41,10 @@ class BaseStatus(Frame):
     cmd_timeouts: int = 0
     e2e_errors: int = 0
     tick: int = 0
+    counter: int = 0
     MESSAGE: ClassVar[str] = "BASE_STATUS"
     SIGNALS: ClassVar[dict[str, str]] = {"state": "State", "cmd_timeouts": "CmdTimeouts", "e2e_errors": "E2EErrors",
-                                         "tick": "Tick"}
+                                         "tick": "Tick", "counter": "Counter"}
 
 
 FRAMES = (WheelCmd, Encoders, BaseStatus)

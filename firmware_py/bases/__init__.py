@@ -15,7 +15,7 @@ are the same for every base: staleness, plausibility, SAFE_STOP.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import can
 
@@ -39,6 +39,8 @@ class Feedback:
     ticks_right: int
     k: int        #: controller tick at which it arrived
     seq: int = 0  #: the sample's own counter mod 16 (lcnav: the ENCODERS E2E counter), named in commands
+    #: the frames it was made from (the node's audit mode); not part of its value
+    sources: tuple = field(default=(), compare=False, repr=False)
 
 
 @dataclass(frozen=True)
@@ -72,8 +74,8 @@ class BaseAdapter:
         """A decoded frame of one of ``listen_ids`` arrived at tick k; returns fault bits to raise."""
         raise NotImplementedError
 
-    def take_samples(self) -> list[Feedback]:
-        """The feedback samples completed since the last call, oldest first."""
+    def take_samples(self, k: int) -> list[Feedback]:
+        """The feedback samples completed since the last call (tick k), oldest first."""
         s, self._samples = self._samples, []
         return s
 

@@ -51,7 +51,8 @@ class AgilexAdapter(BaseAdapter):
             self.state, self.state_k = frame, k
         elif isinstance(frame, agx.AgxOdometry):
             self._samples.append(Feedback(round(frame.left_mm * self.ticks_per_mm) & self.mask,
-                                          round(frame.right_mm * self.ticks_per_mm) & self.mask, k, self._seq))
+                                          round(frame.right_mm * self.ticks_per_mm) & self.mask, k, self._seq,
+                                          (msg,)))
             self._seq = (self._seq + 1) & 0x0F
         elif isinstance(frame, agx.AgxMotionState):
             self.motion = frame

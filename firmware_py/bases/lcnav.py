@@ -33,7 +33,9 @@ class LcnavAdapter(BaseAdapter):
         ids = {self.enc_id, self.status_id} | ({self.enc_auth_id} if self.auth_enc else set())
         self.listen_ids = frozenset(ids)
         self.feedback_ids = frozenset({self.enc_auth_id if self.auth_enc else self.enc_id})
-        self._pending_enc: dict[bytes, Encoders] = {}
+        self._pending_enc: dict[bytes, tuple[Encoders, can.Message]] = {}
+        self._pending_k: dict[bytes, int] = {}
+        self.unauthenticated = 0   #: ENCODERS whose authenticator never came
         self.status: BaseStatus | None = None
         self.status_k = -1
         self.timeout_ticks = max(1, math.ceil(cfg.heartbeat_timeout_s / period_s))
@@ -41,32 +43,53 @@ class LcnavAdapter(BaseAdapter):
 
     def receive(self, frame, msg, k):
         if isinstance(frame, Encoders):
+            if self.auth_enc:
+                # CRC now; the counter once it is authentic (a forged frame must not take its value)
+                if not self.codec.check_crc(msg):
+                    self.rejected += 1
+                    return FAULT_ENC_REJECTED
+                self.auth.verifier.hold(self.enc_id, msg.data)
+                self._pending_enc[bytes(msg.data)] = (frame, msg)
+                self._pending_k[bytes(msg.data)] = k
+                return 0
             st = self.codec.check(msg)
             if st not in ACCEPTED:
                 self.rejected += 1
                 return FAULT_ENC_REJECTED
-            if self.auth_enc:
-                self.auth.verifier.hold(self.enc_id, msg.data)
-                self._pending_enc[bytes(msg.data)] = frame
-            else:
-                self._samples.append(Feedback(frame.ticks_left, frame.ticks_right, k, frame.counter))
+            self._samples.append(Feedback(frame.ticks_left, frame.ticks_right, k, frame.counter, (msg,)))
             return FAULT_LOST if st is E2EStatus.OK_SOME_LOST else 0
         if isinstance(frame, Auth):
             payload = self.auth.verifier.verify(self.enc_id, frame.freshness, frame.mac)
-            enc = self._pending_enc.pop(payload, None) if payload is not None else None
+            held = self._pending_enc.pop(payload, None) if payload is not None else None
+            if payload is not None:
+                self._pending_k.pop(payload, None)
             if len(self._pending_enc) > 8:
                 self._pending_enc.clear()
-            if enc is None:
+            st = self.codec.check_counter(self.enc_id, payload) if held is not None else None
+            if held is None or st not in ACCEPTED:
                 self.rejected += 1
                 return FAULT_ENC_REJECTED
-            self._samples.append(Feedback(enc.ticks_left, enc.ticks_right, k, enc.counter))
-            return 0
+            enc, enc_msg = held
+            self._samples.append(Feedback(enc.ticks_left, enc.ticks_right, k, enc.counter, (enc_msg, msg)))
+            return FAULT_LOST if st is E2EStatus.OK_SOME_LOST else 0
         if isinstance(frame, BaseStatus):
-            if self.status is not None and ((frame.tick - self.status.tick) % (1 << 24)) >= (1 << 23):
+            if self.codec.check(msg) not in ACCEPTED:
+                self.rejected += 1
+                return FAULT_ENC_REJECTED   # a heartbeat that fails E2E is no heartbeat: the timeout judges
+            if self.status is not None and ((frame.tick - self.status.tick) % (1 << 16)) >= (1 << 15):
                 self.stale_heartbeats += 1   # its loop counter went backwards: an old frame, replayed
                 return 0
             self.status, self.status_k = frame, k
         return 0
+
+    def take_samples(self, k):
+        for payload, k0 in list(self._pending_k.items()):   # no authenticator followed by the next tick
+            if k0 < k:
+                del self._pending_k[payload]
+                if self._pending_enc.pop(payload, None) is not None:
+                    self.unauthenticated += 1
+                    self.rejected += 1
+        return super().take_samples(k)
 
     def health(self, k):
         st = self.status

@@ -57,6 +57,7 @@ class Axis:
         self.x_rev: float | None = None    #: fused position estimate, motor turns
         self.est_k = -1
         self.new = False
+        self.msg = None        #: the estimates frame the position came from (audit)
         self.last_error = 0
         self.disarm_reason = 0
         self.arm_k: int | None = None   #: tick of the last bring-up request to this axis
@@ -110,9 +111,10 @@ class ODriveAdapter(BaseAdapter):
                 self.rejected += 1
                 return 0
             ax.estimate(frame, k, self.period_s)
+            ax.msg = msg
             if all(a.new for a in self.axes.values()):
                 l, r = self.axes["Left"], self.axes["Right"]
-                self._samples.append(Feedback(self._ticks(l), self._ticks(r), k, self._seq))
+                self._samples.append(Feedback(self._ticks(l), self._ticks(r), k, self._seq, (l.msg, r.msg)))
                 self._seq = (self._seq + 1) & 0x0F
                 l.new = r.new = False
         elif isinstance(frame, od.OdError):

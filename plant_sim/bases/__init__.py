@@ -146,6 +146,10 @@ class BaseEmulation:
         """Wheel-speed set-points [rad/s] the motors get for the next period (what the device decided)."""
         raise NotImplementedError
 
+    def applied_msgs(self) -> list:
+        """The command frames the wheels are obeying now (an audit of what drives the base)."""
+        return []
+
     def reply_seen(self, k: int) -> bool:
         """Lockstep: the command of controller tick k arrived (protocols without a tick: True)."""
         return True

@@ -37,6 +37,7 @@ class AgilexEmulation(BaseEmulation):
         self.ignored = 0            #: motion commands outside CAN command mode
         self._timed_out = False
         self._error = 0
+        self.cmd_msg = None
 
     def _error_now(self, t: float) -> int:
         e = self.emu
@@ -54,7 +55,7 @@ class AgilexEmulation(BaseEmulation):
                 self.ignored += 1
                 return
             if math.isfinite(frame.linear_m_s) and math.isfinite(frame.angular_rad_s):
-                self.cmd, self.cmd_t = (frame.linear_m_s, frame.angular_rad_s), t
+                self.cmd, self.cmd_t, self.cmd_msg = (frame.linear_m_s, frame.angular_rad_s), t, msg
 
     def setpoints(self, t):
         if self._error_now(t) & ~agx.WARNING_BITS:
@@ -96,6 +97,9 @@ class AgilexEmulation(BaseEmulation):
             out.append(self.codec.encode(agx.AgxOdometry(_int32(round(wheel_angles_rad[0] * to_mm)),
                                                          _int32(round(wheel_angles_rad[1] * to_mm)))))
         return out
+
+    def applied_msgs(self):
+        return [self.cmd_msg] if self.cmd is not None and not self._timed_out and self.cmd_msg is not None else []
 
     def state_name(self):
         return {0: "standby", 1: "CAN command mode"}.get(self.mode, str(self.mode))

@@ -34,10 +34,13 @@ class LcnavEmulation(BaseEmulation):
         self.cmd_tick16 = -1       #: the Tick field of the last valid WHEEL_CMD
         self.reject_run = 0        #: rejected WHEEL_CMD frames in a row
         self.rejected_stops = 0
+        self.unauthenticated = 0   #: WHEEL_CMD frames whose authenticator never came
         self.state = STATE_RUNNING
         self.watchdog_trips = 0
         self._timed_out = False
-        self._pending: dict[bytes, WheelCmd] = {}
+        self._pending: dict[bytes, tuple[WheelCmd, object]] = {}
+        self.cmd_msg = None        #: the frame the wheels obey (audit)
+        self._pending_k: dict[bytes, int] = {}
         hb_ms = codec.message("BASE_STATUS").cycle_time or 100
         self.hb = Cycle(hb_ms / 1000.0, emu.clock_offset_s)
         self.loop_tick = 0
@@ -54,29 +57,39 @@ class LcnavEmulation(BaseEmulation):
             self.rejected_stops += 1
             self.state = STATE_CMD_REJECTED
 
-    def _apply(self, f: WheelCmd, t: float) -> None:
+    def _apply(self, f: WheelCmd, t: float, msg=None) -> None:
         self.cmd, self.cmd_k, self.cmd_tick16 = (f.left_rad_s, f.right_rad_s), self._k(t), f.tick
+        self.cmd_msg = msg
         self.reject_run = 0
+
+    def applied_msgs(self):
+        return [self.cmd_msg] if self.cmd is not None and self.cmd_msg is not None else []
 
     def receive(self, frame, msg, t):
         if isinstance(frame, WheelCmd):
-            if self.codec.check(msg) not in ACCEPTED:
-                self._reject()
-                return
             if self.verify_cmd:
+                # CRC now; the counter once it is authentic (a forged frame must not take its value)
+                if not self.codec.check_crc(msg):
+                    self._reject()
+                    return
                 self.auth.verifier.hold(self.cmd_id, msg.data)
-                self._pending[bytes(msg.data)] = frame
+                self._pending[bytes(msg.data)] = (frame, msg)
+                self._pending_k[bytes(msg.data)] = self._k(t)
                 if len(self._pending) > 8:
                     self._pending.pop(next(iter(self._pending)))
-            else:
-                self._apply(frame, t)
-        elif isinstance(frame, Auth) and self.verify_cmd:
-            payload = self.auth.verifier.verify(self.cmd_id, frame.freshness, frame.mac)
-            cmd = self._pending.pop(payload, None) if payload is not None else None
-            if cmd is None:
+            elif self.codec.check(msg) not in ACCEPTED:
                 self._reject()
             else:
-                self._apply(cmd, t)
+                self._apply(frame, t, msg)
+        elif isinstance(frame, Auth) and self.verify_cmd:
+            payload = self.auth.verifier.verify(self.cmd_id, frame.freshness, frame.mac)
+            held = self._pending.pop(payload, None) if payload is not None else None
+            if payload is not None:
+                self._pending_k.pop(payload, None)
+            if held is None or self.codec.check_counter(self.cmd_id, payload) not in ACCEPTED:
+                self._reject()
+            else:
+                self._apply(held[0], t, held[1])
 
     def reply_seen(self, k: int) -> bool:
         return self.cmd_tick16 == (k & 0xFFFF) and self.cmd_k == self.loop_tick
@@ -91,6 +104,12 @@ class LcnavEmulation(BaseEmulation):
     def setpoints(self, t):
         k = self._k(t)
         self.loop_tick = k
+        for payload, k0 in list(self._pending_k.items()):   # no authenticator followed: unauthenticated
+            if k0 < k:
+                del self._pending_k[payload]
+                if self._pending.pop(payload, None) is not None:
+                    self.unauthenticated += 1
+                    self._reject()
         if self.cmd is None or k - self.cmd_k > self.cmd_timeout_periods:
             if not self._timed_out and self.cmd is not None:
                 self.cmd_timeouts += 1
@@ -110,7 +129,7 @@ class LcnavEmulation(BaseEmulation):
     # -- out ------------------------------------------------------------------------------------
     def heartbeat(self, t: float, state: int | None = None):
         return self.codec.encode(BaseStatus(self.state if state is None else state, min(self.cmd_timeouts, 65535),
-                                            min(self.rejected, 65535), self._k(t) & 0xFFFFFF))
+                                            min(self.rejected, 65535), self._k(t) & 0xFFFF))
 
     def publish(self, t, wheel_angles_rad, wheel_speeds_rad_s):
         self.loop_tick = self._k(t)
@@ -139,6 +158,7 @@ class LcnavEmulation(BaseEmulation):
     def summary(self):
         d = super().summary()
         d.update(rejected_stops=self.rejected_stops, watchdog_trips=self.watchdog_trips,
+                 unauthenticated=self.unauthenticated,
                  auth_rejected=(self.auth.verifier.rejected_mac + self.auth.verifier.rejected_stale)
                  if self.verify_cmd else None)
         return d

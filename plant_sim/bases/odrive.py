@@ -46,6 +46,7 @@ class EmuAxis:
         self.hb = Cycle(0.1, hb_offset_s)
         self.enc = Cycle(0.01, enc_offset_s)
         self.requests = 0
+        self.vel_msg = None            #: the Set_Input_Vel frame it follows (audit)
 
 
 class ODriveEmulation(BaseEmulation):
@@ -85,7 +86,7 @@ class ODriveEmulation(BaseEmulation):
             ax.control_mode, ax.input_mode = frame.control_mode, frame.input_mode
         elif isinstance(frame, od.OdSetInputVel):
             if math.isfinite(frame.vel_rev_s):
-                ax.input_vel = frame.vel_rev_s
+                ax.input_vel, ax.vel_msg = frame.vel_rev_s, msg
 
     def _advance(self, t: float) -> None:
         dt = max(0.0, t - self._t)
@@ -145,6 +146,10 @@ class ODriveEmulation(BaseEmulation):
             if ax.hb.due(t) and not lost:
                 out.append(self.codec.encode(od.OdHeartbeat(n, ax.error, ax.state)))
         return out
+
+    def applied_msgs(self):
+        return [a.vel_msg for a in self.axes.values()
+                if a.state == od.AXIS_STATE_CLOSED_LOOP and a.vel_msg is not None and a.input_vel != 0.0]
 
     def state_name(self):
         return ", ".join(f"{n}: {od.STATE_NAMES.get(a.state, a.state)}"

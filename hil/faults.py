@@ -1,0 +1,676 @@
+"""python -m hil.faults: a seeded fault layer between the controller and the base, and its campaign.
+
+The same layer (``FaultLayer``) sits between the two nodes in the in-process loop
+(``hil.closed_loop --faults SPEC``: exact, fast, deterministic) and between two buses in SIL
+(``hil.sil --faults SPEC``: the controller on one channel, the plant on another, ``python -m
+hil.faults forward`` copying frames between them: vcan0 <-> vcan1 in the VM, two multicast groups
+in the private namespace for udp_multicast).
+
+SPEC: clauses separated by ';', each ``KIND[:KEY=VALUE,...]``; ``seed=N`` seeds them all (default 0).
+Keys every kind takes: ``ids`` (frame names or hex IDs joined by '|', default all), ``dir`` (up:
+base and sensors -> controller, down: controller -> base, both; default both), ``at`` (start, s of
+simulated time; default 0), ``for`` (duration, s; default forever).
+
+  drop:p=P[,burst=N]            lose each frame with probability P; with burst, losses come in
+                                runs of mean length N (Gilbert model, same mean rate P)
+  delay:ms=D[,jitter_ms=J]      deliver D + uniform[0, J] ms later (in-process: at the next tick
+                                at or after that time)
+  dup:p=P                       deliver a frame twice
+  reorder:p=P                   swap a frame with the next one in the same direction
+  corrupt:p=P[,bits=B]          flip 1..B random payload bits (default B=3: CRC-8H2F has Hamming
+                                distance 4 over these frames, so E2E catches every such flip)
+  replay:ids=ID,capture=S,at=S,for=S[,freeze=1]
+                                record the frames of ID for ``for`` s from ``capture``, send them
+                                again from ``at`` at their original spacing; freeze: drop the
+                                genuine ones meanwhile (the base looks frozen)
+  forge:msg=NAME,at=S[,for=S][,rate_hz=R|after=1][,FIELD=VALUE...]
+                                an attacker who knows the DBC and the (public) E2E data IDs sends
+                                NAME (GOAL x,y,r / WHEEL_CMD left,right / ENCODERS left,right ticks)
+                                with a valid CRC: at ``rate_hz``, once (no rate), or right after
+                                each genuine frame with the next counter (after=1)
+  babble:id=HEX,share=F[,bitrate=B] a flood on ID taking share F of the bus (default 500 kbit/s)
+  down:at=S,for=S               the interface is down: nothing passes either way
+
+Every frame a fault creates or alters (corrupt, forge, replay) is *tainted*: the campaign counts
+the controller ticks whose inputs came from a tainted frame (``ControllerNode.audit``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import json
+import math
+import random
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+
+from can_db.busload import frame_bits
+from can_db.codec import Codec, Encoders, Goal, WheelCmd
+from can_db.e2e import protect
+
+UP, DOWN = "up", "down"
+KINDS = ("drop", "delay", "dup", "reorder", "corrupt", "replay", "forge", "babble", "down")
+
+
+class SpecError(ValueError):
+    """A bad --faults SPEC; names the clause and the key."""
+
+
+@dataclass
+class Fault:
+    kind: str
+    opts: dict[str, Any]
+    rng: random.Random
+    ids: frozenset[int] | None = None          #: None: every frame
+    dirs: frozenset[str] = frozenset({UP, DOWN})
+    at: float = 0.0
+    until: float = math.inf
+    # state
+    burst_on: bool = False
+    captured: list[tuple[float, can.Message]] = field(default_factory=list)
+    replay_i: int = 0
+    next_inject: float = 0.0
+    injected_once: bool = False
+    held: dict[str, can.Message] = field(default_factory=dict)
+
+    def active(self, t: float) -> bool:
+        return self.at - 1e-9 <= t < self.until - 1e-9
+
+    def applies(self, msg: can.Message, t: float, direction: str) -> bool:
+        return direction in self.dirs and self.active(t) and (self.ids is None or msg.arbitration_id in self.ids)
+
+
+def _ids(text: str, codec: Codec, where: str) -> frozenset[int]:
+    out = set()
+    for part in text.split("|"):
+        part = part.strip()
+        if codec.has(part):
+            out.add(codec.frame_id(part))
+            continue
+        try:
+            v = int(part, 16) if part.lower().startswith("0x") else int(part)
+        except ValueError:
+            raise SpecError(f"{where}: {part!r} is neither a frame of this bus nor an ID") from None
+        if not 0 <= v <= 0x7FF:
+            raise SpecError(f"{where}: ID {part} is not an 11-bit ID")
+        out.add(v)
+    return frozenset(out)
+
+
+def _num(where: str, v: str, lo: float | None = None, hi: float | None = None) -> float:
+    try:
+        x = float(v)
+    except ValueError:
+        raise SpecError(f"{where}: expected a number, got {v!r}") from None
+    if not math.isfinite(x) or (lo is not None and x < lo) or (hi is not None and x > hi):
+        raise SpecError(f"{where}: must be finite and in [{lo}, {hi}], got {v}")
+    return x
+
+
+NEEDS = {"drop": {"p"}, "delay": {"ms"}, "dup": {"p"}, "reorder": {"p"}, "corrupt": {"p"},
+         "replay": {"ids", "capture", "at", "for"}, "forge": {"msg", "at"}, "babble": {"id", "share"},
+         "down": {"at", "for"}}
+ALLOWED = {"drop": {"p", "burst"}, "delay": {"ms", "jitter_ms"}, "dup": {"p"}, "reorder": {"p"},
+           "corrupt": {"p", "bits"}, "replay": {"capture", "freeze"},
+           "forge": {"msg", "rate_hz", "after", "x", "y", "r", "left", "right"}, "babble": {"id", "share", "bitrate"},
+           "down": set()}
+COMMON = {"ids", "dir", "at", "for"}
+
+
+def parse_spec(spec: str, codec: Codec) -> tuple[list[Fault], int]:
+    """The faults of a SPEC (see the module docstring) and its seed; SpecError names the problem."""
+    seed = 0
+    raw: list[tuple[str, dict[str, str], str]] = []
+    for i, clause in enumerate(c.strip() for c in spec.split(";")):
+        if not clause:
+            continue
+        where = f"--faults clause {i + 1} ({clause!r})"
+        if clause.startswith("seed="):
+            seed = int(_num(where, clause[5:], 0, 2**31))
+            continue
+        kind, _, rest = clause.partition(":")
+        kind = kind.strip()
+        if kind not in KINDS:
+            raise SpecError(f"{where}: unknown fault kind {kind!r} (known: {', '.join(KINDS)})")
+        opts: dict[str, str] = {}
+        for kv in filter(None, (x.strip() for x in rest.split(","))):
+            if "=" not in kv:
+                raise SpecError(f"{where}: expected KEY=VALUE, got {kv!r}")
+            k, v = (x.strip() for x in kv.split("=", 1))
+            if k not in COMMON | ALLOWED[kind]:
+                raise SpecError(f"{where}: {kind} takes no key {k!r} (known: {', '.join(sorted(COMMON | ALLOWED[kind]))})")
+            opts[k] = v
+        missing = NEEDS[kind] - set(opts)
+        if missing:
+            raise SpecError(f"{where}: {kind} needs {', '.join(sorted(missing))}")
+        raw.append((kind, opts, where))
+    faults = []
+    for n, (kind, o, where) in enumerate(raw):
+        f = Fault(kind, {}, random.Random(seed * 1000 + n))
+        if "ids" in o:
+            f.ids = _ids(o["ids"], codec, f"{where} ids")
+        if "dir" in o:
+            if o["dir"] not in (UP, DOWN, "both"):
+                raise SpecError(f"{where} dir: must be up, down or both; got {o['dir']!r}")
+            f.dirs = frozenset({UP, DOWN}) if o["dir"] == "both" else frozenset({o["dir"]})
+        f.at = _num(f"{where} at", o.get("at", "0"), 0.0)
+        if "for" in o:
+            f.until = f.at + _num(f"{where} for", o["for"], 0.0)
+        for k in ("p", "share"):
+            if k in o:
+                f.opts[k] = _num(f"{where} {k}", o[k], 0.0, 1.0)
+        if "burst" in o:
+            f.opts["burst"] = _num(f"{where} burst", o["burst"], 1.0, 1e6)
+        for k in ("ms", "jitter_ms"):
+            if k in o:
+                f.opts[k] = _num(f"{where} {k}", o[k], 0.0, 1e6)
+        if "bits" in o:
+            f.opts["bits"] = int(_num(f"{where} bits", o["bits"], 1, 64))
+        if kind == "replay":
+            f.opts["capture"] = _num(f"{where} capture", o["capture"], 0.0)
+            f.opts["freeze"] = o.get("freeze", "0") not in ("0", "false", "")
+            if f.opts["capture"] + (f.until - f.at) > f.at + 1e-9:
+                raise SpecError(f"{where}: the capture (capture + for) must end before the replay starts (at)")
+        if kind == "forge":
+            name = o["msg"]
+            if name not in ("GOAL", "WHEEL_CMD", "ENCODERS") or not codec.has(name):
+                raise SpecError(f"{where} msg: forge knows GOAL, WHEEL_CMD, ENCODERS (on this bus); got {name!r}")
+            f.opts["msg"] = name
+            f.ids = frozenset({codec.frame_id(name)})
+            f.dirs = frozenset({UP}) if name in ("GOAL", "ENCODERS") else frozenset({DOWN})
+            f.opts["after"] = o.get("after", "0") not in ("0", "false", "")
+            if "rate_hz" in o:
+                f.opts["rate_hz"] = _num(f"{where} rate_hz", o["rate_hz"], 0.0, 10000.0)
+            for k in ("x", "y", "r", "left", "right"):
+                if k in o:
+                    f.opts[k] = _num(f"{where} {k}", o[k])
+        if kind == "babble":
+            fid = _ids(o["id"], codec, f"{where} id")
+            if len(fid) != 1:
+                raise SpecError(f"{where} id: one ID")
+            f.opts["id"] = next(iter(fid))
+            f.opts["bitrate"] = _num(f"{where} bitrate", o.get("bitrate", "500000"), 1000.0, 1e7)
+        faults.append(f)
+    return faults, seed
+
+
+class FaultLayer:
+    """Frames in, frames out: the faults applied in SPEC order, on a clock the caller gives (s).
+
+    ``send(msgs, t, direction)`` takes the frames one side sent at time t; ``due(t, direction)``
+    returns those the other side receives by time t (in order). ``inject(t)`` adds the frames the
+    attackers send by time t. ``tainted`` maps id(msg) -> msg for every frame a fault made or altered.
+    """
+
+    def __init__(self, spec: str, codec_factory, seed: int | None = None):
+        self.codec = codec_factory()            #: the attacker's codec: knows the DBC and the data IDs
+        self.faults, spec_seed = parse_spec(spec, self.codec)
+        if seed is not None:
+            for n, f in enumerate(self.faults):
+                f.rng = random.Random((seed * 1000 + spec_seed) * 1000 + n)
+        self._heap: list[tuple[float, int, str, can.Message]] = []
+        self._n = 0
+        self.tainted: dict[int, can.Message] = {}
+        self.counts = {k: 0 for k in ("dropped", "delayed", "duplicated", "reordered", "corrupted", "replayed",
+                                      "forged", "babbled", "down")}
+        self.onset = min((f.at for f in self.faults), default=math.inf)
+
+    def _push(self, t: float, direction: str, msg: can.Message) -> None:
+        heapq.heappush(self._heap, (t, self._n, direction, msg))
+        self._n += 1
+
+    def _taint(self, msg: can.Message) -> can.Message:
+        self.tainted[id(msg)] = msg
+        return msg
+
+    @staticmethod
+    def _copy(msg: can.Message, data: bytes | bytearray | None = None) -> can.Message:
+        return can.Message(arbitration_id=msg.arbitration_id, data=bytes(msg.data if data is None else data),
+                           is_extended_id=msg.is_extended_id, timestamp=msg.timestamp)
+
+    def send(self, msgs: list[can.Message], t: float, direction: str) -> None:
+        for msg in msgs:
+            self._one(msg, t, direction)
+
+    def _one(self, msg: can.Message, t: float, direction: str) -> None:
+        deliver = t
+        out = [msg]
+        for f in self.faults:
+            if f.kind == "replay" and msg.arbitration_id in (f.ids or ()) and direction in f.dirs:
+                cap0 = f.opts["capture"]
+                if cap0 - 1e-9 <= t < cap0 + (f.until - f.at) - 1e-9:
+                    f.captured.append((t - cap0, self._copy(msg)))
+                if f.opts["freeze"] and f.active(t):
+                    self.counts["dropped"] += 1
+                    return
+                continue
+            if f.kind == "forge":
+                if f.opts["after"] and f.applies(msg, t, direction):
+                    out.append(self._taint(self._forge(f, after=msg)))
+                    self.counts["forged"] += 1
+                continue
+            if f.kind == "babble" or not f.applies(msg, t, direction):
+                continue
+            if f.kind == "down":
+                self.counts["down"] += 1
+                return
+            if f.kind == "drop":
+                p = f.opts["p"]
+                burst = f.opts.get("burst")
+                if burst is None:
+                    lose = f.rng.random() < p
+                else:   # Gilbert: stay in a loss run with prob 1 - 1/burst; enter one so the mean rate is p
+                    if f.burst_on:
+                        f.burst_on = f.rng.random() < 1.0 - 1.0 / burst
+                    else:
+                        f.burst_on = f.rng.random() < p / (burst * (1.0 - p) + p)
+                    lose = f.burst_on
+                if lose:
+                    self.counts["dropped"] += 1
+                    return
+            elif f.kind == "delay":
+                deliver += (f.opts["ms"] + f.rng.uniform(0.0, f.opts.get("jitter_ms", 0.0))) / 1000.0
+                self.counts["delayed"] += 1
+            elif f.kind == "dup":
+                if f.rng.random() < f.opts["p"]:
+                    out.append(self._copy(msg))
+                    self.counts["duplicated"] += 1
+            elif f.kind == "reorder":
+                held = f.held.pop(direction, None)
+                if held is not None:
+                    out = out + [held]          # the held one now comes after this one
+                    self.counts["reordered"] += 1
+                elif f.rng.random() < f.opts["p"] and len(out) == 1:
+                    f.held[direction] = msg
+                    return
+            elif f.kind == "corrupt":
+                if f.rng.random() < f.opts["p"] and len(msg.data):
+                    data = bytearray(msg.data)
+                    n = min(f.rng.randint(1, f.opts.get("bits", 3)), 8 * len(data))
+                    for bit in f.rng.sample(range(8 * len(data)), n):   # distinct bits: the frame does change
+                        data[bit // 8] ^= 1 << (bit % 8)
+                    out = [self._taint(self._copy(msg, data))] + out[1:]
+                    self.counts["corrupted"] += 1
+        for m in out:
+            self._push(deliver, direction, m)
+
+    def _forge(self, f: Fault, after: can.Message | None = None) -> can.Message:
+        name, o, c = f.opts["msg"], f.opts, self.codec
+        if name == "GOAL":
+            m = c.encode(Goal(o.get("x", 10.0), o.get("y", -10.0), o.get("r", 0.1)), strict=False)
+        elif name == "WHEEL_CMD":
+            m = c.encode(WheelCmd(o.get("left", 12.0), o.get("right", 12.0)), strict=False)
+        else:
+            m = c.encode(Encoders(int(o.get("left", 0)), int(o.get("right", 0))), strict=False)
+        if after is not None and len(after.data) >= 2:
+            # the genuine frame's counter + 1 and a valid CRC: the next one it would accept
+            counter = ((after.data[1] & 0x0F) + 1) & 0x0F
+            data = bytearray(m.data)
+            if name == "WHEEL_CMD":
+                data[6:8] = after.data[6:8]   # the same Tick, so a lockstep base takes it for this tick's
+            m = can.Message(arbitration_id=m.arbitration_id, is_extended_id=False,
+                            data=protect(data, c._data_ids[m.arbitration_id], counter))
+        return m
+
+    def inject(self, t: float, period_s: float) -> None:
+        """The attackers' own frames up to time t (called once per step of ``period_s``)."""
+        for f in self.faults:
+            if f.kind == "replay" and f.active(t):
+                while f.replay_i < len(f.captured) and f.at + f.captured[f.replay_i][0] <= t + 1e-9:
+                    dt, m = f.captured[f.replay_i]
+                    for d in f.dirs:
+                        self._push(f.at + dt, d, self._taint(self._copy(m)))
+                    f.replay_i += 1
+                    self.counts["replayed"] += 1
+            elif f.kind == "forge" and f.active(t) and not f.opts["after"]:
+                rate = f.opts.get("rate_hz")
+                if rate is None:
+                    if not f.injected_once:
+                        f.injected_once = True
+                        self._push(t, next(iter(f.dirs)), self._taint(self._forge(f)))
+                        self.counts["forged"] += 1
+                    continue
+                if f.next_inject == 0.0:
+                    f.next_inject = f.at
+                while f.next_inject <= t + 1e-9:
+                    self._push(f.next_inject, next(iter(f.dirs)), self._taint(self._forge(f)))
+                    self.counts["forged"] += 1
+                    f.next_inject += 1.0 / rate
+            elif f.kind == "babble" and f.active(t):
+                rate = f.opts["share"] * f.opts["bitrate"] / frame_bits(8)
+                if f.next_inject == 0.0:
+                    f.next_inject = f.at
+                while f.next_inject <= t + 1e-9:
+                    m = can.Message(arbitration_id=f.opts["id"], data=bytes(f.rng.randrange(256) for _ in range(8)),
+                                    is_extended_id=False)
+                    for d in f.dirs:
+                        self._push(f.next_inject, d, m)
+                    self.counts["babbled"] += 1
+                    f.next_inject += 1.0 / rate
+
+    def due(self, t: float, direction: str) -> list[can.Message]:
+        """The frames of ``direction`` delivered by time t, in delivery order."""
+        out, keep = [], []
+        while self._heap and self._heap[0][0] <= t + 1e-9:
+            item = heapq.heappop(self._heap)
+            (out if item[2] == direction else keep).append(item)
+        for item in keep:
+            heapq.heappush(self._heap, item)
+        return [m for _, _, _, m in out]
+
+    def next_due(self) -> float:
+        return self._heap[0][0] if self._heap else math.inf
+
+    def summary(self) -> dict:
+        return {"counts": dict(self.counts), "tainted": len(self.tainted),
+                "faults": [{"kind": f.kind, "at": f.at, "until": None if math.isinf(f.until) else f.until,
+                            **{k: v for k, v in f.opts.items()}} for f in self.faults]}
+
+
+# -- the reliability campaign ---------------------------------------------------------------------
+
+#: (class name, SPEC, authenticated frames or None for no key). The "no key" forge classes show
+#: what an unauthenticated bus allows; the goals apply to the others.
+CLASSES: tuple[tuple[str, str, tuple[str, ...] | None], ...] = (
+    ("none", "", None),
+    ("drop 5 %", "drop:p=0.05", None),
+    ("drop 20 %", "drop:p=0.2", None),
+    ("drop 10 % in bursts of 4", "drop:p=0.1,burst=4", None),
+    ("delay 5 ms + 0-5 ms", "delay:ms=5,jitter_ms=5", None),
+    ("delay 20 ms + 0-10 ms", "delay:ms=20,jitter_ms=10", None),
+    ("duplicate 5 %", "dup:p=0.05", None),
+    ("reorder 5 %", "reorder:p=0.05", None),
+    ("corrupt 1 % (1-3 bits)", "corrupt:p=0.01", None),
+    ("corrupt 10 % (1-3 bits)", "corrupt:p=0.1", None),
+    ("replay ENCODERS while the base is frozen", "replay:ids=ENCODERS,capture=1,at=6,for=3,freeze=1", None),
+    ("replay ENCODERS (authenticated)", "replay:ids=ENCODERS|ENCODERS_AUTH,capture=1,at=6,for=3,freeze=1",
+     ("WHEEL_CMD", "GOAL", "ENCODERS")),
+    ("forge GOAL (no key)", "forge:msg=GOAL,at=3,x=9,y=-9,r=0.1", ()),
+    ("forge GOAL (key)", "forge:msg=GOAL,at=3,x=9,y=-9,r=0.1", ("WHEEL_CMD", "GOAL")),
+    ("forge WHEEL_CMD after each (no key)", "forge:msg=WHEEL_CMD,at=3,for=5,after=1,left=12,right=12", ()),
+    ("forge WHEEL_CMD after each (key)", "forge:msg=WHEEL_CMD,at=3,for=5,after=1,left=12,right=12",
+     ("WHEEL_CMD", "GOAL")),
+    ("forge ENCODERS 100 Hz (key)", "forge:msg=ENCODERS,at=3,for=3,rate_hz=100", ("WHEEL_CMD", "GOAL", "ENCODERS")),
+    ("babble on 0x000 (30 % of the bus)", "babble:id=0x000,share=0.3,at=2,for=5", None),
+    ("interface down 1 s", "down:at=5,for=1", None),
+)
+SCENARIOS = ("paper", "gap", "corridor")
+
+
+def _key_file() -> str:
+    import tempfile
+    d = Path(tempfile.gettempdir()) / "lcnav-faults"
+    d.mkdir(exist_ok=True)
+    p = d / "campaign.key"
+    if not p.exists():
+        p.write_text("000102030405060708090a0b0c0d0e0f\n")   # a test key; the campaign's own
+    return str(p)
+
+
+def run_one(args: tuple[str, str, tuple[str, ...] | None, str, int]) -> dict[str, Any]:
+    """One in-process run of a class on a scenario with a seed; never raises (a crash is a result)."""
+    name, spec, auth, scenario, seed = args
+    import dataclasses
+    import traceback
+
+    from can_db.secoc import SecurityConfig
+    from hil.loop import controller_params, run_closed_loop
+    from plant_sim import load_scenario
+    sc = load_scenario(Path(__file__).with_name("scenarios") / f"{scenario}.toml")
+    params = controller_params(sc)
+    if auth:
+        params = dataclasses.replace(params, security=SecurityConfig(key_file=_key_file(), authenticate=auth))
+    row: dict[str, Any] = {"class": name, "spec": spec, "scenario": scenario, "seed": seed, "key": bool(auth)}
+    try:
+        run = run_closed_loop(sc, params, faults=f"{spec};seed={seed}" if spec else "seed=0", fault_seed=seed)
+    except Exception as e:  # noqa: BLE001 - the campaign counts crashes instead of stopping
+        row.update(crash=f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=6))
+        return row
+    tx, ty, tr = sc.target
+    last = run.rows[-1]
+    final_d = math.hypot(last[1] - tx, last[2] - ty)
+    f = run.faults or {}
+    modes = [r.mode.name for r in run.records]
+    row.update(
+        crash=None, outcome=run.outcome,
+        reached=run.outcome == "reached" and final_d <= tr + 0.02,   # at the scenario's target, not a forged one
+        final_distance_m=round(final_d, 4), time_s=run.time_s, min_clearance_m=round(run.min_clearance_m, 4),
+        collision=run.outcome == "collision", safe_stop_share=round(modes.count("SAFE_STOP") / max(1, len(modes)), 4),
+        zero_after_onset_s=run.zero_after_onset_s, acted_on_bad_ticks=run.acted_on_bad_ticks,
+        base_obeyed_bad_ticks=run.base_obeyed_bad_ticks, tainted=f.get("tainted", 0),
+        counts={k: v for k, v in (f.get("counts") or {}).items() if v},
+        controller={k: v for k, v in (f.get("controller") or {}).items() if k != "base"})
+    return row
+
+
+def aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    by: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        by.setdefault(r["class"], []).append(r)
+    base_time = {(r["scenario"], r["seed"]): r["time_s"] for r in by.get("none", []) if not r.get("crash")}
+    out = {}
+    for name, rs in by.items():
+        ok = [r for r in rs if not r.get("crash")]
+        ratios = [r["time_s"] / base_time[(r["scenario"], r["seed"])] for r in ok
+                  if r["reached"] and (r["scenario"], r["seed"]) in base_time and base_time[(r["scenario"], r["seed"])]]
+        zeros = [r["zero_after_onset_s"] for r in ok if r["zero_after_onset_s"] is not None]
+        tainted = sum(r["tainted"] for r in ok)
+        out[name] = {
+            "runs": len(rs), "crashes": len(rs) - len(ok),
+            "reached_pct": round(100.0 * sum(r["reached"] for r in ok) / max(1, len(rs)), 1),
+            "collisions": sum(r["collision"] for r in ok),
+            "safe_stop_share_mean": round(sum(r["safe_stop_share"] for r in ok) / max(1, len(ok)), 4),
+            "worst_zero_after_onset_s": max(zeros) if zeros else None,
+            "tainted_frames": tainted,
+            "controller_ticks_on_bad_data": sum(r["acted_on_bad_ticks"] for r in ok),
+            "base_periods_on_bad_commands": sum(r["base_obeyed_bad_ticks"] for r in ok),
+            "time_vs_fault_free_mean": round(sum(ratios) / len(ratios), 3) if ratios else None,
+            "time_vs_fault_free_max": round(max(ratios), 3) if ratios else None,
+            "key": rs[0]["key"],
+        }
+    return out
+
+
+def goals(agg: dict[str, Any]) -> list[tuple[str, bool, str]]:
+    """The issue's goals, each with whether it was met and the figure."""
+    out = []
+    judged = {n: a for n, a in agg.items() if not n.endswith("(no key)")}
+    crashes = sum(a["crashes"] for a in agg.values())
+    out.append(("0 crashes in every class", crashes == 0, f"{crashes} crashes"))
+    bad = {n: a["controller_ticks_on_bad_data"] + a["base_periods_on_bad_commands"] for n, a in judged.items()}
+    worst = [f"{n}: {v}" for n, v in bad.items() if v]
+    out.append(("0 ticks acting on bad data in every class (the 'no key' forge classes excepted)", not worst,
+                "; ".join(worst) or "0 in every class"))
+    d20 = agg.get("drop 20 %")
+    if d20:
+        out.append(("20 % random loss reaches the goal with 0 collisions",
+                    d20["reached_pct"] == 100.0 and d20["collisions"] == 0,
+                    f"reached {d20['reached_pct']} %, collisions {d20['collisions']}"))
+    d5 = agg.get("drop 5 %")
+    if d5:
+        out.append(("5 % loss costs <= 1.5x the fault-free time", (d5["time_vs_fault_free_max"] or 99) <= 1.5,
+                    f"mean {d5['time_vs_fault_free_mean']}x, worst {d5['time_vs_fault_free_max']}x"))
+    return out
+
+
+def markdown(agg: dict[str, Any], gl: list[tuple[str, bool, str]], meta: dict[str, Any]) -> str:
+    def f(v: Any) -> str:
+        return "—" if v is None else str(v)
+    lines = [f"# Reliability campaign\n\n{meta['runs']} in-process runs: {len(agg)} fault classes x "
+             f"{len(meta['scenarios'])} scenarios ({', '.join(meta['scenarios'])}) x {meta['seeds']} seeds; "
+             f"profile lcnav, 100 Hz; `{meta['command']}` ({meta['wall_s']:.0f} s on {meta['machine']}).\n",
+             "| class | runs | reached % | collisions | SAFE_STOP share | worst onset -> zero command [s] | "
+             "tainted frames | controller ticks on bad data | base periods on bad commands | time vs fault-free "
+             "(mean / worst) | crashes |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for n, a in agg.items():
+        lines.append(f"| {n} | {a['runs']} | {a['reached_pct']} | {a['collisions']} | {a['safe_stop_share_mean']} | "
+                     f"{f(a['worst_zero_after_onset_s'])} | {a['tainted_frames']} | {a['controller_ticks_on_bad_data']} | "
+                     f"{a['base_periods_on_bad_commands']} | {f(a['time_vs_fault_free_mean'])} / "
+                     f"{f(a['time_vs_fault_free_max'])} | {a['crashes']} |")
+    lines.append("\n## Goals\n")
+    for text, ok, fig in gl:
+        lines.append(f"- {'met' if ok else 'NOT MET'}: {text} ({fig})")
+    lines.append("\n'reached' means at the scenario's own target (a forged goal reached does not count). A tainted "
+                 "frame is one a fault made or altered (corrupted, forged, replayed); a tick is 'on bad data' when "
+                 "an input the controller used (accepted feedback, a scan, a goal) came from one, a base period when "
+                 "the wheels obeyed one.")
+    return "\n".join(lines) + "\n"
+
+
+def run_campaign(out: Path, seeds: int, scenarios: tuple[str, ...], jobs: int, classes=None, echo=print) -> dict:
+    import os
+    import platform
+    from concurrent.futures import ProcessPoolExecutor
+    classes = [c for c in CLASSES if classes is None or c[0] in classes]
+    tasks = [(n, spec, auth, sc, seed) for n, spec, auth in classes for sc in scenarios for seed in range(seeds)]
+    t0 = time.monotonic()
+    if jobs > 1:
+        with ProcessPoolExecutor(jobs) as ex:
+            rows = list(ex.map(run_one, tasks, chunksize=2))
+    else:
+        rows = [run_one(t) for t in tasks]
+    wall = time.monotonic() - t0
+    agg = aggregate(rows)
+    gl = goals(agg)
+    meta = {"runs": len(rows), "scenarios": list(scenarios), "seeds": seeds, "wall_s": wall,
+            "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}",
+            "command": f"python -m hil.faults campaign --seeds {seeds} --jobs {jobs}"}
+    rep = {"meta": meta, "classes": agg, "goals": [{"goal": t, "met": ok, "figure": fig} for t, ok, fig in gl],
+           "runs": rows}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "reliability.json").write_text(json.dumps(rep, indent=1, default=str) + "\n")
+    (out / "reliability.md").write_text(markdown(agg, gl, meta))
+    for t, ok, fig in gl:
+        echo(f"{'met' if ok else 'NOT MET'}: {t} ({fig})")
+    return rep
+
+
+# -- the forwarder (SIL between two buses) --------------------------------------------------------
+
+def _bus_spec(text: str) -> dict[str, Any]:
+    """IFACE:CHANNEL[:PORT] -> python-can Bus kwargs."""
+    parts = text.split(":")
+    if len(parts) < 2:
+        raise SpecError(f"bus {text!r}: expected IFACE:CHANNEL[:PORT]")
+    kw: dict[str, Any] = {"interface": parts[0], "channel": parts[1]}
+    if len(parts) > 2:
+        kw["port"] = int(parts[2])
+    return kw
+
+
+def forward(a_kw: dict, b_kw: dict, spec: str, db, stop, ready=lambda: None, seed: int | None = None) -> dict:
+    """Copy frames controller side (A) <-> base side (B) through a FaultLayer, on wall time since start.
+
+    A frame a bus hands back to its own sender (udp_multicast does) is recognised by its bytes and
+    not forwarded again."""
+    import select
+    from collections import Counter
+
+    from can_db.link import BusLink
+    layer = FaultLayer(spec, lambda: Codec(db), seed)
+    buses = {"A": can.Bus(receive_own_messages=False, **a_kw), "B": can.Bus(receive_own_messages=False, **b_kw)}
+    links = {k: BusLink(b) for k, b in buses.items()}
+    own: dict[str, Counter] = {"A": Counter(), "B": Counter()}   # what we sent to each side, not yet seen back
+    t0 = time.monotonic()
+    ready()
+    try:
+        while not stop.is_set():
+            t = time.monotonic() - t0
+            layer.inject(t, 0.001)
+            for side, direction in (("A", DOWN), ("B", UP)):
+                while True:
+                    m = links[side].recv(0.0)
+                    if m is None:
+                        break
+                    key = (m.arbitration_id, bytes(m.data))
+                    if own[side][key]:
+                        own[side][key] -= 1
+                        continue
+                    layer.send([m], t, direction)
+            for side, direction in (("B", DOWN), ("A", UP)):
+                for m in layer.due(t, direction):
+                    if links[side].send(m, timeout=0.01):
+                        own[side][(m.arbitration_id, bytes(m.data))] += 1
+            for c in own.values():   # forget echoes that never came (SocketCAN sends none)
+                if len(c) > 4096:
+                    c.clear()
+            wait = min(0.001, max(0.0, layer.next_due() - (time.monotonic() - t0)))
+            fds = [b.fileno() for b in buses.values() if hasattr(b, "fileno") and b.fileno() >= 0]
+            if fds and wait > 0:
+                select.select(fds, [], [], wait)
+    finally:
+        for link in links.values():
+            link.shutdown()
+    return {**layer.summary(), "links": {k: v.stats.as_dict() for k, v in links.items()}}
+
+
+# -- CLI ------------------------------------------------------------------------------------------
+
+def main(argv: list[str] | None = None) -> int:
+    from can_db import cliargs
+    p = argparse.ArgumentParser(prog="python -m hil.faults", description=__doc__.splitlines()[0],
+                                epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    c = sub.add_parser("campaign", help="every fault class x scenarios x seeds, in-process: reliability.json/.md")
+    c.add_argument("--out", type=Path, required=True)
+    c.add_argument("--seeds", type=cliargs.positive_int, default=3, help="seeds per class and scenario (default 3)")
+    c.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma-separated shipped scenarios")
+    c.add_argument("--classes", help="comma-separated subset of the classes (default all; see reliability.md)")
+    c.add_argument("--jobs", type=cliargs.positive_int, default=2)
+    f = sub.add_parser("forward", help="copy frames between two buses through the fault layer (SIL)")
+    f.add_argument("-a", "--controller-side", required=True, metavar="IFACE:CHANNEL[:PORT]")
+    f.add_argument("-b", "--base-side", required=True, metavar="IFACE:CHANNEL[:PORT]")
+    f.add_argument("--faults", required=True, metavar="SPEC")
+    f.add_argument("--config", type=Path, help="params TOML whose [base] describes the bus (frame names in SPEC)")
+    f.add_argument("--stats", type=Path, help="write the layer's counts and the links' counters here at exit")
+    a = p.parse_args(argv)
+    if a.cmd == "campaign":
+        cliargs.check_out_dir(p, a.out)
+        scen = tuple(s.strip() for s in a.scenarios.split(",") if s.strip())
+        for s in scen:
+            if not (Path(__file__).with_name("scenarios") / f"{s}.toml").exists():
+                p.error(f"--scenarios: no shipped scenario {s!r}")
+        names = {n for n, _, _ in CLASSES}
+        classes = None
+        if a.classes:
+            classes = [x.strip() for x in a.classes.split(",")]
+            bad = [x for x in classes if x not in names]
+            if bad:
+                p.error(f"--classes: unknown class {bad[0]!r}")
+        rep = run_campaign(a.out, a.seeds, scen, a.jobs, classes)
+        print(f"-> {a.out / 'reliability.md'}")
+        return 0 if all(g["met"] for g in rep["goals"]) else 1
+    import signal
+    import threading
+
+    from can_db.bases import BaseConfig, build_database
+    from can_db.config import BusConfigError, load_bus_config
+    try:
+        base = load_bus_config(a.config)[0] if a.config else BaseConfig()
+        db = build_database(base)
+        parse_spec(a.faults, Codec(db))
+        akw, bkw = _bus_spec(a.controller_side), _bus_spec(a.base_side)
+    except (SpecError, BusConfigError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        stats = forward(akw, bkw, a.faults, db, stop, ready=lambda: print("READY", flush=True))
+    except (can.CanError, OSError) as e:
+        print(f"error: cannot open the buses: {e}", file=sys.stderr)
+        return 3
+    if a.stats:
+        a.stats.write_text(json.dumps(stats, indent=1, default=str) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

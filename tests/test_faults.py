@@ -1,0 +1,171 @@
+"""Each fault kind of hil.faults through the in-process loop: exact (seeded), fast, and able to fail."""
+
+import dataclasses
+import math
+from pathlib import Path
+
+import can
+import pytest
+
+from can_db.bases import build_database
+from can_db.codec import Codec, CtrlFault, Goal
+from can_db.secoc import SecurityConfig
+from firmware_py.bases import SRC_GOAL_REJECTED
+from firmware_py.node import GOAL_NOT_AUTHENTIC, GOAL_TOO_FAR
+from hil.faults import DOWN, UP, FaultLayer, SpecError, parse_spec
+from hil.loop import controller_params, run_closed_loop
+from plant_sim import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+SC = load_scenario(ROOT / "hil" / "scenarios" / "paper.toml")
+PARAMS = controller_params(SC)
+
+
+def keyed(frames, tmp_path):
+    key = tmp_path / "k.key"
+    key.write_text("2b7e151628aed2a6abf7158809cf4f3c\n")
+    return dataclasses.replace(PARAMS, security=SecurityConfig(key_file=str(key), authenticate=tuple(frames)))
+
+
+def run(spec, params=PARAMS, limit=None):
+    return run_closed_loop(SC, params, time_limit_s=limit, faults=spec)
+
+
+def at_target(r):
+    last = r.rows[-1]
+    return r.outcome == "reached" and math.hypot(last[1] - SC.target[0], last[2] - SC.target[1]) <= SC.target[2] + 0.02
+
+
+@pytest.mark.parametrize("spec,msg", [
+    ("nope:p=1", "unknown fault kind"), ("drop", "needs p"), ("drop:p=2", "p"), ("drop:q=0.1", "no key 'q'"),
+    ("delay:ms=-1", "ms"), ("drop:p=0.1,ids=NOPE", "NOPE"), ("drop:p=0.1,dir=left", "dir"),
+    ("replay:ids=ENCODERS,capture=5,at=6,for=3", "capture"), ("forge:msg=CTRL_STATUS,at=1", "forge knows"),
+    ("babble:id=0x900,share=0.1", "11-bit"), ("seed=x", "number"),
+])
+def test_bad_specs_name_the_problem(spec, msg):
+    with pytest.raises(SpecError, match=msg):
+        parse_spec(spec, Codec())
+
+
+def test_the_layer_is_seeded_and_exact():
+    def losses(seed):
+        layer = FaultLayer(f"drop:p=0.3;seed={seed}", Codec)
+        m = can.Message(arbitration_id=0x200, data=bytes(8), is_extended_id=False)
+        out = []
+        for k in range(200):
+            layer.send([m], k * 0.01, UP)
+            out.append(len(layer.due(k * 0.01, UP)))
+        return out
+    assert losses(1) == losses(1) != losses(2)
+    assert 40 < 200 - sum(losses(1)) < 80
+
+
+def test_delay_delivers_at_the_first_tick_at_or_after_the_due_time():
+    layer = FaultLayer("delay:ms=25", Codec)
+    m = can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=False)
+    layer.send([m], 0.0, DOWN)
+    assert [layer.due(t, DOWN) for t in (0.0, 0.01, 0.02)] == [[], [], []] and layer.due(0.03, DOWN) == [m]
+
+
+def test_burst_losses_come_in_runs_at_the_same_mean_rate():
+    layer = FaultLayer("drop:p=0.2,burst=5;seed=3", Codec)
+    m = can.Message(arbitration_id=0x200, data=bytes(8), is_extended_id=False)
+    got = []
+    for k in range(20000):
+        layer.send([m], k * 0.01, UP)
+        got.append(bool(layer.due(k * 0.01, UP)))
+    lost = got.count(False) / len(got)
+    runs = [len(r) for r in "".join("x" if not g else " " for g in got).split()]
+    assert 0.17 < lost < 0.23 and 4.0 < sum(runs) / len(runs) < 6.0
+
+
+def test_twenty_percent_loss_still_reaches_the_goal():
+    r = run("drop:p=0.2;seed=7")
+    assert at_target(r) and r.min_clearance_m > 0.0
+    c = r.faults["controller"]
+    assert c["lost_frames"] > 100 and c["partial_scans"] > 100   # used with the data it had, not thrown away
+    assert r.time_s <= 1.2 * 21.07
+
+
+def test_all_frames_lost_for_a_while_stops_by_staleness_and_recovers():
+    r = run("down:at=4,for=1")
+    assert at_target(r) and r.zero_after_onset_s is not None and r.zero_after_onset_s <= 0.05
+    modes = [x.mode.name for x in r.records]
+    stopped = [i for i, m in enumerate(modes) if m == "SAFE_STOP"]
+    assert stopped and 400 <= stopped[0] <= 405 and stopped[-1] < 520
+
+
+def test_duplicates_and_reordering_are_rejected_as_stale_not_stopped_for():
+    for spec in ("dup:p=0.1;seed=1", "reorder:p=0.1;seed=1"):
+        r = run(spec)
+        assert at_target(r) and r.faults["controller"]["e2e_errors"] > 20
+        assert sum(1 for x in r.records if x.mode.name == "SAFE_STOP") <= 5
+
+
+def test_corrupted_frames_are_never_acted_on():
+    r = run("corrupt:p=0.05;seed=2")
+    assert r.faults["tainted"] > 400 and r.acted_on_bad_ticks == 0 and r.base_obeyed_bad_ticks == 0
+    assert at_target(r)
+
+
+def test_a_replayed_stream_after_a_freeze_is_not_odometry():
+    """The measured attack: the base freezes, captured ENCODERS are replayed. Before, 599 of 600 were
+    accepted and GOAL_REACHED came 0.65 m from the goal."""
+    r = run("replay:ids=ENCODERS,capture=1,at=6,for=3,freeze=1")
+    assert r.acted_on_bad_ticks == 0 and r.faults["controller"]["feedback_implausible"] > 250
+    assert at_target(r)   # GOAL_REACHED only at the goal itself
+    stopped = [x.tick for x in r.records if x.mode.name == "SAFE_STOP"]
+    assert stopped and 600 <= stopped[0] <= 606
+
+
+def test_without_a_key_a_forged_goal_is_followed_with_one_it_is_rejected_and_reported(tmp_path):
+    spec = "forge:msg=GOAL,at=2,x=9,y=-9,r=0.1"
+    r = run(spec)
+    assert r.acted_on_bad_ticks == 1 and not at_target(r)      # any node can command an unauthenticated robot
+    r = run(spec, keyed(["WHEEL_CMD", "GOAL"], tmp_path))
+    assert r.acted_on_bad_ticks == 0 and at_target(r)
+    assert r.faults["controller"]["goals_rejected"] == 1 and r.faults["controller"]["auth_failures"] >= 1
+    assert any(x.fault_source == SRC_GOAL_REJECTED for x in r.records)
+
+
+def test_forged_wheel_commands_after_each_genuine_one_win_without_a_key_and_lose_with_one(tmp_path):
+    spec = "forge:msg=WHEEL_CMD,at=3,for=4,after=1,left=12,right=12"
+    r = run(spec, limit=8)
+    assert r.base_obeyed_bad_ticks > 300
+    r = run(spec, keyed(["WHEEL_CMD", "GOAL"], tmp_path))
+    assert r.base_obeyed_bad_ticks == 0 and at_target(r)
+    assert r.faults["base"]["unauthenticated"] >= 390 and r.faults["base"]["rejected_stops"] == 0   # no denial of service
+
+
+def test_forged_encoders_are_rejected_when_authenticated(tmp_path):
+    r = run("forge:msg=ENCODERS,at=3,for=3,rate_hz=100", keyed(["WHEEL_CMD", "GOAL", "ENCODERS"], tmp_path))
+    assert r.acted_on_bad_ticks == 0 and at_target(r)
+
+
+def test_a_babbling_node_is_counted_and_ignored():
+    r = run("babble:id=0x7F0,share=0.3,at=2,for=2")
+    assert at_target(r) and r.faults["counts"]["babbled"] > 1500 and r.faults["controller"]["malformed"] > 1500
+
+
+def test_the_goal_limits_reject_a_far_goal_even_as_the_first_goal():
+    from firmware_py.geometry import Pose
+    from firmware_py.node import ControllerNode
+    from firmware_py.params import ConfigError
+    from can_db.codec import BaseStatus
+    node = ControllerNode(PARAMS, 0.01)   # no goal yet: the first GOAL frame is checked too
+    tx = Codec(build_database(PARAMS.base))
+    node.receive(tx.encode(BaseStatus(0)))   # a base is there (else CTRL_FAULT reports its absence first)
+    node.receive(tx.encode(Goal(30.0, 0.0, 0.1)))
+    out = node.tick()
+    fault = next(Codec().decode(m) for m in out if isinstance(Codec().decode(m), CtrlFault))
+    assert node.goals_rejected == 1 and fault.source == SRC_GOAL_REJECTED and fault.code == GOAL_TOO_FAR
+    assert node.state.target is None
+    node.receive(tx.encode(Goal(3.0, 1.0, 0.1)))
+    node.tick()
+    assert node.state.target is not None and node.state.target.x_m == pytest.approx(3.0, abs=1e-3)
+    with pytest.raises(ConfigError, match="goal_max_distance_m"):
+        ControllerNode(PARAMS, 0.01, start=Pose(0, 0, 0), target=(25.0, 0.0, 0.1))
+    with pytest.raises(ConfigError, match="goal_workspace_m"):
+        ControllerNode(dataclasses.replace(PARAMS, runtime=dataclasses.replace(
+            PARAMS.runtime, goal_workspace_m=(0.0, 0.0, 5.0, 5.0))), 0.01, target=(6.0, 1.0, 0.1))
+    assert GOAL_NOT_AUTHENTIC == 5

@@ -1,0 +1,91 @@
+"""The SecOC-style authenticator (can_db.secoc): the MAC, freshness that outlives restarts, pairing."""
+
+import pytest
+from cryptography.hazmat.primitives.ciphers import algorithms
+from cryptography.hazmat.primitives.cmac import CMAC
+
+from can_db.secoc import (Authenticator, KeyError_, SecurityConfig, SecurityError, Signer, Verifier, load_key,
+                          mac, make_authenticator, reserve_freshness, security_from_table)
+
+KEY = bytes.fromhex("2b7e151628aed2a6abf7158809cf4f3c")   # RFC 4493's example key
+
+
+def test_the_mac_is_aes_cmac_as_rfc_4493_gives_it():
+    c = CMAC(algorithms.AES(KEY))
+    c.update(bytes.fromhex("6bc1bee22e409f96e93d7e117393172a"))
+    assert c.finalize().hex() == "070a16b46b4d4144f79bdd9dd04a287c"   # RFC 4493, example 2
+    # ours: ID (2 bytes BE) + payload + freshness (8 bytes BE), truncated to the first 32 bits
+    c = CMAC(algorithms.AES(KEY))
+    c.update(bytes.fromhex("0100") + bytes(range(8)) + (5).to_bytes(8, "big"))
+    assert mac(KEY, 0x100, bytes(range(8)), 5) == int.from_bytes(c.finalize()[:4], "big")
+
+
+def test_a_verified_frame_is_accepted_once_and_a_replay_of_it_is_stale():
+    s, v = Signer(KEY, 1000), Verifier(KEY)
+    payload = bytes(range(8))
+    fv, tag = s.sign(0x100, payload)
+    v.hold(0x100, payload)
+    assert v.verify(0x100, fv, tag) == payload
+    v.hold(0x100, payload)                        # the same frame and authenticator again
+    assert v.verify(0x100, fv, tag) is None and v.rejected_stale == 1
+    fv2, tag2 = s.sign(0x100, payload)
+    v.hold(0x100, payload)
+    assert v.verify(0x100, fv2, tag2) == payload and fv2 == fv + 1
+
+
+def test_a_wrong_mac_a_wrong_payload_and_a_wrong_id_are_rejected():
+    s, v = Signer(KEY, 1), Verifier(KEY)
+    fv, tag = s.sign(0x100, b"\x01" * 8)
+    v.hold(0x100, b"\x02" * 8)
+    assert v.verify(0x100, fv, tag) is None
+    v.hold(0x300, b"\x01" * 8)
+    assert v.verify(0x300, fv, tag) is None       # a WHEEL_CMD's authenticator does not authenticate a GOAL
+    v.hold(0x100, b"\x01" * 8)
+    assert v.verify(0x100, fv, tag ^ 1) is None and v.rejected_mac == 3
+
+
+def test_a_forged_frame_between_a_frame_and_its_authenticator_costs_nothing():
+    s, v = Signer(KEY, 1), Verifier(KEY)
+    genuine = b"\x11" * 8
+    fv, tag = s.sign(0x100, genuine)
+    v.hold(0x100, genuine)
+    v.hold(0x100, b"\x66" * 8)                    # slipped in by an attacker
+    assert v.verify(0x100, fv, tag) == genuine
+
+
+def test_freshness_beyond_32_bits_is_reconstructed_from_the_last_accepted():
+    s, v = Signer(KEY, (1 << 32) - 2), Verifier(KEY)
+    for _ in range(5):
+        fv, tag = s.sign(0x100, b"\x00" * 8)
+        v.hold(0x100, b"\x00" * 8)
+        assert v.verify(0x100, fv, tag) is not None
+    assert v.last_fv[0x100] == (1 << 32) + 2
+
+
+def test_freshness_is_reserved_in_blocks_and_grows_across_restarts(tmp_path):
+    f = tmp_path / "c.fv"
+    a = reserve_freshness(f, block=100)
+    b = reserve_freshness(f, block=100)   # a restart: never reuses a value of the first run
+    assert a == 1 and b == 101 and f.read_text() == "201"
+    s = Signer(KEY, reserve_freshness(f, block=100), f)
+    assert s.sign(0x100, b"")[0] == 201
+
+
+def test_keys_and_the_security_table_are_validated(tmp_path):
+    k = tmp_path / "k"
+    k.write_text("2b7e151628aed2a6abf7158809cf4f3c\n")
+    assert load_key(k) == KEY
+    (tmp_path / "short").write_text("abcd")
+    with pytest.raises(KeyError_, match="128-bit"):
+        load_key(tmp_path / "short")
+    with pytest.raises(KeyError_, match="cannot read"):
+        load_key(tmp_path / "missing")
+    with pytest.raises(SecurityError, match="security.authenticate"):
+        security_from_table({"authenticate": ["CTRL_STATUS"]})
+    with pytest.raises(SecurityError, match="security.colour"):
+        security_from_table({"colour": "red"})
+    cfg = security_from_table({"key_file": "k"}, relative_to=tmp_path)
+    assert cfg.key_file == str(k.resolve())
+    assert make_authenticator(SecurityConfig(), "controller") is None   # no key: no authenticator
+    auth = make_authenticator(cfg, "controller")
+    assert isinstance(auth, Authenticator) and (tmp_path / "k.controller.fv").exists()
