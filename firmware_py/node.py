@@ -200,6 +200,7 @@ class ControllerNode:
         # plausibility: command history as cumulative per-tick envelopes (rad of wheel travel)
         self._cmd_hist: list[tuple[float, float]] = []
         self._lag_ticks = max(1, math.ceil(rt.feedback_lag_s / period_s - 1e-9))
+        self._baseline = max(20, math.ceil(0.2 / period_s), math.ceil(3.0 * (fb_period or 0.0) / period_s))
         self._cum = [array("d", [0.0]) * _RING for _ in range(4)]   # lo_l, hi_l, lo_r, hi_r
         self._cum_k = 0
         self._ticks_per_rad = self.params.robot.ticks_per_rev / (2.0 * math.pi)
@@ -373,10 +374,23 @@ class ControllerNode:
         self._cum_k += 1
 
     def _plausible(self, s: Feedback) -> str:
-        """'' when the sample fits what the commands allow since the last accepted one, else why not."""
+        """'' when the sample fits what the commands allow, else why not: against the last accepted
+        sample (a jump), and against the newest accepted one at least ``_baseline`` ticks older (a wheel
+        that keeps running against its command: over one period that hides in the jitter allowance)."""
         ref = self._fb
         if ref is None:
             return ""
+        why = self._consistent(ref, s)
+        if why:
+            return why
+        old = None
+        for h in reversed(self._fb_history):
+            if h.k <= s.k - self._baseline:
+                old = h
+                break
+        return self._consistent(old, s) if old is not None and old is not ref else ""
+
+    def _consistent(self, ref: Feedback, s: Feedback) -> str:
         a, b = ref.k, s.k   # the commands of ticks a .. b-1 moved the wheels between the two samples
         if b < a:
             return "older than the last accepted sample"
@@ -419,6 +433,10 @@ class ControllerNode:
                                       blocking=False))
                 continue
             self._fb = s
+            h = self._fb_history
+            h.append(s)
+            if len(h) > 64:
+                del h[:32]
             if self.audit is not None:
                 self.audit.extend(s.sources)
         return faults
