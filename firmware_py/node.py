@@ -451,7 +451,9 @@ class ControllerNode:
                     self._reject_goal(GOAL_NOT_AUTHENTIC, "a GOAL came without a valid authenticator")
 
     # -- one period -----------------------------------------------------------------------------
-    def tick(self, overrun: bool = False, bus_error: bool = False) -> list[can.Message]:
+    def tick(self, overrun: bool = False, bus_error: bool = False, emit=None) -> list[can.Message]:
+        """One period; the frames to send (with ``emit``, the command frames go to ``emit`` as soon as
+        they are encoded and the rest is returned)."""
         rt = self.params.runtime
         k = self.k
         if self._pending_goal_k:
@@ -489,21 +491,24 @@ class ControllerNode:
             faults |= FAULT_NONFINITE
         self.state, self.last = res.state, res
         cmd = res.command
+        # the command first (and out at once with ``emit``): it is what the base waits for; the
+        # bookkeeping and the report frames after it do not delay it
+        out = self.base.command(cmd.left_rad_s, cmd.right_rad_s, k, fb.seq if fb is not None else 0)
+        if emit is not None:
+            emit(out)
+            out = []
         self._record_command(cmd.left_rad_s, cmd.right_rad_s)
         t = res.telemetry
         if overrun:
             self.overruns += 1
         # the fault CTRL_FAULT reports: the base's own (while it lasts), else the latest transient one
         shown = health if health is not None else (self._fault if k <= self._fault_until else None)
-        if shown is not None and health is None and shown.blocking:
-            shown = None
         if self.records is not None:
             self.records.append(Record(k, t.mode, t.V, t.k1, t.v_m_s, t.omega_rad_s, cmd.left_rad_s,
                                        cmd.right_rad_s, t.theta_tilde, t.active_obstacle, t.events,
                                        t.saturated, t.x_m, t.y_m, t.V_bs, t.guarantee_void, faults,
                                        shown.source if shown is not None else SRC_NONE))
         tick16 = k & 0xFFFF
-        out = self.base.command(cmd.left_rad_s, cmd.right_rad_s, k, fb.seq if fb is not None else 0)
         if k % rt.status_every == 0:
             # events and faults of skipped ticks are OR-ed into the next status sent, never lost
             self._status_events |= int(t.events)

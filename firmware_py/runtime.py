@@ -194,7 +194,8 @@ class LoopStats:
     exec_s_max: float = 0.0
     exec_hist: Histogram | None = None
     lateness: Histogram | None = None
-    #: the cycle split (realtime): drain + decode inputs / node.tick (step, encode) / bus sends
+    #: the cycle split (realtime): drain + decode inputs / node.tick (step, the command encoded and
+    #: sent, the reports encoded) / the report frames sent
     phases: dict[str, Histogram] | None = None
     gc: GcMonitor | None = None
 
@@ -278,11 +279,14 @@ def _realtime_loop(link: BusLink, node: ControllerNode, stop: threading.Event, r
     perf = time.perf_counter
     drain_h, tick_h, send_h = stats.phases["drain"], stats.phases["tick"], stats.phases["send"]  # type: ignore[index]
     receive = node.receive
+
+    def emit(msgs: list[can.Message]) -> None:
+        _send(link, msgs, stats)
     while not stop.is_set() and (max_ticks is None or stats.ticks < max_ticks):
         t0 = perf()
         link.drain(receive)
         t1 = perf()
-        out = node.tick(overrun, bus_error=not link.up)
+        out = node.tick(overrun, bus_error=not link.up, emit=emit)   # the command goes out inside the tick
         t2 = perf()
         _send(link, out, stats)
         t3 = perf()

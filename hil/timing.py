@@ -257,7 +257,8 @@ def markdown(rep: dict[str, Any]) -> str:
          f"{f(100 * rep['bus_load_dbc'], 2)} %", f"{rep['bitrate']} bit/s"),
     ]
     head = (f"timing: {rep['rate_hz']:g} Hz for {rep['duration_s']:g} s on {rep['bus']} "
-            f"(timestamps: {rep['timestamp_source']}), stimulus {rep['stimulus']}, rt={rep['rt']}"
+            f"(timestamps: {rep['timestamp_source']}), stimulus {rep['stimulus']}, trigger {rep.get('trigger', 'period')}, "
+            f"rt={rep['rt']}"
             + (f", controller on CPU {pl['controller_cpu']}, rig on {pl['others_cpus']}" if (pl := rep.get('placement') or {}).get('others_cpus') else "")
             + (f", spin {pl['spin_us']:g} µs" if pl.get('spin_us') else "")
             + f"; machine {rep['machine']}\n\n")
@@ -284,7 +285,7 @@ def cpu_plan(rt: bool, cpu: int | None, available: set[int] | None = None) -> tu
 
 def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, duration_s: float, rt: bool,
                stimulus: str, out: Path, telemetry_every: int, cyclictest: bool = True, warmup_s: float = 1.0,
-               cpu: int | None = None, priority: int = 50, spin_us: float = 0.0) -> dict:
+               cpu: int | None = None, priority: int = 50, spin_us: float = 0.0, trigger: str = "period") -> dict:
     out.mkdir(parents=True, exist_ok=True)
     ctrl_cpu, others = cpu_plan(rt, cpu)
     old_affinity = os.sched_getaffinity(0)
@@ -293,7 +294,10 @@ def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, du
     period = 1.0 / rate_hz
     # CTRL_STATUS at the DBC's 100 Hz like the telemetry (its cycle time is 10 ms); every command
     # still goes out each tick and names its inputs, which is what the pairing needs
-    params = Params(runtime=RuntimeParams(telemetry_every=telemetry_every, status_every=telemetry_every))
+    # the rig's goal is 1000 m ahead, so the robot drives for the whole run: its own goal limits allow it
+    params = Params(runtime=RuntimeParams(telemetry_every=telemetry_every, status_every=telemetry_every,
+                                          goal_workspace_m=(-2000.0, -2000.0, 2000.0, 2000.0),
+                                          goal_max_distance_m=2000.0))
     (out / "params.toml").write_text(params_to_toml(params))
     bus_args = ["-i", iface, "-c", channel] + (["-b", str(bitrate)] if bitrate else [])
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -309,6 +313,7 @@ def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, du
         ctrl_cmd += ["--rt", "--priority", str(priority)] + (["--cpu", str(ctrl_cpu)] if ctrl_cpu is not None else [])
     if spin_us:
         ctrl_cmd += ["--spin-us", repr(spin_us)]
+    ctrl_cmd += ["--trigger", trigger]
     ctrl = stim = cyc = None
     samples: list[tuple[float, float, float]] = []
     stat0 = stat1 = ""
@@ -387,6 +392,7 @@ def run_timing(iface: str, channel: str, bitrate: int | None, rate_hz: float, du
     rep: dict[str, Any] = {
         "bus": f"{iface}:{channel}", "timestamp_source": "kernel SO_TIMESTAMP" if iface == "socketcan" else
         f"python-can ({iface})", "rate_hz": rate_hz, "duration_s": duration_s, "rt": rt, "stimulus": stimulus,
+        "trigger": trigger,
         "bitrate": br, "telemetry_every": telemetry_every,
         "placement": {"controller_cpu": ctrl_cpu, "others_cpus": sorted(others) if others else None,
                       "priority": priority if rt else None, "spin_us": spin_us},
@@ -432,6 +438,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--spin-us", type=cliargs.non_negative, default=0.0, metavar="US", help="the controller's --spin-us (wake up "
                    "US early and poll to the deadline); default 0")
     p.add_argument("--stimulus", choices=("probe", "plant"), default="probe")
+    p.add_argument("--trigger", choices=("period", "feedback", "both"), default="period",
+                   help="the controller's tick: fixed deadlines, on the base's feedback, or both one after the "
+                        "other in this run (reports in OUT/period and OUT/feedback, side by side in OUT/report.md)")
     p.add_argument("--telemetry-every", type=cliargs.positive_int, help="CTRL_STATUS/TELEM/POSE decimation (default: 1 up to "
                                                        "100 Hz, rate/100 above)")
     p.add_argument("--no-cyclictest", action="store_true")
@@ -464,14 +473,50 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {VCAN_HELP}", file=sys.stderr)
             return 3
         return rc
+    triggers = ("period", "feedback") if a.trigger == "both" else (a.trigger,)
+    reps = {}
     try:
-        run_timing(iface, channel, getattr(a, "bitrate", None), a.rate, a.duration, a.rt, a.stimulus, a.out, tel,
-                   not a.no_cyclictest, cpu=a.cpu, priority=a.priority, spin_us=a.spin_us)
+        for trig in triggers:
+            out = a.out / trig if a.trigger == "both" else a.out
+            reps[trig] = run_timing(iface, channel, getattr(a, "bitrate", None), a.rate, a.duration, a.rt, a.stimulus,
+                                    out, tel, not a.no_cyclictest, cpu=a.cpu, priority=a.priority, spin_us=a.spin_us,
+                                    trigger=trig)
     except (RuntimeError, OSError, ValueError, can.CanError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 3
+    if a.trigger == "both":
+        (a.out / "report.md").write_text(compare_triggers(reps))
     print((a.out / "report.md").read_text())
     return 0
+
+
+def compare_triggers(reps: dict[str, dict]) -> str:
+    """The period- and feedback-triggered runs of one invocation, side by side."""
+    def row(name, get):
+        vals = []
+        for t in ("period", "feedback"):
+            try:
+                v = get(reps[t])
+            except (KeyError, TypeError):
+                v = None
+            vals.append("—" if v is None else (f"{v:.1f}" if isinstance(v, float) else str(v)))
+        return f"| {name} | {vals[0]} | {vals[1]} |"
+    r0 = reps["period"]
+    lines = [f"timing, one run of both triggers: {r0['rate_hz']:g} Hz, {r0['duration_s']:g} s each, on {r0['bus']}, "
+             f"stimulus {r0['stimulus']}, rt={r0['rt']}; machine {r0['machine']}\n",
+             "| measure | --trigger period | --trigger feedback |", "|---|---|---|",
+             row("input->output latency p50 [µs]", lambda r: r["observed"]["latency_us"]["p50"]),
+             row("input->output latency p99 [µs]", lambda r: r["observed"]["latency_us"]["p99"]),
+             row("input->output latency max [µs]", lambda r: r["observed"]["latency_us"]["max"]),
+             row("unpaired commands", lambda r: r["observed"]["latency_unpaired"]),
+             row("period jitter p99 [µs]", lambda r: r["observed"]["period"]["jitter_us"]["p99"]),
+             row("overruns observed", lambda r: r["observed"]["period"]["overruns_observed"]),
+             row("ticks without feedback within 1.5 T (watchdog ticks)",
+                 lambda r: (r["controller"]["stats"] or {}).get("watchdog_ticks")),
+             row("execution per tick p99 [µs]", lambda r: ((r["controller"]["stats"] or {}).get("exec") or {}).get("p99_us")),
+             row("controller CPU share", lambda r: r["controller"]["cpu_share"]),
+             "", "Each run's own report: period/report.md, feedback/report.md."]
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

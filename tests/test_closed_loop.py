@@ -99,3 +99,15 @@ def test_noisy_ranges_still_reach_without_collision(tmp_path):
     sc = load_scenario(f)
     run = run_closed_loop(sc, controller_params(sc))
     assert run.outcome == "reached" and run.min_clearance_m > 0.03
+
+
+@pytest.mark.parametrize("profile", ["lcnav", "odrive", "agilex"])
+@pytest.mark.parametrize("scenario", ["paper", "gap", "corridor"])
+def test_every_base_protocol_reaches_the_goal_on_every_scenario(profile, scenario):
+    import dataclasses
+
+    from firmware_py.params import params_from_tables
+    sc = load_scenario(ROOT / "hil" / "scenarios" / f"{scenario}.toml")
+    params = params_from_tables(base=controller_params(sc), base_table={"profile": profile})
+    run = run_closed_loop(dataclasses.replace(sc, base=params.base), params)
+    assert run.outcome == "reached" and run.min_clearance_m > 0.0

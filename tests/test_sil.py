@@ -104,6 +104,22 @@ def test_lockstep_over_the_bus_equals_the_in_process_loop(tmp_path, bus, scenari
 
 
 @pytest.mark.parametrize("bus", [UDP, VCAN])
+@pytest.mark.parametrize("profile", ["odrive", "agilex"])
+def test_lockstep_over_each_base_protocol_equals_the_in_process_loop(tmp_path, bus, profile):
+    """No SYNC in these protocols: the emulated base steps on the controller's CTRL_STATUS of each tick
+    (our harness frame, sent after the command frames), so lockstep needs nothing from the device's protocol."""
+    s, out = sil(tmp_path, "paper", bus, "--base", profile)
+    sc = load_scenario(SCEN / "paper.toml")
+    import dataclasses
+    from firmware_py.params import params_from_tables
+    params = params_from_tables(base=controller_params(sc), base_table={"profile": profile})
+    ref = run_closed_loop(dataclasses.replace(sc, base=params.base), params)
+    assert (out / "trace.csv").read_text() == trace_csv(ref.rows)
+    assert s["outcome"] == ref.outcome == "reached" and s["min_clearance_m"] > 0.05
+    assert_log_accounted(s, out, len(ref.rows))
+
+
+@pytest.mark.parametrize("bus", [UDP, VCAN])
 def test_a_recorder_that_cannot_keep_up_is_reported_and_the_run_does_not_depend_on_it(tmp_path, bus):
     """The recorder is stopped for the whole run with the kernel's smallest buffer: nearly everything
     is lost, deterministically. The run is unaffected; the loss is counted, located and said."""

@@ -121,3 +121,29 @@ def test_sil_through_the_fault_forwarder_vcan0_to_vcan1(tmp_path):
     assert s["outcome"] == "reached"
     assert s["sil"]["faults"]["counts"]["dropped"] > 1000
     assert s["sil"]["controller_stats"]["lost_frames"] > 0
+
+
+def test_a_flood_on_id_0x000_does_not_starve_either_loop(tmp_path):
+    """Before, a flood on 0x000 starved the base's loop (23 ENCODERS in 5 s) while its BCM heartbeat
+    said RUNNING. Now both nodes filter in the kernel and drain at most 256 frames a tick."""
+    import shutil
+    if shutil.which("cangen") is None:
+        pytest.skip("cangen (can-utils) not installed")
+    out = tmp_path / "flood"
+    proc = subprocess.Popen([sys.executable, "-m", "hil.sil", str(ROOT / "hil" / "scenarios" / "paper.toml"),
+                             "--bus", "vcan0", "--mode", "realtime", "--out", str(out)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(5.0)
+    flood = subprocess.Popen(["cangen", "vcan0", "-I", "000", "-L", "8", "-D", "r", "-g", "0.5"])
+    try:
+        time.sleep(6.0)
+    finally:
+        flood.terminate()
+        flood.wait()
+    stdout, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 0, stdout + stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["outcome"] == "reached"
+    sent = json.loads((out / "plant" / "summary.json").read_text())["link"]["tx_by_id"]
+    ticks = round(s["time_s"] * 100)
+    assert sent["0x200"] >= 0.9 * ticks   # ENCODERS every period, flood or not
