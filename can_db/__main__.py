@@ -9,6 +9,7 @@ from importlib import resources
 from can_db import cliargs
 from can_db.bases import BASES, BaseConfig, ProfileError, base_from_table, build_database, dbc_path
 from can_db.busload import report
+from can_db.config import BusConfigError, base_table, load_bus_config
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -22,6 +23,7 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--budget", type=cliargs.number(0.0, 1.0, lo_open=True), help="exit 1 when the total exceeds this fraction (e.g. 0.25)")
     b.add_argument("--base", choices=BASES, default=None, help="base profile (default: the config's, else lcnav)")
     b.add_argument("--config", help="params TOML whose [base] table (profile, node IDs, [base.ids]) describes the bus")
+    b.add_argument("--lockstep", action="store_true", help="count SYNC too (the lockstep simulation's frame)")
     b.add_argument("--auth", default="", metavar="FRAMES",
                    help="comma-separated frames sent with an authenticator (e.g. WHEEL_CMD,GOAL): their *_AUTH "
                         "frames are counted")
@@ -39,16 +41,16 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = _base_config(a.config)
         if a.base:
-            cfg = base_from_table({**_as_table(cfg), "profile": a.base})
+            cfg = base_from_table({**base_table(cfg), "profile": a.base})
         db = build_database(cfg)
-    except (ProfileError, OSError, ValueError) as e:
+    except (ProfileError, BusConfigError, OSError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     auth = {x.strip() for x in a.auth.split(",") if x.strip()}
     unknown = sorted(x for x in auth if f"{x}_AUTH" not in {m.name for m in db.messages})
     if unknown:
         p.error(f"--auth: no authenticator frame for {', '.join(unknown)} on this bus")
-    text, total = report(db, a.bitrate, a.rate, a.telemetry_every, a.status_every, frozenset(auth))
+    text, total = report(db, a.bitrate, a.rate, a.telemetry_every, a.status_every, frozenset(auth), a.lockstep)
     print(text)
     if a.budget is not None and total > a.budget:
         print(f"over budget: {100 * total:.2f} % > {100 * a.budget:.2f} %", file=sys.stderr)
@@ -59,26 +61,7 @@ def main(argv: list[str] | None = None) -> int:
 def _base_config(path: str | None) -> BaseConfig:
     if path is None:
         return BaseConfig()
-    try:
-        import tomllib
-    except ModuleNotFoundError:  # Python 3.10
-        import tomli as tomllib  # type: ignore[no-redef]
-    from pathlib import Path
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path}: not valid TOML: {e}") from None
-    try:
-        return base_from_table(data.get("base"), "base")
-    except ProfileError as e:
-        raise ProfileError(f"{path}: {e}") from None
-
-
-def _as_table(cfg: BaseConfig) -> dict:
-    from dataclasses import fields
-    t = {f.name: getattr(cfg, f.name) for f in fields(cfg) if f.name != "ids"}
-    t["ids"] = dict(cfg.ids)
-    return t
+    return load_bus_config(path)[0]
 
 
 if __name__ == "__main__":

@@ -38,7 +38,7 @@ class FrameLoad:
 
 def bus_load(db: cantools.database.can.Database, bitrate: int, rate_hz: float | None = None,
              telemetry_every: int = 1, status_every: int = 1, auth: frozenset[str] | set[str] = frozenset(),
-             ) -> list[FrameLoad]:
+             lockstep: bool = False) -> list[FrameLoad]:
     """Per-frame worst-case load. With ``rate_hz`` the per-tick frames (those at 10 ms in the DBC, the
     100 Hz design rate) follow the control rate, telemetry is decimated by ``telemetry_every`` and
     CTRL_STATUS by ``status_every``. An authenticator frame (``X_AUTH``) counts only when ``X`` is
@@ -50,6 +50,8 @@ def bus_load(db: cantools.database.can.Database, bitrate: int, rate_hz: float | 
             continue
         if m.name.endswith(AUTH_SUFFIX) and m.name[:-len(AUTH_SUFFIX)] not in auth:
             continue
+        if m.name == "SYNC" and not lockstep:
+            continue   # the lockstep simulation's frame: a real bus never carries it
         if rate_hz is not None and m.name in TICK_FRAMES:
             cycle = 1000.0 / rate_hz * (telemetry_every if m.name in TELEMETRY_FRAMES else
                                         status_every if m.name == "CTRL_STATUS" else 1)
@@ -61,8 +63,8 @@ def bus_load(db: cantools.database.can.Database, bitrate: int, rate_hz: float | 
 
 def report(db: cantools.database.can.Database, bitrate: int, rate_hz: float | None = None,
            telemetry_every: int = 1, status_every: int = 1, auth: frozenset[str] | set[str] = frozenset(),
-           ) -> tuple[str, float]:
-    rows = bus_load(db, bitrate, rate_hz, telemetry_every, status_every, auth)
+           lockstep: bool = False) -> tuple[str, float]:
+    rows = bus_load(db, bitrate, rate_hz, telemetry_every, status_every, auth, lockstep)
     total = sum(r.load for r in rows)
     lines = [f"{'frame':<12} {'id':>6} {'dlc':>3} {'cycle ms':>9} {'bits':>5} {'bit/s':>9} {'load %':>7}"]
     for r in rows:
@@ -73,6 +75,6 @@ def report(db: cantools.database.can.Database, bitrate: int, rate_hz: float | No
     lines.append(f"{'total':<12} {'':>6} {'':>3} {'':>9} {'':>5} {sum(r.bits_per_s for r in rows):>9.0f} "
                  f"{100 * total:>7.2f}")
     lines.append(f"bitrate {bitrate} bit/s, worst-case stuffing; event frames not counted: {', '.join(events) or 'none'};"
-                 " SYNC is sent in lockstep mode only; authenticators "
+                 f" SYNC (lockstep simulation only) {'counted' if lockstep else 'not counted'}; authenticators "
                  + (f"of {', '.join(sorted(auth))} counted" if auth else "not counted (no key configured)") + ".")
     return "\n".join(lines), total

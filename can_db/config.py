@@ -31,14 +31,22 @@ def base_table(cfg: BaseConfig) -> dict[str, Any]:
     return t
 
 
-def load_bus_config(path: str | Path) -> tuple[BaseConfig, SecurityConfig]:
+def read_toml(path: str | Path, error: type[Exception] = ValueError) -> dict[str, Any]:
+    """A TOML file's tables; ``error`` (naming the file) when it cannot be read or parsed."""
     p = Path(path)
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
+        return tomllib.loads(p.read_text(encoding="utf-8"))
     except OSError as e:
-        raise BusConfigError(f"{p}: cannot read: {e.strerror or e}") from None
+        raise error(f"{p}: cannot read: {e.strerror or e}") from None
+    except UnicodeDecodeError:
+        raise error(f"{p}: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as e:
-        raise BusConfigError(f"{p}: not valid TOML: {e}") from None
+        raise error(f"{p}: not valid TOML: {e}") from None
+
+
+def load_bus_config(path: str | Path) -> tuple[BaseConfig, SecurityConfig]:
+    p = Path(path)
+    data = read_toml(p, BusConfigError)
     try:
         return (base_from_table(data.get("base"), "base"),
                 security_from_table(data.get("security"), "security", relative_to=p.parent))

@@ -42,3 +42,12 @@ class Frame:
 
     def message_name(self) -> str:
         return self.MESSAGE.format(**{k: getattr(self, k) for k in self.KEYS}) if self.KEYS else self.MESSAGE
+
+
+def flag_names(code: int, names: dict[int, str]) -> str:
+    """'A|B|0x40' for the bits of ``code`` ('NONE' for 0): a device's error word as a person reads it."""
+    if not code:
+        return "NONE"
+    found = [n for bit, n in sorted(names.items()) if code & bit]
+    rest = code & ~sum(names)
+    return "|".join(found + ([f"0x{rest:X}"] if rest else []))

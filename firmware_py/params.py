@@ -9,16 +9,12 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 from can_db.bases import BaseConfig, ProfileError, base_from_table
-from can_db.config import base_table
+from can_db.config import base_table, read_toml
 from can_db.secoc import SecurityConfig, SecurityError, security_from_table
 
 
@@ -274,12 +270,7 @@ def _merge_base(cfg: BaseConfig, table: Mapping[str, Any]) -> dict[str, Any]:
 def load_params(path: str | Path, base: Params | None = None) -> Params:
     """Load a params TOML file with optional ``[robot]`` and ``[controller]`` tables."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    data = read_toml(path, ConfigError)
     unknown = set(data) - set(TABLES)
     if unknown:
         raise ConfigError(f"{path}: {sorted(unknown)[0]}: unknown table (known: {', '.join(TABLES)})")

@@ -133,49 +133,19 @@ def run_closed_loop(scenario: Scenario, params: Params, rate_hz: float = 100.0,
                       auth=make_authenticator(params.security, "base", persist=False))
     run = Run(scenario, params, rate_hz)
     n_max = int(round(limit * rate_hz))
+    layer = None
     if faults is not None:
-        return _run_with_faults(run, ctrl, plant, faults, fault_seed, n_max, period, db)
+        from hil.faults import FaultLayer
+        layer = FaultLayer(faults, lambda: Codec(db), fault_seed)
+        ctrl.audit = []
     for k in range(n_max + 1):
-        for f in plant.frames():
-            ctrl.receive(f)
-        for f in ctrl.tick():
-            plant.receive(f)
-        rec = ctrl.records[-1]
-        run.rows.append(trace_row(plant.truth[-1], rec))
-        if rec.mode == Mode.GOAL_REACHED:
-            run.outcome, run.time_s = "reached", k * period
-            break
-        if k == n_max:
-            run.outcome, run.time_s = "timeout", k * period
-            break
-        if plant.advance():
-            run.outcome, run.time_s = "collision", (k + 1) * period
-            break
-    run.records = ctrl.records
-    run.min_clearance_m, run.path_length_m = plant.min_clearance_m, plant.path_length_m
-    return run
-
-
-def _run_with_faults(run: Run, ctrl: ControllerNode, plant: PlantNode, spec: str, seed: int | None, n_max: int,
-                     period: float, db) -> Run:
-    """The loop of ``run_closed_loop`` with a fault layer between the nodes (see ``hil.faults``)."""
-    from hil.faults import DOWN, UP, FaultLayer
-    layer = FaultLayer(spec, lambda: Codec(db), seed)
-    ctrl.audit = []
-    tainted = layer.tainted
-    onset = layer.onset
-    for k in range(n_max + 1):
-        t = k * period
-        layer.send(plant.frames(), t, UP)
-        layer.inject(t, period)
-        for f in layer.due(t, UP):
-            ctrl.receive(f)
-        layer.send(ctrl.tick(), t, DOWN)
-        for f in layer.due(t, DOWN):
-            plant.receive(f)
-        if any(id(m) in tainted for m in ctrl.audit):
-            run.acted_on_bad_ticks += 1
-        ctrl.audit.clear()
+        if layer is None:
+            for f in plant.frames():
+                ctrl.receive(f)
+            for f in ctrl.tick():
+                plant.receive(f)
+        else:
+            _faulty_exchange(layer, ctrl, plant, k * period, period, run)
         rec = ctrl.records[-1]
         run.rows.append(trace_row(plant.truth[-1], rec))
         if rec.mode == Mode.GOAL_REACHED:
@@ -185,17 +155,40 @@ def _run_with_faults(run: Run, ctrl: ControllerNode, plant: PlantNode, spec: str
             run.outcome, run.time_s = "timeout", k * period
             break
         collided = plant.advance()
-        if any(id(m) in tainted for m in plant.base.applied_msgs()):
-            run.base_obeyed_bad_ticks += 1
-        if run.zero_after_onset_s is None and t + 1e-9 >= onset and plant.plant._cmd == (0.0, 0.0):
-            run.zero_after_onset_s = round(t - onset, 6)
+        if layer is not None:
+            _audit_base(layer, plant, k * period, run)
         if collided:
             run.outcome, run.time_s = "collision", (k + 1) * period
             break
     run.records = ctrl.records
     run.min_clearance_m, run.path_length_m = plant.min_clearance_m, plant.path_length_m
-    run.faults = {**layer.summary(), "controller": ctrl.summary(), "base": plant.base.summary()}
+    if layer is not None:
+        run.faults = {**layer.summary(), "controller": ctrl.summary(), "base": plant.base.summary()}
     return run
+
+
+def _faulty_exchange(layer, ctrl: ControllerNode, plant: PlantNode, t: float, period: float, run: Run) -> None:
+    """One tick's frames both ways through the fault layer, and the controller's audit of them."""
+    from hil.faults import DOWN, UP
+    layer.send(plant.frames(), t, UP)
+    layer.inject(t, period)
+    for f in layer.due(t, UP):
+        ctrl.receive(f)
+    layer.send(ctrl.tick(), t, DOWN)
+    for f in layer.due(t, DOWN):
+        plant.receive(f)
+    tainted = layer.tainted
+    if any(id(m) in tainted for m in ctrl.audit):
+        run.acted_on_bad_ticks += 1
+    ctrl.audit.clear()
+
+
+def _audit_base(layer, plant: PlantNode, t: float, run: Run) -> None:
+    """After a period: did the base's wheels obey a tainted frame; the first zero command after the onset."""
+    if any(id(m) in layer.tainted for m in plant.base.applied_msgs()):
+        run.base_obeyed_bad_ticks += 1
+    if run.zero_after_onset_s is None and t + 1e-9 >= layer.onset and plant.plant._cmd == (0.0, 0.0):
+        run.zero_after_onset_s = round(t - layer.onset, 6)
 
 
 def format_value(v: Any) -> str:

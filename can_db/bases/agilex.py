@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-from can_db.frame import Frame
+from can_db.frame import Frame, flag_names
 
 BITRATE = 500000
 #: every ID the protocol defines (control, feedback, sensors, query/config groups), not only those we use
@@ -30,11 +30,8 @@ ERROR_NAMES = {0x1: "BATTERY_UNDER_VOLTAGE_FAILURE", 0x2: "BATTERY_UNDER_VOLTAGE
 
 
 def error_names(code: int) -> str:
-    if not code:
-        return "NONE"
-    names = [n for bit, n in sorted(ERROR_NAMES.items()) if code & bit]
-    rest = code & ~sum(ERROR_NAMES)
-    return "|".join(names + ([f"0x{rest:X}"] if rest else []))
+    """The error code's bits by name ('NONE' for 0)."""
+    return flag_names(code, ERROR_NAMES)
 
 
 @dataclass(frozen=True)

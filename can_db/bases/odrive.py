@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-from can_db.frame import Frame
+from can_db.frame import Frame, flag_names
 
 AXES = ("Left", "Right")
 NODE_ID_MAX = 63
@@ -41,11 +41,7 @@ STATE_NAMES = {0: "UNDEFINED", 1: "IDLE", 2: "STARTUP_SEQUENCE", 3: "FULL_CALIBR
 
 def error_names(code: int) -> str:
     """'WATCHDOG_TIMER_EXPIRED|MISSING_INPUT' for an Axis_Error value ('NONE' for 0)."""
-    if not code:
-        return "NONE"
-    names = [n for bit, n in sorted(ERROR_NAMES.items()) if code & bit]
-    rest = code & ~sum(ERROR_NAMES)
-    return "|".join(names + ([f"0x{rest:X}"] if rest else []))
+    return flag_names(code, ERROR_NAMES)
 
 
 def frame_id(node_id: int, cmd_id: int) -> int:
