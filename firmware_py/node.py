@@ -17,7 +17,7 @@ Safety reactions (defined, never a crash; bits in ``firmware_py.fault_bits``):
 - wheel feedback is plausible only if each wheel moved, since the last accepted sample, within what
   the commands sent allow (the envelope of the commands over ``feedback_lag_s``, plus
   ``feedback_tolerance_rad_s`` for at most ``feedback_lag_s``, plus the sensor's resolution and one
-  period of arrival jitter). A stream that jumps (a base reboot, a replay of old frames, a pushed
+  period of arrival jitter; towards zero also one stop of the base for lost commands). A stream that jumps (a base reboot, a replay of old frames, a pushed
   robot) or moves while the wheels are commanded to stand still is not odometry: it is rejected,
   and while it stays rejected the feedback goes stale: SAFE_STOP;
 - a RANGES scan with a part missing is used with the beams it has, once its parts stop coming (a
@@ -409,6 +409,10 @@ class ControllerNode:
         w_peak = max((max(abs(x), abs(y)) for x, y in self._cmd_hist), default=0.0)
         slack = (rt.feedback_tolerance_rad_s * min(elapsed + self.period_s, rt.feedback_lag_s)
                  + 2.0 * self.period_s * w_peak + 3.0 / tpr)
+        # a base that lost its commands stops itself and follows again at the next one: it runs
+        # short of its commands, towards zero, by up to one stop and one lag (measured at 20 % loss:
+        # 8-10 samples per run rejected without this, each a SAFE_STOP); never beyond zero, never above
+        short = w_peak * min(elapsed, (self._lag_ticks + 1) * self.period_s)
         for side, (lo_i, hi_i), now, then in (("left", (0, 1), s.ticks_left, ref.ticks_left),
                                               ("right", (2, 3), s.ticks_right, ref.ticks_right)):
             d = (now - then) % m
@@ -417,6 +421,10 @@ class ControllerNode:
             travel = d / tpr
             lo = c[lo_i][ib] - c[lo_i][ia] - slack
             hi = c[hi_i][ib] - c[hi_i][ia] + slack
+            if lo > 0.0:
+                lo = max(0.0, lo - short)
+            if hi < 0.0:
+                hi = min(0.0, hi + short)
             if not lo <= travel <= hi:
                 return (f"{side} wheel moved {travel:+.3f} rad in {elapsed:.3f} s; the commands allow "
                         f"[{lo:+.3f}, {hi:+.3f}] rad")

@@ -87,6 +87,17 @@ def test_twenty_percent_loss_still_reaches_the_goal():
     assert r.time_s <= 1.2 * 21.07
 
 
+def test_a_base_that_stopped_for_lost_commands_is_not_taken_for_bad_odometry():
+    """At 20 % loss the base sometimes misses 3 commands in a row and stops itself; its wheels then
+    run short of the commands. Before the allowance towards zero, 8-10 samples per run were rejected
+    as implausible (each a SAFE_STOP; the gap run took 1.55x the fault-free time)."""
+    gap = load_scenario(ROOT / "hil" / "scenarios" / "gap.toml")
+    r = run_closed_loop(gap, controller_params(gap), faults="drop:p=0.2;seed=1", fault_seed=1)
+    assert r.faults["base"]["cmd_timeouts"] > 0          # the stops did happen
+    assert r.faults["controller"]["feedback_implausible"] == 0
+    assert r.outcome == "reached" and r.time_s <= 1.2 * 19.3
+
+
 def test_all_frames_lost_for_a_while_stops_by_staleness_and_recovers():
     r = run("down:at=4,for=1")
     assert at_target(r) and r.zero_after_onset_s is not None and r.zero_after_onset_s <= 0.05
