@@ -198,7 +198,9 @@ class ControllerNode:
         #: frames whose arrival completes a base feedback sample (the feedback-triggered tick)
         self.feedback_ids = adapter.feedback_ids
         # plausibility: command history as cumulative per-tick envelopes (rad of wheel travel)
-        self._cmd_hist: list[tuple[float, float]] = []
+        self._cmd_l: list[float] = []    #: wheel speeds commanded over the lag window [rad/s]
+        self._cmd_r: list[float] = []
+        self._w_peak = 0.0
         self._lag_ticks = max(1, math.ceil(rt.feedback_lag_s / period_s - 1e-9))
         self._baseline = max(20, math.ceil(0.2 / period_s), math.ceil(3.0 * (fb_period or 0.0) / period_s))
         self._cum = [array("d", [0.0]) * _RING for _ in range(4)]   # lo_l, hi_l, lo_r, hi_r
@@ -358,19 +360,21 @@ class ControllerNode:
     # -- plausibility of the base's feedback -----------------------------------------------------
     def _record_command(self, left: float, right: float) -> None:
         """Append this tick's command envelope (over the lag window) to the cumulative sums."""
-        h = self._cmd_hist
-        h.append((left, right))
-        if len(h) > self._lag_ticks + 1:
-            del h[0]
-        ls = [c[0] for c in h]
-        rs = [c[1] for c in h]
+        ls, rs = self._cmd_l, self._cmd_r
+        ls.append(left)
+        rs.append(right)
+        if len(ls) > self._lag_ticks + 1:
+            del ls[0], rs[0]
+        lo_l, hi_l, lo_r, hi_r = min(ls), max(ls), min(rs), max(rs)
+        #: the largest wheel speed commanded over the lag window (the jitter allowance's scale)
+        self._w_peak = max(-lo_l, hi_l, -lo_r, hi_r)
         T = self.period_s
         i, j = self._cum_k % _RING, (self._cum_k + 1) % _RING
         c = self._cum
-        c[0][j] = c[0][i] + min(ls) * T
-        c[1][j] = c[1][i] + max(ls) * T
-        c[2][j] = c[2][i] + min(rs) * T
-        c[3][j] = c[3][i] + max(rs) * T
+        c[0][j] = c[0][i] + lo_l * T
+        c[1][j] = c[1][i] + hi_l * T
+        c[2][j] = c[2][i] + lo_r * T
+        c[3][j] = c[3][i] + hi_r * T
         self._cum_k += 1
 
     def _plausible(self, s: Feedback) -> str:
@@ -406,7 +410,7 @@ class ControllerNode:
         rt = self.params.runtime
         # the base may run off its command by the tolerance while it follows (the lag), the sample
         # may have arrived one period late or early (jitter), and the sensor quantises
-        w_peak = max((max(abs(x), abs(y)) for x, y in self._cmd_hist), default=0.0)
+        w_peak = self._w_peak
         slack = (rt.feedback_tolerance_rad_s * min(elapsed + self.period_s, rt.feedback_lag_s)
                  + 2.0 * self.period_s * w_peak + 3.0 / tpr)
         # a base that lost its commands stops itself and follows again at the next one: it runs
