@@ -73,7 +73,9 @@ class ControllerParams:
     xi_m: float = _f(0.03, 1e-4, 1.0, doc="xi: limit-cycle offset, R_c = R_cl -/+ xi, xi << epsilon")
     V_min: float = _f(1e-3, 0.0, 10.0, lo_open=True, doc="weak-stability threshold of eq. 17")
     gain: str = _f("discrete", choices=("constant", "paper", "discrete"))
-    dynamic_gain: bool = _f(True, doc="k1 back to nominal once V <= max(V(t_bs), V_min)")
+    dynamic_gain: bool | str = field(default="auto", metadata={
+        "auto": True, "doc": "k1 back to nominal once V <= max(V(t_bs), V_min): true, false, or \"auto\" "
+                             "(on for the discrete gain; off for 'paper', so eq. 16 is as printed)"})
     lag_margin_s: float = _f(0.03, 0.0, 10.0, doc="discrete gain: recover by t_min - margin, budget for actuator lag")
     k1T_max: float = _f(0.9, 0.01, 0.999, doc="upper bound on k1*T; k1*T >= 1 makes the loop oscillate")
     velocity_law: str = _f("bounded", choices=("bounded", "paper"))
@@ -89,6 +91,11 @@ class ControllerParams:
     obstacle_radius_default_m: float = _f(0.25, 1e-3, 50.0, doc="radius assumed until >= 3 hits allow a fit")
     track_points_max: int = _f(48, 3, 4096)
     hinder_hysteresis_m: float = _f(0.02, 0.0, 1.0, doc="an obstacle must hinder by this much to be engaged")
+
+    @property
+    def dynamic_gain_on(self) -> bool:
+        """``dynamic_gain`` resolved: "auto" is on only for the discrete gain (eq. 16 stays as printed)."""
+        return self.gain == "discrete" if self.dynamic_gain == "auto" else bool(self.dynamic_gain)
 
 
 @dataclass(frozen=True)
@@ -158,6 +165,10 @@ class Params:
 def _check_value(where: str, f: dataclasses.Field, value: Any) -> Any:
     ftype = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
     md = f.metadata
+    if md.get("auto"):
+        if not (isinstance(value, bool) or value == "auto"):
+            raise ConfigError(f"{where}: expected true/false or \"auto\", got {value!r}")
+        return value
     if ftype.startswith("tuple[float"):
         n = ftype.count("float")
         if (not isinstance(value, list) or len(value) != n

@@ -8,7 +8,8 @@ therefore never see a command computed with the pre-switch gain for the post-swi
 
 Sampled-data choices (the paper is continuous-time):
 - V(t_bs) is the last V measured before the switch, i.e. at tick k-1 under the old set-point.
-- k1 is chosen per ``gain`` (see ``gain.py``); with ``dynamic_gain`` it returns to ``k1_nominal`` at
+- k1 is chosen per ``gain`` (see ``gain.py``); with ``dynamic_gain`` on ("auto": for the discrete
+  gain only) it returns to ``k1_nominal`` at
   the first tick with V <= max(V(t_bs), V_min) (the paper's future work).
 - When the command is cut by wheel-speed or acceleration limits while a switch is pending, the
   exponential decay of eq. 12 no longer holds: ``guarantee_void`` is raised for that switch.
@@ -159,7 +160,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     elif recovering and V <= V_target:
         events |= Event.RECOVERED
         recovering = False
-        if c.dynamic_gain:
+        if c.dynamic_gain_on:
             k1 = gain.nominal_k1(c, period_s)
     omega = control_law.angular_velocity(omega_r, k1, theta_tilde)
 

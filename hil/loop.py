@@ -159,6 +159,7 @@ def run_closed_loop(scenario: Scenario, params: Params, rate_hz: float = 100.0,
             _audit_base(layer, plant, k * period, run)
         if collided:
             run.outcome, run.time_s = "collision", (k + 1) * period
+            run.rows.append(trace_row(plant.truth[-1], rec))   # the contact pose, beside the last command's record
             break
     run.records = ctrl.records
     run.min_clearance_m, run.path_length_m = plant.min_clearance_m, plant.path_length_m

@@ -133,11 +133,17 @@ def _stop(proc: subprocess.Popen, timeout_s: float) -> int:
             return proc.wait()
 
 
-def merge_trace(truth_csv: Path, record_csv: Path) -> tuple[list[tuple], list[Record]]:
+def merge_trace(truth_csv: Path, record_csv: Path, contact: bool = False) -> tuple[list[tuple], list[Record]]:
+    """trace.csv rows: truth of tick k beside the controller's record of tick k; after a collision the
+    plant's last truth row is the contact pose, which goes beside the last record before it."""
     truth = [tuple(float(v) for v in line.split(",")) for line in truth_csv.read_text().splitlines()[1:] if line]
     recs = [Record.parse(line) for line in record_csv.read_text().splitlines()[1:] if line]
+    last = truth.pop() if contact and len(truth) >= 2 else None
     n = min(len(truth), len(recs))
-    return [trace_row(truth[i], recs[i]) for i in range(n)], recs[:n]   # type: ignore[arg-type]
+    rows = [trace_row(truth[i], recs[i]) for i in range(n)]   # type: ignore[arg-type]
+    if last is not None and n == len(truth):
+        rows.append(trace_row(last, recs[n - 1]))   # type: ignore[arg-type]
+    return rows, recs[:n]
 
 
 def plot_bus_figures(out: Path, log: Path, scenario, params, rate_hz: float, check: dict | None = None) -> dict:
@@ -282,7 +288,7 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
         (out / "truth.csv").write_text("t_s,x_m,y_m,theta_rad\n", encoding="utf-8")
     if not (out / "controller.csv").exists():
         (out / "controller.csv").write_text(",".join(RECORD_COLUMNS) + "\n", encoding="utf-8")
-    rows, recs = merge_trace(out / "truth.csv", out / "controller.csv")
+    rows, recs = merge_trace(out / "truth.csv", out / "controller.csv", plant_summary["outcome"] == "collision")
     (out / "trace.csv").write_text(trace_csv(rows), encoding="utf-8")
     summary = make_summary(sc, params, rate_hz, plant_summary["outcome"], plant_summary["time_s"],
                            plant_summary["min_clearance_m"], plant_summary["path_length_m"], rows,

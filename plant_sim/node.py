@@ -150,6 +150,8 @@ class PlantNode:
         self.k += 1
         if clr < 0.0:
             self.collided = True
+            s = self.plant.state   # the contact pose ends the truth, so a trace alone shows the contact
+            self.truth.append((self.k * self.period_s, s.x, s.y, s.theta))
             return True
         return False
 

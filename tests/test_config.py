@@ -94,3 +94,15 @@ def test_closed_loop_cli_exits_2_on_bad_input(tmp_path):
     r = subprocess.run([sys.executable, "-m", "hil.closed_loop", str(ROOT / "hil/scenarios/paper.toml"),
                         "--config", str(cfg)], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 2 and "controller.k1_nominal" in r.stderr
+
+
+def test_gain_paper_means_eq16_as_printed_unless_dynamic_gain_is_asked_for():
+    """'auto' (the default): the dynamic gain is on for the discrete gain only, so '--gain paper' in
+    any tool is eq. 16 as printed, the same as hil.paper_figures' 'paper' row."""
+    on = lambda ctl: params_from_tables(None, ctl).controller.dynamic_gain_on  # noqa: E731
+    assert on({"gain": "paper"}) is False and on({"gain": "constant"}) is False
+    assert on({"gain": "discrete"}) is True
+    assert on({"gain": "paper", "dynamic_gain": True}) is True
+    assert on({"gain": "discrete", "dynamic_gain": False}) is False
+    with pytest.raises(ConfigError, match="controller.dynamic_gain"):
+        params_from_tables(None, {"dynamic_gain": "sometimes"}, where="p.toml")
