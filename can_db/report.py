@@ -56,8 +56,11 @@ def switch_table(telemetry: Sequence[Any], V_min: float, period_s: float) -> lis
         target = max(t.V_bs, V_min)
         rec = None
         sat = False
+        moved: bool | None = getattr(t, "setpoint_moved", None)   # None: the bus records do not carry it
         for j in range(i, end):
             sat = sat or telemetry[j].saturated
+            if moved is not None:
+                moved = moved or telemetry[j].setpoint_moved
             if telemetry[j].V <= target:
                 rec = j
                 break
@@ -72,7 +75,11 @@ def switch_table(telemetry: Sequence[Any], V_min: float, period_s: float) -> lis
             "recovered_in_s": round((rec - i) * period_s, 6) if rec is not None else None,
             "saturated": sat,
             "superseded": rec is None and n + 1 < len(idx),
-            "guarantee_void": telemetry[rec if rec is not None else end - 1].guarantee_void,
+            "setpoint_moved": moved,
+            # eq. 12 is not what the robot experienced: cut by saturation, infeasible, its set-point
+            # moved, or superseded before it recovered (never measured)
+            "guarantee_void": bool(telemetry[rec if rec is not None else end - 1].guarantee_void or sat or moved
+                                   or (rec is None and n + 1 < len(idx))),
         })
     return out
 

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import math
 
+from firmware_py.avoidance import shapes
+from firmware_py.geometry import Circle
 from firmware_py.params import ControllerParams
 
 
@@ -58,7 +60,8 @@ def angular_velocity(omega_r: float, k1: float, theta_tilde: float) -> float:
 
 def clearance_speed_cap(x: float, y: float, theta: float, circles, robot_radius_m: float, epsilon_m: float,
                         v_max_m_s: float) -> float:
-    """Largest v whose approach speed towards any obstacle is <= v_max * clearance / epsilon.
+    """Largest v whose approach speed towards any obstacle (circles, or shapes: towards the nearest
+    point of the skeleton) is <= v_max * clearance / epsilon.
 
     Not in the paper. Its safety argument (d_max <= epsilon within t_min) is void whenever a switch's
     recovery is cut by saturation, and a robot that is still turning then drives on along its old
@@ -71,9 +74,17 @@ def clearance_speed_cap(x: float, y: float, theta: float, circles, robot_radius_
     cap = v_max_m_s
     ct, st = math.cos(theta), math.sin(theta)
     for o in circles:
-        dx, dy = o.x - x, o.y - y
+        if isinstance(o, Circle):
+            dx, dy = o.x - x, o.y - y
+            r = o.radius
+        else:   # a wall or other shape: towards its nearest skeleton point
+            qx, qy, _, _, inside = shapes.closest(o.vertices, x, y)
+            if inside:
+                return 0.0
+            dx, dy = qx - x, qy - y
+            r = o.radius_m
         dist = math.hypot(dx, dy)
-        clearance = dist - o.radius - robot_radius_m
+        clearance = dist - r - robot_radius_m
         if clearance >= epsilon_m or dist <= 0.0:
             continue
         cos_phi = (dx * ct + dy * st) / dist

@@ -7,11 +7,18 @@ between ticks the unsaturated loop is theta_tilde_{k+1} = (1 - k1 T) theta_tilde
 V(t_s + n T) = (1 - k1 T)^{2n} V(t_s): eq. 16's k1 is only right when k1 T << 1, oscillates when
 k1 T > 1 and diverges when k1 T > 2 (a large jump with a small t_min gives that easily).
 
-``"discrete"`` picks k1 with (1 - k1 T)^{2n} V(t_s) <= V_target, n = ceil((t_min - lag_margin) / T),
-never below k1_nominal and never with k1 T >= 1 (capped at k1T_max): when the cap binds, recovery
-within t_min cannot be promised and the telemetry says so. ``lag_margin_s`` budgets for what the
-kinematic model leaves out: the wheels follow the command with a lag (a first-order lag of time
-constant tau delays the decay by about tau), so a k1 designed to land exactly on t_min lands late.
+``"discrete"`` picks k1 with (1 - k1 T)^{2n} V(t_s) <= design_ratio * V_target,
+n = floor((t_min - lag_margin) / T) (at least 1), never below k1_nominal and never with k1 T >= 1
+(capped at k1T_max): when the cap binds, recovery within t_min cannot be promised and the telemetry
+says so. Three margins for what the sampled kinematic model leaves out:
+- ``lag_margin_s``: the wheels follow the command with a lag (a first-order lag of time constant
+  tau delays the decay by about tau), so a k1 designed to land exactly on t_min lands late;
+- n is rounded *down*: rounded up, at 10 Hz (t_min 0.375 s) the design landed on tick 4 = 0.4 s
+  and the lag moved it to tick 5 = 0.5 s, one tick past t_min + T;
+- ``design_ratio``: the model theta_tilde_{k+1} = (1 - k1 T) theta_tilde_k ignores how the
+  set-point turns within a period (omega_r is held) and the odometry's own error; for a small jump
+  (V(t_s) = 2 V_min) k1 stays near nominal and those, not k1, decided the recovery (5 of 248 late
+  at 100 Hz in 200 worlds). Designing for half the target leaves them a factor 2 of V.
 """
 
 from __future__ import annotations
@@ -49,17 +56,22 @@ def nominal_k1(c: ControllerParams, period_s: float) -> float:
     return min(c.k1_nominal, c.k1T_max / period_s) if c.gain == "discrete" else c.k1_nominal
 
 
+def design_steps(t_min_s: float, lag_margin_s: float, period_s: float) -> int:
+    """n the discrete gain designs for: whole periods within t_min - lag_margin, at least one."""
+    return max(1, math.floor((t_min_s - lag_margin_s) / period_s + 1e-9))
+
+
 def adapt(c: ControllerParams, V_bs: float, V_s: float, t_min_s: float, period_s: float) -> Adaptation:
     """k1 to apply from the switch at t_s on; ``feasible`` is judged against t_min itself."""
     V_target = max(V_bs, c.V_min)
     k1_nom = nominal_k1(c, period_s)
     n = steps_within(t_min_s, period_s)
-    n_design = steps_within(max(t_min_s - c.lag_margin_s, period_s), period_s)
+    n_design = design_steps(t_min_s, c.lag_margin_s, period_s)
     if c.gain == "constant" or V_s <= V_target:
         k1 = k1_nom
     elif c.gain == "paper":
         k1 = k1_paper(V_bs, V_s, c.V_min, t_min_s)
     else:
-        k1 = min(max(k1_discrete(V_target, V_s, n_design, period_s), k1_nom), c.k1T_max / period_s)
+        k1 = min(max(k1_discrete(c.design_ratio * V_target, V_s, n_design, period_s), k1_nom), c.k1T_max / period_s)
     feasible = V_s <= V_target or (1.0 - k1 * period_s) ** (2 * n) * V_s <= V_target * (1.0 + 1e-9)
     return Adaptation(k1, V_target, feasible)

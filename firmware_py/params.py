@@ -77,8 +77,12 @@ class ControllerParams:
         "auto": True, "doc": "k1 back to nominal once V <= max(V(t_bs), V_min): true, false, or \"auto\" "
                              "(on for the discrete gain; off for 'paper', so eq. 16 is as printed)"})
     lag_margin_s: float = _f(0.03, 0.0, 10.0, doc="discrete gain: recover by t_min - margin, budget for actuator lag")
+    design_ratio: float = _f(0.5, 0.0, 1.0, lo_open=True, doc="discrete gain: design for V = ratio * max(V(t_bs), V_min), "
+                                                             "a margin for what the sampled model leaves out")
     k1T_max: float = _f(0.9, 0.01, 0.999, doc="upper bound on k1*T; k1*T >= 1 makes the loop oscillate")
     velocity_law: str = _f("bounded", choices=("bounded", "paper"))
+    setpoint_rate: str = _f("predicted", choices=("predicted", "analytic"), doc="omega_r: the set-point's rate over "
+                            "the coming period (sampled-data exact) or the paper's instantaneous derivative")
     d_slow_m: float = _f(0.6, 1e-3, 100.0, doc="bounded law: distance below which v ramps down")
     v_floor_ratio: float = _f(0.25, 0.0, 1.0, lo_open=True, doc="bounded law: v >= ratio*v_max*h(theta_tilde) near the target")
     perception: str = _f("ranges", choices=("ranges", "oracle"))
@@ -91,6 +95,10 @@ class ControllerParams:
     obstacle_radius_default_m: float = _f(0.25, 1e-3, 50.0, doc="radius assumed until >= 3 hits allow a fit")
     track_points_max: int = _f(48, 3, 4096)
     hinder_hysteresis_m: float = _f(0.02, 0.0, 1.0, doc="an obstacle must hinder by this much to be engaged")
+    terminal_clearance_m: float = _f(0.02, 0.0, 1.0, doc="a target inside an obstacle's R_cl: the margin shrinks, "
+                                                        "never below this physical clearance (+ xi)")
+    setpoint_moved_tol_rad: float = _f(0.005, 0.0, 1.0, doc="a pending switch's set-point direction moved by more "
+                                                          "(perception revised its obstacle): its record says so")
 
     @property
     def dynamic_gain_on(self) -> bool:

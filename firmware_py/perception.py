@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 
+from firmware_py.avoidance.shapes import Shape
 from firmware_py.frozen import frozen
 from firmware_py.geometry import Circle, Pose
 from firmware_py.params import ControllerParams, RobotGeometry
@@ -33,6 +34,14 @@ class Track:
     last_seen_tick: int
     cells: tuple[tuple[int, int], ...] = ()   #: 5 mm grid cell of each point (for de-duplication)
     sums: tuple[float, ...] = ()              #: the points' fit statistics (see point_sums)
+    #: (x1, y1, x2, y2) when the points lie on a line: a wall (avoided as a segment, not a circle)
+    segment: tuple[float, float, float, float] | None = None
+
+    @property
+    def shape(self) -> Circle | Shape:
+        """What avoidance goes around: the circle, or the capsule of radius 0 around the segment."""
+        s = self.segment
+        return self.circle if s is None else Shape(((s[0], s[1]), (s[2], s[3])), 0.0)
 
 
 def find_track(tracks: tuple[Track, ...], track_id: int) -> Track | None:
@@ -235,8 +244,10 @@ def _clusters(hits: list[tuple[int, float, float]], n_beams: int, gap_m: float) 
 
 def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tuple[float, ...],
                   robot: RobotGeometry, c: ControllerParams, tick: int, period_s: float,
-                  keep_id: int = -1) -> tuple[tuple[Track, ...], int]:
-    """One perception update: associate hits to tracks, start tracks from new clusters, merge, expire."""
+                  keep_id: int | tuple[int, ...] = -1) -> tuple[tuple[Track, ...], int]:
+    """One perception update: associate hits to tracks, start tracks from new clusters, merge, expire.
+    ``keep_id``: the track(s) being orbited (a group's members), never forgotten."""
+    keep = (keep_id,) if isinstance(keep_id, int) else keep_id
     hits = hit_points(pose, ranges_m, robot)
     assigned: dict[int, list[tuple[float, float]]] = {}
     free: list[tuple[int, float, float]] = []
@@ -272,12 +283,12 @@ def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m:
         sums = point_sums(pts, pts[0])
         out.append(Track(next_id, fit_circle(pts, guess, c, sums), pts, tick, cells, sums))
         next_id += 1
-    out = _merge(out, c, keep_id)
+    out = _merge(out, c, keep)
     memory_ticks = c.obstacle_memory_s / period_s
-    return tuple(t for t in out if t.id == keep_id or tick - t.last_seen_tick <= memory_ticks), next_id
+    return tuple(t for t in out if t.id in keep or tick - t.last_seen_tick <= memory_ticks), next_id
 
 
-def _merge(tracks: list[Track], c: ControllerParams, keep_id: int) -> list[Track]:
+def _merge(tracks: list[Track], c: ControllerParams, keep: tuple[int, ...]) -> list[Track]:
     """Merge tracks whose circles describe the same obstacle (centre inside the other circle)."""
     merged = True
     while merged:
@@ -286,10 +297,10 @@ def _merge(tracks: list[Track], c: ControllerParams, keep_id: int) -> list[Track
             for j in range(i + 1, len(tracks)):
                 a, b = tracks[i], tracks[j]
                 if math.hypot(a.circle.x - b.circle.x, a.circle.y - b.circle.y) < max(a.circle.radius, b.circle.radius):
-                    keep, drop = (b, a) if b.id == keep_id else (a, b)
-                    pts, cells, _, _ = _add_points(keep.points, keep.cells, list(drop.points), c.track_points_max)
+                    kept, drop = (b, a) if b.id in keep else (a, b)
+                    pts, cells, _, _ = _add_points(kept.points, kept.cells, list(drop.points), c.track_points_max)
                     sums = point_sums(pts, pts[0])
-                    tracks[i] = Track(keep.id, fit_circle(pts, keep.circle, c, sums), pts,
+                    tracks[i] = Track(kept.id, fit_circle(pts, kept.circle, c, sums), pts,
                                       max(a.last_seen_tick, b.last_seen_tick), cells, sums)
                     del tracks[j]
                     merged = True

@@ -12,18 +12,30 @@ Sampled-data choices (the paper is continuous-time):
   gain only) it returns to ``k1_nominal`` at
   the first tick with V <= max(V(t_bs), V_min) (the paper's future work).
 - When the command is cut by wheel-speed or acceleration limits while a switch is pending, the
-  exponential decay of eq. 12 no longer holds: ``guarantee_void`` is raised for that switch.
+  exponential decay of eq. 12 no longer holds: ``guarantee_void`` is raised for that switch. The
+  same when its set-point moves after t_s (perception revises the obstacle being orbited, a group
+  gains a member, a new goal arrives during attraction): θ_d then jumps by what the revision moved
+  it, which eq. 12 knows nothing of. Each tick of a pending switch compares θ_d with the one the
+  switch's own set-point gives at the same pose; a difference above ``setpoint_moved_tol_rad``
+  raises ``setpoint_moved`` and ``guarantee_void``.
+- Obstacles are the tracks, walls and groups of ``avoidance.obstacles``; an obstacle with a
+  terminal margin (target inside its nominal R_cl) adapts k1 for t_min = epsilon_eff / v_max.
 """
 
 from __future__ import annotations
 
-from firmware_py import control_law, gain, kinematics, limit_cycle
+import math
+
+from firmware_py import control_law, gain, kinematics
 from firmware_py.attraction import omega_r_attraction, target_distance, theta_tilde_attraction
+from firmware_py.avoidance import limit_cycle
+from firmware_py.avoidance import obstacles as obstacles_mod
+from firmware_py.avoidance.obstacles import Obstacle
 from firmware_py.frozen import frozen
-from firmware_py.geometry import Circle, Pose
-from firmware_py.odometry import update_odometry
+from firmware_py.geometry import Circle, Pose, wrap_angle
+from firmware_py.odometry import integrate_arc, update_odometry
 from firmware_py.params import Params
-from firmware_py.perception import Track, find_track, oracle_tracks, update_tracks
+from firmware_py.perception import Track, oracle_tracks, update_tracks
 from firmware_py.selection import AVOIDING, Behaviour, select
 from firmware_py.telemetry import Event, Mode, Phase, Telemetry
 
@@ -81,6 +93,10 @@ class ControllerState:
     tracks: tuple[Track, ...] = ()
     next_track_id: int = 0
     wheels: tuple[float, float] = (0.0, 0.0)
+    obstacles: tuple[Obstacle, ...] = ()   #: the tracks as avoidance sees them (groups, margins)
+    #: the latest switch's set-point: (shape, R_c, a) of its obstacle, or None for the target
+    sp_ref: tuple | None = None
+    moved: bool = False      #: the latest switch's set-point moved after t_s
 
 
 @frozen
@@ -96,9 +112,9 @@ def initial_state(params: Params, pose: Pose = Pose(0.0, 0.0, 0.0), target: Targ
 
 
 def _stopped(state: ControllerState, mode: Mode, pose: Pose, ticks: tuple[int, int], target: Target | None,
-             tracks: tuple[Track, ...], next_id: int, d: float) -> StepResult:
+             tracks: tuple[Track, ...], next_id: int, d: float, obstacles: tuple[Obstacle, ...] = ()) -> StepResult:
     new = ControllerState(state.tick + 1, pose, target, state.k1, ticks, mode, tracks=tracks, next_track_id=next_id,
-                          V_prev=state.V_prev, V_bs=state.V_bs, V_target=state.V_target)
+                          V_prev=state.V_prev, V_bs=state.V_bs, V_target=state.V_target, obstacles=obstacles)
     tel = Telemetry(state.tick, mode, -1, 0, Phase.NONE, 0.0, 0.0, state.k1, state.V_bs, Event.NONE, False, False,
                     d, 0.0, 0.0, pose.x, pose.y, pose.theta, len(tracks))
     return StepResult(new, ZERO, tel)
@@ -115,54 +131,93 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     target = inputs.goal if inputs.goal is not None else state.target
 
     if inputs.fault:
-        return _stopped(state, Mode.SAFE_STOP, pose, ticks, target, state.tracks, state.next_track_id, 0.0)
+        return _stopped(state, Mode.SAFE_STOP, pose, ticks, target, state.tracks, state.next_track_id, 0.0,
+                        state.obstacles)
 
     avoiding = state.mode in AVOIDING
+    obstacles = state.obstacles
     if c.perception == "oracle":
         tracks, next_id = oracle_tracks(inputs.obstacles, k), state.next_track_id
     elif inputs.ranges_m is None:
         tracks, next_id = state.tracks, state.next_track_id
     else:
+        active = obstacles_mod.find(obstacles, state.active) if avoiding else None
         tracks, next_id = update_tracks(state.tracks, state.next_track_id, pose, inputs.ranges_m, robot, c, k,
-                                        period_s, keep_id=state.active if avoiding else -1)
+                                        period_s, keep_id=active.members if active is not None else -1)
     if target is None:
-        return _stopped(state, Mode.IDLE, pose, ticks, None, tracks, next_id, 0.0)
+        return _stopped(state, Mode.IDLE, pose, ticks, None, tracks, next_id, 0.0, obstacles)
+    if tracks is not state.tracks or new_goal or target != state.target or (tracks and not obstacles):
+        obstacles = obstacles_mod.build(tracks, robot.robot_radius_m, c.epsilon_m, c.xi_m, c.terminal_clearance_m,
+                                        (target.x_m, target.y_m))
     d = target_distance(pose, target.x_m, target.y_m)
     if d <= target.radius_m or (state.mode == Mode.GOAL_REACHED and not new_goal):
-        return _stopped(state, Mode.GOAL_REACHED, pose, ticks, target, tracks, next_id, d)
+        return _stopped(state, Mode.GOAL_REACHED, pose, ticks, target, tracks, next_id, d, obstacles)
 
     prev_mode = Mode.IDLE if new_goal and state.mode == Mode.GOAL_REACHED else state.mode
-    beh = select(pose, target.x_m, target.y_m, tracks, Behaviour(prev_mode, state.active, state.a, state.phase), params)
+    beh = select(pose, target.x_m, target.y_m, obstacles, Behaviour(prev_mode, state.active, state.a, state.phase),
+                 params)
 
-    v_cap = control_law.clearance_speed_cap(pose.x, pose.y, pose.theta, [t.circle for t in tracks],
+    v_cap = control_law.clearance_speed_cap(pose.x, pose.y, pose.theta, [t.shape for t in tracks],
                                             robot.robot_radius_m, c.epsilon_m, c.v_max_m_s)
+    t_min = params.t_min_s
     if beh.mode == Mode.ATTRACTION:
         theta_tilde = theta_tilde_attraction(pose, target.x_m, target.y_m)
         v = min(control_law.linear_velocity(theta_tilde, d, c), v_cap)
         omega_r = omega_r_attraction(v, theta_tilde, d)
+        sp = None
     else:
-        circle = find_track(tracks, beh.active).circle  # type: ignore[union-attr]  # select chose it from tracks
-        rcl = limit_cycle.r_cl(circle, robot.robot_radius_m, c.epsilon_m)
-        r_c = rcl - c.xi_m if beh.phase == Phase.ATTRACTIVE else rcl + c.xi_m
-        _, theta_tilde, omega_r_per_v = limit_cycle.setpoint(pose, circle, r_c, beh.a)
+        o = obstacles_mod.find(obstacles, beh.active)
+        assert o is not None   # select chose it from obstacles
+        r_c = o.r_cl - c.xi_m if beh.phase == Phase.ATTRACTIVE else o.r_cl + c.xi_m
+        _, theta_tilde, omega_r_per_v = limit_cycle.setpoint(pose, o.shape, r_c, beh.a)
         v = min(control_law.linear_velocity(theta_tilde, d, c), v_cap)
         omega_r = v * omega_r_per_v
+        sp = (o.shape, r_c, beh.a)
+        if o.terminal:
+            t_min = o.epsilon_m / c.v_max_m_s
     V = 0.5 * theta_tilde * theta_tilde
 
     events = beh.events
     k1, V_bs, V_target, recovering, void = state.k1, state.V_bs, state.V_target, state.recovering, state.void
+    sp_ref, moved = state.sp_ref, state.moved
     if int(events) & _SWITCH_MASK:
         # A switch during the recovery of the previous one inherits its pending target, so a chain
         # of switches cannot ratchet the reference V(t_bs) upwards.
         V_bs = min(state.V_prev, state.V_target) if recovering else state.V_prev
-        ad = gain.adapt(c, V_bs, V, params.t_min_s, period_s)
+        ad = gain.adapt(c, V_bs, V, t_min, period_s)
         k1, V_target, recovering, void = ad.k1, ad.V_target, V > ad.V_target, not ad.feasible
-    elif recovering and V <= V_target:
-        events |= Event.RECOVERED
-        recovering = False
-        if c.dynamic_gain_on:
-            k1 = gain.nominal_k1(c, period_s)
+        sp_ref, moved = (sp if sp is not None else (target.x_m, target.y_m)), False
+    else:
+        if recovering and not moved and sp_ref is not None:
+            # has the set-point the switch adapted k1 for moved since? compare theta_d at this pose
+            ref_sp = sp if sp is not None else (target.x_m, target.y_m)
+            if ref_sp != sp_ref:
+                if len(sp_ref) == 3 and sp is not None:
+                    old = limit_cycle.setpoint(pose, sp_ref[0], sp_ref[1], sp_ref[2])[1]
+                elif len(sp_ref) == 2 and sp is None:
+                    old = wrap_angle(math.atan2(sp_ref[1] - pose.y, sp_ref[0] - pose.x) - pose.theta)
+                else:
+                    old = math.inf
+                if not abs(wrap_angle(theta_tilde - old)) <= c.setpoint_moved_tol_rad:
+                    moved = void = True
+        if recovering and V <= V_target:
+            events |= Event.RECOVERED
+            recovering = False
+            if c.dynamic_gain_on:
+                k1 = gain.nominal_k1(c, period_s)
     omega = control_law.angular_velocity(omega_r, k1, theta_tilde)
+    if c.setpoint_rate == "predicted" and v > 0.0:
+        # the set-point's rate over the coming period, not at its start: theta_d at the pose this
+        # command leads to, minus theta_d now, over T. Then theta_tilde_{k+1} = (1 - k1 T) theta_tilde_k
+        # holds for the held command (what the discrete gain designs for), also where the cycle's
+        # curvature changes within the period (a wall's end, a group's vertex).
+        nxt = integrate_arc(pose, v * period_s, omega * period_s)
+        if sp is None:
+            th_next = math.atan2(target.y_m - nxt.y, target.x_m - nxt.x)
+        else:
+            th_next = limit_cycle.setpoint(nxt, sp[0], sp[1], sp[2])[0]
+        omega_r = wrap_angle(th_next - (theta_tilde + pose.theta)) / period_s
+        omega = control_law.angular_velocity(omega_r, k1, theta_tilde)
 
     wl, wr = kinematics.to_wheels(v, omega, robot)
     wl, wr, saturated = kinematics.limit(wl, wr, state.wheels, period_s, robot)
@@ -171,7 +226,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     v_out, omega_out = kinematics.from_wheels(wl, wr, robot)
 
     new = ControllerState(k + 1, pose, target, k1, ticks, beh.mode, beh.active, beh.a, beh.phase, V, V_bs, V_target,
-                          recovering, void, tracks, next_id, (wl, wr))
+                          recovering, void, tracks, next_id, (wl, wr), obstacles, sp_ref, moved)
     tel = Telemetry(k, beh.mode, beh.active, beh.a, beh.phase, theta_tilde, V, k1, V_bs, events, saturated, void, d,
-                    v_out, omega_out, pose.x, pose.y, pose.theta, len(tracks))
+                    v_out, omega_out, pose.x, pose.y, pose.theta, len(tracks), moved)
     return StepResult(new, WheelCommand(wl, wr), tel)

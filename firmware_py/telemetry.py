@@ -57,3 +57,6 @@ class Telemetry:
     y_m: float
     theta_rad: float
     n_obstacles: int
+    #: the pending switch's set-point moved after t_s (perception revised its obstacle, or a new
+    #: goal during attraction): the decay of eq. 12 is not what the robot experienced
+    setpoint_moved: bool = False

@@ -43,8 +43,10 @@ def run_campaign(first: int = 0, count: int = 200, overrides: dict[str, Any] | N
     switches = [sw for r in results for sw in r["switches"]]
     t_min = results[0]["t_min_s"] if results else math.nan
     period = 1.0 / rate_hz
-    # Switches whose V jumped above its target, were never cut by saturation and ran their course.
-    unsat = [sw for sw in switches if not sw["saturated"] and not sw["superseded"] and sw["recovered_in_s"] != 0.0]
+    # Switches whose V jumped above its target, were never cut by saturation, kept their set-point
+    # and ran their course: the ones eq. 12 promises a recovery within t_min for.
+    jumps = [sw for sw in switches if sw["recovered_in_s"] != 0.0]
+    unsat = [sw for sw in jumps if not sw["saturated"] and not sw["superseded"] and not sw.get("setpoint_moved")]
     return {
         "count": count,
         "first_seed": first,
@@ -56,9 +58,14 @@ def run_campaign(first: int = 0, count: int = 200, overrides: dict[str, Any] | N
         "mean_time_s": sum(r["time_s"] for r in results if r["outcome"] == "reached") / max(1, outcomes["reached"]),
         "switches": len(switches),
         "switches_saturated": sum(1 for sw in switches if sw["saturated"]),
+        "jumps": len(jumps),
+        "jumps_superseded": sum(1 for sw in jumps if sw["superseded"]),
+        "jumps_setpoint_moved": sum(1 for sw in jumps if sw.get("setpoint_moved") and not sw["superseded"]),
         "unsaturated_jumps": len(unsat),
         "unsaturated_jumps_recovered_within_t_min": sum(
             1 for sw in unsat if sw["recovered_in_s"] is not None and sw["recovered_in_s"] <= t_min + period + 1e-9),
+        "worst_recovery_s": max((sw["recovered_in_s"] for sw in unsat if sw["recovered_in_s"] is not None), default=None),
+        "t_min_s": t_min,
         "failed_seeds": [(r["seed"], r["outcome"]) for r in results if r["outcome"] != "reached"],
         "results": results,
     }
@@ -71,8 +78,11 @@ def format_report(rep: dict[str, Any]) -> str:
         f"  reached {o.get('reached', 0)} ({100 * rep['reached_ratio']:.1f} %), collisions {o.get('collision', 0)}, "
         f"timeouts {o.get('timeout', 0)}",
         f"  min clearance {rep['min_clearance_m']:.3f} m, mean time to target {rep['mean_time_s']:.1f} s",
-        f"  switches {rep['switches']} (saturated {rep['switches_saturated']}); unsaturated V jumps "
-        f"{rep['unsaturated_jumps']} (not superseded), recovered within t_min {rep['unsaturated_jumps_recovered_within_t_min']}",
+        f"  switches {rep['switches']} (saturated {rep['switches_saturated']}); V jumps {rep['jumps']}, of which "
+        f"superseded {rep['jumps_superseded']}, set-point moved {rep['jumps_setpoint_moved']}",
+        f"  unsaturated, not superseded, set-point-stable jumps {rep['unsaturated_jumps']}: recovered within "
+        f"t_min + T {rep['unsaturated_jumps_recovered_within_t_min']} (worst {rep['worst_recovery_s']} s, "
+        f"t_min {rep['t_min_s']:.3f} s)",
     ]
     if rep["failed_seeds"]:
         lines.append(f"  failed seeds: {rep['failed_seeds']}")

@@ -4,7 +4,8 @@ import math
 
 import pytest
 
-from firmware_py import control_law, gain, kinematics, limit_cycle
+from firmware_py import control_law, gain, kinematics
+from firmware_py.avoidance import limit_cycle
 from firmware_py.attraction import omega_r_attraction, target_distance, theta_tilde_attraction
 from firmware_py.geometry import Circle, Pose, wrap_angle
 from firmware_py.odometry import integrate_arc, tick_delta, update_odometry, wheel_travel

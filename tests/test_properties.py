@@ -5,7 +5,8 @@ import math
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from firmware_py import control_law, gain, kinematics, limit_cycle
+from firmware_py import control_law, gain, kinematics
+from firmware_py.avoidance import limit_cycle
 from firmware_py.attraction import omega_r_attraction, target_distance, theta_tilde_attraction
 from firmware_py.geometry import Circle, Pose
 from firmware_py.odometry import tick_delta, update_odometry

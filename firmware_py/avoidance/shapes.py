@@ -1,0 +1,212 @@
+"""Obstacle shapes for avoidance: the points within ``radius_m`` of a convex skeleton.
+
+The paper models every obstacle as a circle. A room also has walls (long, thin) and clutter whose
+circles overlap so that the robot fits between none of them. Each of these is described here as a
+*rounded convex polygon*: a convex skeleton (one vertex: a circle's centre; two: a wall segment;
+more: the hull of a group) and a radius around it (R_o for a circle, 0 for a thin wall). Its R_cl
+is ``radius_m + R_r + epsilon`` around the skeleton, exactly as for a circle, and its limit cycle
+is the curve at distance R_c from the skeleton (``avoidance.limit_cycle``).
+
+All geometry here is plain floats and tuples: it runs every tick.
+"""
+
+from __future__ import annotations
+
+import math
+
+from firmware_py.frozen import frozen
+from firmware_py.geometry import Circle
+
+Point = tuple[float, float]
+
+
+@frozen
+class Shape:
+    """Points within ``radius_m`` of the convex polygon ``vertices`` (counter-clockwise; 1 vertex:
+    a disc, 2: a capsule around a segment)."""
+
+    vertices: tuple[Point, ...]
+    radius_m: float
+
+    @property
+    def is_circle(self) -> bool:
+        return len(self.vertices) == 1
+
+
+def from_circle(c: Circle) -> Shape:
+    return Shape(((c.x, c.y),), c.radius)
+
+
+def from_segment(x1: float, y1: float, x2: float, y2: float, radius_m: float = 0.0) -> Shape:
+    return Shape(((x1, y1), (x2, y2)), radius_m)
+
+
+def as_shape(o: Shape | Circle) -> Shape:
+    return o if isinstance(o, Shape) else from_circle(o)
+
+
+def closest(vertices: tuple[Point, ...], x: float, y: float) -> tuple[float, float, float, float, bool]:
+    """(qx, qy, ex, ey, inside): the skeleton's point nearest to (x, y); (ex, ey) the unit direction of
+    the edge it lies on, or (0, 0) when it is a vertex (where the nearest point does not move as
+    (x, y) moves along the edge's normal: the derivative of the limit cycle needs to know which);
+    ``inside``: (x, y) is inside the polygon (3+ vertices), where the nearest point is (x, y) itself."""
+    n = len(vertices)
+    if n == 1:
+        vx, vy = vertices[0]
+        return vx, vy, 0.0, 0.0, False
+    best = math.inf
+    bq = (0.0, 0.0, 0.0, 0.0)
+    inside = n >= 3
+    m = n if n >= 3 else 1
+    for i in range(m):
+        ax, ay = vertices[i]
+        bx, by = vertices[(i + 1) % n]
+        ex, ey = bx - ax, by - ay
+        l2 = ex * ex + ey * ey
+        wx, wy = x - ax, y - ay
+        if inside and ex * wy - ey * wx < 0.0:
+            inside = False
+        if l2 <= 0.0:
+            t = 0.0
+        else:
+            t = (wx * ex + wy * ey) / l2
+        if t <= 0.0:
+            qx, qy, edge = ax, ay, False
+        elif t >= 1.0:
+            qx, qy, edge = bx, by, False
+        else:
+            qx, qy, edge = ax + t * ex, ay + t * ey, True
+        d2 = (x - qx) ** 2 + (y - qy) ** 2
+        if d2 < best:
+            best = d2
+            if edge:
+                ln = math.sqrt(l2)
+                bq = (qx, qy, ex / ln, ey / ln)
+            else:
+                bq = (qx, qy, 0.0, 0.0)
+    if inside:
+        return x, y, 0.0, 0.0, True
+    return bq[0], bq[1], bq[2], bq[3], False
+
+
+def distance(vertices: tuple[Point, ...], x: float, y: float) -> float:
+    """Distance from (x, y) to the skeleton (0 inside a polygon)."""
+    qx, qy, _, _, inside = closest(vertices, x, y)
+    return 0.0 if inside else math.hypot(x - qx, y - qy)
+
+
+def _seg_seg(p1x: float, p1y: float, q1x: float, q1y: float, p2x: float, p2y: float, q2x: float,
+             q2y: float) -> tuple[float, float]:
+    """(distance, s): the closest approach of segments P1Q1 and P2Q2, s in [0, 1] along P1Q1."""
+    d1x, d1y = q1x - p1x, q1y - p1y
+    d2x, d2y = q2x - p2x, q2y - p2y
+    rx, ry = p1x - p2x, p1y - p2y
+    a = d1x * d1x + d1y * d1y
+    e = d2x * d2x + d2y * d2y
+    f = d2x * rx + d2y * ry
+    if a <= 1e-18 and e <= 1e-18:
+        return math.hypot(rx, ry), 0.0
+    if a <= 1e-18:
+        s, t = 0.0, min(max(f / e, 0.0), 1.0)
+    else:
+        c = d1x * rx + d1y * ry
+        if e <= 1e-18:
+            t, s = 0.0, min(max(-c / a, 0.0), 1.0)
+        else:
+            b = d1x * d2x + d1y * d2y
+            den = a * e - b * b
+            s = min(max((b * f - c * e) / den, 0.0), 1.0) if den > 1e-18 else 0.0
+            t = (b * s + f) / e
+            if t < 0.0:
+                t, s = 0.0, min(max(-c / a, 0.0), 1.0)
+            elif t > 1.0:
+                t, s = 1.0, min(max((b - c) / a, 0.0), 1.0)
+    cx, cy = p1x + d1x * s - (p2x + d2x * t), p1y + d1y * s - (p2y + d2y * t)
+    return math.hypot(cx, cy), s
+
+
+def path_distance(px: float, py: float, tx: float, ty: float, vertices: tuple[Point, ...]) -> tuple[float, float]:
+    """(distance, s): how close the path P -> T comes to the skeleton, and where along it (s in [0, 1]).
+    s > 0 means the closest approach is ahead of P (for a circle: its centre projects past P)."""
+    n = len(vertices)
+    if n == 1:
+        vx, vy = vertices[0]
+        return _seg_seg(px, py, tx, ty, vx, vy, vx, vy)
+    best, best_s = math.inf, 0.0
+    m = n if n >= 3 else 1
+    for i in range(m):
+        ax, ay = vertices[i]
+        bx, by = vertices[(i + 1) % n]
+        d, s = _seg_seg(px, py, tx, ty, ax, ay, bx, by)
+        if d < best:
+            best, best_s = d, s
+    if n >= 3 and best > 0.0 and distance(vertices, px, py) == 0.0:
+        return 0.0, 0.0
+    return best, best_s
+
+
+def skeleton_distance(a: tuple[Point, ...], b: tuple[Point, ...]) -> float:
+    """Distance between two skeletons (0 when they touch or one is inside the other)."""
+    best = math.inf
+    na, nb = len(a), len(b)
+    ea = [(a[i], a[(i + 1) % na]) for i in range(na if na >= 3 else 1)] if na > 1 else [(a[0], a[0])]
+    eb = [(b[i], b[(i + 1) % nb]) for i in range(nb if nb >= 3 else 1)] if nb > 1 else [(b[0], b[0])]
+    for (p1, q1) in ea:
+        for (p2, q2) in eb:
+            d, _ = _seg_seg(p1[0], p1[1], q1[0], q1[1], p2[0], p2[1], q2[0], q2[1])
+            if d < best:
+                best = d
+    if best > 0.0 and ((nb >= 3 and distance(b, *a[0]) == 0.0) or (na >= 3 and distance(a, *b[0]) == 0.0)):
+        return 0.0
+    return best
+
+
+def convex_hull(points: list[Point]) -> tuple[Point, ...]:
+    """Counter-clockwise convex hull (Andrew's monotone chain); collinear points dropped."""
+    pts = sorted(set(points))
+    if len(pts) <= 2:
+        return tuple(pts)
+
+    def cross(o: Point, a: Point, b: Point) -> float:
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower: list[Point] = []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0.0:
+            lower.pop()
+        lower.append(p)
+    upper: list[Point] = []
+    for p in reversed(pts):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0.0:
+            upper.pop()
+        upper.append(p)
+    return tuple(lower[:-1] + upper[:-1])
+
+
+_HULL_SIDES = 8
+_HULL_SCALE = 1.0 / math.cos(math.pi / _HULL_SIDES)
+
+
+def enclosing(shapes: list[Shape]) -> Shape:
+    """One rounded convex polygon that contains every shape: its radius is the smallest member's,
+    and a member with a larger radius r contributes a regular octagon of circumradius
+    (r - radius) / cos(pi / 8) around each of its vertices, which the rounding then covers."""
+    rho = min(s.radius_m for s in shapes)
+    pts: list[Point] = []
+    for s in shapes:
+        extra = s.radius_m - rho
+        for vx, vy in s.vertices:
+            if extra <= 1e-9:
+                pts.append((vx, vy))
+            else:
+                rr = extra * _HULL_SCALE
+                pts.extend((vx + rr * math.cos(2.0 * math.pi * k / _HULL_SIDES),
+                            vy + rr * math.sin(2.0 * math.pi * k / _HULL_SIDES)) for k in range(_HULL_SIDES))
+    return Shape(convex_hull(pts), rho)
+
+
+def reference_point(vertices: tuple[Point, ...], tx: float, ty: float) -> Point:
+    """The skeleton point nearest the target: a circle's centre; the axis of the attractive /
+    repulsive phase change (sec. II-B) passes through it, perpendicular to the line to the target."""
+    qx, qy, _, _, _ = closest(vertices, tx, ty)
+    return qx, qy

@@ -1,0 +1,214 @@
+"""The avoidance geometry beyond circles (walls, groups), the terminal margin, the set-point's
+predicted rate and the switch records' honesty: each equation as the circular ones are tested."""
+
+import math
+
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from firmware_py import control_law, kinematics
+from firmware_py.avoidance import limit_cycle, obstacles, shapes
+from firmware_py.avoidance.shapes import Shape, from_segment
+from firmware_py.geometry import Circle, Pose, wrap_angle
+from firmware_py.odometry import integrate_arc
+from firmware_py.params import ControllerParams, RobotGeometry
+
+ROBOT = RobotGeometry()
+C = ControllerParams()
+WALL = from_segment(-1.0, 0.0, 1.0, 0.0)
+
+
+# -- shapes ----------------------------------------------------------------------------------
+
+def test_closest_point_on_a_segment_and_which_region():
+    assert shapes.closest(WALL.vertices, 0.3, 0.5) == pytest.approx((0.3, 0.0, 1.0, 0.0, False))   # edge
+    assert shapes.closest(WALL.vertices, 1.4, 0.3)[:4] == pytest.approx((1.0, 0.0, 0.0, 0.0))      # vertex
+    assert shapes.distance(WALL.vertices, -1.3, -0.4) == pytest.approx(0.5)
+
+
+def test_polygon_inside_and_distance():
+    sq = shapes.convex_hull([(0, 0), (1, 0), (1, 1), (0, 1), (0.5, 0.5)])
+    assert len(sq) == 4
+    assert shapes.closest(sq, 0.5, 0.4)[4] is True and shapes.distance(sq, 0.5, 0.4) == 0.0
+    assert shapes.distance(sq, 2.0, 0.5) == pytest.approx(1.0)
+    assert shapes.distance(sq, 2.0, 2.0) == pytest.approx(math.sqrt(2.0))
+
+
+def test_path_and_skeleton_distances():
+    # a path crossing the wall: distance 0, where it crosses
+    d, s = shapes.path_distance(0.0, -1.0, 0.0, 1.0, WALL.vertices)
+    assert d == pytest.approx(0.0) and s == pytest.approx(0.5)
+    # a path parallel to it, 0.4 above
+    d, _ = shapes.path_distance(-3.0, 0.4, 3.0, 0.4, WALL.vertices)
+    assert d == pytest.approx(0.4)
+    assert shapes.skeleton_distance(WALL.vertices, ((0.0, 0.7),)) == pytest.approx(0.7)
+    assert shapes.skeleton_distance(WALL.vertices, from_segment(2.0, -1.0, 2.0, 1.0).vertices) == pytest.approx(1.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.floats(-2, 2), st.floats(-2, 2), st.floats(0.05, 0.8)), min_size=2, max_size=5),
+       st.floats(0, 2 * math.pi), st.floats(0.0, 1.0))
+def test_the_enclosing_shape_contains_every_member(circles, ang, frac):
+    """Every point of every member disc is within the group's radius of its hull."""
+    g = shapes.enclosing([Shape(((x, y),), r) for x, y, r in circles])
+    for x, y, r in circles:
+        px, py = x + frac * r * math.cos(ang), y + frac * r * math.sin(ang)
+        assert shapes.distance(g.vertices, px, py) <= g.radius_m + 1e-9
+
+
+# -- the limit cycle of a shape --------------------------------------------------------------
+
+def test_along_a_wall_the_cycle_is_the_parallel_line_and_omega_r_is_zero():
+    rc = 0.5
+    for a in (1, -1):
+        # on the cycle above the wall, heading along it in the direction a turns
+        heading = 0.0 if a == 1 else math.pi
+        th_d, tt, w_per_v = limit_cycle.setpoint(Pose(0.2, rc, heading), WALL, rc, a)
+        assert tt == pytest.approx(0.0, abs=1e-12) and w_per_v == pytest.approx(0.0, abs=1e-12)
+    # inside the cycle the field points away from the wall, outside towards it
+    assert math.sin(limit_cycle.setpoint(Pose(0.0, 0.2, 0.0), WALL, rc, 1)[0]) > 0
+    assert math.sin(limit_cycle.setpoint(Pose(0.0, 0.9, 0.0), WALL, rc, 1)[0]) < 0
+
+
+def test_round_a_wall_end_the_cycle_is_the_circle_about_the_end():
+    rc = 0.5
+    end = Circle(1.0, 0.0, 0.0)
+    for p in (Pose(1.3, 0.2, 0.4), Pose(1.6, -0.3, 2.0)):
+        assert limit_cycle.setpoint(p, WALL, rc, 1) == pytest.approx(limit_cycle.setpoint(p, end, rc, 1))
+
+
+@pytest.mark.parametrize("a", [1, -1])
+@pytest.mark.parametrize("pose", [Pose(0.3, 0.6, 0.4), Pose(-0.5, -0.3, 2.5), Pose(1.3, 0.4, -1.0),
+                                  Pose(-1.6, 0.2, 1.0)])
+def test_shape_omega_r_matches_finite_difference(a, pose):
+    rc, v, h = 0.55, 0.35, 1e-7
+    th0, _, w_per_v = limit_cycle.setpoint(pose, WALL, rc, a)
+    moved = Pose(pose.x + v * h * math.cos(pose.theta), pose.y + v * h * math.sin(pose.theta), pose.theta)
+    th1, _, _ = limit_cycle.setpoint(moved, WALL, rc, a)
+    assert v * w_per_v == pytest.approx(wrap_angle(th1 - th0) / h, rel=1e-4, abs=1e-6)
+
+
+@settings(max_examples=300, deadline=None)
+@given(x=st.floats(-2.5, 2.5), y=st.floats(-1.5, 1.5), th=st.floats(-math.pi, math.pi), a=st.sampled_from([1, -1]),
+       k1=st.floats(0.2, 20.0), T=st.sampled_from([0.005, 0.01, 0.05, 0.1]))
+def test_with_the_predicted_rate_theta_tilde_decays_exactly_by_1_minus_k1T(x, y, th, a, k1, T):
+    """The sampled-data fix: with omega_r = (theta_d(p_k+1) - theta_d(p_k)) / T the held command gives
+    theta_tilde_{k+1} = (1 - k1 T) theta_tilde_k, up to the one-step prediction of p_k+1 (second order)."""
+    assume(k1 * T < 0.9 and shapes.distance(WALL.vertices, x, y) > 0.25)
+    rc = 0.55
+    p = Pose(x, y, th)
+    th_d, tt, w_per_v = limit_cycle.setpoint(p, WALL, rc, a)
+    v = control_law.velocity_bounded(tt, 3.0, C)
+    w0 = v * w_per_v + k1 * tt
+    nxt = integrate_arc(p, v * T, w0 * T)
+    w_r = wrap_angle(limit_cycle.setpoint(nxt, WALL, rc, a)[0] - th_d) / T
+    w = w_r + k1 * tt
+    _, tt1, _ = limit_cycle.setpoint(integrate_arc(p, v * T, w * T), WALL, rc, a)
+    assert abs(tt1 - (1.0 - k1 * T) * tt) <= 0.02 * abs(tt) + 1e-4
+
+
+def test_hindering_and_intruding_for_a_wall():
+    rcl = limit_cycle.r_cl(WALL, 0.2, 0.15)
+    assert rcl == pytest.approx(0.35)
+    assert limit_cycle.hinders(Pose(0.0, -2.0, 0.0), 0.3, 2.0, WALL, rcl)
+    assert not limit_cycle.hinders(Pose(-3.0, 1.0, 0.0), 3.0, 1.0, WALL, rcl)        # passes 1 m above
+    assert not limit_cycle.hinders(Pose(0.0, 0.5, 0.0), 0.0, 3.0, WALL, rcl)         # behind the robot
+    assert limit_cycle.intrudes(Pose(0.0, 0.3, -1.0), WALL, rcl)
+    assert not limit_cycle.intrudes(Pose(0.0, 0.3, 1.0), WALL, rcl)                  # heading away
+
+
+def test_direction_for_a_wall_goes_round_its_nearer_end():
+    # the wall crosses the path mostly on its left: round its right end, wall on the robot's left:
+    # counter-clockwise (a = -1), as the side rule does for a circle left of the line
+    wall = from_segment(-1.5, 1.0, 0.5, 1.0)
+    assert limit_cycle.direction_from_extent(Pose(0.0, 0.0, math.pi / 2), 0.0, 3.0, wall.vertices, 0.35) == -1
+    wall = from_segment(-0.5, 1.0, 1.5, 1.0)
+    assert limit_cycle.direction_from_extent(Pose(0.0, 0.0, math.pi / 2), 0.0, 3.0, wall.vertices, 0.35) == 1
+
+
+# -- obstacles: groups and terminal margins ---------------------------------------------------
+
+class _T:
+    def __init__(self, i, shape):
+        self.id, self.shape = i, shape
+
+
+def test_overlapping_r_cl_circles_form_a_group_offered_while_the_robot_is_outside():
+    tracks = [_T(0, Circle(0.0, 0.0, 0.3)), _T(1, Circle(0.8, 0.0, 0.3)), _T(2, Circle(5.0, 0.0, 0.3))]
+    obs = obstacles.build(tracks, 0.2, 0.15, 0.03, 0.02, (10.0, 0.0))
+    groups = [o for o in obs if len(o.members) > 1]
+    assert len(groups) == 1 and groups[0].members == (0, 1) and groups[0].id == obstacles.GROUP_ID_BASE
+    assert [o.group for o in obs if len(o.members) == 1] == [groups[0].id, groups[0].id, -1]
+    g = groups[0]
+    assert obstacles.usable(g, -2.0, 0.0, (10.0, 0.0), 0.2)
+    # in the pocket between them (inside the hull), the members are offered instead
+    pocket = obstacles.build([_T(0, Circle(0.0, 0.0, 0.3)), _T(1, Circle(1.1, 0.0, 0.3)), _T(2, Circle(0.55, 0.75, 0.3))],
+                             0.2, 0.15, 0.03, 0.02, (10.0, 0.0))
+    pg = [o for o in pocket if len(o.members) > 1][0]
+    assert not obstacles.usable(pg, 0.55, 0.2, (10.0, 0.0), 0.2)
+
+
+def test_a_target_inside_r_cl_shrinks_that_obstacles_margin_but_keeps_physical_clearance():
+    o = Circle(0.0, 0.0, 0.3)
+    eps, term = obstacles.margin_for(o, (0.0, 0.58), 0.2, 0.15, 0.03, 0.02)   # target 0.08 m from R_o + R_r
+    assert term and eps == pytest.approx(0.08 - 0.015)
+    eps, term = obstacles.margin_for(o, (0.0, 0.52), 0.2, 0.15, 0.03, 0.02)   # 0.02 m: at the floor
+    assert term and eps == pytest.approx(0.02 + 0.03)   # attractive cycle R_cl - xi keeps 0.02 m
+    assert obstacles.margin_for(o, (0.0, 2.0), 0.2, 0.15, 0.03, 0.02) == (0.15, False)
+
+
+# -- the switch records: a set-point that moves after t_s --------------------------------------
+
+def _oracle_run(obstacles_at, n, target=(4.0, 0.0)):
+    """Oracle perception, the robot standing still (ticks 0): the obstacle list per tick from a function."""
+    import dataclasses
+
+    from firmware_py import Inputs, Params, initial_state, step
+    from firmware_py.step import Target
+    p = Params()
+    p = dataclasses.replace(p, controller=dataclasses.replace(p.controller, perception="oracle"))
+    s = initial_state(p, Pose(0.0, 0.0, 0.0), Target(target[0], target[1], 0.1))
+    out = []
+    for k in range(n):
+        r = step(p, s, Inputs(0, 0, None, obstacles=obstacles_at(k)), 0.01)
+        s = r.state
+        out.append(r.telemetry)
+    return out
+
+
+def test_a_switch_whose_obstacle_moves_after_t_s_says_so_and_voids_its_guarantee():
+    # attraction for two ticks, then the obstacle is seen: a controller switch at tick 2
+    def seen(y_later, at=4):
+        return lambda k: () if k < 2 else (Circle(1.0, 0.1 if k < at else y_later, 0.3),)
+    still = _oracle_run(seen(0.1), 7)
+    assert still[2].events & 1 and still[2].mode.name.startswith("AVOIDANCE")
+    assert not any(t.setpoint_moved for t in still)
+    # perception revises the circle two ticks after the switch: the set-point direction moves
+    moved = _oracle_run(seen(0.4), 7)
+    assert not moved[3].setpoint_moved and moved[4].setpoint_moved and moved[4].guarantee_void
+    # a revision below the tolerance (0.005 rad of theta_d) is not a move
+    tiny = _oracle_run(seen(0.1005), 7)
+    assert not any(t.setpoint_moved for t in tiny)
+
+
+def test_the_switch_table_marks_moved_and_superseded_switches_void():
+    from can_db.report import switch_table
+    from firmware_py.telemetry import Event, Mode, Phase, Telemetry
+
+    def tel(k, V, ev=Event.NONE, moved=False):
+        return Telemetry(k, Mode.ATTRACTION, -1, 0, Phase.NONE, math.sqrt(2 * V), V, 1.0, 0.01, ev, False, False,
+                         1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, moved)
+    rows = [tel(0, 0.01), tel(1, 0.5, Event.CONTROLLER_SWITCH), tel(2, 0.4, moved=True), tel(3, 0.005),
+            tel(4, 0.5, Event.CONTROLLER_SWITCH), tel(5, 0.4), tel(6, 0.5, Event.CONTROLLER_SWITCH), tel(7, 0.001)]
+    sw = switch_table(rows, 1e-3, 0.01)
+    assert [s["setpoint_moved"] for s in sw] == [True, False, False]
+    assert [s["superseded"] for s in sw] == [False, True, False]
+    assert [s["guarantee_void"] for s in sw] == [True, True, False]
+
+
+def test_discrete_gain_designs_for_whole_periods_before_t_min_minus_the_lag_margin():
+    from firmware_py import gain
+    assert gain.design_steps(0.375, 0.03, 0.1) == 3      # 10 Hz: lands by 0.3 s, not 0.4 s
+    assert gain.design_steps(0.375, 0.03, 0.01) == 34
+    assert gain.design_steps(0.05, 0.03, 0.1) == 1       # at least one period
