@@ -37,7 +37,8 @@ class PlantParams:
     actuator_tau_s: float = 0.02        #: wheel-speed loop time constant
     substep_s: float = 0.0025           #: integration sub-step
     range_resolution_m: float = 0.001   #: range readings are quantised to this
-    range_noise_std_m: float = 0.0      #: Gaussian range noise (seeded)
+    range_noise_std_m: float = 0.0      #: Gaussian range noise sigma on each echo (seeded by noise_seed)
+    range_dropout_p: float = 0.0        #: probability that a beam's echo is lost (reads "no echo"; seeded)
     encoder_offset_ticks: int = 0       #: initial counter value (set near 2**32 to exercise wrap)
     noise_seed: int = 0
 
@@ -120,6 +121,8 @@ class Plant:
             oy = s.y + sn * mx + c * my
             a = s.theta + yaw
             r = self.world.ray(ox, oy, math.cos(a), math.sin(a), rmax)
+            if r < rmax and p.range_dropout_p > 0.0 and self._rng.random() < p.range_dropout_p:
+                r = rmax
             if r < rmax:
                 if p.range_noise_std_m > 0.0:
                     r += self._rng.gauss(0.0, p.range_noise_std_m)

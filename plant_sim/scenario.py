@@ -60,6 +60,7 @@ class Scenario:
     base: BaseConfig = field(default_factory=BaseConfig)
     base_table: Mapping[str, Any] | None = None        #: raw [base] (the controller validates it too)
     emulation: EmulationConfig = field(default_factory=EmulationConfig)
+    tags: tuple[str, ...] = ()                  #: a generated world's features (campaign breakdowns)
 
 
 def _num(where: str, table: Mapping[str, Any], key: str, default: float | None = None, *, positive: bool = False,
@@ -113,6 +114,8 @@ def _robot(where: str, table: Mapping[str, Any]) -> PlantParams:
             values[k] = v
         else:
             values[k] = _num(where, table, k, positive=k in _POSITIVE, nonneg=True)
+            if k == "range_dropout_p" and values[k] > 1.0:
+                raise ScenarioError(f"{where}.{k}: a probability: must be <= 1, got {v!r}")
     return PlantParams(**values)
 
 
@@ -145,7 +148,10 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
     for i, o in enumerate(wl):
         ww = f"{w}: wall[{i}]"
         o = _table(ww, o, {"x1", "y1", "x2", "y2"})
-        walls.append(Wall(_num(ww, o, "x1"), _num(ww, o, "y1"), _num(ww, o, "x2"), _num(ww, o, "y2")))
+        wall = Wall(_num(ww, o, "x1"), _num(ww, o, "y1"), _num(ww, o, "x2"), _num(ww, o, "y2"))
+        if math.hypot(wall.x2 - wall.x1, wall.y2 - wall.y1) < 1e-3:
+            raise ScenarioError(f"{ww}: a wall of zero length (x1, y1 and x2, y2 less than 1 mm apart)")
+        walls.append(wall)
     robot_table = data.get("robot", {})
     robot = _robot(f"{w}: robot", robot_table)
     ctl = data.get("controller", {})
@@ -165,9 +171,8 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
     world = World(tuple(obstacles), tuple(walls))
     if world.clearance(start[0], start[1], robot.robot_radius_m) < 0.0:
         raise ScenarioError(f"{w}: start: the robot's footprint overlaps an obstacle or wall at the start")
-    for i, o in enumerate(obstacles):
-        if math.hypot(o.x - target[0], o.y - target[1]) < o.radius:
-            raise ScenarioError(f"{w}: target: lies inside obstacle[{i}]")
+    if world.clearance(target[0], target[1], robot.robot_radius_m) < 0.0:
+        raise ScenarioError(f"{w}: target: not free (the robot's footprint at the target overlaps an obstacle or wall)")
     return Scenario(name, start, target, world, robot, dict(robot_table), dict(ctl), time_limit, base,
                     dict(base_table) if isinstance(base_table, Mapping) else None, emulation)
 

@@ -65,7 +65,13 @@ def test_good_scenario_and_shipped_ones():
     (lambda d: d["obstacle"][0].update(colour="red"), "obstacle[0].colour: unknown key"),
     (lambda d: d.update(robot={"wheel_radius_m": "x"}), "robot.wheel_radius_m: expected a finite number"),
     (lambda d: d.update(start={"x": 1.5, "y": 0.0}), "start: the robot's footprint overlaps"),
-    (lambda d: d["target"].update(x=1.5), "target: lies inside obstacle[0]"),
+    (lambda d: d["target"].update(x=1.5), "target: not free"),
+    (lambda d: d["target"].update(x=1.5 + 0.3 + 0.1), "target: not free"),   # footprint overlaps the edge
+    (lambda d: d.update(wall=[{"x1": 1, "y1": 1, "x2": 1, "y2": 1}]), "wall[0]: a wall of zero length"),
+    (lambda d: d.update(wall=[{"x1": 3, "y1": -1, "x2": 3, "y2": 1}]), "target: not free"),
+    (lambda d: d.update(robot={"range_noise_std_m": -0.01}), "robot.range_noise_std_m: must be >= 0"),
+    (lambda d: d.update(robot={"range_dropout_p": 1.5}), "robot.range_dropout_p: a probability"),
+    (lambda d: d.update(robot={"range_dropout_p": -0.1}), "robot.range_dropout_p: must be >= 0"),
     (lambda d: d.update(obstacles=[]), "obstacles: unknown key"),
     (lambda d: d.update(name=3), "name"),
 ])
