@@ -1,7 +1,8 @@
 """python -m hil.campaign: many seeded random worlds in-process; outcome rates and switch statistics.
 
-Every world comes from its seed alone (``hil.worlds.random_world``), so a campaign is reproducible
-and a failing seed can be rerun on its own with ``--first SEED --count 1``.
+Every world comes from its family and seed alone (``hil.worlds``: ``easy``, or ``hard`` rooms with
+walls, gaps, targets near obstacles), so a campaign is reproducible and a failing seed can be rerun
+on its own with ``--first SEED --count 1``.
 """
 
 from __future__ import annotations
@@ -17,23 +18,27 @@ from typing import Any
 
 from can_db import cliargs
 from hil.loop import controller_params, run_closed_loop
-from hil.worlds import random_world
+from hil.worlds import FAMILIES, world
 
 
-def run_seed(args: tuple[int, dict[str, Any], float]) -> dict[str, Any]:
-    seed, overrides, rate_hz = args
-    sc = random_world(seed)
+def run_seed(args: tuple) -> dict[str, Any]:
+    seed, overrides, rate_hz = args[:3]
+    family = args[3] if len(args) > 3 else "easy"
+    sc = world(family, seed)
     params = controller_params(sc, overrides)
     run = run_closed_loop(sc, params, rate_hz)
     s = run.summary()
     s["seed"] = seed
+    s["family"] = family
+    s["tags"] = list(sc.tags)
     s["n_obstacles"] = len(sc.world.obstacles)
+    s["n_walls"] = len(sc.world.walls)
     return s
 
 
 def run_campaign(first: int = 0, count: int = 200, overrides: dict[str, Any] | None = None, rate_hz: float = 100.0,
-                 jobs: int = 1) -> dict[str, Any]:
-    tasks = [(s, dict(overrides or {}), rate_hz) for s in range(first, first + count)]
+                 jobs: int = 1, family: str = "easy") -> dict[str, Any]:
+    tasks = [(s, dict(overrides or {}), rate_hz, family) for s in range(first, first + count)]
     if jobs > 1:
         with ProcessPoolExecutor(jobs) as ex:
             results = list(ex.map(run_seed, tasks, chunksize=4))
@@ -47,8 +52,14 @@ def run_campaign(first: int = 0, count: int = 200, overrides: dict[str, Any] | N
     # and ran their course: the ones eq. 12 promises a recovery within t_min for.
     jumps = [sw for sw in switches if sw["recovered_in_s"] != 0.0]
     unsat = [sw for sw in jumps if not sw["saturated"] and not sw["superseded"] and not sw.get("setpoint_moved")]
+    by_tag: dict[str, Counter] = {}
+    for r in results:
+        for tag in r["tags"]:
+            by_tag.setdefault(tag, Counter())[r["outcome"]] += 1
     return {
         "count": count,
+        "family": family,
+        "by_feature": {k: dict(v) for k, v in sorted(by_tag.items())},
         "first_seed": first,
         "overrides": overrides or {},
         "outcomes": dict(outcomes),
@@ -74,7 +85,8 @@ def run_campaign(first: int = 0, count: int = 200, overrides: dict[str, Any] | N
 def format_report(rep: dict[str, Any]) -> str:
     o = rep["outcomes"]
     lines = [
-        f"campaign: {rep['count']} worlds from seed {rep['first_seed']}, overrides {rep['overrides'] or 'none'}",
+        f"campaign: {rep['count']} {rep.get('family', 'easy')} worlds from seed {rep['first_seed']}, "
+        f"overrides {rep['overrides'] or 'none'}",
         f"  reached {o.get('reached', 0)} ({100 * rep['reached_ratio']:.1f} %), collisions {o.get('collision', 0)}, "
         f"timeouts {o.get('timeout', 0)}",
         f"  min clearance {rep['min_clearance_m']:.3f} m, mean time to target {rep['mean_time_s']:.1f} s",
@@ -84,6 +96,11 @@ def format_report(rep: dict[str, Any]) -> str:
         f"t_min + T {rep['unsaturated_jumps_recovered_within_t_min']} (worst {rep['worst_recovery_s']} s, "
         f"t_min {rep['t_min_s']:.3f} s)",
     ]
+    if rep.get("family") == "hard":
+        for tag, c in rep["by_feature"].items():
+            n = sum(c.values())
+            lines.append(f"  {tag:12s} {n:5d} worlds: reached {c.get('reached', 0)} ({100 * c.get('reached', 0) / n:.1f} %), "
+                         f"collisions {c.get('collision', 0)}, timeouts {c.get('timeout', 0)}")
     if rep["failed_seeds"]:
         lines.append(f"  failed seeds: {rep['failed_seeds']}")
     return "\n".join(lines)
@@ -91,6 +108,7 @@ def format_report(rep: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m hil.campaign", description=__doc__.splitlines()[0])
+    p.add_argument("--family", choices=FAMILIES, default="easy", help="world family (default easy)")
     p.add_argument("--first", type=cliargs.non_negative_int, default=0, help="first seed (default 0)")
     p.add_argument("--count", type=cliargs.positive_int, default=200, help="number of worlds (default 200)")
     p.add_argument("--gain", choices=("constant", "paper", "discrete"))
@@ -102,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     cliargs.check_out_dir(p, a.out)
     ov = {k: v for k, v in (("gain", a.gain), ("perception", a.perception), ("velocity_law", a.velocity_law)) if v}
-    rep = run_campaign(a.first, a.count, ov, a.rate, a.jobs)
+    rep = run_campaign(a.first, a.count, ov, a.rate, a.jobs, a.family)
     print(format_report(rep))
     if a.out:
         a.out.mkdir(parents=True, exist_ok=True)

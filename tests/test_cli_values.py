@@ -43,6 +43,7 @@ CASES = [
     ("hil.campaign", ["--jobs", "0"], "--jobs"),
     ("hil.campaign", ["--count", "0"], "--count"),
     ("hil.campaign", ["--rate", "0"], "--rate"),
+    ("hil.campaign", ["--family", "rooms"], "--family"),
     ("hil.timing", ["--rate", "0"], "--rate"),
     ("hil.timing", ["--duration", "0"], "--duration"),
     ("hil.probe", [*BUS, "--rate", "0"], "--rate"),
