@@ -94,3 +94,33 @@ def clearance_speed_cap(x: float, y: float, theta: float, circles, robot_radius_
         if limit < cap:
             cap = limit
     return cap
+
+
+def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: float, epsilon_m: float,
+                    v_max_m_s: float, unseen_m: float = 0.0) -> float:
+    """``clearance_speed_cap`` against measured surface points instead of fitted shapes.
+
+    The fitted circles and walls are a model: two obstacles merged into one circle, or a circle
+    fitted to a short arc, can put the model's surface behind the real one (a collision measured
+    in a hard world, the robot orbiting a clamped 1 m circle drawn over two real ones). The hits
+    themselves are where the surfaces are: capping the approach speed towards each stored hit the
+    same way keeps dc/dt >= -v_max c / epsilon for every surface point seen, whatever the fit says.
+    ``unseen_m``: the clearance counted from ``R_r + unseen_m``, for the surface between and beyond
+    the hits (a wall's end 3 cm past the last hit, measured in a hard world, is where it was hit).
+    """
+    cap = v_max_m_s
+    ct, st = math.cos(theta), math.sin(theta)
+    rr = robot_radius_m + unseen_m
+    lim_c = epsilon_m + rr
+    for px, py in points:
+        dx, dy = px - x, py - y
+        dist = math.hypot(dx, dy)
+        if dist >= lim_c or dist <= 0.0:
+            continue
+        cos_phi = (dx * ct + dy * st) / dist
+        if cos_phi <= 0.0:
+            continue
+        limit = v_max_m_s * max(dist - rr, 0.0) / (epsilon_m * cos_phi)
+        if limit < cap:
+            cap = limit
+    return cap

@@ -94,6 +94,13 @@ class ControllerParams:
     obstacle_radius_max_m: float = _f(1.0, 1e-3, 50.0)
     obstacle_radius_default_m: float = _f(0.25, 1e-3, 50.0, doc="radius assumed until >= 3 hits allow a fit")
     track_points_max: int = _f(48, 3, 4096)
+    unseen_margin_m: float = _f(0.02, 0.0, 1.0, doc="speed cap on the raw hits: clearance counted from R_r + this, "
+                                                   "for the surface between and beyond the hits")
+    wall_tolerance_m: float = _f(0.02, 0.0, 1.0, doc="points within this RMS of a line are a wall, not a circle")
+    wall_min_length_m: float = _f(0.3, 0.0, 100.0, doc="a wall spans at least this")
+    wall_join_m: float = _f(0.5, 0.0, 10.0, doc="collinear hits or tracks this close along the line are one wall "
+                                               "(below 2 R_r + 2 * 0.05: a gap the robot could not use)")
+    wall_extend_m: float = _f(0.3, 0.0, 10.0, doc="a hit on a wall's line this far beyond its seen end belongs to it")
     hinder_hysteresis_m: float = _f(0.02, 0.0, 1.0, doc="an obstacle must hinder by this much to be engaged")
     terminal_clearance_m: float = _f(0.02, 0.0, 1.0, doc="a target inside an obstacle's R_cl: the margin shrinks, "
                                                         "never below this physical clearance (+ xi)")

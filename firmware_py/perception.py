@@ -8,6 +8,15 @@ is dropped, except the one being orbited, which must not be forgotten when it le
 The fit is geometric least squares (Gauss-Newton on centre and radius) with a weak prior on the
 radius: with few points on a short arc the radius is ill-determined and the prior keeps it sane,
 with many points the data decide. The result is clamped to [obstacle_radius_min_m, _max_m].
+
+Walls. Points on a line (RMS distance from their principal axis <= ``wall_tolerance_m``, spanning
+>= ``wall_min_length_m``) are a wall, not a circle: a circle fitted to them clamps at the largest
+radius and curves away from the wall beyond the points, where the robot then cuts into the wall.
+Three ways in: a scan's consecutive beams whose hits line up (a wall seen at range, where the
+beams are farther apart than the cluster gap, would otherwise start one circle per beam); a
+track whose points come to line up; collinear tracks within a closed gap of each other (merged).
+A wall track keeps the extent it has seen (the union, while its line holds), since the points it
+keeps are only the most recent ``track_points_max``.
 """
 
 from __future__ import annotations
@@ -251,13 +260,18 @@ def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m:
     hits = hit_points(pose, ranges_m, robot)
     assigned: dict[int, list[tuple[float, float]]] = {}
     free: list[tuple[int, float, float]] = []
-    circles = [(t.id, t.circle.x, t.circle.y, t.circle.radius) for t in tracks]
+    circles = [(t.id, t.circle.x, t.circle.y, t.circle.radius) for t in tracks if t.segment is None]
+    walls = [(t.id, t.segment) for t in tracks if t.segment is not None]
     hypot, gate = math.hypot, c.associate_gate_m
     for h in hits:
         _, hx, hy = h
         best, best_err = -1, gate
         for tid, cx, cy, cr in circles:
             err = abs(hypot(hx - cx, hy - cy) - cr)
+            if err < best_err:
+                best, best_err = tid, err
+        for tid, sg in walls:
+            err = _wall_error(sg, hx, hy, c.wall_extend_m)
             if err < best_err:
                 best, best_err = tid, err
         if best >= 0:
@@ -270,38 +284,57 @@ def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m:
         if new:
             pts, cells, added, evicted = _add_points(t.points, t.cells, new, c.track_points_max)
             if not added:   # seen again, nothing new: no refit
-                out.append(Track(t.id, t.circle, t.points, tick, t.cells, t.sums))
+                out.append(Track(t.id, t.circle, t.points, tick, t.cells, t.sums, t.segment))
                 continue
             sums = add_sums(add_sums(t.sums, added, 1.0), evicted, -1.0) if t.sums else point_sums(pts, pts[0])
-            out.append(Track(t.id, fit_circle(pts, t.circle, c, sums), pts, tick, cells, sums))
+            out.append(_refit(t.id, pts, cells, sums, t, tick, c, (pose.x, pose.y)))
         else:
             out.append(t)
     viewer = (pose.x, pose.y)
-    for cluster in _clusters(free, len(robot.sensor_poses), c.cluster_gap_m):
+    for cluster in _line_runs(_clusters(free, len(robot.sensor_poses), c.cluster_gap_m), c, viewer):
         pts, cells, _, _ = _add_points((), (), cluster, c.track_points_max)
         guess = initial_circle(pts, viewer, c.obstacle_radius_default_m)
         sums = point_sums(pts, pts[0])
-        out.append(Track(next_id, fit_circle(pts, guess, c, sums), pts, tick, cells, sums))
+        seg = _as_wall(pts, sums, c, viewer)
+        circle = fit_circle(pts, guess, c, sums) if seg is None else _mid(seg)
+        out.append(Track(next_id, circle, pts, tick, cells, sums, seg))
         next_id += 1
-    out = _merge(out, c, keep)
+    out = _merge(out, c, keep, viewer)
     memory_ticks = c.obstacle_memory_s / period_s
     return tuple(t for t in out if t.id in keep or tick - t.last_seen_tick <= memory_ticks), next_id
 
 
-def _merge(tracks: list[Track], c: ControllerParams, keep: tuple[int, ...]) -> list[Track]:
-    """Merge tracks whose circles describe the same obstacle (centre inside the other circle)."""
+def _same(a: Track, b: Track, c: ControllerParams) -> bool:
+    """Do two tracks describe one obstacle? Circles: a centre inside the other circle. A wall and
+    another track: all the other's points on the wall's line, within a closed gap of its extent."""
+    if a.segment is None and b.segment is None:
+        return math.hypot(a.circle.x - b.circle.x, a.circle.y - b.circle.y) < max(a.circle.radius, b.circle.radius)
+    w, o = (a, b) if a.segment is not None else (b, a)
+    if not o.points:
+        return False
+    return all(_wall_error(w.segment, px, py, c.wall_join_m) <= c.wall_tolerance_m * 2.0  # type: ignore[arg-type]
+               for px, py in o.points)
+
+
+def _merge(tracks: list[Track], c: ControllerParams, keep: tuple[int, ...],
+           viewer: tuple[float, float] = (0.0, 0.0)) -> list[Track]:
+    """Merge tracks that describe the same obstacle (``_same``)."""
     merged = True
     while merged:
         merged = False
         for i in range(len(tracks)):
             for j in range(i + 1, len(tracks)):
                 a, b = tracks[i], tracks[j]
-                if math.hypot(a.circle.x - b.circle.x, a.circle.y - b.circle.y) < max(a.circle.radius, b.circle.radius):
+                if _same(a, b, c):
                     kept, drop = (b, a) if b.id in keep else (a, b)
                     pts, cells, _, _ = _add_points(kept.points, kept.cells, list(drop.points), c.track_points_max)
                     sums = point_sums(pts, pts[0])
-                    tracks[i] = Track(kept.id, fit_circle(pts, kept.circle, c, sums), pts,
-                                      max(a.last_seen_tick, b.last_seen_tick), cells, sums)
+                    prev = kept if kept.segment is not None else drop if drop.segment is not None else kept
+                    t = _refit(kept.id, pts, cells, sums, prev, max(a.last_seen_tick, b.last_seen_tick), c, viewer)
+                    if t.segment is not None and drop.segment is not None and kept.segment is not None:
+                        t = Track(t.id, t.circle, t.points, t.last_seen_tick, t.cells, t.sums,
+                                  _union(t.segment, drop.segment))
+                    tracks[i] = t
                     del tracks[j]
                     merged = True
                     break
@@ -310,6 +343,133 @@ def _merge(tracks: list[Track], c: ControllerParams, keep: tuple[int, ...]) -> l
     return tracks
 
 
-def oracle_tracks(obstacles: tuple[Circle, ...], tick: int) -> tuple[Track, ...]:
-    """The scenario's true circles as tracks (ids = their index), for comparison with perception."""
-    return tuple(Track(i, o, (), tick) for i, o in enumerate(obstacles))
+# -- walls ------------------------------------------------------------------------------------
+
+def _wall_error(seg: tuple[float, float, float, float], x: float, y: float, extend_m: float) -> float:
+    """Distance of (x, y) from a wall's line if it projects within ``extend_m`` of the wall's extent,
+    else infinity (a hit beyond the end of what was seen may still be the same wall)."""
+    x1, y1, x2, y2 = seg
+    ex, ey = x2 - x1, y2 - y1
+    L = math.hypot(ex, ey)
+    if L <= 0.0:
+        return math.hypot(x - x1, y - y1)
+    ux, uy = ex / L, ey / L
+    t = (x - x1) * ux + (y - y1) * uy
+    if t < -extend_m or t > L + extend_m:
+        return math.inf
+    return abs((x - x1) * uy - (y - y1) * ux)
+
+
+def _line_fit(sums: tuple[float, ...]) -> tuple[float, float, float, float, float] | None:
+    """(mx, my, ux, uy, rms): the points' centroid, principal direction and RMS distance from that
+    line, from the fit statistics (O(1))."""
+    ox, oy, n, sx, sy, sxx, syy, sxy = sums[:8]
+    if n < 2:
+        return None
+    mx, my = sx / n, sy / n
+    cxx, cyy, cxy = sxx / n - mx * mx, syy / n - my * my, sxy / n - mx * my
+    half = 0.5 * (cxx - cyy)
+    root = math.sqrt(half * half + cxy * cxy)
+    lam_min = max(0.0, 0.5 * (cxx + cyy) - root)
+    phi = 0.5 * math.atan2(2.0 * cxy, cxx - cyy)
+    return mx + ox, my + oy, math.cos(phi), math.sin(phi), math.sqrt(lam_min)
+
+
+def _as_wall(points: tuple[tuple[float, float], ...], sums: tuple[float, ...], c: ControllerParams,
+             viewer: tuple[float, float], was_wall: bool = False) -> tuple[float, float, float, float] | None:
+    """The wall these points describe, or None if they are not on a line long enough to be one.
+    ``was_wall``: the track passed the circle test before; while its points still line up it is
+    not retried (the circle fit on every scan of every wall was a third of a hard world's step)."""
+    if len(points) < 3:
+        return None
+    fit = _line_fit(sums)
+    if fit is None or fit[4] > c.wall_tolerance_m:
+        return None
+    mx, my, ux, uy, _ = fit
+    ts = [(px - mx) * ux + (py - my) * uy for px, py in points]
+    t0, t1 = min(ts), max(ts)
+    if t1 - t0 < c.wall_min_length_m:
+        return None
+    # an arc of a circle also lines up over a short span: a wall only if no circle within the
+    # radius limits explains the points markedly better than the line
+    if was_wall:
+        return (mx + t0 * ux, my + t0 * uy, mx + t1 * ux, my + t1 * uy)
+    guess = initial_circle(points, viewer, c.obstacle_radius_default_m)
+    circ = fit_circle(points, guess, c, sums)
+    if circ.radius < 0.95 * c.obstacle_radius_max_m:
+        res = math.sqrt(sum((math.hypot(px - circ.x, py - circ.y) - circ.radius) ** 2 for px, py in points) / len(points))
+        if res < 0.5 * fit[4] or (fit[4] > 0.003 and res < 0.003):
+            return None
+    return (mx + t0 * ux, my + t0 * uy, mx + t1 * ux, my + t1 * uy)
+
+
+def _union(seg: tuple[float, float, float, float], old: tuple[float, float, float, float]
+           ) -> tuple[float, float, float, float]:
+    """``seg`` extended to cover ``old``'s ends projected on it (when the two lines agree)."""
+    x1, y1, x2, y2 = seg
+    ex, ey = x2 - x1, y2 - y1
+    L = math.hypot(ex, ey)
+    if L <= 0.0:
+        return seg
+    ux, uy = ex / L, ey / L
+    ts = [0.0, L] + [(px - x1) * ux + (py - y1) * uy for px, py in ((old[0], old[1]), (old[2], old[3]))]
+    offs = [abs((px - x1) * uy - (py - y1) * ux) for px, py in ((old[0], old[1]), (old[2], old[3]))]
+    ox, oy = old[2] - old[0], old[3] - old[1]
+    lo = math.hypot(ox, oy)
+    if max(offs) > 0.05 or (lo > 0.0 and abs(ux * oy - uy * ox) / lo > math.sin(math.radians(10.0))):
+        return seg   # a different line: the new fit wins
+    t0, t1 = min(ts), max(ts)
+    return (x1 + t0 * ux, y1 + t0 * uy, x1 + t1 * ux, y1 + t1 * uy)
+
+
+def _mid(seg: tuple[float, float, float, float]) -> Circle:
+    """A wall's stand-in circle (its centre, radius 0): only for code that needs a point."""
+    return Circle(0.5 * (seg[0] + seg[2]), 0.5 * (seg[1] + seg[3]), 0.0)
+
+
+def _refit(tid: int, pts, cells, sums, prev: Track, tick: int, c: ControllerParams,
+           viewer: tuple[float, float]) -> Track:
+    """A track's new fit: a wall when its points line up (keeping the extent seen), else a circle."""
+    seg = _as_wall(pts, sums, c, viewer, prev.segment is not None)
+    if seg is not None:
+        if prev.segment is not None:
+            seg = _union(seg, prev.segment)
+        return Track(tid, _mid(seg), pts, tick, cells, sums, seg)
+    if prev.segment is not None and len(pts) >= 3:
+        # it was a wall; its newest points no longer line up (a corner, a post beside it): keep
+        # the wall while the old extent explains most of the points, else become a circle
+        fit = _line_fit(sums)
+        if fit is not None and fit[4] <= 2.0 * c.wall_tolerance_m:
+            return Track(tid, prev.circle, pts, tick, cells, sums, prev.segment)
+    guess = prev.circle if prev.segment is None else initial_circle(pts, viewer, c.obstacle_radius_default_m)
+    return Track(tid, fit_circle(pts, guess, c, sums), pts, tick, cells, sums)
+
+
+def _line_runs(clusters: list[list[tuple[float, float]]], c: ControllerParams,
+               viewer: tuple[float, float]) -> list[list[tuple[float, float]]]:
+    """Join neighbouring clusters (ring order) whose points line up, up to ``wall_join_m`` apart: a
+    wall seen at range by beams farther apart than the cluster gap. Clusters that do not join stay."""
+    if len(clusters) < 2:
+        return clusters
+    out: list[list[tuple[float, float]]] = [list(clusters[0])]
+    for cl in clusters[1:]:
+        last = out[-1]
+        joined = last + cl
+        if (math.hypot(cl[0][0] - last[-1][0], cl[0][1] - last[-1][1]) <= c.wall_join_m and len(joined) >= 3
+                and _as_wall(tuple(joined), point_sums(joined, joined[0]), c, viewer) is not None):
+            out[-1] = joined
+        else:
+            out.append(list(cl))
+    return out
+
+
+def oracle_tracks(obstacles: tuple[Circle | Shape, ...], tick: int) -> tuple[Track, ...]:
+    """The scenario's true circles and walls as tracks (ids = their index), for comparison with perception."""
+    out = []
+    for i, o in enumerate(obstacles):
+        if isinstance(o, Circle):
+            out.append(Track(i, o, (), tick))
+        else:
+            (x1, y1), (x2, y2) = o.vertices[0], o.vertices[-1]
+            out.append(Track(i, Circle(0.5 * (x1 + x2), 0.5 * (y1 + y2), 0.0), (), tick, segment=(x1, y1, x2, y2)))
+    return tuple(out)

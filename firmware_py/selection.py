@@ -44,10 +44,11 @@ class Behaviour:
 def candidates(obstacles: tuple[Obstacle, ...], x: float, y: float, target: tuple[float, float],
                robot_radius_m: float) -> list[Obstacle]:
     """The obstacles to choose from here: a usable group instead of its members, else the members."""
-    if all(len(o.members) == 1 and o.group < 0 for o in obstacles):
+    G = obstacles_mod.GROUP_ID_BASE
+    if not obstacles or obstacles[-1].id < G:   # groups come last: none here
         return list(obstacles)
-    use = {o.id: obstacles_mod.usable(o, x, y, target, robot_radius_m) for o in obstacles if len(o.members) > 1}
-    return [o for o in obstacles if (use[o.id] if len(o.members) > 1 else not use.get(o.group, False))]
+    use = {o.id: obstacles_mod.usable(o, x, y, target, robot_radius_m) for o in obstacles if o.id >= G}
+    return [o for o in obstacles if (use[o.id] if o.id >= G else not use.get(o.group, False))]
 
 
 def choose_direction(pose: Pose, x_t: float, y_t: float, o: Obstacle) -> int:

@@ -41,6 +41,9 @@ from firmware_py.telemetry import Event, Mode, Phase, Telemetry
 
 SWITCH_EVENTS = Event.CONTROLLER_SWITCH | Event.OBSTACLE_SWITCH | Event.PHASE_SWITCH
 _SWITCH_MASK = int(SWITCH_EVENTS)   # tested as a plain int: IntFlag's & runs Python code each tick
+#: stored hits within R_r + epsilon + this of the robot (box test) are kept for the speed cap:
+#: more than the robot travels between two scans
+_NEAR_MARGIN_M = 0.3
 
 
 @frozen
@@ -60,7 +63,7 @@ class Inputs:
     ticks_left: int
     ticks_right: int
     ranges_m: tuple[float, ...] | None = ()
-    obstacles: tuple[Circle, ...] = ()   #: true circles, used only with perception = "oracle"
+    obstacles: tuple = ()                #: true circles and walls (Shape), only with perception = "oracle"
     goal: Target | None = None           #: a goal received at this tick, if any
     fault: bool = False                  #: the runtime found the inputs stale or invalid
 
@@ -97,6 +100,8 @@ class ControllerState:
     #: the latest switch's set-point: (shape, R_c, a) of its obstacle, or None for the target
     sp_ref: tuple | None = None
     moved: bool = False      #: the latest switch's set-point moved after t_s
+    #: the stored hits near the robot (refreshed with each scan): the speed cap's raw evidence
+    near: tuple[tuple[float, float], ...] = ()
 
 
 @frozen
@@ -159,6 +164,14 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
 
     v_cap = control_law.clearance_speed_cap(pose.x, pose.y, pose.theta, [t.shape for t in tracks],
                                             robot.robot_radius_m, c.epsilon_m, c.v_max_m_s)
+    near = state.near
+    if tracks is not state.tracks:
+        reach = robot.robot_radius_m + c.unseen_margin_m + c.epsilon_m + _NEAR_MARGIN_M
+        near = tuple(p for t in tracks for p in t.points
+                     if abs(p[0] - pose.x) < reach and abs(p[1] - pose.y) < reach)
+    if near:
+        v_cap = min(v_cap, control_law.point_speed_cap(pose.x, pose.y, pose.theta, near, robot.robot_radius_m,
+                                                       c.epsilon_m, c.v_max_m_s, c.unseen_margin_m))
     t_min = params.t_min_s
     if beh.mode == Mode.ATTRACTION:
         theta_tilde = theta_tilde_attraction(pose, target.x_m, target.y_m)
@@ -226,7 +239,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     v_out, omega_out = kinematics.from_wheels(wl, wr, robot)
 
     new = ControllerState(k + 1, pose, target, k1, ticks, beh.mode, beh.active, beh.a, beh.phase, V, V_bs, V_target,
-                          recovering, void, tracks, next_id, (wl, wr), obstacles, sp_ref, moved)
+                          recovering, void, tracks, next_id, (wl, wr), obstacles, sp_ref, moved, near)
     tel = Telemetry(k, beh.mode, beh.active, beh.a, beh.phase, theta_tilde, V, k1, V_bs, events, saturated, void, d,
                     v_out, omega_out, pose.x, pose.y, pose.theta, len(tracks), moved)
     return StepResult(new, WheelCommand(wl, wr), tel)

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from firmware_py import Params
+from firmware_py.avoidance.shapes import from_segment
 from firmware_py.geometry import Circle, Pose
 from firmware_py.node import ControllerNode, Record
 from firmware_py.params import RobotGeometry, params_from_tables
@@ -118,7 +119,8 @@ def run_closed_loop(scenario: Scenario, params: Params, rate_hz: float = 100.0,
     period = 1.0 / rate_hz
     limit = default_time_limit(scenario, params) if time_limit_s is None else time_limit_s
     tx, ty, tr = scenario.target
-    oracle = tuple(Circle(o.x, o.y, o.radius) for o in scenario.world.obstacles) \
+    oracle = (tuple(Circle(o.x, o.y, o.radius) for o in scenario.world.obstacles)
+              + tuple(from_segment(w.x1, w.y1, w.x2, w.y2) for w in scenario.world.walls)) \
         if params.controller.perception == "oracle" else ()
     # Without faults no frame can be corrupted: the codec keeps quantisation and alive counters but
     # skips the CRCs (they change no decoded value; SIL and the unit tests exercise them). The

@@ -158,6 +158,45 @@ def test_a_target_inside_r_cl_shrinks_that_obstacles_margin_but_keeps_physical_c
     assert obstacles.margin_for(o, (0.0, 2.0), 0.2, 0.15, 0.03, 0.02) == (0.15, False)
 
 
+
+def test_a_narrow_passage_shrinks_both_margins_to_half_the_gap_less_r_r():
+    """gap 0.6 m < 2 (R_r + eps) = 0.7 m: eps = 0.6 / 2 - 0.2 = 0.1 on both, R_cl regions just touch."""
+    tracks = [_T(0, Circle(0.0, 1.0, 0.3)), _T(1, Circle(0.0, -0.2, 0.3))]    # edges 0.6 m apart
+    a, b = obstacles.build(tracks, 0.2, 0.15, 0.03, 0.02, (10.0, 0.0))
+    assert a.epsilon_m == pytest.approx(0.1) and b.epsilon_m == pytest.approx(0.1)
+    assert a.r_cl + b.r_cl == pytest.approx(1.2)          # the centres' distance: no overlap
+    assert a.group == b.group == -1
+    # a gap too narrow to keep terminal_clearance + xi on both sides: closed, a group
+    closed = obstacles.build([_T(0, Circle(0.0, 0.9, 0.3)), _T(1, Circle(0.0, -0.2, 0.3))],
+                             0.2, 0.15, 0.03, 0.02, (10.0, 0.0))
+    assert len(closed) == 3 and closed[2].members == (0, 1)
+
+
+def test_a_wall_beside_a_circle_is_not_a_group_member_but_its_piece_joins_the_hull():
+    w = from_segment(-3.0, 0.0, 3.0, 0.0)
+    tracks = [_T(0, w), _T(1, Circle(0.0, 0.45, 0.3)), _T(2, Circle(0.5, 0.95, 0.3))]
+    obs = obstacles.build(tracks, 0.2, 0.15, 0.03, 0.02, (10.0, 5.0))
+    groups = [o for o in obs if len(o.members) > 1]
+    assert len(groups) == 1 and groups[0].members == (1, 2)
+    assert obs[0].group == -1                  # the wall stays an obstacle of its own
+    g = groups[0].shape
+    def dist(x, y):
+        return shapes.distance(g.vertices, x, y) - g.radius_m
+    assert dist(0.0, 0.0) <= 1e-9              # the wall's piece beside circle 1 is inside the hull
+    assert dist(-2.5, 0.0) > 1.0               # but not the whole wall
+
+
+def test_point_speed_cap_slows_towards_a_hit_ahead_and_ignores_one_behind():
+    rr, eps, v = 0.2, 0.15, 0.4
+    cap = control_law.point_speed_cap(0.0, 0.0, 0.0, [(rr + 0.05, 0.0)], rr, eps, v)
+    assert cap == pytest.approx(v * 0.05 / eps)        # dc/dt >= -v_max c / eps, head on
+    side = control_law.point_speed_cap(0.0, 0.0, math.pi / 3, [(rr + 0.05, 0.0)], rr, eps, v)
+    assert side == pytest.approx(v * 0.05 / (eps * 0.5))
+    assert control_law.point_speed_cap(0.0, 0.0, math.pi, [(rr + 0.05, 0.0)], rr, eps, v) == v
+    assert control_law.point_speed_cap(0.0, 0.0, 0.0, [(rr + eps + 0.01, 0.0)], rr, eps, v) == v
+    # the unseen margin counts the clearance from R_r + unseen: a hit 2 cm off stops the robot
+    assert control_law.point_speed_cap(0.0, 0.0, 0.0, [(rr + 0.02, 0.0)], rr, eps, v, unseen_m=0.02) == 0.0
+
 # -- the switch records: a set-point that moves after t_s --------------------------------------
 
 def _oracle_run(obstacles_at, n, target=(4.0, 0.0)):

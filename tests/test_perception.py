@@ -107,3 +107,32 @@ def test_incremental_fit_sums_equal_a_fresh_pass_over_the_kept_points():
     fresh = point_sums(pts, sums[:2])
     assert len(pts) == 48 and sums[2] == 48
     assert sums == pytest.approx(fresh, rel=1e-9, abs=1e-9)
+
+
+# -- walls ------------------------------------------------------------------------------------
+
+def test_a_wall_driven_past_becomes_one_segment_track_on_the_wall():
+    """Beams along a wall: one track whose segment lies on the wall, not a clamped circle behind it."""
+    from plant_sim.world import Wall
+    world = World((), (Wall(0.0, 1.0, 4.0, 1.0),))
+    tracks, nid = (), 0
+    for k in range(60):
+        pose = Pose(0.2 + 0.05 * k, 0.2, 0.3 * math.sin(0.2 * k))
+        tracks, nid = update_tracks(tracks, nid, pose, beams(world, pose), ROBOT, C, k, 0.01)
+    walls = [t for t in tracks if t.segment is not None]
+    assert len(tracks) == 1 and len(walls) == 1
+    x1, y1, x2, y2 = walls[0].segment
+    assert y1 == pytest.approx(1.0, abs=0.01) and y2 == pytest.approx(1.0, abs=0.01)
+    assert abs(x2 - x1) > 2.0   # the extent seen, kept as the robot moves along
+    for px, py in walls[0].points:
+        assert py == pytest.approx(1.0, abs=1e-6)
+
+
+def test_an_arc_of_a_large_circle_is_not_taken_for_a_wall():
+    world = World((Obstacle(2.5, 0.0, 0.6),))
+    tracks, nid = (), 0
+    for k in range(30):
+        pose = Pose(0.0, -0.9 + 0.06 * k, 0.0)
+        tracks, nid = update_tracks(tracks, nid, pose, beams(world, pose), ROBOT, C, k, 0.01)
+    assert len(tracks) == 1 and tracks[0].segment is None
+    assert tracks[0].circle.radius == pytest.approx(0.6, abs=0.02)

@@ -1,13 +1,21 @@
 """What the action selection chooses from: perceived tracks as obstacles, groups, terminal margins.
 
 - Every track is an obstacle: a circle, or a wall (a capsule around a segment).
-- **Groups.** Obstacles whose R_cl regions overlap (the robot fits between none of them) form a
-  group, enclosed by one rounded convex polygon (``shapes.enclosing``) and orbited as one obstacle:
-  the robot goes round the group instead of orbiting into its pockets and chattering between
-  members. A group is offered only while the robot is outside it (not in a pocket, where the
-  hull's cycle is not defined) and the target is outside its R_cl (a target in a pocket needs the
-  members); then its members are offered one by one, with the paper's rule of keeping ``a`` on a
-  switch between obstacles the robot cannot pass between.
+- **Narrow passages.** Two obstacles with a gap g between their edges that the robot fits through
+  only with a smaller margin (g < 2 (R_r + epsilon)) shrink both margins to eps = g / 2 - R_r, so
+  their R_cl regions no longer overlap and the robot can use the passage (the paper's test for
+  passing between two obstacles); the attractive cycle (R_cl - xi) keeps eps - xi of physical
+  clearance, the repulsive one (R_cl + xi) the same from the other side. The gap is *closed* when
+  eps would be below ``terminal_clearance_m + xi`` (g < 0.5 m with the defaults).
+- **Groups.** Circles connected by closed gaps (the robot fits between none of them) form a group,
+  enclosed by one rounded convex polygon (``shapes.enclosing``) and orbited as one obstacle: the
+  robot goes round the group instead of orbiting into its pockets and chattering between members.
+  A wall closed to a group's circle adds the piece of itself beside that circle to the hull, and
+  stays an obstacle of its own (the walls of a room would otherwise make the room one group with
+  the robot inside). A group is offered only while the robot is outside it (not in a pocket,
+  where the hull's cycle is not defined) and the target is outside its R_cl (a target in a pocket
+  needs the members); then its members are offered one by one, with the paper's rule of keeping
+  ``a`` on a switch between obstacles the robot cannot pass between.
 - **Targets near obstacles (terminal margin).** When the target lies inside an obstacle's R_cl the
   cycle at R_cl would orbit the target for ever. The margin epsilon of that obstacle shrinks to
   what leaves the target just outside R_cl, never below ``terminal_clearance_m + xi`` (so the
@@ -20,6 +28,8 @@ A pure function of the tracks, the robot's position and the target.
 """
 
 from __future__ import annotations
+
+import math
 
 from firmware_py.avoidance import shapes
 from firmware_py.avoidance.shapes import Shape
@@ -68,21 +78,61 @@ def margin_for(shape: Circle | Shape, target: tuple[float, float] | None, robot_
     return min(eps, epsilon_m), True
 
 
+def _clip(wall: Shape, x: float, y: float, half_m: float) -> Shape | None:
+    """The piece of a wall within ``half_m`` (along it) of (x, y)'s projection on it."""
+    (ax, ay), (bx, by) = wall.vertices[0], wall.vertices[-1]
+    ex, ey = bx - ax, by - ay
+    L = math.hypot(ex, ey)
+    if L <= 0.0:
+        return None
+    t = ((x - ax) * ex + (y - ay) * ey) / L
+    t0, t1 = max(0.0, t - half_m), min(L, t + half_m)
+    if t1 <= t0:
+        return None
+    ux, uy = ex / L, ey / L
+    return Shape(((ax + t0 * ux, ay + t0 * uy), (ax + t1 * ux, ay + t1 * uy)), wall.radius_m)
+
+
 def build(tracks, robot_radius_m: float, epsilon_m: float, xi_m: float, terminal_clearance_m: float,
           target: tuple[float, float] | None) -> tuple[Obstacle, ...]:
-    """The obstacles of these tracks: each track, then each group (members first, in track order)."""
+    """The obstacles of these tracks: each track with its margin, then each group."""
+    rr = robot_radius_m
+    floor = terminal_clearance_m + xi_m
+    shp = [t.shape for t in tracks]
+    rad = [_radius(s) for s in shp]
+    skel = [_skeleton(s) for s in shp]
+    wall = [not isinstance(s, Circle) and len(s.vertices) == 2 for s in shp]
+    n = len(shp)
+    # narrow passages: a pair the robot fits between only with a smaller margin shrinks both
+    # margins so that their R_cl regions no longer overlap: eps = gap / 2 - R_r; below the floor the
+    # pair is closed (a group, when both are circles)
+    eps = [epsilon_m] * n
+    closed: list[tuple[int, int]] = []
+    for i in range(n):
+        si = shp[i]
+        for j in range(i + 1, n):
+            sj = shp[j]
+            if isinstance(si, Circle) and isinstance(sj, Circle):
+                dist = math.hypot(si.x - sj.x, si.y - sj.y)
+            else:
+                dist = shapes.skeleton_distance(skel[i], skel[j])
+            gap = dist - rad[i] - rad[j]
+            if gap >= 2.0 * (rr + epsilon_m):
+                continue
+            e = 0.5 * gap - rr
+            if e < floor:
+                closed.append((i, j))
+            else:
+                eps[i], eps[j] = min(eps[i], e), min(eps[j], e)
     out: list[Obstacle] = []
-    for t in tracks:
-        shape = t.shape
-        eps, term = margin_for(shape, target, robot_radius_m, epsilon_m, xi_m, terminal_clearance_m)
-        out.append(Obstacle(t.id, shape, _radius(shape) + robot_radius_m + eps, eps, (t.id,), -1, term))
-    n = len(out)
-    if n < 2:
+    for i, t in enumerate(tracks):
+        e, term = margin_for(shp[i], target, rr, eps[i], xi_m, terminal_clearance_m)
+        out.append(Obstacle(t.id, shp[i], rad[i] + rr + e, e, (t.id,), -1, term))
+    if not closed:
         return tuple(out)
-    # groups: connected components of "R_cl regions overlap" (nominal margins: a terminal margin
-    # must not open a passage that is not there)
-    nominal = [_radius(o.shape) + robot_radius_m + epsilon_m for o in out]
-    skel = [_skeleton(o.shape) for o in out]
+    # groups: circles connected by closed pairs; a wall next to a group's circle adds the piece of
+    # it beside that circle to the hull (never the whole wall: the walls of a room would make the
+    # room one group with the robot inside), and stays an obstacle of its own
     parent = list(range(n))
 
     def find(i: int) -> int:
@@ -91,34 +141,34 @@ def build(tracks, robot_radius_m: float, epsilon_m: float, xi_m: float, terminal
             i = parent[i]
         return i
 
-    for i in range(n):
-        oi = out[i].shape
-        for j in range(i + 1, n):
-            oj = out[j].shape
-            if isinstance(oi, Circle) and isinstance(oj, Circle):
-                dx, dy = oi.x - oj.x, oi.y - oj.y
-                apart = dx * dx + dy * dy > (nominal[i] + nominal[j]) ** 2
-            else:
-                apart = shapes.skeleton_distance(skel[i], skel[j]) > nominal[i] + nominal[j]
-            if not apart:
-                ri, rj = find(i), find(j)
-                if ri != rj:
-                    parent[max(ri, rj)] = min(ri, rj)
+    for i, j in closed:
+        if not wall[i] and not wall[j]:
+            ri, rj = find(i), find(j)
+            if ri != rj:
+                parent[max(ri, rj)] = min(ri, rj)
     comps: dict[int, list[int]] = {}
     for i in range(n):
-        comps.setdefault(find(i), []).append(i)
-    groups = [idx for idx in comps.values() if len(idx) > 1]
-    if not groups:
-        return tuple(out)
-    for idx in sorted(groups, key=lambda g: min(out[i].id for i in g)):
+        if not wall[i]:
+            comps.setdefault(find(i), []).append(i)
+    pieces: dict[int, list[Shape]] = {}
+    for i, j in closed:
+        if wall[i] != wall[j]:
+            w, c = (i, j) if wall[i] else (j, i)
+            cx, cy = skel[c][0]
+            piece = _clip(shp[w], cx, cy, rad[c] + 2.0 * (rr + epsilon_m))   # type: ignore[arg-type]
+            if piece is not None:
+                pieces.setdefault(find(c), []).append(piece)
+    for root, idx in sorted(comps.items(), key=lambda kv: min(out[i].id for i in kv[1])):
+        if len(idx) < 2 and root not in pieces:
+            continue
         gid = GROUP_ID_BASE + min(out[i].id for i in idx)
-        hull = shapes.enclosing([shapes.as_shape(out[i].shape) for i in idx])
-        eps, term = margin_for(hull, target, robot_radius_m, epsilon_m, xi_m, terminal_clearance_m)
+        hull = shapes.enclosing([shapes.as_shape(shp[i]) for i in idx] + pieces.get(root, []))
+        e = min(eps[i] for i in idx)
+        e, term = margin_for(hull, target, rr, e, xi_m, terminal_clearance_m)
         for i in idx:
             o = out[i]
             out[i] = Obstacle(o.id, o.shape, o.r_cl, o.epsilon_m, o.members, gid, o.terminal)
-        out.append(Obstacle(gid, hull, hull.radius_m + robot_radius_m + eps, eps,
-                            tuple(sorted(out[i].id for i in idx)), -1, term))
+        out.append(Obstacle(gid, hull, hull.radius_m + rr + e, e, tuple(sorted(out[i].id for i in idx)), -1, term))
     return tuple(out)
 
 
@@ -126,7 +176,7 @@ def usable(o: Obstacle, x: float, y: float, target: tuple[float, float], robot_r
     """Is this obstacle a candidate here? A group only while the robot is outside its hull's
     physical extent (not in a pocket) and the target is not inside its R_cl (then: its members);
     a member of a group only when its group is not."""
-    if len(o.members) == 1:
+    if o.id < GROUP_ID_BASE:
         return True
     sk = _skeleton(o.shape)
     r = _radius(o.shape)
