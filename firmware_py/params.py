@@ -104,6 +104,9 @@ class ControllerParams:
     hinder_hysteresis_m: float = _f(0.02, 0.0, 1.0, doc="an obstacle must hinder by this much to be engaged")
     terminal_clearance_m: float = _f(0.02, 0.0, 1.0, doc="a target inside an obstacle's R_cl: the margin shrinks, "
                                                         "never below this physical clearance (+ xi)")
+    trap_time_s: float = _f(12.0, 0.0, 1e4, doc="avoiding without getting trap_progress_m nearer the target for this "
+                                                "long: a dead end, reverse the direction a (0: never)")
+    trap_progress_m: float = _f(0.05, 0.0, 100.0, doc="what counts as progress for trap_time_s")
     setpoint_moved_tol_rad: float = _f(0.005, 0.0, 1.0, doc="a pending switch's set-point direction moved by more "
                                                           "(perception revised its obstacle): its record says so")
 

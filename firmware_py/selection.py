@@ -74,8 +74,9 @@ def _avoid(o: Obstacle, a: int, pose: Pose, x_t: float, y_t: float, events: Even
 
 
 def select(pose: Pose, x_t: float, y_t: float, obstacles: tuple[Obstacle, ...], prev: Behaviour,
-           params: Params) -> Behaviour:
+           params: Params, reverse: bool = False) -> Behaviour:
     """The behaviour for this tick, with the switch events it implies relative to ``prev``.
+    ``reverse``: after a dead end, a newly engaged obstacle is gone round the other way.
 
     Candidates are the obstacles that hinder the path to the target and those the robot intrudes
     on (see ``limit_cycle.intrudes``). Intruded-on obstacles rank first: they are the ones the robot
@@ -113,10 +114,10 @@ def select(pose: Pose, x_t: float, y_t: float, obstacles: tuple[Obstacle, ...], 
                 return Behaviour(Mode.AVOIDANCE_REPULSIVE, o.id, prev.a, Phase.REPULSIVE, Event.PHASE_SWITCH)
             return Behaviour(prev.mode, o.id, prev.a, prev.phase, Event.NONE)
         old = obstacles_mod.find(obstacles, prev.active)
-        a = choose_direction(pose, x_t, y_t, o)
+        a = -choose_direction(pose, x_t, y_t, o) if reverse else choose_direction(pose, x_t, y_t, o)
         if old is not None and not limit_cycle.can_pass_between(old.shape, old.r_cl, o.shape, o.r_cl):
             a = prev.a
         return _avoid(o, a, pose, x_t, y_t, Event.OBSTACLE_SWITCH)
-    a = choose_direction(pose, x_t, y_t, o)
+    a = -choose_direction(pose, x_t, y_t, o) if reverse else choose_direction(pose, x_t, y_t, o)
     ev = Event.CONTROLLER_SWITCH if prev.mode in (Mode.ATTRACTION, Mode.SAFE_STOP) else Event.NONE
     return _avoid(o, a, pose, x_t, y_t, ev)

@@ -102,6 +102,11 @@ class ControllerState:
     moved: bool = False      #: the latest switch's set-point moved after t_s
     #: the stored hits near the robot (refreshed with each scan): the speed cap's raw evidence
     near: tuple[tuple[float, float], ...] = ()
+    #: dead-end detection: the nearest the robot has come to the target since ``prog_tick``, and
+    #: whether the direction rule is reversed (toggled at each dead end, reset by a new goal)
+    prog_best: float = math.inf
+    prog_tick: int = 0
+    reverse: bool = False
 
 
 @frozen
@@ -118,8 +123,10 @@ def initial_state(params: Params, pose: Pose = Pose(0.0, 0.0, 0.0), target: Targ
 
 def _stopped(state: ControllerState, mode: Mode, pose: Pose, ticks: tuple[int, int], target: Target | None,
              tracks: tuple[Track, ...], next_id: int, d: float, obstacles: tuple[Obstacle, ...] = ()) -> StepResult:
+    # a stop is not a dead end: the progress window restarts when the robot moves again
     new = ControllerState(state.tick + 1, pose, target, state.k1, ticks, mode, tracks=tracks, next_track_id=next_id,
-                          V_prev=state.V_prev, V_bs=state.V_bs, V_target=state.V_target, obstacles=obstacles)
+                          V_prev=state.V_prev, V_bs=state.V_bs, V_target=state.V_target, obstacles=obstacles,
+                          prog_best=state.prog_best, prog_tick=state.tick + 1, reverse=state.reverse)
     tel = Telemetry(state.tick, mode, -1, 0, Phase.NONE, 0.0, 0.0, state.k1, state.V_bs, Event.NONE, False, False,
                     d, 0.0, 0.0, pose.x, pose.y, pose.theta, len(tracks))
     return StepResult(new, ZERO, tel)
@@ -159,8 +166,21 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         return _stopped(state, Mode.GOAL_REACHED, pose, ticks, target, tracks, next_id, d, obstacles)
 
     prev_mode = Mode.IDLE if new_goal and state.mode == Mode.GOAL_REACHED else state.mode
+    prog_best, prog_tick, reverse = state.prog_best, state.prog_tick, state.reverse
+    if new_goal:
+        prog_best, prog_tick, reverse = math.inf, k, False
+    if d < prog_best - c.trap_progress_m:
+        prog_best, prog_tick = d, k
     beh = select(pose, target.x_m, target.y_m, obstacles, Behaviour(prev_mode, state.active, state.a, state.phase),
-                 params)
+                 params, reverse)
+    if (c.trap_time_s > 0.0 and beh.mode in AVOIDING and (k - prog_tick) * period_s >= c.trap_time_s):
+        # a dead end (a room's corner, a pocket the groups do not close): no progress for
+        # trap_time_s while avoiding. Go round the other way: a reversed, and the side rule
+        # reversed for the obstacles engaged from now on, until the next dead end. A switch of the
+        # set-point like any other (the gain adapts; the switch record shows it).
+        reverse = not reverse
+        prog_best, prog_tick = d, k
+        beh = Behaviour(beh.mode, beh.active, -beh.a, beh.phase, beh.events | Event.CONTROLLER_SWITCH)
 
     v_cap = control_law.clearance_speed_cap(pose.x, pose.y, pose.theta, [t.shape for t in tracks],
                                             robot.robot_radius_m, c.epsilon_m, c.v_max_m_s)
@@ -239,7 +259,8 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     v_out, omega_out = kinematics.from_wheels(wl, wr, robot)
 
     new = ControllerState(k + 1, pose, target, k1, ticks, beh.mode, beh.active, beh.a, beh.phase, V, V_bs, V_target,
-                          recovering, void, tracks, next_id, (wl, wr), obstacles, sp_ref, moved, near)
+                          recovering, void, tracks, next_id, (wl, wr), obstacles, sp_ref, moved, near,
+                          prog_best, prog_tick, reverse)
     tel = Telemetry(k, beh.mode, beh.active, beh.a, beh.phase, theta_tilde, V, k1, V_bs, events, saturated, void, d,
                     v_out, omega_out, pose.x, pose.y, pose.theta, len(tracks), moved)
     return StepResult(new, WheelCommand(wl, wr), tel)

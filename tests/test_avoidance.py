@@ -251,3 +251,36 @@ def test_discrete_gain_designs_for_whole_periods_before_t_min_minus_the_lag_marg
     assert gain.design_steps(0.375, 0.03, 0.1) == 3      # 10 Hz: lands by 0.3 s, not 0.4 s
     assert gain.design_steps(0.375, 0.03, 0.01) == 34
     assert gain.design_steps(0.05, 0.03, 0.1) == 1       # at least one period
+
+
+# -- dead ends: the direction reversed ----------------------------------------------------------
+
+def test_reverse_goes_round_a_newly_engaged_obstacle_the_other_way():
+    from firmware_py import Params
+    from firmware_py.selection import Behaviour, select
+    from firmware_py.telemetry import Mode
+    o = obstacles.build([_T(0, Circle(1.5, 0.2, 0.3))], 0.2, 0.15, 0.03, 0.02, (4.0, 0.0))
+    pose = Pose(0.0, 0.0, 0.0)
+    plain = select(pose, 4.0, 0.0, o, Behaviour(Mode.ATTRACTION), Params())
+    rev = select(pose, 4.0, 0.0, o, Behaviour(Mode.ATTRACTION), Params(), reverse=True)
+    assert plain.active == rev.active == 0 and plain.a in (-1, 1) and rev.a == -plain.a
+
+
+def test_a_dead_end_is_left_by_going_round_the_other_way():
+    """Hard world 20 (an arena whose top corner is closed by a circle 0.45 m from the wall): the
+    side rule leads into the corner, where the robot chattered until the time limit. With dead-end
+    detection it turns back after trap_time_s without progress and reaches the target; the
+    reversal is a switch like any other (the gain adapts)."""
+    from hil.loop import controller_params, run_closed_loop
+    from hil.worlds import hard_world
+    sc = hard_world(20)
+    without = run_closed_loop(sc, controller_params(sc, {"trap_time_s": 0.0}))
+    assert without.outcome == "timeout"
+    run = run_closed_loop(sc, controller_params(sc))
+    assert run.outcome == "reached" and run.min_clearance_m > 0.0
+    from firmware_py.selection import AVOIDING
+    from firmware_py.telemetry import Event
+    rec = run.records
+    flips = sum(1 for r0, r1 in zip(rec, rec[1:]) if r0.mode in AVOIDING and r1.mode in AVOIDING
+                and r0.active_obstacle == r1.active_obstacle and r1.events & Event.CONTROLLER_SWITCH)
+    assert flips >= 1
