@@ -106,6 +106,21 @@ def format_report(rep: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def plot_failure(path: Path, family: str, seed: int, overrides: dict[str, Any], rate_hz: float) -> None:
+    """One world's run drawn: the path, the obstacles with their R_cl, the last 300 switches."""
+    from firmware_py.telemetry import Event
+    from hil.plots import plot_trajectory
+    sc = world(family, seed)
+    params = controller_params(sc, overrides)
+    run = run_closed_loop(sc, params, rate_hz)
+    xs, ys = [r[1] for r in run.rows], [r[2] for r in run.rows]
+    mask = int(Event.CONTROLLER_SWITCH | Event.OBSTACLE_SWITCH | Event.PHASE_SWITCH)
+    sw = [(r.x_m, r.y_m) for r in run.records if int(r.events) & mask]
+    plot_trajectory(path, sc, [("robot (truth)", xs, ys)], sw[-300:], params.robot.robot_radius_m,
+                    params.controller.epsilon_m, title=f"{sc.name}: {run.outcome} at {run.time_s:.1f} s, "
+                                                        f"{', '.join(sc.tags[1:])}")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m hil.campaign", description=__doc__.splitlines()[0])
     p.add_argument("--family", choices=FAMILIES, default="easy", help="world family (default easy)")
@@ -117,14 +132,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=cliargs.rate_hz, default=100.0, metavar="HZ")
     p.add_argument("--jobs", type=cliargs.positive_int, default=1, help="worker processes")
     p.add_argument("--out", type=Path, help="write campaign.json here")
+    p.add_argument("--plot-failures", type=cliargs.non_negative_int, default=0, metavar="N",
+                   help="with --out: re-run the first N failed worlds (deterministic) and draw each, failure_SEED.png")
     a = p.parse_args(argv)
     cliargs.check_out_dir(p, a.out)
+    if a.plot_failures and a.out is None:
+        p.error("--plot-failures needs --out")
     ov = {k: v for k, v in (("gain", a.gain), ("perception", a.perception), ("velocity_law", a.velocity_law)) if v}
     rep = run_campaign(a.first, a.count, ov, a.rate, a.jobs, a.family)
     print(format_report(rep))
     if a.out:
         a.out.mkdir(parents=True, exist_ok=True)
         (a.out / "campaign.json").write_text(json.dumps(rep, indent=1) + "\n")
+        for seed, outcome in rep["failed_seeds"][:a.plot_failures]:
+            plot_failure(a.out / f"failure_{seed}.png", a.family, seed, ov, a.rate)
     return 0
 
 
