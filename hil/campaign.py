@@ -44,10 +44,23 @@ def run_campaign(first: int = 0, count: int = 200, overrides: dict[str, Any] | N
             results = list(ex.map(run_seed, tasks, chunksize=4))
     else:
         results = [run_seed(t) for t in tasks]
+    return report(results, first, count, overrides, rate_hz, family)
+
+
+def report(results: list[dict[str, Any]], first: int, count: int, overrides: dict[str, Any] | None,
+           rate_hz: float, family: str) -> dict[str, Any]:
+    """The campaign's statistics from its runs' summaries (also from a campaign.json's results)."""
     outcomes = Counter(r["outcome"] for r in results)
-    switches = [sw for r in results for sw in r["switches"]]
     t_min = results[0]["t_min_s"] if results else math.nan
     period = 1.0 / rate_hz
+    # a switch the run ended (time limit) less than t_min + T after, unrecovered: not measurable
+    switches, unmeasured = [], 0
+    for r in results:
+        for sw in r["switches"]:
+            if sw["recovered_in_s"] is None and sw["t_s"] + t_min + period > r["time_s"] + 1e-9:
+                unmeasured += 1
+            else:
+                switches.append(sw)
     # Switches whose V jumped above its target, were never cut by saturation, kept their set-point
     # and ran their course: the ones eq. 12 promises a recovery within t_min for.
     jumps = [sw for sw in switches if sw["recovered_in_s"] != 0.0]
@@ -68,6 +81,7 @@ def run_campaign(first: int = 0, count: int = 200, overrides: dict[str, Any] | N
         "min_clearance_m": min(r["min_clearance_m"] for r in results),
         "mean_time_s": sum(r["time_s"] for r in results if r["outcome"] == "reached") / max(1, outcomes["reached"]),
         "switches": len(switches),
+        "switches_unmeasured": unmeasured,
         "switches_saturated": sum(1 for sw in switches if sw["saturated"]),
         "jumps": len(jumps),
         "jumps_superseded": sum(1 for sw in jumps if sw["superseded"]),
@@ -90,7 +104,8 @@ def format_report(rep: dict[str, Any]) -> str:
         f"  reached {o.get('reached', 0)} ({100 * rep['reached_ratio']:.1f} %), collisions {o.get('collision', 0)}, "
         f"timeouts {o.get('timeout', 0)}",
         f"  min clearance {rep['min_clearance_m']:.3f} m, mean time to target {rep['mean_time_s']:.1f} s",
-        f"  switches {rep['switches']} (saturated {rep['switches_saturated']}); V jumps {rep['jumps']}, of which "
+        f"  switches {rep['switches']} (saturated {rep['switches_saturated']}; "
+        f"{rep.get('switches_unmeasured', 0)} more too near the run's end to measure); V jumps {rep['jumps']}, of which "
         f"superseded {rep['jumps_superseded']}, set-point moved {rep['jumps_setpoint_moved']}",
         f"  unsaturated, not superseded, set-point-stable jumps {rep['unsaturated_jumps']}: recovered within "
         f"t_min + T {rep['unsaturated_jumps_recovered_within_t_min']} (worst {rep['worst_recovery_s']} s, "

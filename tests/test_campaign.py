@@ -33,3 +33,19 @@ def test_hard_worlds_subset_no_collision(capsys):
     # switch that raised V recovers within t_min + T
     assert rep["unsaturated_jumps"] > 50
     assert rep["unsaturated_jumps_recovered_within_t_min"] == rep["unsaturated_jumps"]
+
+
+def test_a_switch_the_run_ended_too_soon_after_is_not_counted_as_late():
+    """A timeout 0.06 s after a switch (easy world 100854) leaves its recovery unmeasurable: counted
+    apart, not as a recovery that failed; one with its whole window and no recovery is late."""
+    from hil.campaign import report
+    sw = {"t_s": 90.23, "kind": "controller", "recovered_in_s": None, "saturated": False, "superseded": False,
+          "setpoint_moved": False}
+    run = {"outcome": "timeout", "time_s": 90.29, "t_min_s": 0.375, "switches": [sw], "tags": ["easy"],
+           "min_clearance_m": 0.1, "seed": 1}
+    rep = report([run], 1, 1, None, 100.0, "easy")
+    assert rep["switches_unmeasured"] == 1 and rep["unsaturated_jumps"] == 0
+    late = dict(run, time_s=95.0)
+    rep = report([late], 1, 1, None, 100.0, "easy")
+    assert rep["switches_unmeasured"] == 0 and rep["unsaturated_jumps"] == 1
+    assert rep["unsaturated_jumps_recovered_within_t_min"] == 0
