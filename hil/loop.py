@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 from firmware_py import Params
 from firmware_py.avoidance.shapes import from_segment
@@ -108,13 +108,15 @@ def trace_row(truth: tuple[float, float, float, float], r: Record) -> tuple:
 
 def run_closed_loop(scenario: Scenario, params: Params, rate_hz: float = 100.0,
                     time_limit_s: float | None = None, faults: str | None = None,
-                    fault_seed: int | None = None) -> Run:
+                    fault_seed: int | None = None,
+                    observe: "Callable[[ControllerNode], None] | None" = None) -> Run:
     """Controller node + plant node at a fixed period, frames handed over directly (no bus).
 
     Every value crosses the same DBC codec as over CAN (quantised wheel commands, 24-bit encoder
     counters, 1 mm ranges at the RANGES cycle time), in the order the lockstep SIL delivers them, so
     a lockstep SIL run of the same scenario gives the same trace, byte for byte. ``faults``: a
     ``hil.faults`` SPEC applied between the two nodes (CRCs on, the controller audited).
+    ``observe(ctrl)``: called after every controller tick (a replay reads the state it drew from).
     """
     period = 1.0 / rate_hz
     limit = default_time_limit(scenario, params) if time_limit_s is None else time_limit_s
@@ -149,6 +151,8 @@ def run_closed_loop(scenario: Scenario, params: Params, rate_hz: float = 100.0,
         else:
             _faulty_exchange(layer, ctrl, plant, k * period, period, run)
         rec = ctrl.records[-1]
+        if observe is not None:
+            observe(ctrl)
         run.rows.append(trace_row(plant.truth[-1], rec))
         if rec.mode == Mode.GOAL_REACHED:
             run.outcome, run.time_s = "reached", k * period

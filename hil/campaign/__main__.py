@@ -1,0 +1,5 @@
+import sys
+
+from hil.campaign.cli import main
+
+sys.exit(main())

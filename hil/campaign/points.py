@@ -1,0 +1,172 @@
+"""A campaign's parameter points: the base settings, the sweep grid over them, and one run's task.
+
+A *point* is a flat mapping of config keys to values: ``rate`` (Hz), ``controller.KEY`` (any key of
+the ``[controller]`` table) and ``robot.KEY`` (any key of the ``[robot]`` table, both sides: the
+plant's physics and the controller's belief, as in a scenario file). Values on the command line are
+TOML literals (``0.3``, ``true``, ``[1, 2]``) or bare strings (``paper``); every point is validated by
+the same loaders as a scenario file before any run starts, so a bad key or a value of the wrong type
+is an error naming it, not a failed campaign.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+import time
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+from firmware_py.params import ConfigError, ControllerParams, RobotGeometry
+from plant_sim import Scenario, ScenarioError
+from plant_sim.physics import PlantParams
+from plant_sim.scenario import _robot
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+SECTIONS = ("rate", "controller.", "robot.")
+
+
+class PointError(ValueError):
+    """A sweep or override key or value that no run could use; the message names it."""
+
+
+def parse_value(text: str) -> Any:
+    """A TOML literal (number, boolean, array, quoted string), else the bare text as a string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def check_key(key: str) -> None:
+    if key == "rate":
+        return
+    section, _, name = key.partition(".")
+    known = {"controller": {f.name for f in dataclasses.fields(ControllerParams)},
+             "robot": {f.name for f in dataclasses.fields(PlantParams)} | {f.name for f in dataclasses.fields(RobotGeometry)}}
+    if section not in known or not name:
+        raise PointError(f"{key!r}: unknown key (sweepable: rate, controller.KEY, robot.KEY)")
+    if name not in known[section]:
+        raise PointError(f"{key!r}: unknown key (known in {section}: {', '.join(sorted(known[section]))})")
+
+
+def parse_sweep(specs: list[str]) -> list[tuple[str, tuple[Any, ...]]]:
+    """``KEY=V1,V2,...`` options into axes; a key twice, an unknown key or no value is an error."""
+    axes: list[tuple[str, tuple[Any, ...]]] = []
+    for spec in specs:
+        key, sep, values = spec.partition("=")
+        key = key.strip()
+        if not sep or not values.strip():
+            raise PointError(f"--sweep {spec!r}: expected KEY=V1,V2,...")
+        check_key(key)
+        if any(k == key for k, _ in axes):
+            raise PointError(f"--sweep {key}: given twice")
+        vals = tuple(parse_value(v.strip()) for v in _split(values))
+        if len(set(map(repr, vals))) != len(vals):
+            raise PointError(f"--sweep {key}: a value repeated in {values!r}")
+        axes.append((key, vals))
+    return axes
+
+
+def _split(values: str) -> list[str]:
+    """Split on commas outside brackets, so array values ([1, 2]) survive."""
+    out, depth, cur = [], 0, ""
+    for ch in values:
+        if ch == "," and depth == 0:
+            out.append(cur)
+            cur = ""
+            continue
+        depth += (ch == "[") - (ch == "]")
+        cur += ch
+    out.append(cur)
+    return out
+
+
+def grid(base: Mapping[str, Any], axes: list[tuple[str, tuple[Any, ...]]]) -> list[dict[str, Any]]:
+    """Every combination of the axes over the base point (the first axis varies slowest)."""
+    points = []
+    for combo in itertools.product(*(vals for _, vals in axes)):
+        p = dict(base)
+        p.update(zip((k for k, _ in axes), combo))
+        if isinstance(p.get("rate"), int) and not isinstance(p.get("rate"), bool):
+            p["rate"] = float(p["rate"])   # one name for one rate: 100 and 100.0 are the same point
+        points.append(dict(sorted(p.items())))
+    return points
+
+
+def point_hash(family: str, point: Mapping[str, Any]) -> str:
+    """A stable name for a point: a run's result depends on its family, its point and its seed only."""
+    doc = json.dumps({"family": family, "point": dict(sorted(point.items()))}, sort_keys=True)
+    return hashlib.sha256(doc.encode()).hexdigest()[:12]
+
+
+def point_label(point: Mapping[str, Any], axes_keys: list[str] | None = None) -> str:
+    keys = axes_keys if axes_keys is not None else sorted(point)
+    return " ".join(f"{k}={point[k]}" for k in keys) or "(defaults)"
+
+
+def apply_point(sc: Scenario, point: Mapping[str, Any]) -> tuple[Scenario, dict[str, Any], float]:
+    """(scenario with robot.* applied, controller overrides, rate_hz); ScenarioError/PointError if bad."""
+    rate = point.get("rate", 100.0)
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate) \
+            or not 0.0 < rate <= 10000.0:
+        raise PointError(f"rate: expected a number in (0, 10000] Hz, got {rate!r}")
+    ctl = {k.partition(".")[2]: v for k, v in point.items() if k.startswith("controller.")}
+    robot = {k.partition(".")[2]: v for k, v in point.items() if k.startswith("robot.")}
+    if robot:
+        plant_keys = {f.name for f in dataclasses.fields(PlantParams)}
+        checked = _robot("robot", {k: v for k, v in robot.items() if k in plant_keys})
+        sc = dataclasses.replace(sc, robot=dataclasses.replace(
+            sc.robot, **{k: getattr(checked, k) for k in robot if k in plant_keys}),
+            robot_table={**sc.robot_table, **robot})
+    return sc, ctl, float(rate)
+
+
+def validate(family: str, points: list[dict[str, Any]]) -> None:
+    """Build every point's parameters for its family's first world: a bad value fails here, named."""
+    from hil.loop import controller_params
+    from hil.worlds import world
+    sc0 = world(family, 0)
+    for p in points:
+        for k in p:
+            check_key(k)
+        try:
+            sc, ctl, _ = apply_point(sc0, p)
+            controller_params(sc, ctl)
+        except (ConfigError, ScenarioError) as e:
+            raise PointError(f"{point_label(p)}: {e}") from None
+
+
+@dataclass(frozen=True)
+class Task:
+    """One run: a world of ``family`` from ``seed`` under ``point``. Picklable, for any executor."""
+    family: str
+    seed: int
+    point: tuple[tuple[str, Any], ...]
+
+    @property
+    def key(self) -> tuple[str, int]:
+        return point_hash(self.family, dict(self.point)), self.seed
+
+
+def run_task(task: Task) -> dict[str, Any]:
+    """The run's row: its summary (outcome, time, clearance, path, switches) with its identity.
+
+    ``wall_s`` is the only field that is not a function of the task (the worker's own measure)."""
+    from hil.loop import controller_params, run_closed_loop
+    from hil.worlds import world
+    t0 = time.perf_counter()
+    point = dict(task.point)
+    sc, ctl, rate = apply_point(world(task.family, task.seed), point)
+    run = run_closed_loop(sc, controller_params(sc, ctl), rate)
+    s = run.summary()
+    s.update(seed=task.seed, family=task.family, tags=list(sc.tags), n_obstacles=len(sc.world.obstacles),
+             n_walls=len(sc.world.walls), point=point, point_hash=task.key[0],
+             wall_s=round(time.perf_counter() - t0, 4))
+    return s

@@ -1,0 +1,225 @@
+"""Campaign statistics: one point's report, a sweep's table, and the comparison of two campaigns.
+
+Rates carry Wilson 95 % score intervals (exact enough at 0 % and 100 %, where the normal
+approximation gives a zero-width interval); a difference between two campaigns carries Newcombe's
+hybrid interval, and with the same seeds on both sides the runs are also paired (seeds that changed
+outcome each way, McNemar's exact test), which sees much smaller effects than the rates alone.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from typing import Any, Mapping
+
+Z95 = 1.959963984540054
+
+
+def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval for k successes in n trials (0..1); (nan, nan) for n = 0."""
+    if n == 0:
+        return math.nan, math.nan
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return max(0.0, c - h), min(1.0, c + h)
+
+
+def newcombe(k1: int, n1: int, k2: int, n2: int) -> tuple[float, float]:
+    """95 % interval of p2 - p1 (Newcombe's method 10, from the two Wilson intervals)."""
+    p1, p2 = k1 / n1, k2 / n2
+    l1, u1 = wilson(k1, n1)
+    l2, u2 = wilson(k2, n2)
+    d = p2 - p1
+    return d - math.sqrt((p2 - l2) ** 2 + (u1 - p1) ** 2), d + math.sqrt((u2 - p2) ** 2 + (p1 - l1) ** 2)
+
+
+def mcnemar_p(b: int, c: int) -> float:
+    """Two-sided exact McNemar p-value for b and c discordant pairs."""
+    n = b + c
+    if n == 0:
+        return 1.0
+    k = min(b, c)
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2 ** n
+    return min(1.0, 2 * tail)
+
+
+def report(results: list[dict[str, Any]], first: int, count: int, overrides: dict[str, Any] | None,
+           rate_hz: float, family: str) -> dict[str, Any]:
+    """The campaign's statistics from its runs' summaries (also from a campaign.json's results)."""
+    outcomes = Counter(r["outcome"] for r in results)
+    t_min = results[0]["t_min_s"] if results else math.nan
+    period = 1.0 / rate_hz
+    # a switch the run ended (time limit) less than t_min + T after, unrecovered: not measurable
+    switches, unmeasured = [], 0
+    for r in results:
+        for sw in r["switches"]:
+            if sw["recovered_in_s"] is None and sw["t_s"] + t_min + period > r["time_s"] + 1e-9:
+                unmeasured += 1
+            else:
+                switches.append(sw)
+    # Switches whose V jumped above its target, were never cut by saturation, kept their set-point
+    # and ran their course: the ones eq. 12 promises a recovery within t_min for.
+    jumps = [sw for sw in switches if sw["recovered_in_s"] != 0.0]
+    unsat = [sw for sw in jumps if not sw["saturated"] and not sw["superseded"] and not sw.get("setpoint_moved")]
+    by_tag: dict[str, Counter] = {}
+    for r in results:
+        for tag in r["tags"]:
+            by_tag.setdefault(tag, Counter())[r["outcome"]] += 1
+    return {
+        "count": count,
+        "family": family,
+        "by_feature": {k: dict(v) for k, v in sorted(by_tag.items())},
+        "first_seed": first,
+        "overrides": overrides or {},
+        "outcomes": dict(outcomes),
+        "reached_ratio": outcomes["reached"] / count if count else math.nan,
+        "reached_ci95": wilson(outcomes["reached"], len(results)),
+        "collisions": outcomes["collision"],
+        "min_clearance_m": min(r["min_clearance_m"] for r in results),
+        "mean_time_s": sum(r["time_s"] for r in results if r["outcome"] == "reached") / max(1, outcomes["reached"]),
+        "switches": len(switches),
+        "switches_unmeasured": unmeasured,
+        "switches_saturated": sum(1 for sw in switches if sw["saturated"]),
+        "jumps": len(jumps),
+        "jumps_superseded": sum(1 for sw in jumps if sw["superseded"]),
+        "jumps_setpoint_moved": sum(1 for sw in jumps if sw.get("setpoint_moved") and not sw["superseded"]),
+        "unsaturated_jumps": len(unsat),
+        "unsaturated_jumps_recovered_within_t_min": sum(
+            1 for sw in unsat if sw["recovered_in_s"] is not None and sw["recovered_in_s"] <= t_min + period + 1e-9),
+        "worst_recovery_s": max((sw["recovered_in_s"] for sw in unsat if sw["recovered_in_s"] is not None), default=None),
+        "t_min_s": t_min,
+        "failed_seeds": [(r["seed"], r["outcome"]) for r in results if r["outcome"] != "reached"],
+        "results": results,
+    }
+
+
+def format_report(rep: dict[str, Any]) -> str:
+    o = rep["outcomes"]
+    lines = [
+        f"campaign: {rep['count']} {rep.get('family', 'easy')} worlds from seed {rep['first_seed']}, "
+        f"overrides {rep['overrides'] or 'none'}",
+        f"  reached {o.get('reached', 0)} ({100 * rep['reached_ratio']:.1f} %, 95 % CI "
+        f"{_pct(rep.get('reached_ci95', (math.nan, math.nan)))}), collisions {o.get('collision', 0)}, "
+        f"timeouts {o.get('timeout', 0)}",
+        f"  min clearance {rep['min_clearance_m']:.3f} m, mean time to target {rep['mean_time_s']:.1f} s",
+        f"  switches {rep['switches']} (saturated {rep['switches_saturated']}; "
+        f"{rep.get('switches_unmeasured', 0)} more too near the run's end to measure); V jumps {rep['jumps']}, of which "
+        f"superseded {rep['jumps_superseded']}, set-point moved {rep['jumps_setpoint_moved']}",
+        f"  unsaturated, not superseded, set-point-stable jumps {rep['unsaturated_jumps']}: recovered within "
+        f"t_min + T {rep['unsaturated_jumps_recovered_within_t_min']} (worst {rep['worst_recovery_s']} s, "
+        f"t_min {rep['t_min_s']:.3f} s)",
+    ]
+    if rep.get("family") == "hard":
+        for tag, c in rep["by_feature"].items():
+            n = sum(c.values())
+            lines.append(f"  {tag:12s} {n:5d} worlds: reached {c.get('reached', 0)} ({100 * c.get('reached', 0) / n:.1f} %), "
+                         f"collisions {c.get('collision', 0)}, timeouts {c.get('timeout', 0)}")
+    if rep["failed_seeds"]:
+        lines.append(f"  failed seeds: {rep['failed_seeds']}")
+    return "\n".join(lines)
+
+
+def _pct(ci: tuple[float, float]) -> str:
+    return f"{100 * ci[0]:.1f}-{100 * ci[1]:.1f} %"
+
+
+OUTCOMES = ("reached", "collision", "timeout")
+
+
+def sweep_table(reports: list[tuple[Mapping[str, Any], dict[str, Any]]], keys: list[str]) -> str:
+    """One line per grid point: its reached rate (with CI), collisions, timeouts and the guarantee."""
+    head = [*keys, "runs", "reached %", "95 % CI", "coll.", "timeouts", "min clear. m", "recovered/jumps", "worst rec. s"]
+    rows = []
+    for point, rep in reports:
+        o = rep["outcomes"]
+        rows.append([*(str(point.get(k)) for k in keys), str(rep["count"]), f"{100 * rep['reached_ratio']:.1f}",
+                     _pct(rep["reached_ci95"]), str(o.get("collision", 0)), str(o.get("timeout", 0)),
+                     f"{rep['min_clearance_m']:.3f}",
+                     f"{rep['unsaturated_jumps_recovered_within_t_min']}/{rep['unsaturated_jumps']}",
+                     "-" if rep["worst_recovery_s"] is None else f"{rep['worst_recovery_s']:.3f}"])
+    widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
+    line = lambda r: "| " + " | ".join(c.ljust(w) for c, w in zip(r, widths)) + " |"
+    return "\n".join([line(head), "|" + "|".join("-" * (w + 2) for w in widths) + "|", *map(line, rows)])
+
+
+def _by_point(rows: list[dict[str, Any]]) -> dict[str, tuple[dict[str, Any], list[dict[str, Any]]]]:
+    out: dict[str, tuple[dict[str, Any], list[dict[str, Any]]]] = {}
+    for r in rows:
+        key = f"{r['family']} " + " ".join(f"{k}={v}" for k, v in sorted(r["point"].items()))
+        out.setdefault(key, (r["point"], []))[1].append(r)
+    return out
+
+
+def compare(rows_a: list[dict[str, Any]], rows_b: list[dict[str, Any]]) -> dict[str, Any]:
+    """B against A: per matching point (or the one point of each), outcome rates and differences
+    with 95 % intervals, per-feature reached rates, and the paired view on the seeds both ran."""
+    pa, pb = _by_point(rows_a), _by_point(rows_b)
+    pairs = [(k, k) for k in pa if k in pb]
+    if not pairs and len(pa) == 1 and len(pb) == 1:
+        pairs = [(next(iter(pa)), next(iter(pb)))]
+    out = {"pairs": [], "only_a": sorted(set(pa) - {a for a, _ in pairs}),
+           "only_b": sorted(set(pb) - {b for _, b in pairs})}
+    for ka, kb in pairs:
+        ra, rb = pa[ka][1], pb[kb][1]
+        na, nb = len(ra), len(rb)
+        ca, cb = Counter(r["outcome"] for r in ra), Counter(r["outcome"] for r in rb)
+        rates = {}
+        for o in OUTCOMES:
+            rates[o] = {"a": ca[o] / na, "a_ci95": wilson(ca[o], na), "b": cb[o] / nb, "b_ci95": wilson(cb[o], nb),
+                        "diff": cb[o] / nb - ca[o] / na, "diff_ci95": newcombe(ca[o], na, cb[o], nb)}
+        feats: dict[str, dict[str, Any]] = {}
+        tags = sorted({t for r in ra + rb for t in r["tags"]})
+        for t in tags:
+            fa = [r for r in ra if t in r["tags"]]
+            fb = [r for r in rb if t in r["tags"]]
+            if not fa or not fb:
+                continue
+            ka_, kb_ = sum(r["outcome"] == "reached" for r in fa), sum(r["outcome"] == "reached" for r in fb)
+            feats[t] = {"n_a": len(fa), "n_b": len(fb), "a": ka_ / len(fa), "b": kb_ / len(fb),
+                        "diff_ci95": newcombe(ka_, len(fa), kb_, len(fb))}
+        sa, sb = {r["seed"]: r for r in ra}, {r["seed"]: r for r in rb}
+        common = sorted(set(sa) & set(sb))
+        lost = [s for s in common if sa[s]["outcome"] == "reached" and sb[s]["outcome"] != "reached"]
+        gained = [s for s in common if sa[s]["outcome"] != "reached" and sb[s]["outcome"] == "reached"]
+        both = [s for s in common if sa[s]["outcome"] == sb[s]["outcome"] == "reached"]
+        out["pairs"].append({
+            "a": ka, "b": kb, "n_a": na, "n_b": nb, "rates": rates, "by_feature": feats,
+            "paired_seeds": len(common), "lost": lost, "gained": gained, "mcnemar_p": mcnemar_p(len(lost), len(gained)),
+            "min_clearance_m": (min(r["min_clearance_m"] for r in ra), min(r["min_clearance_m"] for r in rb)),
+            "mean_time_both_reached_s": (sum(sa[s]["time_s"] for s in both) / len(both) if both else None,
+                                         sum(sb[s]["time_s"] for s in both) / len(both) if both else None),
+        })
+    return out
+
+
+def format_compare(c: dict[str, Any]) -> str:
+    lines = []
+    for p in c["pairs"]:
+        lines.append(f"A: {p['a']} ({p['n_a']} runs)\nB: {p['b']} ({p['n_b']} runs)")
+        for o, r in p["rates"].items():
+            lo, hi = r["diff_ci95"]
+            sig = "" if lo <= 0.0 <= hi else "  (differs)"
+            lines.append(f"  {o:9s} A {100 * r['a']:5.1f} % [{_pct(r['a_ci95'])}]  B {100 * r['b']:5.1f} % "
+                         f"[{_pct(r['b_ci95'])}]  B-A {100 * r['diff']:+5.1f} points [{100 * lo:+.1f}, {100 * hi:+.1f}]{sig}")
+        if p["paired_seeds"]:
+            lines.append(f"  paired on {p['paired_seeds']} seeds: reached in A only {len(p['lost'])}, in B only "
+                         f"{len(p['gained'])} (McNemar exact p = {p['mcnemar_p']:.3g})")
+            if p["lost"]:
+                lines.append(f"    reached in A only: {p['lost'][:20]}{' ...' if len(p['lost']) > 20 else ''}")
+            if p["gained"]:
+                lines.append(f"    reached in B only: {p['gained'][:20]}{' ...' if len(p['gained']) > 20 else ''}")
+            ta, tb = p["mean_time_both_reached_s"]
+            if ta is not None:
+                lines.append(f"  mean time where both reached: A {ta:.2f} s, B {tb:.2f} s")
+        lines.append(f"  min clearance: A {p['min_clearance_m'][0]:.3f} m, B {p['min_clearance_m'][1]:.3f} m")
+        for t, f in p["by_feature"].items():
+            lo, hi = f["diff_ci95"]
+            lines.append(f"  {t:12s} reached A {100 * f['a']:5.1f} % of {f['n_a']:5d}  B {100 * f['b']:5.1f} % of "
+                         f"{f['n_b']:5d}  B-A [{100 * lo:+.1f}, {100 * hi:+.1f}] points")
+    for k in c["only_a"]:
+        lines.append(f"only in A: {k}")
+    for k in c["only_b"]:
+        lines.append(f"only in B: {k}")
+    return "\n".join(lines)
