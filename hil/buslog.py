@@ -262,6 +262,8 @@ class BusTrace:
     k1: list[float] = field(default_factory=list)
     x: list[float] = field(default_factory=list)
     y: list[float] = field(default_factory=list)
+    theta: list[float] = field(default_factory=list)
+    events: list[int] = field(default_factory=list)     #: CTRL_STATUS.Events of each status
     pose_tick: list[int] = field(default_factory=list)  #: the controller tick of each CTRL_POSE
     frames: int = 0
     undecodable: int = 0
@@ -303,9 +305,11 @@ def read_bus_log(path: Path, db=None) -> BusTrace:
             bt.mode.append(MODE_NAMES[pending.mode] if pending.mode < len(MODE_NAMES) else "?")
             bt.V.append(0.5 * f.theta_tilde ** 2)
             bt.k1.append(f.k1)
+            bt.events.append(int(pending.events))
         elif isinstance(f, CtrlPose):
             bt.x.append(f.x_m)
             bt.y.append(f.y_m)
+            bt.theta.append(f.theta_rad)
             bt.pose_tick.append(pending_tick)
     return bt
 

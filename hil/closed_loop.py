@@ -1,6 +1,6 @@
 """python -m hil.closed_loop: controller core + plant model in one process at a fixed period.
 
-Writes summary.json, trace.csv, trajectory.png and lyapunov.png to --out. Exit 0 when the run
+Writes summary.json, trace.csv, world.json (for hil.replay), trajectory.png and lyapunov.png to --out. Exit 0 when the run
 completed, whatever its outcome; 2 on bad input (scenario, parameters, options).
 """
 
@@ -75,6 +75,8 @@ def write_outputs(out: Path, run, plots: bool = True) -> dict:
                              "safe_stop_share": round(sum(1 for r in run.records if r.mode.name == "SAFE_STOP")
                                                       / max(1, len(run.records)), 4)}
     (out / "trace.csv").write_text(trace_csv(run.rows), encoding="utf-8")
+    from hil.replay import world_doc
+    (out / "world.json").write_text(json.dumps(world_doc(run.scenario, run.params), indent=1) + "\n", encoding="utf-8")
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     if plots:
         from hil.plots import plot_run

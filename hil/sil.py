@@ -2,7 +2,7 @@
 
 Starts ``python -m firmware_py`` and ``python -m plant_sim``, logs every frame with python-can's
 Logger (candump .log), waits for the end of the run, stops both, and writes to --out:
-summary.json, trace.csv (merged from the plant's ground truth and the controller's own record, in
+summary.json, world.json (for hil.replay), trace.csv (merged from the plant's ground truth and the controller's own record, in
 the in-process loop's format), truth.csv, controller.csv, bus.log, and figures redrawn from the
 bus log alone (bus_lyapunov.png, bus_trajectory.png).
 
@@ -192,6 +192,8 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
     for stale in ("summary.json", "trace.csv", "bus.log", "controller_stats.json"):
         (out / stale).unlink(missing_ok=True)   # never mistake a previous run's files for this one's
     (out / "params.toml").write_text(params_to_toml(params), encoding="utf-8")
+    from hil.replay import world_doc
+    (out / "world.json").write_text(json.dumps(world_doc(sc, params), indent=1) + "\n", encoding="utf-8")
     limit = default_time_limit(sc, params) if time_limit_s is None else time_limit_s
     bus_args = ["-i", iface, "-c", channel] + (["-b", str(bitrate)] if bitrate else [])
     plant_bus_args = bus_args

@@ -15,7 +15,8 @@ def run(*args, timeout=60):
 
 
 @pytest.mark.parametrize("module", ["firmware_py", "plant_sim", "hil.sil", "hil.closed_loop", "hil.paper_figures",
-                                    "hil.campaign", "can_db", "hil.timing", "hil.probe", "hil.profile", "hil.buslog"])
+                                    "hil.campaign", "can_db", "hil.timing", "hil.probe", "hil.profile", "hil.buslog",
+                                    "hil.replay"])
 def test_help(module):
     r = run(module, "--help")
     assert r.returncode == 0 and "usage" in r.stdout
