@@ -180,7 +180,7 @@ def test_the_cli_runs_a_sweep_on_a_dask_cluster(tmp_path, capsys):
 def test_an_unreachable_scheduler_exits_2_naming_it(tmp_path):
     pytest.importorskip("distributed")
     r = subprocess.run([sys.executable, "-m", "hil.campaign", "--count", "1", "--scheduler", "tcp://127.0.0.1:9",
-                        "--out", str(tmp_path / "c")], capture_output=True, text=True, timeout=120)
+                        "--scheduler-timeout", "2", "--out", str(tmp_path / "c")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "--scheduler tcp://127.0.0.1:9" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "c").exists()
 

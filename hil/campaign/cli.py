@@ -60,6 +60,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=cliargs.positive_int, default=_cpus(),
                    help=f"local worker processes (default: the CPUs this process may use, here {_cpus()})")
     p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask distributed scheduler (tcp://HOST:PORT)")
+    p.add_argument("--scheduler-timeout", type=cliargs.positive, default=30.0, metavar="S",
+                   help="give up connecting to --scheduler after S seconds (default 30)")
     p.add_argument("--out", type=Path, help="campaign directory: results.sqlite, campaign.json "
                                             "(default out/campaign/FAMILY-FIRST-COUNT-HASH)")
     p.add_argument("--resume", action="store_true", help="continue the campaign in --out: run only the missing rows")
@@ -67,6 +69,8 @@ def parser() -> argparse.ArgumentParser:
                    help="auto: a bar on a terminal, else a line every --progress-every seconds")
     p.add_argument("--progress-every", type=cliargs.non_negative, default=10.0, metavar="S")
     p.add_argument("--report", type=Path, metavar="DIR", help="write DIR/report.html with its PNGs")
+    p.add_argument("--report-worst", type=cliargs.non_negative_int, default=4, metavar="N",
+                   help="maps of the N worst worlds per grid point in the report (re-run from their seeds; default 4)")
     p.add_argument("--plot-failures", type=cliargs.non_negative_int, default=0, metavar="N",
                    help="re-run the first N failed worlds (deterministic) and draw each, OUT/failure_SEED.png")
     return p
@@ -110,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.resume and not path.exists():
         p.error(f"--resume: no campaign in {out} ({FILENAME} missing)")
     try:
-        executor = make_executor(a.jobs, a.scheduler)
+        executor = make_executor(a.jobs, a.scheduler, a.scheduler_timeout)
     except SchedulerError as e:
         p.error(str(e))
     out.mkdir(parents=True, exist_ok=True)
@@ -172,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
                              a.family, seed, point)
     if a.report is not None:
         from hil.campaign.figures import write_report
-        html = write_report(a.report, spec, reports)
+        html = write_report(a.report, spec, reports, a.report_worst)
         print(f"report: {html}")
     return 0
 

@@ -93,7 +93,7 @@ class DaskExecutor(Executor):
     """Runs on a ``dask.distributed`` cluster: ``dask scheduler`` on one machine, ``dask worker ADDRESS``
     on each (every worker with this project installed, same version)."""
 
-    def __init__(self, address: str, timeout_s: float = 10.0) -> None:
+    def __init__(self, address: str, timeout_s: float = 30.0) -> None:
         try:
             from distributed import Client
         except ImportError:
@@ -124,7 +124,7 @@ class DaskExecutor(Executor):
         return f"Dask scheduler {self.address}, {self.workers} worker threads"
 
 
-def make_executor(jobs: int = 1, scheduler: str | None = None) -> Executor:
+def make_executor(jobs: int = 1, scheduler: str | None = None, timeout_s: float = 30.0) -> Executor:
     if scheduler:
-        return DaskExecutor(scheduler)
+        return DaskExecutor(scheduler, timeout_s)
     return PoolExecutor(jobs) if jobs > 1 else SerialExecutor()

@@ -115,6 +115,15 @@ def _worst(rows: list[dict[str, Any]], n: int) -> list[dict[str, Any]]:
     return sorted(rows, key=lambda r: (rank.get(r["outcome"], 3), r["min_clearance_m"], r["seed"]))[:n]
 
 
+def _html_table(markdown: str) -> str:
+    """The sweep table (markdown, as printed) as an HTML table."""
+    lines = [ln for ln in markdown.splitlines() if not ln.startswith("|-")]
+    cells = [[html.escape(c.strip()) for c in ln.strip("|").split("|")] for ln in lines]
+    head = "".join(f"<th>{c}</th>" for c in cells[0])
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in row) + "</tr>" for row in cells[1:])
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
 def _img(path: Path, alt: str) -> str:
     data = base64.b64encode(path.read_bytes()).decode()
     return f'<figure><img alt="{html.escape(alt)}" src="data:image/png;base64,{data}"><figcaption>' \
@@ -129,7 +138,7 @@ def write_report(out: Path, spec, reports: Sequence[tuple[Mapping[str, Any], dic
              f"comes from its family and seed alone: <code>python -m hil.campaign --family {spec.family} --first "
              f"SEED --count 1</code> re-runs one.</p>"]
     if len(reports) > 1:
-        parts.append("<h2>Grid</h2><pre>" + html.escape(sweep_table(list(reports), list(spec.axes))) + "</pre>")
+        parts.append("<h2>Grid</h2>" + _html_table(sweep_table(list(reports), list(spec.axes))))
     for i, (point, rep) in enumerate(reports):
         rows = rep["results"]
         tag = f"p{i}"
@@ -154,7 +163,8 @@ def write_report(out: Path, spec, reports: Sequence[tuple[Mapping[str, Any], dic
         _recovery_png(f3, rows, rep["t_min_s"], 1.0 / float(point.get("rate", 100.0)))
         parts += [_img(f1, "outcome rates by feature"), _img(f2, "minimum clearance per run"),
                   _img(f3, "recovery time after a switch, against t_min")]
-        parts.append("<h3>Worst worlds</h3>")
+        if worst:
+            parts.append("<h3>Worst worlds</h3>")
         for r in _worst(rows, worst):
             fp = out / f"{tag}_world_{r['seed']}.png"
             plot_failure(fp, spec.family, r["seed"], point)
