@@ -256,3 +256,15 @@ def test_the_report_is_one_self_contained_html_with_its_pngs(tmp_path):
     assert len([n for n in pngs if n.startswith("p0_world_")]) == 3
     assert html.count("data:image/png;base64,") == len(pngs) and "Worst worlds" in html
     assert "src=\"http" not in html and "<script" not in html
+
+
+def test_a_run_that_raises_is_a_row_counted_as_an_error_not_the_end_of_the_campaign():
+    bad = run_task(Task("easy", 2, (("rate", 100.0), ("controller.gain", "fast"))))   # past validation on purpose
+    assert bad["outcome"] == "error" and "controller.gain" in bad["error"] and bad["seed"] == 2
+    good = run_task(Task("easy", 3, (("rate", 100.0),)))
+    rep = stats.report([good, bad], 2, 2, None, 100.0, "easy")
+    assert rep["errors"] == 1 and rep["reached_ratio"] <= 0.5 and (2, "error") in rep["failed_seeds"]
+    assert rep["min_clearance_m"] == good["min_clearance_m"] and "ERRORS 1" in stats.format_report(rep)
+    head, _, row = stats.sweep_table([({"rate": 100.0}, rep)], ["rate"]).splitlines()
+    cols = [c.strip() for c in head.strip("|").split("|")]
+    assert [c.strip() for c in row.strip("|").split("|")][cols.index("errors")] == "1"

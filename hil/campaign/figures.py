@@ -15,7 +15,7 @@ from typing import Any, Mapping, Sequence
 from hil.campaign.points import apply_point, point_label
 from hil.campaign.stats import OUTCOMES, sweep_table, wilson
 
-COLORS = {"reached": "tab:green", "collision": "tab:red", "timeout": "tab:orange"}
+COLORS = {"reached": "tab:green", "collision": "tab:red", "timeout": "tab:orange", "error": "tab:purple"}
 
 
 def _plt():
@@ -72,6 +72,7 @@ def _features_png(path: Path, rows: list[dict[str, Any]]) -> None:
 def _clearance_png(path: Path, rows: list[dict[str, Any]]) -> None:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7.5, 3.4))
+    rows = [r for r in rows if math.isfinite(r["min_clearance_m"])]   # a run that raised has none
     c = [1000 * r["min_clearance_m"] for r in rows]
     hi = max(c) if c else 1.0
     bins = [min(0.0, min(c, default=0.0))] + [hi * i / 40 for i in range(1, 41)]
@@ -112,6 +113,7 @@ def _recovery_png(path: Path, rows: list[dict[str, Any]], t_min: float, period: 
 def _worst(rows: list[dict[str, Any]], n: int) -> list[dict[str, Any]]:
     """Failures first (collisions, then timeouts), then the lowest clearances."""
     rank = {"collision": 0, "timeout": 1, "reached": 2}
+    rows = [r for r in rows if r["outcome"] != "error"]   # nothing to draw: the report lists them
     return sorted(rows, key=lambda r: (rank.get(r["outcome"], 3), r["min_clearance_m"], r["seed"]))[:n]
 
 
@@ -151,6 +153,8 @@ def write_report(out: Path, spec, reports: Sequence[tuple[Mapping[str, Any], dic
                      f"interval {100 * lo:.1f}–{100 * hi:.1f} %)</td></tr>"
                      f"<tr><th>collisions</th><td>{o.get('collision', 0)}</td></tr>"
                      f"<tr><th>timeouts</th><td>{o.get('timeout', 0)}</td></tr>"
+                     f"<tr><th>errors (runs that raised)</th><td>{o.get('error', 0)} "
+                     f"{html.escape('; '.join(rep.get('error_messages', [])))}</td></tr>"
                      f"<tr><th>min clearance</th><td>{rep['min_clearance_m']:.3f} m</td></tr>"
                      f"<tr><th>switches recovered within t_min + T</th><td>"
                      f"{rep['unsaturated_jumps_recovered_within_t_min']} of {rep['unsaturated_jumps']} "

@@ -158,15 +158,23 @@ class Task:
 def run_task(task: Task) -> dict[str, Any]:
     """The run's row: its summary (outcome, time, clearance, path, switches) with its identity.
 
+    A run that raises is a row too (outcome ``error``, the exception in ``error``): one bad world
+    must not end a campaign of thousands, and it is counted and reported, never dropped.
     ``wall_s`` is the only field that is not a function of the task (the worker's own measure)."""
     from hil.loop import controller_params, run_closed_loop
     from hil.worlds import world
     t0 = time.perf_counter()
     point = dict(task.point)
-    sc, ctl, rate = apply_point(world(task.family, task.seed), point)
-    run = run_closed_loop(sc, controller_params(sc, ctl), rate)
-    s = run.summary()
-    s.update(seed=task.seed, family=task.family, tags=list(sc.tags), n_obstacles=len(sc.world.obstacles),
-             n_walls=len(sc.world.walls), point=point, point_hash=task.key[0],
+    tags: list[str] = []
+    try:
+        sc, ctl, rate = apply_point(world(task.family, task.seed), point)
+        tags = list(sc.tags)
+        run = run_closed_loop(sc, controller_params(sc, ctl), rate)
+        s = run.summary()
+        s.update(n_obstacles=len(sc.world.obstacles), n_walls=len(sc.world.walls))
+    except Exception as e:  # noqa: BLE001 - reported in the row, see the docstring
+        s = {"outcome": "error", "error": f"{type(e).__name__}: {e}", "time_s": 0.0, "min_clearance_m": math.inf,
+             "path_length_m": 0.0, "final_distance_m": None, "t_min_s": math.nan, "switches": []}
+    s.update(seed=task.seed, family=task.family, tags=tags or [task.family], point=point, point_hash=task.key[0],
              wall_s=round(time.perf_counter() - t0, 4))
     return s

@@ -47,7 +47,10 @@ class Progress:
                 print(self.line(), file=self.stream, flush=True)
 
     def _postfix(self) -> dict[str, int]:
-        return {k: self.counts.get(k, 0) for k in ("reached", "collision", "timeout")}
+        out = {k: self.counts.get(k, 0) for k in ("reached", "collision", "timeout")}
+        if self.counts.get("error"):
+            out["error"] = self.counts["error"]
+        return out
 
     def line(self) -> str:
         el = max(1e-9, time.monotonic() - self.t0)

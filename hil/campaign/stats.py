@@ -49,7 +49,7 @@ def report(results: list[dict[str, Any]], first: int, count: int, overrides: dic
            rate_hz: float, family: str) -> dict[str, Any]:
     """The campaign's statistics from its runs' summaries (also from a campaign.json's results)."""
     outcomes = Counter(r["outcome"] for r in results)
-    t_min = results[0]["t_min_s"] if results else math.nan
+    t_min = next((r["t_min_s"] for r in results if r["outcome"] != "error"), math.nan)
     period = 1.0 / rate_hz
     # a switch the run ended (time limit) less than t_min + T after, unrecovered: not measurable
     switches, unmeasured = [], 0
@@ -77,6 +77,8 @@ def report(results: list[dict[str, Any]], first: int, count: int, overrides: dic
         "reached_ratio": outcomes["reached"] / count if count else math.nan,
         "reached_ci95": wilson(outcomes["reached"], len(results)),
         "collisions": outcomes["collision"],
+        "errors": outcomes["error"],
+        "error_messages": sorted({r["error"] for r in results if r["outcome"] == "error"})[:10],
         "min_clearance_m": min(r["min_clearance_m"] for r in results),
         "mean_time_s": sum(r["time_s"] for r in results if r["outcome"] == "reached") / max(1, outcomes["reached"]),
         "switches": len(switches),
@@ -102,7 +104,8 @@ def format_report(rep: dict[str, Any]) -> str:
         f"overrides {rep['overrides'] or 'none'}",
         f"  reached {o.get('reached', 0)} ({100 * rep['reached_ratio']:.1f} %, 95 % CI "
         f"{_pct(rep.get('reached_ci95', (math.nan, math.nan)))}), collisions {o.get('collision', 0)}, "
-        f"timeouts {o.get('timeout', 0)}",
+        f"timeouts {o.get('timeout', 0)}" + (f", ERRORS {o['error']} (runs that raised: {rep['error_messages']})"
+                                           if o.get("error") else ""),
         f"  min clearance {rep['min_clearance_m']:.3f} m, mean time to target {rep['mean_time_s']:.1f} s",
         f"  switches {rep['switches']} (saturated {rep['switches_saturated']}; "
         f"{rep.get('switches_unmeasured', 0)} more too near the run's end to measure); V jumps {rep['jumps']}, of which "
@@ -125,17 +128,19 @@ def _pct(ci: tuple[float, float]) -> str:
     return f"{100 * ci[0]:.1f}-{100 * ci[1]:.1f} %"
 
 
-OUTCOMES = ("reached", "collision", "timeout")
+OUTCOMES = ("reached", "collision", "timeout", "error")
 
 
 def sweep_table(reports: list[tuple[Mapping[str, Any], dict[str, Any]]], keys: list[str]) -> str:
     """One line per grid point: its reached rate (with CI), collisions, timeouts and the guarantee."""
-    head = [*keys, "runs", "reached %", "95 % CI", "coll.", "timeouts", "min clear. m", "recovered/jumps", "worst rec. s"]
+    head = [*keys, "runs", "reached %", "95 % CI", "coll.", "timeouts", "errors", "min clear. m", "recovered/jumps",
+            "worst rec. s"]
     rows = []
     for point, rep in reports:
         o = rep["outcomes"]
         rows.append([*(str(point.get(k)) for k in keys), str(rep["count"]), f"{100 * rep['reached_ratio']:.1f}",
                      _pct(rep["reached_ci95"]), str(o.get("collision", 0)), str(o.get("timeout", 0)),
+                     str(o.get("error", 0)),
                      f"{rep['min_clearance_m']:.3f}",
                      f"{rep['unsaturated_jumps_recovered_within_t_min']}/{rep['unsaturated_jumps']}",
                      "-" if rep["worst_recovery_s"] is None else f"{rep['worst_recovery_s']:.3f}"])
