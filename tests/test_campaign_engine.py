@@ -268,3 +268,22 @@ def test_a_run_that_raises_is_a_row_counted_as_an_error_not_the_end_of_the_campa
     head, _, row = stats.sweep_table([({"rate": 100.0}, rep)], ["rate"]).splitlines()
     cols = [c.strip() for c in head.strip("|").split("|")]
     assert [c.strip() for c in row.strip("|").split("|")][cols.index("errors")] == "1"
+
+
+def test_an_engine_that_fails_mid_campaign_keeps_the_rows_and_exits_1(tmp_path, monkeypatch, capsys):
+    """A Dask worker lost for good raises out of the engine (KilledWorker): rows kept, resume printed."""
+    from hil.campaign import cli
+
+    class Failing(SerialExecutor):
+        def imap_unordered(self, fn, tasks):
+            for i, t in enumerate(tasks):
+                if i == 2:
+                    raise RuntimeError("worker tcp://10.0.0.7:4242 lost")
+                yield fn(t)
+    monkeypatch.setattr(cli, "make_executor", lambda *a, **k: Failing())
+    out = tmp_path / "c"
+    assert cli.main(["--count", "4", "--rate", "20", "--out", str(out), "--progress", "none"]) == 1
+    err = capsys.readouterr().err
+    assert "the engine failed (RuntimeError: worker tcp://10.0.0.7:4242 lost)" in err and "--resume" in err
+    with ResultStore(out) as st:
+        assert st.count() == 2

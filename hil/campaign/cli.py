@@ -33,8 +33,10 @@ compare two campaigns (outcome rates with 95 % intervals, per feature, paired se
   python -m hil.campaign compare OUT_A OUT_B
 on a Dask cluster (see README: Campaigns on several machines):
   --scheduler tcp://HOST:8786
-exit status: 0 done; 2 bad input (also: a scheduler that cannot be reached, an existing store
-without --resume); 130 interrupted (every finished run kept, the resume command printed)."""
+exit status: 0 done; 1 the engine failed mid-campaign (a worker or the scheduler lost); 2 bad input
+(also: a scheduler that cannot be reached, an existing store without --resume); 130 interrupted.
+After 1 or 130 every finished run is kept and the command that resumes is printed. A run that
+raises is not an engine failure: it is a row with outcome "error", counted in the report."""
 
 
 def _cpus() -> int:
@@ -143,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
             prog.update(row)
     try:
         execute(tasks, executor, on_row)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Exception) as e:   # Ctrl-C, or the engine failed (a worker lost, a scheduler gone)
         executor.terminate()
         if prog is not None:
             prog.close()
@@ -151,12 +153,9 @@ def main(argv: list[str] | None = None) -> int:
         store.close()
         cmd = " ".join(["python -m hil.campaign", *map(shlex.quote, _without_resume(argv)),
                         *([] if a.out else ["--out", shlex.quote(str(out))]), "--resume"])
-        print(f"\ninterrupted: {n} of {spec.total} runs are kept in {path}; resume with:\n  {cmd}", file=sys.stderr)
-        return 130
-    except Exception:
-        executor.terminate()
-        store.close()
-        raise
+        why = "interrupted" if isinstance(e, KeyboardInterrupt) else f"stopped: the engine failed ({type(e).__name__}: {e})"
+        print(f"\n{why}: {n} of {spec.total} runs are kept in {path}; resume with:\n  {cmd}", file=sys.stderr)
+        return 130 if isinstance(e, KeyboardInterrupt) else 1
     executor.close()
     if prog is not None:
         prog.close()
