@@ -287,3 +287,12 @@ def test_an_engine_that_fails_mid_campaign_keeps_the_rows_and_exits_1(tmp_path, 
     assert "the engine failed (RuntimeError: worker tcp://10.0.0.7:4242 lost)" in err and "--resume" in err
     with ResultStore(out) as st:
         assert st.count() == 2
+
+
+def test_runtime_keys_are_sweepable_and_checked():
+    assert parse_sweep(["runtime.stale_encoder_periods=2,5"])[0] == ("runtime.stale_encoder_periods", (2, 5))
+    validate("easy", [{"rate": 100.0, "runtime.stale_encoder_periods": 5}])
+    with pytest.raises(PointError, match="runtime.stale_encoder_periods"):
+        validate("easy", [{"rate": 100.0, "runtime.stale_encoder_periods": 0}])
+    with pytest.raises(PointError, match="unknown key"):
+        parse_sweep(["base.profile=odrive"])

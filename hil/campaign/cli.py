@@ -26,12 +26,12 @@ from hil.campaign.store import FILENAME, ResultStore, StoreError
 from hil.worlds import FAMILIES
 
 EPILOG = """\
-sweeps and settings (KEY: rate, controller.KEY, robot.KEY; values are TOML literals or bare words):
+sweeps and settings (KEY: rate, controller.KEY, runtime.KEY, robot.KEY; values are TOML literals or bare words):
   --sweep controller.gain=constant,paper,discrete --sweep rate=10,20,50,100,200
-  --set robot.range_noise_sigma_m=0.01
+  --set robot.range_noise_std_m=0.01
 compare two campaigns (outcome rates with 95 % intervals, per feature, paired seeds):
   python -m hil.campaign compare OUT_A OUT_B
-on a Dask cluster (see README: Campaigns on several machines):
+on a Dask cluster (README: "Campaigns", engines):
   --scheduler tcp://HOST:8786
 exit status: 0 done; 1 the engine failed mid-campaign (a worker or the scheduler lost); 2 bad input
 (also: a scheduler that cannot be reached, an existing store without --resume); 130 interrupted.

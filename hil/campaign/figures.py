@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from hil.campaign.points import apply_point, point_label
+from hil.campaign.points import params_for, point_label
 from hil.campaign.stats import OUTCOMES, sweep_table, wilson
 
 COLORS = {"reached": "tab:green", "collision": "tab:red", "timeout": "tab:orange", "error": "tab:purple"}
@@ -28,11 +28,10 @@ def _plt():
 def plot_failure(path: Path, family: str, seed: int, point: Mapping[str, Any]) -> None:
     """One world's run drawn: the path, the obstacles with their R_cl, the last 300 switches."""
     from firmware_py.telemetry import Event
-    from hil.loop import controller_params, run_closed_loop
+    from hil.loop import run_closed_loop
     from hil.plots import plot_trajectory
     from hil.worlds import world
-    sc, ctl, rate = apply_point(world(family, seed), point)
-    params = controller_params(sc, ctl)
+    sc, params, rate = params_for(world(family, seed), point)
     run = run_closed_loop(sc, params, rate)
     xs, ys = [r[1] for r in run.rows], [r[2] for r in run.rows]
     mask = int(Event.CONTROLLER_SWITCH | Event.OBSTACLE_SWITCH | Event.PHASE_SWITCH)

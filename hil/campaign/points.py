@@ -1,8 +1,10 @@
 """A campaign's parameter points: the base settings, the sweep grid over them, and one run's task.
 
 A *point* is a flat mapping of config keys to values: ``rate`` (Hz), ``controller.KEY`` (any key of
-the ``[controller]`` table) and ``robot.KEY`` (any key of the ``[robot]`` table, both sides: the
-plant's physics and the controller's belief, as in a scenario file). Values on the command line are
+the ``[controller]`` table), ``runtime.KEY`` (the ``[runtime]`` table: staleness, E2E, status
+decimation...) and ``robot.KEY`` (any key of the ``[robot]`` table, both sides: the plant's physics
+and the controller's belief, as in a scenario file). ``[base]`` and ``[security]`` are not swept here:
+the in-process campaign drives the lcnav base (``hil.sil --base`` runs the others). Values on the command line are
 TOML literals (``0.3``, ``true``, ``[1, 2]``) or bare strings (``paper``); every point is validated by
 the same loaders as a scenario file before any run starts, so a bad key or a value of the wrong type
 is an error naming it, not a failed campaign.
@@ -19,7 +21,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from firmware_py.params import ConfigError, ControllerParams, RobotGeometry
+from firmware_py.params import ConfigError, ControllerParams, Params, RobotGeometry, RuntimeParams, params_from_tables
 from plant_sim import Scenario, ScenarioError
 from plant_sim.physics import PlantParams
 from plant_sim.scenario import _robot
@@ -29,7 +31,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
-SECTIONS = ("rate", "controller.", "robot.")
+SECTIONS = ("rate", "controller.", "runtime.", "robot.")
 
 
 class PointError(ValueError):
@@ -49,9 +51,10 @@ def check_key(key: str) -> None:
         return
     section, _, name = key.partition(".")
     known = {"controller": {f.name for f in dataclasses.fields(ControllerParams)},
+             "runtime": {f.name for f in dataclasses.fields(RuntimeParams)},
              "robot": {f.name for f in dataclasses.fields(PlantParams)} | {f.name for f in dataclasses.fields(RobotGeometry)}}
     if section not in known or not name:
-        raise PointError(f"{key!r}: unknown key (sweepable: rate, controller.KEY, robot.KEY)")
+        raise PointError(f"{key!r}: unknown key (sweepable: rate, controller.KEY, runtime.KEY, robot.KEY)")
     if name not in known[section]:
         raise PointError(f"{key!r}: unknown key (known in {section}: {', '.join(sorted(known[section]))})")
 
@@ -128,17 +131,26 @@ def apply_point(sc: Scenario, point: Mapping[str, Any]) -> tuple[Scenario, dict[
     return sc, ctl, float(rate)
 
 
+def params_for(sc: Scenario, point: Mapping[str, Any]) -> tuple[Scenario, Params, float]:
+    """(scenario, controller parameters, rate_hz) of a world under a point; ConfigError/ScenarioError/PointError."""
+    from hil.loop import controller_params
+    sc, ctl, rate = apply_point(sc, point)
+    params = controller_params(sc, ctl)
+    rt = {k.partition(".")[2]: v for k, v in point.items() if k.startswith("runtime.")}
+    if rt:
+        params = params_from_tables(base=params, runtime=rt, where=sc.name)
+    return sc, params, rate
+
+
 def validate(family: str, points: list[dict[str, Any]]) -> None:
     """Build every point's parameters for its family's first world: a bad value fails here, named."""
-    from hil.loop import controller_params
     from hil.worlds import world
     sc0 = world(family, 0)
     for p in points:
         for k in p:
             check_key(k)
         try:
-            sc, ctl, _ = apply_point(sc0, p)
-            controller_params(sc, ctl)
+            params_for(sc0, p)
         except (ConfigError, ScenarioError) as e:
             raise PointError(f"{point_label(p)}: {e}") from None
 
@@ -161,15 +173,16 @@ def run_task(task: Task) -> dict[str, Any]:
     A run that raises is a row too (outcome ``error``, the exception in ``error``): one bad world
     must not end a campaign of thousands, and it is counted and reported, never dropped.
     ``wall_s`` is the only field that is not a function of the task (the worker's own measure)."""
-    from hil.loop import controller_params, run_closed_loop
+    from hil.loop import run_closed_loop
     from hil.worlds import world
     t0 = time.perf_counter()
     point = dict(task.point)
     tags: list[str] = []
     try:
-        sc, ctl, rate = apply_point(world(task.family, task.seed), point)
+        sc = world(task.family, task.seed)
         tags = list(sc.tags)
-        run = run_closed_loop(sc, controller_params(sc, ctl), rate)
+        sc, params, rate = params_for(sc, point)
+        run = run_closed_loop(sc, params, rate)
         s = run.summary()
         s.update(n_obstacles=len(sc.world.obstacles), n_walls=len(sc.world.walls))
     except Exception as e:  # noqa: BLE001 - reported in the row, see the docstring
