@@ -296,3 +296,27 @@ def test_runtime_keys_are_sweepable_and_checked():
         validate("easy", [{"rate": 100.0, "runtime.stale_encoder_periods": 0}])
     with pytest.raises(PointError, match="unknown key"):
         parse_sweep(["base.profile=odrive"])
+
+
+def test_on_a_terminal_the_campaign_draws_a_bar_with_eta_and_counts(tmp_path):
+    """In a pty (one that reports no size, as some consoles do: tqdm would then draw nothing)."""
+    import pty
+    master, slave = pty.openpty()
+    p = subprocess.Popen([sys.executable, "-m", "hil.campaign", "--count", "3", "--rate", "20", "--jobs", "1",
+                          "--out", str(tmp_path / "c")], stdin=slave, stdout=slave, stderr=slave, close_fds=True,
+                         cwd=tmp_path)
+    os.close(slave)
+    buf = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:   # EIO: the child closed the terminal
+            break
+        if not chunk:
+            break
+        buf += chunk
+    assert p.wait(timeout=120) == 0
+    os.close(master)
+    text = buf.decode(errors="replace")
+    frames = [f for f in text.replace("\r\n", "\n").replace("\n", "\r").split("\r") if "run/s" in f or "?run" in f]
+    assert frames and "3/3" in frames[-1] and "reached=" in frames[-1] and "<" in frames[-1], text

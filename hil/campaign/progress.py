@@ -30,8 +30,12 @@ class Progress:
             except ImportError:   # the hil extra is not installed: lines still say it all
                 self.mode = "lines"
                 return
-            self._bar = tqdm(total=total, initial=done, unit="run", file=self.stream, dynamic_ncols=True,
-                             smoothing=0.05)
+            import shutil
+            # a terminal that reports no size (0 x 0: some ptys, CI consoles) gets 100 x 20; with 0
+            # rows tqdm would draw nothing at all
+            size = shutil.get_terminal_size((100, 20))
+            self._bar = tqdm(total=total, initial=done, unit="run", file=self.stream, ncols=size.columns or 100,
+                             nrows=size.lines or 20, smoothing=0.05)
 
     def update(self, row: Mapping[str, Any]) -> None:
         self.done += 1
