@@ -3,7 +3,11 @@
 Each track keeps the most recent hit points attributed to it (world frame) and refits its circle
 whenever new points arrive, so an obstacle first seen by one or two beams gets an exact circle as
 the robot moves and more of its surface is seen. A track that is not seen for ``obstacle_memory_s``
-is dropped, except the one being orbited, which must not be forgotten when it leaves the beams.
+is dropped, except the one being orbited, which must not be forgotten when it leaves the beams, and
+any with a hit within ``near_reach_m`` of the robot: that close, a surface leaves the beams only by
+falling between them (a wall's end beside a robot the speed cap had stopped went unseen for the
+memory time, was forgotten, and the robot drove into it: hard world 107 at 20 Hz). The world is
+static; a track is forgotten for being out of sight, not for being close.
 
 The fit is geometric least squares (Gauss-Newton on centre and radius) with a weak prior on the
 radius: with few points on a short arc the radius is ill-determined and the prior keeps it sane,
@@ -251,6 +255,19 @@ def _clusters(hits: list[tuple[int, float, float]], n_beams: int, gap_m: float) 
     return [[(h[1], h[2]) for h in g] for g in groups]
 
 
+#: stored hits within R_r + unseen margin + epsilon + this of the robot (box test) feed the speed cap
+#: on raw hits (more than the robot travels between two scans) and keep their track in memory
+NEAR_MARGIN_M = 0.3
+
+
+def near_reach_m(robot: RobotGeometry, c: ControllerParams) -> float:
+    return robot.robot_radius_m + c.unseen_margin_m + c.epsilon_m + NEAR_MARGIN_M
+
+
+def _is_near(t: Track, x: float, y: float, reach: float) -> bool:
+    return any(abs(px - x) < reach and abs(py - y) < reach for px, py in t.points)
+
+
 def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tuple[float, ...],
                   robot: RobotGeometry, c: ControllerParams, tick: int, period_s: float,
                   keep_id: int | tuple[int, ...] = -1) -> tuple[tuple[Track, ...], int]:
@@ -301,7 +318,9 @@ def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m:
         next_id += 1
     out = _merge(out, c, keep, viewer)
     memory_ticks = c.obstacle_memory_s / period_s
-    return tuple(t for t in out if t.id in keep or tick - t.last_seen_tick <= memory_ticks), next_id
+    reach = near_reach_m(robot, c)
+    return tuple(t for t in out if t.id in keep or tick - t.last_seen_tick <= memory_ticks
+                 or _is_near(t, pose.x, pose.y, reach)), next_id
 
 
 def _same(a: Track, b: Track, c: ControllerParams) -> bool:

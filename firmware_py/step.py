@@ -35,15 +35,12 @@ from firmware_py.frozen import frozen
 from firmware_py.geometry import Circle, Pose, wrap_angle
 from firmware_py.odometry import integrate_arc, update_odometry
 from firmware_py.params import Params
-from firmware_py.perception import Track, oracle_tracks, update_tracks
+from firmware_py.perception import Track, near_reach_m, oracle_tracks, update_tracks
 from firmware_py.selection import AVOIDING, Behaviour, select
 from firmware_py.telemetry import Event, Mode, Phase, Telemetry
 
 SWITCH_EVENTS = Event.CONTROLLER_SWITCH | Event.OBSTACLE_SWITCH | Event.PHASE_SWITCH
 _SWITCH_MASK = int(SWITCH_EVENTS)   # tested as a plain int: IntFlag's & runs Python code each tick
-#: stored hits within R_r + epsilon + this of the robot (box test) are kept for the speed cap:
-#: more than the robot travels between two scans
-_NEAR_MARGIN_M = 0.3
 
 
 @frozen
@@ -186,7 +183,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
                                             robot.robot_radius_m, c.epsilon_m, c.v_max_m_s)
     near = state.near
     if tracks is not state.tracks:
-        reach = robot.robot_radius_m + c.unseen_margin_m + c.epsilon_m + _NEAR_MARGIN_M
+        reach = near_reach_m(robot, c)
         near = tuple(p for t in tracks for p in t.points
                      if abs(p[0] - pose.x) < reach and abs(p[1] - pose.y) < reach)
     if near:

@@ -136,3 +136,19 @@ def test_an_arc_of_a_large_circle_is_not_taken_for_a_wall():
         tracks, nid = update_tracks(tracks, nid, pose, beams(world, pose), ROBOT, C, k, 0.01)
     assert len(tracks) == 1 and tracks[0].segment is None
     assert tracks[0].circle.radius == pytest.approx(0.6, abs=0.02)
+
+
+def test_a_track_beside_the_robot_is_not_forgotten_when_it_falls_between_the_beams():
+    """Hard world 107 at 20 Hz: a wall's end 1 cm from a robot the speed cap had stopped was between
+    two beams for the memory time, was forgotten, the cap released and the robot drove into it."""
+    world = World((Obstacle(0.45, 0.0, 0.1),))
+    pose = Pose(0.0, 0.0, 0.0)
+    tracks, nid = update_tracks((), 0, pose, beams(world, pose), ROBOT, C, 0, 0.01)
+    assert len(tracks) == 1
+    nothing = tuple([ROBOT.beam_max_range_m] * len(ROBOT.sensor_poses))
+    mem_ticks = int(C.obstacle_memory_s / 0.01)
+    near, _ = update_tracks(tracks, nid, pose, nothing, ROBOT, C, mem_ticks + 1000, 0.01)
+    assert [t.id for t in near] == [tracks[0].id]
+    away = Pose(-3.0, 0.0, 0.0)     # once the robot is away from it, out of sight is out of memory
+    gone, _ = update_tracks(tracks, nid, away, nothing, ROBOT, C, mem_ticks + 1, 0.01)
+    assert gone == ()
