@@ -111,40 +111,41 @@ def test_an_existing_store_is_never_overwritten_and_a_resume_must_match(tmp_path
 
 
 def test_ctrl_c_keeps_every_finished_row_and_says_how_to_resume(tmp_path):
+    """SIGINT to the process group after the second finished run, of a campaign far too long to end
+    first (1000 worlds): exit 130, every finished row kept and equal to a fresh run of its seed, the
+    resume command printed, and that command continues from the kept rows. Driven by the campaign's
+    own progress lines, not by time, so the machine's load cannot change the outcome."""
     out = tmp_path / "c"
-    cmd = [sys.executable, "-m", "hil.campaign", "--count", "12", "--jobs", "2", "--out", str(out),
+    cmd = [sys.executable, "-m", "hil.campaign", "--count", "1000", "--rate", "10", "--jobs", "2", "--out", str(out),
            "--progress", "lines", "--progress-every", "0"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
                             start_new_session=True)
-    deadline = time.monotonic() + 120
-    n = 0
-    while time.monotonic() < deadline and n < 2:   # wait for finished rows (simulated progress, not a time limit)
-        time.sleep(0.2)
-        if (out / "results.sqlite").exists():
-            try:
-                n = sqlite3.connect(out / "results.sqlite").execute("SELECT COUNT(*) FROM runs").fetchone()[0]
-            except sqlite3.OperationalError:
-                n = 0
-        if proc.poll() is not None:
+    seen = []
+    for line in proc.stderr:                     # one line per finished run
+        seen.append(line)
+        if line.startswith("progress: 2/"):
             break
-    os.killpg(proc.pid, signal.SIGINT)              # Ctrl-C reaches the whole process group
-    stdout, stderr = proc.communicate(timeout=120)
-    if proc.returncode == 0:
-        pytest.fail("the campaign finished before it could be interrupted")
+    os.killpg(proc.pid, signal.SIGINT)          # Ctrl-C reaches the whole process group
+    stdout, rest = proc.communicate(timeout=300)
+    stderr = "".join(seen) + rest
     assert proc.returncode == 130, stderr
-    assert "Traceback" not in stderr and "--resume" in stderr and "runs are kept" in stderr
+    assert "Traceback" not in stderr and "runs are kept" in stderr
     kept = int(stderr.split("interrupted: ")[1].split(" of ")[0])
+    resume = stderr.strip().splitlines()[-1].strip()
+    assert resume.startswith("python -m hil.campaign ") and resume.endswith(" --resume") and "--count 1000" in resume
     with ResultStore(out) as st:
-        assert st.count() == kept >= 2
-    r = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, cwd=tmp_path, timeout=300)
-    assert r.returncode == 0, r.stderr
-    assert f"{kept} already stored" in r.stdout
-    with ResultStore(out) as st:
-        resumed = list(st.rows())
-    assert len(resumed) == 12
-    ref = []
-    execute(CampaignSpec("easy", 0, 12, ({"rate": 100.0},)).tasks(), SerialExecutor(), ref.append)
-    assert _strip(resumed) == _strip(ref)
+        rows = list(st.rows())
+    assert len(rows) == kept >= 2
+    ref = [run_task(Task("easy", r["seed"], (("rate", 10.0),))) for r in rows]
+    assert _strip(rows) == _strip(ref)
+    # the printed command resumes: it starts from the kept rows (stopped again once it says so)
+    again = subprocess.Popen([sys.executable, "-m", *resume.split()[2:]], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, cwd=tmp_path, start_new_session=True)
+    first = again.stdout.readline()
+    os.killpg(again.pid, signal.SIGINT)
+    again.communicate(timeout=300)
+    assert f"{kept} already stored, {1000 - kept} to run" in first
+    assert again.returncode == 130
 
 
 # -- executors -------------------------------------------------------------------------------------

@@ -134,16 +134,18 @@ def main(argv: list[str] | None = None) -> int:
     store.set_spec(spec.as_dict())
     done = store.done_keys()
     tasks = spec.tasks(done)
-    print(f"campaign: {spec.total} runs ({len(points)} grid point(s) x {a.count} {a.family} worlds), "
-          f"{spec.total - len(tasks)} already stored, {len(tasks)} to run on {executor.describe()} -> {path}",
-          flush=True)
-    prog = Progress(spec.total, spec.total - len(tasks), a.progress, a.progress_every) if a.progress != "none" else None
+    prog: Progress | None = None
 
     def on_row(row: dict[str, Any]) -> None:
         store.add(row)
         if prog is not None:
             prog.update(row)
-    try:
+    try:   # from here on, Ctrl-C at any moment keeps what is stored and says how to resume
+        print(f"campaign: {spec.total} runs ({len(points)} grid point(s) x {a.count} {a.family} worlds), "
+              f"{spec.total - len(tasks)} already stored, {len(tasks)} to run on {executor.describe()} -> {path}",
+              flush=True)
+        if a.progress != "none":
+            prog = Progress(spec.total, spec.total - len(tasks), a.progress, a.progress_every)
         execute(tasks, executor, on_row)
     except (KeyboardInterrupt, Exception) as e:   # Ctrl-C, or the engine failed (a worker lost, a scheduler gone)
         executor.terminate()
