@@ -110,6 +110,10 @@ def test_an_existing_store_is_never_overwritten_and_a_resume_must_match(tmp_path
         assert st.count() == 1
 
 
+def _sigint_default() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_keeps_every_finished_row_and_says_how_to_resume(tmp_path):
     """SIGINT to the process group after the second finished run, of a campaign far too long to end
     first (1000 worlds): exit 130, every finished row kept and equal to a fresh run of its seed, the
@@ -118,8 +122,11 @@ def test_ctrl_c_keeps_every_finished_row_and_says_how_to_resume(tmp_path):
     out = tmp_path / "c"
     cmd = [sys.executable, "-m", "hil.campaign", "--count", "1000", "--rate", "10", "--jobs", "2", "--out", str(out),
            "--progress", "lines", "--progress-every", "0"]
+    # SIGINT as a terminal delivers it: a runner started in the background (``cmd &`` in a script)
+    # passes SIGINT ignored to its children, and Python then leaves it ignored (the suite failed so
+    # under such a loaded run: the campaign never saw the Ctrl-C and finished)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=_sigint_default)
     seen = []
     for line in proc.stderr:                     # one line per finished run
         seen.append(line)
@@ -131,7 +138,9 @@ def test_ctrl_c_keeps_every_finished_row_and_says_how_to_resume(tmp_path):
     assert proc.returncode == 130, stderr
     assert "Traceback" not in stderr and "runs are kept" in stderr
     kept = int(stderr.split("interrupted: ")[1].split(" of ")[0])
-    resume = stderr.strip().splitlines()[-1].strip()
+    # the line after "resume with:" (other lines may follow at exit, e.g. multiprocessing's warnings)
+    lines = stderr.splitlines()
+    resume = lines[next(i for i, ln in enumerate(lines) if ln.endswith("resume with:")) + 1].strip()
     assert resume.startswith("python -m hil.campaign ") and resume.endswith(" --resume") and "--count 1000" in resume
     with ResultStore(out) as st:
         rows = list(st.rows())
@@ -140,7 +149,8 @@ def test_ctrl_c_keeps_every_finished_row_and_says_how_to_resume(tmp_path):
     assert _strip(rows) == _strip(ref)
     # the printed command resumes: it starts from the kept rows (stopped again once it says so)
     again = subprocess.Popen([sys.executable, "-m", *resume.split()[2:]], stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True, cwd=tmp_path, start_new_session=True)
+                             stderr=subprocess.PIPE, text=True, cwd=tmp_path, start_new_session=True,
+                             preexec_fn=_sigint_default)
     first = again.stdout.readline()
     os.killpg(again.pid, signal.SIGINT)
     again.communicate(timeout=300)
