@@ -331,3 +331,26 @@ def test_on_a_terminal_the_campaign_draws_a_bar_with_eta_and_counts(tmp_path):
     text = buf.decode(errors="replace")
     frames = [f for f in text.replace("\r\n", "\n").replace("\n", "\r").split("\r") if "run/s" in f or "?run" in f]
     assert frames and "3/3" in frames[-1] and "reached=" in frames[-1] and "<" in frames[-1], text
+
+
+def test_sigterm_is_handled_as_ctrl_c_exit_143_rows_kept(tmp_path):
+    """A batch scheduler (or systemd) stops a job with SIGTERM to the main process: the workers are
+    stopped, every finished row is kept, the resume command is printed, exit 143."""
+    out = tmp_path / "c"
+    cmd = [sys.executable, "-m", "hil.campaign", "--count", "1000", "--rate", "10", "--jobs", "2", "--out", str(out),
+           "--progress", "lines", "--progress-every", "0"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+                            start_new_session=True)
+    seen = []
+    for line in proc.stderr:
+        seen.append(line)
+        if line.startswith("progress: 2/"):
+            break
+    proc.send_signal(signal.SIGTERM)
+    _, rest = proc.communicate(timeout=300)
+    stderr = "".join(seen) + rest
+    assert proc.returncode == 143, stderr
+    assert "Traceback" not in stderr and "terminated (SIGTERM): " in stderr and "resume with:" in stderr
+    kept = int(stderr.split("terminated (SIGTERM): ")[1].split(" of ")[0])
+    with ResultStore(out) as st:
+        assert len(list(st.rows())) == kept >= 2

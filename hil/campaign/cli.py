@@ -12,7 +12,9 @@ import argparse
 import json
 import os
 import shlex
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -34,8 +36,9 @@ compare two campaigns (outcome rates with 95 % intervals, per feature, paired se
 on a Dask cluster (README: "Campaigns", engines):
   --scheduler tcp://HOST:8786
 exit status: 0 done; 1 the engine failed mid-campaign (a worker or the scheduler lost); 2 bad input
-(also: a scheduler that cannot be reached, an existing store without --resume); 130 interrupted.
-After 1 or 130 every finished run is kept and the command that resumes is printed. A run that
+(also: a scheduler that cannot be reached, an existing store without --resume); 130 interrupted
+(Ctrl-C); 143 terminated (SIGTERM, as a batch scheduler or systemd stops a job).
+After 1, 130 or 143 every finished run is kept and the command that resumes is printed. A run that
 raises is not an engine failure: it is a row with outcome "error", counted in the report."""
 
 
@@ -92,6 +95,11 @@ def base_point(a: argparse.Namespace) -> dict[str, Any]:
     return point
 
 
+class Terminated(BaseException):
+    """SIGTERM during a campaign: handled as Ctrl-C is (a BaseException, so no ``except Exception``
+    inside the engine swallows it)."""
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["compare"]:
@@ -140,14 +148,20 @@ def main(argv: list[str] | None = None) -> int:
         store.add(row)
         if prog is not None:
             prog.update(row)
-    try:   # from here on, Ctrl-C at any moment keeps what is stored and says how to resume
+    def on_sigterm(signum: int, frame: Any) -> None:
+        raise Terminated()
+    main_thread = threading.current_thread() is threading.main_thread()   # signals are the main thread's
+    old_term = signal.signal(signal.SIGTERM, on_sigterm) if main_thread else None
+    try:   # from here on, Ctrl-C or SIGTERM at any moment keeps what is stored and says how to resume
         print(f"campaign: {spec.total} runs ({len(points)} grid point(s) x {a.count} {a.family} worlds), "
               f"{spec.total - len(tasks)} already stored, {len(tasks)} to run on {executor.describe()} -> {path}",
               flush=True)
         if a.progress != "none":
             prog = Progress(spec.total, spec.total - len(tasks), a.progress, a.progress_every)
         execute(tasks, executor, on_row)
-    except (KeyboardInterrupt, Exception) as e:   # Ctrl-C, or the engine failed (a worker lost, a scheduler gone)
+    except (KeyboardInterrupt, Terminated, Exception) as e:   # Ctrl-C, SIGTERM, or the engine failed
+        if main_thread:
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)   # a second SIGTERM must not cut the clean-up short
         executor.terminate()
         if prog is not None:
             prog.close()
@@ -155,9 +169,13 @@ def main(argv: list[str] | None = None) -> int:
         store.close()
         cmd = " ".join(["python -m hil.campaign", *map(shlex.quote, _without_resume(argv)),
                         *([] if a.out else ["--out", shlex.quote(str(out))]), "--resume"])
-        why = "interrupted" if isinstance(e, KeyboardInterrupt) else f"stopped: the engine failed ({type(e).__name__}: {e})"
+        why = ("interrupted" if isinstance(e, KeyboardInterrupt) else "terminated (SIGTERM)" if isinstance(e, Terminated)
+               else f"stopped: the engine failed ({type(e).__name__}: {e})")
         print(f"\n{why}: {n} of {spec.total} runs are kept in {path}; resume with:\n  {cmd}", file=sys.stderr)
-        return 130 if isinstance(e, KeyboardInterrupt) else 1
+        return 130 if isinstance(e, KeyboardInterrupt) else 143 if isinstance(e, Terminated) else 1
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, old_term)
     executor.close()
     if prog is not None:
         prog.close()
