@@ -107,6 +107,15 @@ class ControllerParams:
     trap_time_s: float = _f(12.0, 0.0, 1e4, doc="avoiding without getting trap_progress_m nearer the target for this "
                                                 "long: a dead end, reverse the direction a (0: never)")
     trap_progress_m: float = _f(0.05, 0.0, 100.0, doc="what counts as progress for trap_time_s")
+    route: bool = _f(True, doc="at a dead end, route round what the range hits showed (route.py) instead of only "
+                                "reversing the direction")
+    route_cell_m: float = _f(0.1, 0.01, 1.0, doc="route memory: cell size")
+    route_inflate_m: float = _f(0.4, 0.0, 5.0, doc="route: cells this near a remembered hit are closed (passages "
+                                                   "narrower than twice this are not routed through)")
+    route_lookahead_m: float = _f(1.0, 0.1, 100.0, doc="route: the sub-target is at most this far along the route")
+    route_reach_m: float = _f(0.25, 0.01, 10.0, doc="route: a sub-target this near is reached (plan again)")
+    route_max_cells: int = _f(40000, 100, 10_000_000, doc="route: a search box larger than this gives no route "
+                                                          "(bounds a dead end's tick)")
     setpoint_moved_tol_rad: float = _f(0.005, 0.0, 1.0, doc="a pending switch's set-point direction moved by more "
                                                           "(perception revised its obstacle): its record says so")
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 
-from firmware_py import control_law, gain, kinematics
+from firmware_py import control_law, gain, kinematics, route
 from firmware_py.attraction import omega_r_attraction, target_distance, theta_tilde_attraction
 from firmware_py.avoidance import limit_cycle
 from firmware_py.avoidance import obstacles as obstacles_mod
@@ -35,7 +35,7 @@ from firmware_py.frozen import frozen
 from firmware_py.geometry import Circle, Pose, wrap_angle
 from firmware_py.odometry import integrate_arc, update_odometry
 from firmware_py.params import Params
-from firmware_py.perception import Track, near_reach_m, oracle_tracks, update_tracks
+from firmware_py.perception import Track, hit_points, near_reach_m, oracle_tracks, update_tracks
 from firmware_py.selection import AVOIDING, Behaviour, select
 from firmware_py.telemetry import Event, Mode, Phase, Telemetry
 
@@ -104,6 +104,10 @@ class ControllerState:
     prog_best: float = math.inf
     prog_tick: int = 0
     reverse: bool = False
+    #: ``route`` on: the cells of every range hit so far, and the sub-target being driven to (None:
+    #: the target itself); see ``route.py``
+    seen: frozenset = frozenset()
+    aim: tuple[float, float] | None = None
 
 
 @frozen
@@ -119,11 +123,13 @@ def initial_state(params: Params, pose: Pose = Pose(0.0, 0.0, 0.0), target: Targ
 
 
 def _stopped(state: ControllerState, mode: Mode, pose: Pose, ticks: tuple[int, int], target: Target | None,
-             tracks: tuple[Track, ...], next_id: int, d: float, obstacles: tuple[Obstacle, ...] = ()) -> StepResult:
+             tracks: tuple[Track, ...], next_id: int, d: float, obstacles: tuple[Obstacle, ...] = (),
+             seen: frozenset | None = None) -> StepResult:
     # a stop is not a dead end: the progress window restarts when the robot moves again
     new = ControllerState(state.tick + 1, pose, target, state.k1, ticks, mode, tracks=tracks, next_track_id=next_id,
                           V_prev=state.V_prev, V_bs=state.V_bs, V_target=state.V_target, obstacles=obstacles,
-                          prog_best=state.prog_best, prog_tick=state.tick + 1, reverse=state.reverse)
+                          prog_best=state.prog_best, prog_tick=state.tick + 1, reverse=state.reverse,
+                          seen=state.seen if seen is None else seen, aim=state.aim)
     tel = Telemetry(state.tick, mode, -1, 0, Phase.NONE, 0.0, 0.0, state.k1, state.V_bs, Event.NONE, False, False,
                     d, 0.0, 0.0, pose.x, pose.y, pose.theta, len(tracks))
     return StepResult(new, ZERO, tel)
@@ -153,31 +159,55 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         active = obstacles_mod.find(obstacles, state.active) if avoiding else None
         tracks, next_id = update_tracks(state.tracks, state.next_track_id, pose, inputs.ranges_m, robot, c, k,
                                         period_s, keep_id=active.members if active is not None else -1)
+    seen = frozenset() if new_goal else state.seen   # the memory is a goal's: bounded by one exploration
+    if c.route and inputs.ranges_m is not None and c.perception == "ranges":
+        seen = route.remember(seen, [(x, y) for _, x, y in hit_points(pose, inputs.ranges_m, robot)], c.route_cell_m)
     if target is None:
-        return _stopped(state, Mode.IDLE, pose, ticks, None, tracks, next_id, 0.0, obstacles)
+        return _stopped(state, Mode.IDLE, pose, ticks, None, tracks, next_id, 0.0, obstacles, seen)
     if tracks is not state.tracks or new_goal or target != state.target or (tracks and not obstacles):
         obstacles = obstacles_mod.build(tracks, robot.robot_radius_m, c.epsilon_m, c.xi_m, c.terminal_clearance_m,
                                         (target.x_m, target.y_m))
     d = target_distance(pose, target.x_m, target.y_m)
     if d <= target.radius_m or (state.mode == Mode.GOAL_REACHED and not new_goal):
-        return _stopped(state, Mode.GOAL_REACHED, pose, ticks, target, tracks, next_id, d, obstacles)
+        return _stopped(state, Mode.GOAL_REACHED, pose, ticks, target, tracks, next_id, d, obstacles, seen)
 
     prev_mode = Mode.IDLE if new_goal and state.mode == Mode.GOAL_REACHED else state.mode
     prog_best, prog_tick, reverse = state.prog_best, state.prog_tick, state.reverse
+    aim = None if new_goal else state.aim
     if new_goal:
         prog_best, prog_tick, reverse = math.inf, k, False
-    if d < prog_best - c.trap_progress_m:
-        prog_best, prog_tick = d, k
-    beh = select(pose, target.x_m, target.y_m, obstacles, Behaviour(prev_mode, state.active, state.a, state.phase),
-                 params, reverse)
+    aim_changed = False
+    if aim is not None and math.hypot(pose.x - aim[0], pose.y - aim[1]) <= c.route_reach_m:
+        # a sub-target reached: the next one on a route planned from here (None: the target is in sight)
+        aim = _route_aim(seen, pose, target, params)[0]
+        aim_changed = True
+        prog_best, prog_tick = math.inf, k
+    ax, ay = (target.x_m, target.y_m) if aim is None else aim
+    d_aim = d if aim is None else math.hypot(ax - pose.x, ay - pose.y)
+    if d_aim < prog_best - c.trap_progress_m:
+        prog_best, prog_tick = d_aim, k
+    prev_beh = Behaviour(prev_mode, state.active, state.a, state.phase)
+    beh = select(pose, ax, ay, obstacles, prev_beh, params, reverse)
     if (c.trap_time_s > 0.0 and beh.mode in AVOIDING and (k - prog_tick) * period_s >= c.trap_time_s):
         # a dead end (a room's corner, a pocket the groups do not close): no progress for
         # trap_time_s while avoiding. Go round the other way: a reversed, and the side rule
         # reversed for the obstacles engaged from now on, until the next dead end. A switch of the
-        # set-point like any other (the gain adapts; the switch record shows it).
-        reverse = not reverse
-        prog_best, prog_tick = d, k
-        beh = Behaviour(beh.mode, beh.active, -beh.a, beh.phase, beh.events | Event.CONTROLLER_SWITCH)
+        # set-point like any other (the gain adapts; the switch record shows it). With ``route``,
+        # a route round what the hits showed comes first (a sub-target); reversing is the fallback.
+        new_aim, found = _route_aim(seen, pose, target, params) if c.route else (None, False)
+        if found and new_aim is not None:
+            aim, aim_changed = new_aim, True
+            ax, ay = aim
+            d_aim = math.hypot(ax - pose.x, ay - pose.y)
+            prog_best, prog_tick = d_aim, k
+            beh = select(pose, ax, ay, obstacles, prev_beh, params, reverse)
+        else:
+            reverse = not reverse
+            prog_best, prog_tick = d_aim, k
+            beh = Behaviour(beh.mode, beh.active, -beh.a, beh.phase, beh.events | Event.CONTROLLER_SWITCH)
+    if aim_changed and not int(beh.events) & _SWITCH_MASK:
+        # the attraction point (or the side of an obstacle's axis) changed: a set-point switch
+        beh = Behaviour(beh.mode, beh.active, beh.a, beh.phase, beh.events | Event.CONTROLLER_SWITCH)
 
     v_cap = control_law.clearance_speed_cap(pose.x, pose.y, pose.theta, [t.shape for t in tracks],
                                             robot.robot_radius_m, c.epsilon_m, c.v_max_m_s)
@@ -191,9 +221,9 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
                                                        c.epsilon_m, c.v_max_m_s, c.unseen_margin_m))
     t_min = params.t_min_s
     if beh.mode == Mode.ATTRACTION:
-        theta_tilde = theta_tilde_attraction(pose, target.x_m, target.y_m)
+        theta_tilde = theta_tilde_attraction(pose, ax, ay)
         v = min(control_law.linear_velocity(theta_tilde, d, c), v_cap)
-        omega_r = omega_r_attraction(v, theta_tilde, d)
+        omega_r = omega_r_attraction(v, theta_tilde, d_aim)
         sp = None
     else:
         o = obstacles_mod.find(obstacles, beh.active)
@@ -216,11 +246,11 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         V_bs = min(state.V_prev, state.V_target) if recovering else state.V_prev
         ad = gain.adapt(c, V_bs, V, t_min, period_s)
         k1, V_target, recovering, void = ad.k1, ad.V_target, V > ad.V_target, not ad.feasible
-        sp_ref, moved = (sp if sp is not None else (target.x_m, target.y_m)), False
+        sp_ref, moved = (sp if sp is not None else (ax, ay)), False
     else:
         if recovering and not moved and sp_ref is not None:
             # has the set-point the switch adapted k1 for moved since? compare theta_d at this pose
-            ref_sp = sp if sp is not None else (target.x_m, target.y_m)
+            ref_sp = sp if sp is not None else (ax, ay)
             if ref_sp != sp_ref:
                 if len(sp_ref) == 3 and sp is not None:
                     old = limit_cycle.setpoint(pose, sp_ref[0], sp_ref[1], sp_ref[2])[1]
@@ -243,7 +273,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         # curvature changes within the period (a wall's end, a group's vertex).
         nxt = integrate_arc(pose, v * period_s, omega * period_s)
         if sp is None:
-            th_next = math.atan2(target.y_m - nxt.y, target.x_m - nxt.x)
+            th_next = math.atan2(ay - nxt.y, ax - nxt.x)
         else:
             th_next = limit_cycle.setpoint(nxt, sp[0], sp[1], sp[2])[0]
         omega_r = wrap_angle(th_next - (theta_tilde + pose.theta)) / period_s
@@ -257,7 +287,21 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
 
     new = ControllerState(k + 1, pose, target, k1, ticks, beh.mode, beh.active, beh.a, beh.phase, V, V_bs, V_target,
                           recovering, void, tracks, next_id, (wl, wr), obstacles, sp_ref, moved, near,
-                          prog_best, prog_tick, reverse)
+                          prog_best, prog_tick, reverse, seen, aim)
     tel = Telemetry(k, beh.mode, beh.active, beh.a, beh.phase, theta_tilde, V, k1, V_bs, events, saturated, void, d,
                     v_out, omega_out, pose.x, pose.y, pose.theta, len(tracks), moved)
     return StepResult(new, WheelCommand(wl, wr), tel)
+
+
+def _route_aim(seen: frozenset, pose: Pose, target: Target, params: Params) -> tuple[tuple[float, float] | None, bool]:
+    """(sub-target, route found): the route's farthest point in sight, or None when the target is."""
+    c = params.controller
+    if not seen:
+        return None, False
+    res = route.plan(seen, (pose.x, pose.y), (target.x_m, target.y_m), c.route_cell_m, c.route_inflate_m,
+                     goal_open_m=max(target.radius_m, c.route_inflate_m + c.route_cell_m), max_cells=c.route_max_cells)
+    if res is None:
+        return None, False
+    path, closed = res
+    point, at_end = route.subtarget(path, closed, c.route_cell_m, c.route_lookahead_m, 2.0 * c.route_reach_m)
+    return (None if at_end else point), True

@@ -1,0 +1,125 @@
+"""Dead-end escape by sub-targets (firmware_py/route.py): the hit memory, the grid route, the
+sub-target, and what the step does with them."""
+
+import dataclasses
+import math
+
+from firmware_py import route
+from firmware_py.params import ConfigError, Params, params_from_tables
+from firmware_py.telemetry import Event, Mode
+from hil.loop import controller_params, run_closed_loop
+from hil.worlds import world
+
+import pytest
+
+CELL = 0.1
+
+
+def _wall(x: float, y0: float, y1: float) -> frozenset:
+    """The memory of a straight wall x = const, y0..y1, as range hits would leave it."""
+    n = int(round((y1 - y0) / 0.05))
+    return route.remember(frozenset(), [(x, y0 + i * 0.05) for i in range(n + 1)], CELL)
+
+
+def test_remember_adds_only_new_cells_and_keeps_the_object_when_nothing_is_new():
+    seen = route.remember(frozenset(), [(0.01, 0.01), (0.02, 0.03), (0.55, -0.2)], CELL)
+    assert seen == {(0, 0), (5, -2)}
+    assert route.remember(seen, [(0.04, 0.08)], CELL) is seen
+    assert route.remember(seen, [(1.0, 1.0)], CELL) == seen | {(10, 10)}
+
+
+def test_closed_cells_are_the_hits_inflated():
+    seen = frozenset({(0, 0)})
+    closed = route.closed_cells(seen, 0.3, CELL)
+    hit = route.centre((0, 0), CELL)
+    for c in closed:
+        x, y = route.centre(c, CELL)
+        assert math.hypot(x - hit[0], y - hit[1]) <= 0.3 + CELL * math.sqrt(2) / 2 + 1e-9
+    assert (3, 0) in closed and (0, -3) in closed and (5, 0) not in closed
+
+
+def test_the_route_goes_round_the_end_of_a_wall_and_never_through_a_closed_cell():
+    seen = _wall(1.0, -1.5, 1.0)                     # a wall across the straight line, open above y = 1
+    res = route.plan(seen, (0.0, 0.0), (2.0, 0.0), CELL, 0.4, goal_open_m=0.2)
+    assert res is not None
+    path, closed = res
+    assert path[0] == route.cell_of(0.0, 0.0, CELL) and path[-1] == route.cell_of(2.0, 0.0, CELL)
+    assert not any(c in closed for c in path)
+    top = max(route.centre(c, CELL)[1] for c in path)
+    assert top >= 1.0 + 0.4                          # it climbed past the wall's end with the inflation
+    for a, b in zip(path, path[1:]):                 # 8-connected steps
+        assert max(abs(a[0] - b[0]), abs(a[1] - b[1])) == 1
+
+
+def test_no_route_through_a_closed_ring_nor_beyond_the_search_bound():
+    ring = route.remember(frozenset(), [(math.cos(t / 40 * 2 * math.pi), math.sin(t / 40 * 2 * math.pi))
+                                        for t in range(40)], CELL)
+    assert route.plan(ring, (0.0, 0.0), (3.0, 0.0), CELL, 0.3, goal_open_m=0.2) is None
+    # the same wall as above, but a search box larger than allowed: no route (the dead-end rule acts alone)
+    assert route.plan(_wall(1.0, -1.5, 1.0), (0.0, 0.0), (2.0, 0.0), CELL, 0.4, goal_open_m=0.2,
+                      max_cells=100) is None
+
+
+def test_the_sub_target_is_in_sight_far_enough_along_and_the_target_itself_when_in_sight():
+    seen = _wall(1.0, -1.5, 1.0)
+    path, closed = route.plan(seen, (0.0, 0.0), (2.0, 0.0), CELL, 0.4, goal_open_m=0.2)
+    (x, y), at_end = route.subtarget(path, closed, CELL, lookahead_m=1.5, min_m=0.5)
+    assert not at_end
+    assert route._line_open(path[0], route.cell_of(x, y, CELL), closed)
+    along = path.index(route.cell_of(x, y, CELL))
+    assert sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(path[:along], path[1:along + 1])) * CELL >= 0.5
+    # nothing in the way: the route's end is in sight, no sub-target needed
+    free, closed2 = route.plan(frozenset({(50, 50)}), (0.0, 0.0), (0.8, 0.0), CELL, 0.4, goal_open_m=0.2)
+    assert route.subtarget(free, closed2, CELL, lookahead_m=1.0)[1] is True
+
+
+def _with_route(p: Params, on: bool) -> Params:
+    return dataclasses.replace(p, controller=dataclasses.replace(p.controller, route=on))
+
+
+def test_a_trap_the_reversal_rule_does_not_leave_is_left_by_the_route_and_every_sub_target_is_a_switch():
+    # hard world 196 at 20 Hz: behind a cluster, the reversal rule shuttles until the time limit;
+    # the route round what the hits showed reaches the target
+    sc = world("hard", 196)
+    p = controller_params(sc)
+    assert run_closed_loop(sc, _with_route(p, False), 20.0).outcome == "timeout"
+    aims = []
+
+    def observe(ctrl) -> None:
+        aims.append(ctrl.state.aim)
+
+    r = run_closed_loop(sc, _with_route(p, True), 20.0, observe=observe)
+    assert r.outcome == "reached" and r.min_clearance_m > 0.0
+    changed = [i for i in range(1, len(aims)) if aims[i] != aims[i - 1]]
+    assert changed, "the route was never used"
+    for i in changed:   # a new attraction point is a set-point switch: k1 is adapted for it
+        rec = r.records[i]
+        assert int(rec.events) & int(Event.CONTROLLER_SWITCH | Event.OBSTACLE_SWITCH | Event.PHASE_SWITCH), rec
+    assert r.records[-1].mode == Mode.GOAL_REACHED
+
+
+def test_the_route_changes_nothing_where_there_is_no_dead_end():
+    from plant_sim import load_scenario
+    sc = load_scenario("hil/scenarios/paper.toml")
+    p = controller_params(sc)
+    a, b = run_closed_loop(sc, _with_route(p, False), 100.0), run_closed_loop(sc, _with_route(p, True), 100.0)
+    assert a.rows == b.rows
+
+
+def test_route_settings_are_checked():
+    with pytest.raises(ConfigError, match="route_inflate_m"):
+        params_from_tables(controller={"route_inflate_m": -0.1})
+    with pytest.raises(ConfigError, match="route"):
+        params_from_tables(controller={"route": "yes"})
+
+
+def test_a_new_goal_starts_a_new_memory_and_drops_the_sub_target():
+    from firmware_py.geometry import Pose
+    from firmware_py.step import Inputs, Target, initial_state, step
+    p = _with_route(Params(), True)
+    st = dataclasses.replace(initial_state(p, Pose(0.0, 0.0, 0.0), Target(3.0, 0.0, 0.1)),
+                             seen=frozenset({(10, 0), (10, 1)}), aim=(1.0, 1.0), last_ticks=(0, 0))
+    kept = step(p, st, Inputs(0, 0, None), 0.01).state
+    assert kept.seen == st.seen and kept.aim == (1.0, 1.0)
+    new = step(p, st, Inputs(0, 0, None, goal=Target(0.0, 3.0, 0.1)), 0.01).state
+    assert new.seen == frozenset() and new.aim is None and new.target == Target(0.0, 3.0, 0.1)
