@@ -112,6 +112,8 @@ class ControllerParams:
     route_cell_m: float = _f(0.1, 0.01, 1.0, doc="route memory: cell size")
     route_inflate_m: float = _f(0.4, 0.0, 5.0, doc="route: cells this near a remembered hit are closed (passages "
                                                    "narrower than twice this are not routed through)")
+    route_inflate_narrow_m: float = _f(0.25, 0.0, 5.0, doc="route: when no route is found with route_inflate_m, "
+                                                         "search again with this inflation (0: do not)")
     route_lookahead_m: float = _f(1.0, 0.1, 100.0, doc="route: the sub-target is at most this far along the route")
     route_reach_m: float = _f(0.25, 0.01, 10.0, doc="route: a sub-target this near is reached (plan again)")
     route_max_cells: int = _f(40000, 100, 10_000_000, doc="route: a search box larger than this gives no route "

@@ -123,3 +123,21 @@ def test_a_new_goal_starts_a_new_memory_and_drops_the_sub_target():
     assert kept.seen == st.seen and kept.aim == (1.0, 1.0)
     new = step(p, st, Inputs(0, 0, None, goal=Target(0.0, 3.0, 0.1)), 0.01).state
     assert new.seen == frozenset() and new.aim is None and new.target == Target(0.0, 3.0, 0.1)
+
+
+def test_a_gap_the_full_inflation_closes_is_searched_again_with_the_narrow_one():
+    from firmware_py.geometry import Pose
+    from firmware_py.step import Target, _route_aim
+    # a wall x = 1 from y = -3 to 3 with a 0.8 m gap at y = 0 (y in -0.4..0.4), closed at both ends by
+    # walls back to x = -1, so the only way is the gap: 0.8 m < 2 * 0.4 m + the cells' slack
+    pts = [(1.0, y / 20) for y in range(-60, -8)] + [(1.0, y / 20) for y in range(9, 61)]
+    pts += [(x / 20, -3.0) for x in range(-20, 21)] + [(x / 20, 3.0) for x in range(-20, 21)]
+    pts += [(-1.0, y / 20) for y in range(-60, 61)]
+    seen = route.remember(frozenset(), pts, CELL)
+    target = Target(2.5, 0.0, 0.1)
+    wide = Params()
+    assert wide.controller.route_inflate_m == 0.4 and wide.controller.route_inflate_narrow_m == 0.25
+    no_narrow = dataclasses.replace(wide, controller=dataclasses.replace(wide.controller, route_inflate_narrow_m=0.0))
+    assert _route_aim(seen, Pose(0.0, 0.0, 0.0), target, no_narrow) == (None, False)
+    aim, found = _route_aim(seen, Pose(0.0, 0.0, 0.0), target, wide)
+    assert found and aim is not None and aim[0] > 0.0 and abs(aim[1]) < 0.4   # towards the gap
