@@ -77,6 +77,8 @@ class ControllerParams:
         "auto": True, "doc": "k1 back to nominal once V <= max(V(t_bs), V_min): true, false, or \"auto\" "
                              "(on for the discrete gain; off for 'paper', so eq. 16 is as printed)"})
     lag_margin_s: float = _f(0.03, 0.0, 10.0, doc="discrete gain: recover by t_min - margin, budget for actuator lag")
+    wheel_lag_s: float = _f(0.02, 0.0, 1.0, doc="discrete gain: the wheels' speed-loop time constant tau (first order) "
+                                              "it designs the first period after a switch with (0: wheels follow at once)")
     design_ratio: float = _f(0.5, 0.0, 1.0, lo_open=True, doc="discrete gain: design for V = ratio * max(V(t_bs), V_min), "
                                                              "a margin for what the sampled model leaves out")
     k1T_max: float = _f(0.9, 0.01, 0.999, doc="upper bound on k1*T; k1*T >= 1 makes the loop oscillate")

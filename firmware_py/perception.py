@@ -264,6 +264,37 @@ def near_reach_m(robot: RobotGeometry, c: ControllerParams) -> float:
     return robot.robot_radius_m + c.unseen_margin_m + c.epsilon_m + NEAR_MARGIN_M
 
 
+#: at most this many hits are kept as the speed cap's evidence (the nearest; a 0.67 m box holds
+#: about 2 x 1.3 m of surface at the 5 mm de-duplication grid, well under this)
+NEAR_POINTS_MAX = 512
+
+
+def near_points(prev: tuple[tuple[float, float], ...], tracks: tuple[Track, ...], x: float, y: float,
+                reach: float) -> tuple[tuple[float, float], ...]:
+    """The speed cap's evidence: the hits within ``reach`` (box) of (x, y), the ones kept from the
+    last scan first, then the tracks' points, one per 5 mm cell.
+
+    Not just the tracks' points: a track keeps its most recent ``track_points_max`` and lets older
+    ones go, and with them the part of a surface its circle does not cover (hard world 12527 at
+    20 Hz: a wall's stub 12 cm out of a round obstacle, one track for both; the stub's end left the
+    track as the robot saw more of the circle, the refitted circle passed 10 cm inside it, and the
+    robot drove into it). The world is static: a hit stays evidence while it is in reach.
+    """
+    out: list[tuple[float, float]] = []
+    cells: set[tuple[int, int]] = set()
+    for src in (prev, (p for t in tracks for p in t.points)):
+        for p in src:
+            if abs(p[0] - x) < reach and abs(p[1] - y) < reach:
+                cl = _cell(p)
+                if cl not in cells:
+                    cells.add(cl)
+                    out.append(p)
+    if len(out) > NEAR_POINTS_MAX:
+        out.sort(key=lambda p: (p[0] - x) ** 2 + (p[1] - y) ** 2)   # stable: ties keep their order
+        out = out[:NEAR_POINTS_MAX]
+    return tuple(out)
+
+
 def _is_near(t: Track, x: float, y: float, reach: float) -> bool:
     return any(abs(px - x) < reach and abs(py - y) < reach for px, py in t.points)
 

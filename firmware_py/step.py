@@ -35,7 +35,7 @@ from firmware_py.frozen import frozen
 from firmware_py.geometry import Circle, Pose, wrap_angle
 from firmware_py.odometry import integrate_arc, update_odometry
 from firmware_py.params import Params
-from firmware_py.perception import Track, hit_points, near_reach_m, oracle_tracks, update_tracks
+from firmware_py.perception import Track, hit_points, near_points, near_reach_m, oracle_tracks, update_tracks
 from firmware_py.selection import AVOIDING, Behaviour, select
 from firmware_py.telemetry import Event, Mode, Phase, Telemetry
 
@@ -97,7 +97,8 @@ class ControllerState:
     #: the latest switch's set-point: (shape, R_c, a) of its obstacle, or None for the target
     sp_ref: tuple | None = None
     moved: bool = False      #: the latest switch's set-point moved after t_s
-    #: the stored hits near the robot (refreshed with each scan): the speed cap's raw evidence
+    #: the hits near the robot (perception.near_points, refreshed with each scan): the speed cap's
+    #: raw evidence, kept while in reach even when their track has let them go
     near: tuple[tuple[float, float], ...] = ()
     #: dead-end detection: the nearest the robot has come to the target since ``prog_tick``, and
     #: whether the direction rule is reversed (toggled at each dead end, reset by a new goal)
@@ -213,9 +214,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
                                             robot.robot_radius_m, c.epsilon_m, c.v_max_m_s)
     near = state.near
     if tracks is not state.tracks:
-        reach = near_reach_m(robot, c)
-        near = tuple(p for t in tracks for p in t.points
-                     if abs(p[0] - pose.x) < reach and abs(p[1] - pose.y) < reach)
+        near = near_points(near, tracks, pose.x, pose.y, near_reach_m(robot, c))
     if near:
         v_cap = min(v_cap, control_law.point_speed_cap(pose.x, pose.y, pose.theta, near, robot.robot_radius_m,
                                                        c.epsilon_m, c.v_max_m_s, c.unseen_margin_m))
@@ -244,7 +243,10 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         # A switch during the recovery of the previous one inherits its pending target, so a chain
         # of switches cannot ratchet the reference V(t_bs) upwards.
         V_bs = min(state.V_prev, state.V_target) if recovering else state.V_prev
-        ad = gain.adapt(c, V_bs, V, t_min, period_s)
+        # the wheels still turn at the previous command's rate for part of the coming period
+        # (gain.py: the carry-over); the command sent last tick is the best estimate of that rate
+        omega_w = kinematics.from_wheels(state.wheels[0], state.wheels[1], robot)[1]
+        ad = gain.adapt(c, V_bs, V, t_min, period_s, theta_tilde, omega_w - omega_r)
         k1, V_target, recovering, void = ad.k1, ad.V_target, V > ad.V_target, not ad.feasible
         sp_ref, moved = (sp if sp is not None else (ax, ay)), False
     else:

@@ -270,13 +270,14 @@ def test_a_dead_end_is_left_by_going_round_the_other_way():
     """Hard world 20 (an arena whose top corner is closed by a circle 0.45 m from the wall): the
     side rule leads into the corner, where the robot chattered until the time limit. With dead-end
     detection it turns back after trap_time_s without progress and reaches the target; the
-    reversal is a switch like any other (the gain adapts)."""
+    reversal is a switch like any other (the gain adapts). Route off: the reversal is what a dead
+    end falls back on when the route finds no way (test_route.py covers the route)."""
     from hil.loop import controller_params, run_closed_loop
     from hil.worlds import hard_world
     sc = hard_world(20)
-    without = run_closed_loop(sc, controller_params(sc, {"trap_time_s": 0.0}))
+    without = run_closed_loop(sc, controller_params(sc, {"trap_time_s": 0.0, "route": False}))
     assert without.outcome == "timeout"
-    run = run_closed_loop(sc, controller_params(sc))
+    run = run_closed_loop(sc, controller_params(sc, {"route": False}))
     assert run.outcome == "reached" and run.min_clearance_m > 0.0
     from firmware_py.selection import AVOIDING
     from firmware_py.telemetry import Event

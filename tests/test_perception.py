@@ -152,3 +152,34 @@ def test_a_track_beside_the_robot_is_not_forgotten_when_it_falls_between_the_bea
     away = Pose(-3.0, 0.0, 0.0)     # once the robot is away from it, out of sight is out of memory
     gone, _ = update_tracks(tracks, nid, away, nothing, ROBOT, C, mem_ticks + 1, 0.01)
     assert gone == ()
+
+
+def test_near_hits_stay_evidence_while_in_reach_after_their_track_lets_them_go():
+    from firmware_py.perception import NEAR_POINTS_MAX, Track, near_points
+    stub_end = (1.0, 0.5)
+    old = Track(0, Circle(0.0, 0.0, 0.5), (stub_end, (0.5, 0.0)), 0)
+    near = near_points((), (old,), 1.0, 0.4, 0.7)
+    assert near == (stub_end, (0.5, 0.0))
+    # the track now keeps only newer points (its cap let the stub's end go): the hit stays
+    newer = Track(0, Circle(0.0, 0.0, 0.45), ((0.45, 0.0), (0.0, 0.45)), 5)
+    near = near_points(near, (newer,), 1.0, 0.4, 0.7)
+    assert stub_end in near and (0.45, 0.0) in near
+    assert near.count(stub_end) == 1                                  # one per 5 mm cell
+    assert near_points(near, (newer,), 1.0, 0.4, 0.7) == near         # nothing new: the same evidence
+    # out of reach (box): dropped
+    assert stub_end not in near_points(near, (newer,), 3.0, 0.6, 0.7)
+    # bounded: the nearest are kept
+    many = Track(1, Circle(0.0, 0.0, 1.0), tuple((0.006 * i, 0.0) for i in range(NEAR_POINTS_MAX + 100)), 0)
+    kept = near_points((), (many,), 0.0, 0.0, 10.0)
+    assert len(kept) == NEAR_POINTS_MAX and max(p[0] for p in kept) < 0.006 * NEAR_POINTS_MAX
+
+
+def test_a_wall_stub_out_of_a_round_obstacle_is_not_driven_into_at_20_hz():
+    """Hard world 12527 at 20 Hz: an interior wall pierces a 0.56 m obstacle and ends 12 cm beyond
+    its surface; one track held both, its point cap let the stub's end go as the robot saw more of
+    the circle, and the robot drove into the end (-3.5 mm) while the speed cap no longer knew it."""
+    from hil.loop import controller_params, run_closed_loop
+    from hil.worlds import world
+    sc = world("hard", 12527)
+    r = run_closed_loop(sc, controller_params(sc), 20.0)
+    assert r.outcome != "collision" and r.min_clearance_m > 0.005

@@ -78,9 +78,10 @@ def _with_route(p: Params, on: bool) -> Params:
 
 
 def test_a_trap_the_reversal_rule_does_not_leave_is_left_by_the_route_and_every_sub_target_is_a_switch():
-    # hard world 196 at 20 Hz: behind a cluster, the reversal rule shuttles until the time limit;
-    # the route round what the hits showed reaches the target
-    sc = world("hard", 196)
+    # hard world 90 at 20 Hz: with the reversal rule alone it times out; the route round what the hits
+    # showed reaches the target (196 was this test's world until the lag-aware gain and the kept
+    # near hits changed its path: it is now reached either way)
+    sc = world("hard", 90)
     p = controller_params(sc)
     assert run_closed_loop(sc, _with_route(p, False), 20.0).outcome == "timeout"
     aims = []
