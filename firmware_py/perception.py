@@ -269,10 +269,11 @@ def near_reach_m(robot: RobotGeometry, c: ControllerParams) -> float:
 NEAR_POINTS_MAX = 512
 
 
-def near_points(prev: tuple[tuple[float, float], ...], tracks: tuple[Track, ...], x: float, y: float,
-                reach: float) -> tuple[tuple[float, float], ...]:
+def near_points(prev: tuple[tuple[float, float], ...], prev_cells: tuple[tuple[int, int], ...],
+                tracks: tuple[Track, ...], x: float, y: float,
+                reach: float) -> tuple[tuple[tuple[float, float], ...], tuple[tuple[int, int], ...]]:
     """The speed cap's evidence: the hits within ``reach`` (box) of (x, y), the ones kept from the
-    last scan first, then the tracks' points, one per 5 mm cell.
+    last scan first, then the tracks' points, one per 5 mm cell; returned with their cells.
 
     Not just the tracks' points: a track keeps its most recent ``track_points_max`` and lets older
     ones go, and with them the part of a surface its circle does not cover (hard world 12527 at
@@ -281,18 +282,21 @@ def near_points(prev: tuple[tuple[float, float], ...], tracks: tuple[Track, ...]
     robot drove into it). The world is static: a hit stays evidence while it is in reach.
     """
     out: list[tuple[float, float]] = []
+    out_cells: list[tuple[int, int]] = []
     cells: set[tuple[int, int]] = set()
-    for src in (prev, (p for t in tracks for p in t.points)):
-        for p in src:
-            if abs(p[0] - x) < reach and abs(p[1] - y) < reach:
-                cl = _cell(p)
-                if cl not in cells:
-                    cells.add(cl)
-                    out.append(p)
+    sources = [(prev, prev_cells)] + [(t.points, t.cells) for t in tracks]
+    for pts, pcs in sources:
+        if len(pcs) != len(pts):            # a track without cells (none today): derive them
+            pcs = tuple(_cell(p) for p in pts)
+        for p, cl in zip(pts, pcs):
+            if abs(p[0] - x) < reach and abs(p[1] - y) < reach and cl not in cells:
+                cells.add(cl)
+                out.append(p)
+                out_cells.append(cl)
     if len(out) > NEAR_POINTS_MAX:
-        out.sort(key=lambda p: (p[0] - x) ** 2 + (p[1] - y) ** 2)   # stable: ties keep their order
-        out = out[:NEAR_POINTS_MAX]
-    return tuple(out)
+        order = sorted(range(len(out)), key=lambda i: (out[i][0] - x) ** 2 + (out[i][1] - y) ** 2)[:NEAR_POINTS_MAX]
+        out, out_cells = [out[i] for i in order], [out_cells[i] for i in order]
+    return tuple(out), tuple(out_cells)
 
 
 def _is_near(t: Track, x: float, y: float, reach: float) -> bool:

@@ -109,6 +109,7 @@ class ControllerState:
     #: the target itself); see ``route.py``
     seen: frozenset = frozenset()
     aim: tuple[float, float] | None = None
+    near_cells: tuple[tuple[int, int], ...] = ()   #: the 5 mm cell of each of ``near`` (de-duplication)
 
 
 @frozen
@@ -212,9 +213,9 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
 
     v_cap = control_law.clearance_speed_cap(pose.x, pose.y, pose.theta, [t.shape for t in tracks],
                                             robot.robot_radius_m, c.epsilon_m, c.v_max_m_s)
-    near = state.near
+    near, near_cells = state.near, state.near_cells
     if tracks is not state.tracks:
-        near = near_points(near, tracks, pose.x, pose.y, near_reach_m(robot, c))
+        near, near_cells = near_points(near, near_cells, tracks, pose.x, pose.y, near_reach_m(robot, c))
     if near:
         v_cap = min(v_cap, control_law.point_speed_cap(pose.x, pose.y, pose.theta, near, robot.robot_radius_m,
                                                        c.epsilon_m, c.v_max_m_s, c.unseen_margin_m))
@@ -289,7 +290,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
 
     new = ControllerState(k + 1, pose, target, k1, ticks, beh.mode, beh.active, beh.a, beh.phase, V, V_bs, V_target,
                           recovering, void, tracks, next_id, (wl, wr), obstacles, sp_ref, moved, near,
-                          prog_best, prog_tick, reverse, seen, aim)
+                          prog_best, prog_tick, reverse, seen, aim, near_cells)
     tel = Telemetry(k, beh.mode, beh.active, beh.a, beh.phase, theta_tilde, V, k1, V_bs, events, saturated, void, d,
                     v_out, omega_out, pose.x, pose.y, pose.theta, len(tracks), moved)
     return StepResult(new, WheelCommand(wl, wr), tel)

@@ -158,19 +158,19 @@ def test_near_hits_stay_evidence_while_in_reach_after_their_track_lets_them_go()
     from firmware_py.perception import NEAR_POINTS_MAX, Track, near_points
     stub_end = (1.0, 0.5)
     old = Track(0, Circle(0.0, 0.0, 0.5), (stub_end, (0.5, 0.0)), 0)
-    near = near_points((), (old,), 1.0, 0.4, 0.7)
+    near, nc = near_points((), (), (old,), 1.0, 0.4, 0.7)
     assert near == (stub_end, (0.5, 0.0))
     # the track now keeps only newer points (its cap let the stub's end go): the hit stays
     newer = Track(0, Circle(0.0, 0.0, 0.45), ((0.45, 0.0), (0.0, 0.45)), 5)
-    near = near_points(near, (newer,), 1.0, 0.4, 0.7)
+    near, nc = near_points(near, nc, (newer,), 1.0, 0.4, 0.7)
     assert stub_end in near and (0.45, 0.0) in near
     assert near.count(stub_end) == 1                                  # one per 5 mm cell
-    assert near_points(near, (newer,), 1.0, 0.4, 0.7) == near         # nothing new: the same evidence
+    assert near_points(near, nc, (newer,), 1.0, 0.4, 0.7) == (near, nc)        # nothing new: the same evidence
     # out of reach (box): dropped
-    assert stub_end not in near_points(near, (newer,), 3.0, 0.6, 0.7)
+    assert stub_end not in near_points(near, nc, (newer,), 3.0, 0.6, 0.7)[0]
     # bounded: the nearest are kept
     many = Track(1, Circle(0.0, 0.0, 1.0), tuple((0.006 * i, 0.0) for i in range(NEAR_POINTS_MAX + 100)), 0)
-    kept = near_points((), (many,), 0.0, 0.0, 10.0)
+    kept = near_points((), (), (many,), 0.0, 0.0, 10.0)[0]
     assert len(kept) == NEAR_POINTS_MAX and max(p[0] for p in kept) < 0.006 * NEAR_POINTS_MAX
 
 
