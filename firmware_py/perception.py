@@ -327,28 +327,45 @@ def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m:
             if err < best_err:
                 best, best_err = tid, err
         if best >= 0:
-            assigned.setdefault(best, []).append((hx, hy))
+            assigned.setdefault(best, []).append(h)
         else:
             free.append(h)
     out: list[Track] = []
+    viewer = (pose.x, pose.y)
     for t in tracks:
-        new = assigned.get(t.id)
-        if new:
+        new_h = assigned.get(t.id)
+        if new_h:
+            new = [(hx, hy) for _, hx, hy in new_h]
             pts, cells, added, evicted = _add_points(t.points, t.cells, new, c.track_points_max)
             if not added:   # seen again, nothing new: no refit
                 out.append(Track(t.id, t.circle, t.points, tick, t.cells, t.sums, t.segment))
                 continue
             sums = add_sums(add_sums(t.sums, added, 1.0), evicted, -1.0) if t.sums else point_sums(pts, pts[0])
-            out.append(_refit(t.id, pts, cells, sums, t, tick, c, (pose.x, pose.y)))
+            fit = _refit(t.id, pts, cells, sums, t, tick, c, viewer)
+            if _round(fit, viewer) and not _round(t, viewer):
+                # these hits would bend the track's circle round the robot: they are another
+                # surface (start their own tracks); the track keeps its fit
+                free.extend(new_h)
+                out.append(Track(t.id, t.circle, t.points, tick, t.cells, t.sums, t.segment))
+                continue
+            out.append(fit)
         else:
             out.append(t)
-    viewer = (pose.x, pose.y)
-    for cluster in _line_runs(_clusters(free, len(robot.sensor_poses), c.cluster_gap_m), c, viewer):
+    free.sort()     # beam order, for clustering neighbouring beams
+    pending = list(_line_runs(_clusters(free, len(robot.sensor_poses), c.cluster_gap_m), c, viewer))
+    while pending:
+        cluster = pending.pop(0)
         pts, cells, _, _ = _add_points((), (), cluster, c.track_points_max)
         guess = initial_circle(pts, viewer, c.obstacle_radius_default_m)
         sums = point_sums(pts, pts[0])
         seg = _as_wall(pts, sums, c, viewer)
         circle = fit_circle(pts, guess, c, sums) if seg is None else _mid(seg)
+        if seg is None and len(cluster) >= 3 and \
+                math.hypot(circle.x - viewer[0], circle.y - viewer[1]) < circle.radius:
+            # a circle round the robot is no obstacle: the cluster is concave seen from here (a
+            # corner, or hits all round the robot joined beam to beam); split it at its farthest hit
+            pending[:0] = _split_at_farthest(cluster, viewer)
+            continue
         out.append(Track(next_id, circle, pts, tick, cells, sums, seg))
         next_id += 1
     out = _merge(out, c, keep, viewer)
@@ -385,6 +402,8 @@ def _merge(tracks: list[Track], c: ControllerParams, keep: tuple[int, ...],
                     sums = point_sums(pts, pts[0])
                     prev = kept if kept.segment is not None else drop if drop.segment is not None else kept
                     t = _refit(kept.id, pts, cells, sums, prev, max(a.last_seen_tick, b.last_seen_tick), c, viewer)
+                    if _round(t, viewer) and not (_round(a, viewer) or _round(b, viewer)):
+                        continue    # one circle round the robot: two surfaces, not one obstacle
                     if t.segment is not None and drop.segment is not None and kept.segment is not None:
                         t = Track(t.id, t.circle, t.points, t.last_seen_tick, t.cells, t.sums,
                                   _union(t.segment, drop.segment))
@@ -497,6 +516,22 @@ def _refit(tid: int, pts, cells, sums, prev: Track, tick: int, c: ControllerPara
             return Track(tid, prev.circle, pts, tick, cells, sums, prev.segment)
     guess = prev.circle if prev.segment is None else initial_circle(pts, viewer, c.obstacle_radius_default_m)
     return Track(tid, fit_circle(pts, guess, c, sums), pts, tick, cells, sums)
+
+
+def _round(t: Track, viewer: tuple[float, float]) -> bool:
+    """Is this track a circle with the robot's centre inside? (No obstacle can be: the robot is there.)"""
+    return t.segment is None and math.hypot(t.circle.x - viewer[0], t.circle.y - viewer[1]) < t.circle.radius
+
+
+def _split_at_farthest(cluster: list[tuple[float, float]],
+                       viewer: tuple[float, float]) -> list[list[tuple[float, float]]]:
+    """Two pieces of a cluster (>= 3 hits, beam order) that share its interior hit farthest from the
+    viewer: for a corner seen from inside, the corner (hard world 69: a robot started in an arena's
+    corner, all 16 beams' hits one cluster, its circle r = 0.72 m round the robot, which then turned
+    on the spot for 135 s). Each piece is shorter than the cluster, so splitting ends."""
+    i = max(range(1, len(cluster) - 1),
+            key=lambda j: (cluster[j][0] - viewer[0]) ** 2 + (cluster[j][1] - viewer[1]) ** 2)
+    return [cluster[:i + 1], cluster[i:]]
 
 
 def _line_runs(clusters: list[list[tuple[float, float]]], c: ControllerParams,

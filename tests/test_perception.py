@@ -7,7 +7,7 @@ import pytest
 from firmware_py.geometry import Circle, Pose
 from firmware_py.params import ControllerParams, RobotGeometry
 from firmware_py.perception import fit_circle, hit_points, initial_circle, oracle_tracks, update_tracks
-from plant_sim.world import Obstacle, World
+from plant_sim.world import Obstacle, Wall, World
 
 ROBOT = RobotGeometry()
 C = ControllerParams()
@@ -183,3 +183,35 @@ def test_a_wall_stub_out_of_a_round_obstacle_is_not_driven_into_at_20_hz():
     sc = world("hard", 12527)
     r = run_closed_loop(sc, controller_params(sc), 20.0)
     assert r.outcome != "collision" and r.min_clearance_m > 0.005
+
+
+def _round_robot(tracks, pose) -> list:
+    return [t.id for t in tracks if t.segment is None
+            and math.hypot(t.circle.x - pose.x, t.circle.y - pose.y) < t.circle.radius]
+
+
+def test_hits_all_round_a_robot_in_a_corner_give_no_circle_round_the_robot():
+    """Hard world 69: started in an arena's corner beside three obstacles, every beam's hit one
+    cluster (neighbouring beams, wrapping), fitted with a circle of r = 0.72 m centred on the robot.
+    Inside its own obstacle the robot turned on the spot until the time limit (135 s)."""
+    from hil.worlds import world as hard
+    sc = hard("hard", 69)
+    pose = Pose(*sc.start)
+    tracks, nid = (), 0
+    for k in range(40):          # the robot standing still, scan after scan (association and merging)
+        tracks, nid = update_tracks(tracks, nid, pose, beams(sc.world, pose), ROBOT, C, k, 0.05)
+        assert _round_robot(tracks, pose) == [], k
+    assert len(tracks) >= 3
+    # a plain corner of two walls seen from inside it
+    corner = World((), (Wall(-1.0, 0.0, 3.0, 0.0), Wall(0.0, -1.0, 0.0, 3.0)))
+    p = Pose(0.45, 0.4, 2.4)
+    tracks, _ = update_tracks((), 0, p, beams(corner, p), ROBOT, C, 0, 0.05)
+    assert tracks and _round_robot(tracks, p) == []
+
+
+def test_a_robot_started_in_a_corner_leaves_it():
+    from hil.loop import controller_params, run_closed_loop
+    from hil.worlds import world as hard
+    sc = hard("hard", 69)
+    r = run_closed_loop(sc, controller_params(sc), 20.0)
+    assert r.outcome == "reached" and r.min_clearance_m > 0.0
