@@ -37,9 +37,6 @@ _DEDUP_M = 0.005       # a new hit this close to a stored one adds nothing
 _GN_ITERATIONS = 6
 _ALGEBRAIC_MIN_POINTS = 8   # below this the geometric fit is cheap anyway
 _GN_TOL_M = 1e-6     # stop when the update is below a micrometre
-#: a track's hits may lie this far outside the circle avoidance goes around (range noise, the
-#: fit's own residual); farther out and the circle grows to cover them (``covering_circle``)
-HULL_TOLERANCE_M = 0.02
 
 
 @frozen
@@ -56,31 +53,8 @@ class Track:
     @property
     def shape(self) -> Circle | Shape:
         """What avoidance goes around: the circle, or the capsule of radius 0 around the segment."""
-        d = self.__dict__
-        shape = d.get("_shape")
-        if shape is None:
-            s = self.segment
-            shape = covering_circle(self.circle, self.points) if s is None else \
-                Shape(((s[0], s[1]), (s[2], s[3])), 0.0)
-            d["_shape"] = shape    # a pure function of the frozen fields: computed once per track
-        return shape
-
-
-def covering_circle(circle: Circle, points: tuple[tuple[float, float], ...]) -> Circle:
-    """``circle`` grown, about its centre, to pass within ``HULL_TOLERANCE_M`` of its farthest point.
-
-    A circle fitted to hits of more than one surface (an obstacle and the stub of a wall that
-    pierces it) can leave some of its own hits well outside: in hard world 18308 at 20 Hz a track's
-    circle passed 8.5 cm inside the stub it held, the orbit cut the stub, and the speed cap on the
-    hits alone let the robot creep into the stub's end, unseen between two beams 4 cm beyond the
-    last hit. Avoidance goes around a model that never lies inside a hit of its own (the fit itself
-    is kept for associating hits)."""
-    if not points:
-        return circle
-    cx, cy = circle.x, circle.y
-    far = max((px - cx) * (px - cx) + (py - cy) * (py - cy) for px, py in points)
-    r = math.sqrt(far) - HULL_TOLERANCE_M
-    return circle if r <= circle.radius else Circle(cx, cy, r)
+        s = self.segment
+        return self.circle if s is None else Shape(((s[0], s[1]), (s[2], s[3])), 0.0)
 
 
 def find_track(tracks: tuple[Track, ...], track_id: int) -> Track | None:

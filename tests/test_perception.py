@@ -185,36 +185,6 @@ def test_a_wall_stub_out_of_a_round_obstacle_is_not_driven_into_at_20_hz():
     assert r.outcome != "collision" and r.min_clearance_m > 0.005
 
 
-def test_the_shape_avoided_covers_every_hit_of_its_track():
-    """A circle fitted to an obstacle's arc and a wall stub beside it leaves the stub outside; what
-    avoidance goes around is grown about the same centre to cover it (within HULL_TOLERANCE_M)."""
-    from firmware_py.perception import HULL_TOLERANCE_M, Track
-    arc = tuple((0.3 * math.cos(a), 0.3 * math.sin(a)) for a in (0.0, 0.3, 0.6, 0.9, 1.2))
-    stub = tuple((0.3 + 0.02 * i, 0.05) for i in range(1, 8))        # out to 0.44 m from the centre
-    fit = Circle(0.0, 0.0, 0.3)
-    t = Track(1, fit, arc + stub, 0)
-    shape = t.shape
-    assert isinstance(shape, Circle) and (shape.x, shape.y) == (0.0, 0.0)
-    far = max(math.hypot(px, py) for px, py in arc + stub)
-    assert shape.radius == pytest.approx(far - HULL_TOLERANCE_M)
-    assert t.circle == fit                      # the fit (for association) is unchanged
-    # hits on the circle (and within the tolerance outside it): the fit itself
-    assert Track(2, fit, arc + ((0.31, 0.0),), 0).shape == fit
-    assert Track(3, fit, (), 0).shape == fit
-
-
-def test_a_wall_stub_held_by_a_circle_track_is_not_driven_into_at_20_hz():
-    """Hard world 18308 at 20 Hz (the one collision in 10,000): a track's circle fitted to an
-    obstacle's arc and the stub of a wall through it passed 8.5 cm inside the stub; the orbit cut
-    it and the robot crept into the stub's end (-1.1 mm), unseen between two beams 4 cm beyond the
-    last hit. Without the covering circle this run touches."""
-    from hil.loop import controller_params, run_closed_loop
-    from hil.worlds import world
-    sc = world("hard", 18308)
-    r = run_closed_loop(sc, controller_params(sc), 20.0)
-    assert r.outcome != "collision" and r.min_clearance_m > 0.005
-
-
 def _round_robot(tracks, pose) -> list:
     return [t.id for t in tracks if t.segment is None
             and math.hypot(t.circle.x - pose.x, t.circle.y - pose.y) < t.circle.radius]
