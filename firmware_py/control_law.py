@@ -97,7 +97,7 @@ def clearance_speed_cap(x: float, y: float, theta: float, circles, robot_radius_
 
 
 def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: float, epsilon_m: float,
-                    v_max_m_s: float, unseen_m: float = 0.0) -> float:
+                    v_max_m_s: float, unseen_m: float = 0.0, end_m: float = 0.0) -> float:
     """``clearance_speed_cap`` against measured surface points instead of fitted shapes.
 
     The fitted circles and walls are a model: two obstacles merged into one circle, or a circle
@@ -107,20 +107,84 @@ def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: fl
     same way keeps dc/dt >= -v_max c / epsilon for every surface point seen, whatever the fit says.
     ``unseen_m``: the clearance counted from ``R_r + unseen_m``, for the surface between and beyond
     the hits (a wall's end 3 cm past the last hit, measured in a hard world, is where it was hit).
+    ``end_m``: within ``R_r + unseen_m + end_m`` of the robot, a hit at the end of a straight run of
+    hits (``line_end``) counts as the run going on for ``end_m`` beyond it: a thin wall's end met
+    edge-on falls between two beams' mount points (7.9 cm apart on the default ring), and in hard
+    world 18308 at 20 Hz the robot, creeping under this cap, touched an end 4.2 cm beyond the last hit.
     """
     cap = v_max_m_s
     ct, st = math.cos(theta), math.sin(theta)
     rr = robot_radius_m + unseen_m
     lim_c = epsilon_m + rr
+    close_r = rr + end_m if end_m > 0.0 else 0.0
+    close = []
     for px, py in points:
         dx, dy = px - x, py - y
         dist = math.hypot(dx, dy)
         if dist >= lim_c or dist <= 0.0:
             continue
+        if dist < close_r:
+            close.append((px, py))
         cos_phi = (dx * ct + dy * st) / dist
         if cos_phi <= 0.0:
             continue
         limit = v_max_m_s * max(dist - rr, 0.0) / (epsilon_m * cos_phi)
         if limit < cap:
             cap = limit
+    if close:
+        pool_r = close_r + END_NEIGHBOURS_M
+        pool = [(px, py) for px, py in points if abs(px - x) < pool_r and abs(py - y) < pool_r]
+        for px, py in close:
+            ext = line_end(px, py, pool)
+            if ext is None:
+                continue
+            ux, uy = ext
+            # the nearest point to the robot of the segment p .. p + end_m u
+            t = min(max((x - px) * ux + (y - py) * uy, 0.0), end_m)
+            dx, dy = px + t * ux - x, py + t * uy - y
+            dist = math.hypot(dx, dy)
+            if dist <= 0.0:
+                return 0.0
+            cos_phi = (dx * ct + dy * st) / dist
+            if cos_phi <= 0.0:
+                continue
+            limit = v_max_m_s * max(dist - rr, 0.0) / (epsilon_m * cos_phi)
+            if limit < cap:
+                cap = limit
     return cap
+
+
+#: the hits within this of a hit decide whether it ends a straight run (``line_end``)
+END_NEIGHBOURS_M = 0.1
+_END_LINE_RMS_M = 0.005     # the run is straight: RMS distance from its principal axis
+_END_SPAN_M = 0.03          # ... and spans at least this (two hits 5 mm apart say nothing)
+_END_SLACK_M = 0.005        # the hit is the run's end: no neighbour lies farther along the axis
+
+
+def line_end(px: float, py: float, pool) -> tuple[float, float] | None:
+    """The unit direction beyond (px, py) if it ends a straight run of the hits in ``pool`` (its
+    neighbours within ``END_NEIGHBOURS_M`` all lie on one side of it along their line), else None."""
+    r2 = END_NEIGHBOURS_M * END_NEIGHBOURS_M
+    nb = [(qx - px, qy - py) for qx, qy in pool if 0.0 < (qx - px) ** 2 + (qy - py) ** 2 <= r2]
+    if len(nb) < 2:
+        return None
+    n = len(nb) + 1                 # the neighbours and the hit itself (at the origin)
+    mx, my = sum(q[0] for q in nb) / n, sum(q[1] for q in nb) / n
+    cxx = sum(q[0] * q[0] for q in nb) / n - mx * mx
+    cyy = sum(q[1] * q[1] for q in nb) / n - my * my
+    cxy = sum(q[0] * q[1] for q in nb) / n - mx * my
+    half = 0.5 * (cxx - cyy)
+    root = math.sqrt(half * half + cxy * cxy)
+    if math.sqrt(max(0.0, 0.5 * (cxx + cyy) - root)) > _END_LINE_RMS_M:
+        return None
+    phi = 0.5 * math.atan2(2.0 * cxy, cxx - cyy)
+    ux, uy = math.cos(phi), math.sin(phi)
+    ts = [qx * ux + qy * uy for qx, qy in nb]
+    lo, hi = min(ts), max(ts)
+    if hi - lo < _END_SPAN_M:
+        return None
+    if hi <= _END_SLACK_M:
+        return (ux, uy)
+    if lo >= -_END_SLACK_M:
+        return (-ux, -uy)
+    return None

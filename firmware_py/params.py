@@ -98,6 +98,8 @@ class ControllerParams:
     track_points_max: int = _f(48, 3, 4096)
     unseen_margin_m: float = _f(0.02, 0.0, 1.0, doc="speed cap on the raw hits: clearance counted from R_r + this, "
                                                    "for the surface between and beyond the hits")
+    unseen_end_m: float = _f(0.06, 0.0, 1.0, doc="speed cap on the raw hits: a hit ending a straight run counts as "
+                                                "the run going on this far (a wall's end between two beams)")
     wall_tolerance_m: float = _f(0.02, 0.0, 1.0, doc="points within this RMS of a line are a wall, not a circle")
     wall_min_length_m: float = _f(0.3, 0.0, 100.0, doc="a wall spans at least this")
     wall_join_m: float = _f(0.5, 0.0, 10.0, doc="collinear hits or tracks this close along the line are one wall "

@@ -218,7 +218,8 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         near, near_cells = near_points(near, near_cells, tracks, pose.x, pose.y, near_reach_m(robot, c))
     if near:
         v_cap = min(v_cap, control_law.point_speed_cap(pose.x, pose.y, pose.theta, near, robot.robot_radius_m,
-                                                       c.epsilon_m, c.v_max_m_s, c.unseen_margin_m))
+                                                       c.epsilon_m, c.v_max_m_s, c.unseen_margin_m,
+                                                       c.unseen_end_m))
     t_min = params.t_min_s
     if beh.mode == Mode.ATTRACTION:
         theta_tilde = theta_tilde_attraction(pose, ax, ay)

@@ -197,6 +197,34 @@ def test_point_speed_cap_slows_towards_a_hit_ahead_and_ignores_one_behind():
     # the unseen margin counts the clearance from R_r + unseen: a hit 2 cm off stops the robot
     assert control_law.point_speed_cap(0.0, 0.0, 0.0, [(rr + 0.02, 0.0)], rr, eps, v, unseen_m=0.02) == 0.0
 
+
+def test_line_end_finds_the_ends_of_a_straight_run_of_hits_only():
+    run = [(-0.005 * i, 0.0) for i in range(40)]                  # x = -0.195 .. 0, on y = 0
+    assert control_law.line_end(0.0, 0.0, run) == pytest.approx((1.0, 0.0), abs=1e-9)
+    far = control_law.line_end(-0.195, 0.0, run)
+    assert far == pytest.approx((-1.0, 0.0), abs=1e-9)
+    assert control_law.line_end(-0.1, 0.0, run) is None             # an interior hit
+    assert control_law.line_end(0.0, 0.0, run[:2]) is None          # two neighbours' 5 mm say nothing
+    arc = [(0.04 * math.cos(a / 10), 0.04 * math.sin(a / 10)) for a in range(20)]
+    assert control_law.line_end(*arc[0], arc) is None               # a tight curve is no straight run
+
+
+def test_the_point_speed_cap_counts_a_straight_run_as_going_on_beyond_its_last_hit():
+    """Hard world 18308 at 20 Hz: a thin wall's end, met edge-on, 4.2 cm beyond the last hit."""
+    rr, eps, v, un, end = 0.2, 0.15, 0.4, 0.02, 0.06
+    wall = [(-0.005 * i, 0.0) for i in range(80)]                   # a wall ending (as seen) at x = 0
+
+    def cap(x, y, end_m=0.0):
+        return control_law.point_speed_cap(x, y, math.pi / 2, wall, rr, eps, v, un, end_m)
+    # beside where the wall would go on: the last hit is out of reach, its extension is touched
+    assert cap(0.04, -0.22) > 0.0
+    assert cap(0.04, -0.22, end) == 0.0
+    # a little farther off: slowed more than by the last hit alone, not stopped
+    assert 0.0 < cap(0.06, -0.23, end) < cap(0.06, -0.23)
+    # beside the middle of the wall the ends are far, and beyond the extension's reach: no change
+    assert cap(-0.2, -0.25, end) == cap(-0.2, -0.25)
+    assert cap(0.2, -0.25, end) == cap(0.2, -0.25)
+
 # -- the switch records: a set-point that moves after t_s --------------------------------------
 
 def _oracle_run(obstacles_at, n, target=(4.0, 0.0)):

@@ -185,6 +185,17 @@ def test_a_wall_stub_out_of_a_round_obstacle_is_not_driven_into_at_20_hz():
     assert r.outcome != "collision" and r.min_clearance_m > 0.005
 
 
+def test_a_wall_end_between_two_beams_is_not_driven_into_at_20_hz():
+    """Hard world 18308 at 20 Hz (the one collision in 10,000): the robot, creeping under the speed
+    cap on the hits, touched a wall's end 4.2 cm beyond the last hit (-1.1 mm) with
+    ``unseen_end_m`` = 0; the straight run of hits now counts as going on beyond it."""
+    from hil.loop import controller_params, run_closed_loop
+    from hil.worlds import world
+    sc = world("hard", 18308)
+    r = run_closed_loop(sc, controller_params(sc), 20.0)
+    assert r.outcome != "collision" and r.min_clearance_m > 0.005
+
+
 def _round_robot(tracks, pose) -> list:
     return [t.id for t in tracks if t.segment is None
             and math.hypot(t.circle.x - pose.x, t.circle.y - pose.y) < t.circle.radius]
