@@ -71,6 +71,34 @@ def _line_open(a: Cell, b: Cell, closed: set[Cell]) -> bool:
     return True
 
 
+def _open_round_start(closed: set[Cell], seen: frozenset[Cell], start: tuple[float, float], radius_m: float,
+                      cell_m: float) -> None:
+    """Open the cells within ``radius_m`` of the robot that are at least as far from every remembered
+    hit as the robot itself: it stands there (orbiting at R_cl it is nearer the hits than the
+    inflation's reach), and it may back out the way clearance grows, but not on into a gap
+    narrower than where it stopped (opening the whole disc routed a robot wedged at a closed gap's
+    mouth straight through it, and the dead-end rule then shuttled it to the time limit: hard 177)."""
+    sx, sy = start
+    reach = radius_m + 0.5 * _SQRT2 * cell_m
+    near = [((i + 0.5) * cell_m, (j + 0.5) * cell_m) for i, j in seen]
+    near = [(x, y) for x, y in near if abs(x - sx) <= 2.0 * reach and abs(y - sy) <= 2.0 * reach]
+    if not near:
+        d_robot = math.inf
+    else:
+        d_robot = min(math.hypot(x - sx, y - sy) for x, y in near)
+    ci, cj = cell_of(sx, sy, cell_m)
+    closed.discard((ci, cj))
+    n = int(math.ceil(radius_m / cell_m))
+    for di in range(-n, n + 1):
+        for dj in range(-n, n + 1):
+            c = (ci + di, cj + dj)
+            if c not in closed or math.hypot(di, dj) * cell_m > radius_m:
+                continue
+            x, y = (c[0] + 0.5) * cell_m, (c[1] + 0.5) * cell_m
+            if all(math.hypot(x - hx, y - hy) >= d_robot for hx, hy in near):
+                closed.discard(c)
+
+
 def plan(seen: frozenset[Cell], start: tuple[float, float], goal: tuple[float, float], cell_m: float,
          inflate_m: float, goal_open_m: float, margin_m: float = 1.0, max_cells: int = 40000
          ) -> tuple[list[Cell], set[Cell]] | None:
@@ -90,12 +118,13 @@ def plan(seen: frozenset[Cell], start: tuple[float, float], goal: tuple[float, f
     if (i1 - i0 + 1) * (j1 - j0 + 1) > max_cells:
         return None
     closed = closed_cells(seen, inflate_m, cell_m)
-    for (ci, cj), r in ((s, max(inflate_m, cell_m)), (g, goal_open_m)):
-        n = int(math.ceil(r / cell_m))
-        for di in range(-n, n + 1):
-            for dj in range(-n, n + 1):
-                if math.hypot(di, dj) * cell_m <= r:
-                    closed.discard((ci + di, cj + dj))
+    _open_round_start(closed, seen, start, max(inflate_m, cell_m), cell_m)
+    ci, cj = g
+    n = int(math.ceil(goal_open_m / cell_m))
+    for di in range(-n, n + 1):
+        for dj in range(-n, n + 1):
+            if math.hypot(di, dj) * cell_m <= goal_open_m:
+                closed.discard((ci + di, cj + dj))
 
     def h(c: Cell) -> float:
         dx, dy = abs(c[0] - g[0]), abs(c[1] - g[1])

@@ -305,8 +305,9 @@ def _route_aim(seen: frozenset, pose: Pose, target: Target, params: Params) -> t
     # with the full inflation first; when that closes every way (a pocket whose exits are narrower
     # than the limit cycles like), once more with the narrower one
     res = None
-    for inflate in ((c.route_inflate_m, c.route_inflate_narrow_m) if c.route_inflate_narrow_m > 0.0
-                    else (c.route_inflate_m,)):
+    tries = (c.route_inflate_m, c.route_inflate_narrow_m, params.robot.robot_radius_m) \
+        if c.route_inflate_narrow_m > 0.0 else (c.route_inflate_m,)
+    for inflate in tries:
         res = route.plan(seen, (pose.x, pose.y), (target.x_m, target.y_m), c.route_cell_m, inflate,
                          goal_open_m=max(target.radius_m, inflate + c.route_cell_m), max_cells=c.route_max_cells)
         if res is not None:

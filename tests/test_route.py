@@ -142,3 +142,40 @@ def test_a_gap_the_full_inflation_closes_is_searched_again_with_the_narrow_one()
     assert _route_aim(seen, Pose(0.0, 0.0, 0.0), target, no_narrow) == (None, False)
     aim, found = _route_aim(seen, Pose(0.0, 0.0, 0.0), target, wide)
     assert found and aim is not None and aim[0] > 0.0 and abs(aim[1]) < 0.4   # towards the gap
+
+
+def test_a_gap_both_inflations_close_on_the_grid_is_searched_with_the_robot_radius():
+    """A 0.7 m gap (hits 0.35 m either side of its middle) is wide for a 0.4 m robot, but on the 0.1 m
+    grid the 0.25 m inflation closes it (a cell is closed within inflation + half a diagonal of a hit's
+    cell): a third search with the robot's radius finds it."""
+    from firmware_py.geometry import Pose
+    from firmware_py.step import Target, _route_aim
+    pts = [(1.0, y / 20) for y in range(-60, -6)] + [(1.0, y / 20) for y in range(7, 61)]
+    pts += [(x / 20, -3.0) for x in range(-20, 21)] + [(x / 20, 3.0) for x in range(-20, 21)]
+    pts += [(-1.0, y / 20) for y in range(-60, 61)]
+    seen = route.remember(frozenset(), pts, CELL)
+    p = Params()
+    assert route.plan(seen, (0.0, 0.0), (2.5, 0.0), CELL, p.controller.route_inflate_narrow_m, goal_open_m=0.35) is None
+    aim, found = _route_aim(seen, Pose(0.0, 0.0, 0.0), Target(2.5, 0.0, 0.1), p)
+    assert found and aim is not None and aim[0] > 0.0 and abs(aim[1]) < 0.35   # towards the gap
+
+
+def test_the_start_is_opened_only_as_far_as_the_robot_is_from_the_hits():
+    """A robot stopped 2 cm from two obstacles at the mouth of a gap narrower than itself: the cells
+    round it that are nearer the hits than it is stay closed (the whole disc routed it into the gap,
+    hard world 177), those at least as far away are opened, and so is its own cell."""
+    ring = [(-0.5 + 0.3 * math.cos(a / 20 * math.pi), 0.3 * math.sin(a / 20 * math.pi)) for a in range(40)]
+    ring += [(0.5 + 0.3 * math.cos(a / 20 * math.pi), 0.3 * math.sin(a / 20 * math.pi)) for a in range(40)]
+    seen = route.remember(frozenset(), ring, CELL)          # two circles r 0.3, edges 0.4 m apart
+    start = (0.0, -0.3)
+    closed = route.closed_cells(seen, 0.4, CELL)
+    assert route.cell_of(*start, CELL) in closed
+    route._open_round_start(closed, seen, start, 0.4, CELL)
+    assert route.cell_of(*start, CELL) not in closed
+    hits = [route.centre(c, CELL) for c in seen]
+    d_robot = min(math.hypot(start[0] - x, start[1] - y) for x, y in hits)
+    for c in route.closed_cells(seen, 0.4, CELL) - closed:     # every opened cell
+        x, y = route.centre(c, CELL)
+        assert c == route.cell_of(*start, CELL) or min(math.hypot(x - hx, y - hy) for hx, hy in hits) >= d_robot
+    assert route.cell_of(0.0, 0.0, CELL) in closed             # the gap's middle, nearer both circles
+    assert route.cell_of(0.0, -0.5, CELL) not in closed        # behind the robot: farther from them
