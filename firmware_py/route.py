@@ -76,8 +76,8 @@ def _open_round_start(closed: set[Cell], seen: frozenset[Cell], start: tuple[flo
     """Open the cells within ``radius_m`` of the robot that are at least as far from every remembered
     hit as the robot itself: it stands there (orbiting at R_cl it is nearer the hits than the
     inflation's reach), and it may back out the way clearance grows, but not on into a gap
-    narrower than where it stopped (opening the whole disc routed a robot wedged at a closed gap's
-    mouth straight through it, and the dead-end rule then shuttled it to the time limit: hard 177)."""
+    narrower than where it stopped (the whole disc also opened the cells of a closed gap in front of
+    a robot wedged at its mouth; measured only together with the third search, see README)."""
     sx, sy = start
     reach = radius_m + 0.5 * _SQRT2 * cell_m
     near = [((i + 0.5) * cell_m, (j + 0.5) * cell_m) for i, j in seen]

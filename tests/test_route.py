@@ -162,8 +162,8 @@ def test_a_gap_both_inflations_close_on_the_grid_is_searched_with_the_robot_radi
 
 def test_the_start_is_opened_only_as_far_as_the_robot_is_from_the_hits():
     """A robot stopped 2 cm from two obstacles at the mouth of a gap narrower than itself: the cells
-    round it that are nearer the hits than it is stay closed (the whole disc routed it into the gap,
-    hard world 177), those at least as far away are opened, and so is its own cell."""
+    round it that are nearer the hits than it is stay closed (the whole disc opened the gap's cells),
+    those at least as far away are opened, and so is its own cell."""
     ring = [(-0.5 + 0.3 * math.cos(a / 20 * math.pi), 0.3 * math.sin(a / 20 * math.pi)) for a in range(40)]
     ring += [(0.5 + 0.3 * math.cos(a / 20 * math.pi), 0.3 * math.sin(a / 20 * math.pi)) for a in range(40)]
     seen = route.remember(frozenset(), ring, CELL)          # two circles r 0.3, edges 0.4 m apart
