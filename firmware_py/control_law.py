@@ -118,9 +118,12 @@ def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: fl
     lim_c = epsilon_m + rr
     close_r = rr + end_m if end_m > 0.0 else 0.0
     close = []
+    hypot = math.hypot
     for px, py in points:
         dx, dy = px - x, py - y
-        dist = math.hypot(dx, dy)
+        if not (-lim_c < dx < lim_c and -lim_c < dy < lim_c):    # hypot >= |dx|, |dy|: out of reach
+            continue
+        dist = hypot(dx, dy)
         if dist >= lim_c or dist <= 0.0:
             continue
         if dist < close_r:
@@ -133,9 +136,24 @@ def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: fl
             cap = limit
     if close:
         pool_r = close_r + END_NEIGHBOURS_M
-        pool = [(px, py) for px, py in points if abs(px - x) < pool_r and abs(py - y) < pool_r]
+        pool = [(px, py) for px, py in points if -pool_r < px - x < pool_r and -pool_r < py - y < pool_r]
+        # each close hit's neighbours from the 3 x 3 cells round it (cells a little wider than
+        # END_NEIGHBOURS_M, so rounding cannot push a neighbour two cells away), in pool order:
+        # the same list, and the same sums, as filtering the whole pool, without its cost per hit
+        inv = 1.0 / (1.01 * END_NEIGHBOURS_M)
+        grid: dict[tuple[int, int], list[int]] = {}
+        for i, (qx, qy) in enumerate(pool):
+            grid.setdefault((math.floor(qx * inv), math.floor(qy * inv)), []).append(i)
         for px, py in close:
-            ext = line_end(px, py, pool)
+            gx, gy = math.floor(px * inv), math.floor(py * inv)
+            idx = []
+            for kx in (gx - 1, gx, gx + 1):
+                for ky in (gy - 1, gy, gy + 1):
+                    cell = grid.get((kx, ky))
+                    if cell:
+                        idx.extend(cell)
+            idx.sort()
+            ext = line_end(px, py, [pool[i] for i in idx])
             if ext is None:
                 continue
             ux, uy = ext
@@ -169,10 +187,11 @@ def line_end(px: float, py: float, pool) -> tuple[float, float] | None:
     if len(nb) < 2:
         return None
     n = len(nb) + 1                 # the neighbours and the hit itself (at the origin)
-    mx, my = sum(q[0] for q in nb) / n, sum(q[1] for q in nb) / n
-    cxx = sum(q[0] * q[0] for q in nb) / n - mx * mx
-    cyy = sum(q[1] * q[1] for q in nb) / n - my * my
-    cxy = sum(q[0] * q[1] for q in nb) / n - mx * my
+    xs, ys = [q[0] for q in nb], [q[1] for q in nb]
+    mx, my = sum(xs) / n, sum(ys) / n
+    cxx = sum([a * a for a in xs]) / n - mx * mx
+    cyy = sum([b * b for b in ys]) / n - my * my
+    cxy = sum([a * b for a, b in nb]) / n - mx * my
     half = 0.5 * (cxx - cyy)
     root = math.sqrt(half * half + cxy * cxy)
     if math.sqrt(max(0.0, 0.5 * (cxx + cyy) - root)) > _END_LINE_RMS_M:
