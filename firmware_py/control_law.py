@@ -97,7 +97,7 @@ def clearance_speed_cap(x: float, y: float, theta: float, circles, robot_radius_
 
 
 def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: float, epsilon_m: float,
-                    v_max_m_s: float, unseen_m: float = 0.0, end_m: float = 0.0) -> float:
+                    v_max_m_s: float, unseen_m: float = 0.0, end_m: float = 0.0, free=()) -> float:
     """``clearance_speed_cap`` against measured surface points instead of fitted shapes.
 
     The fitted circles and walls are a model: two obstacles merged into one circle, or a circle
@@ -111,6 +111,11 @@ def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: fl
     hits (``line_end``) counts as the run going on for ``end_m`` beyond it: a thin wall's end met
     edge-on falls between two beams' mount points (7.9 cm apart on the default ring), and in hard
     world 18308 at 20 Hz the robot, creeping under this cap, touched an end 4.2 cm beyond the last hit.
+    ``free``: the beams of the latest scans (``perception.free_rays``, one tuple per scan); where a
+    beam of every one of them passed through an extension, the run ends there (``free_cut``).
+    Without it a robot stopped beside a wall's true end by the extension stayed stopped: the
+    control law aimed past the end, the cap held v at 0, and nothing turned it (hard world 10031
+    at 20 Hz, 100 s at one pose; 34 of the 40 such timeouts in the 10,000 were reached before).
     """
     cap = v_max_m_s
     ct, st = math.cos(theta), math.sin(theta)
@@ -157,8 +162,9 @@ def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: fl
             if ext is None:
                 continue
             ux, uy = ext
-            # the nearest point to the robot of the segment p .. p + end_m u
-            t = min(max((x - px) * ux + (y - py) * uy, 0.0), end_m)
+            ln = max(free_cut(px, py, ux, uy, end_m, scan) for scan in free) if len(free) >= 2 else end_m
+            # the nearest point to the robot of the segment p .. p + ln u
+            t = min(max((x - px) * ux + (y - py) * uy, 0.0), ln)
             dx, dy = px + t * ux - x, py + t * uy - y
             dist = math.hypot(dx, dy)
             if dist <= 0.0:
@@ -170,6 +176,25 @@ def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: fl
             if limit < cap:
                 cap = limit
     return cap
+
+
+def free_cut(px: float, py: float, ux: float, uy: float, length_m: float, rays) -> float:
+    """How far the segment (px, py) + t (ux, uy), 0 <= t <= length_m, goes before a ray of ``rays``
+    ((x, y, wx, wy, free_m): unit direction w, free over 0 <= s <= free_m) crosses it: a thin
+    wall's run cannot go on past a point a beam saw through."""
+    cut = length_m
+    for ox, oy, wx, wy, free_m in rays:
+        den = ux * wy - uy * wx                 # u x w
+        if -1e-9 < den < 1e-9:                  # parallel: no single crossing
+            continue
+        rx, ry = ox - px, oy - py
+        t = (rx * wy - ry * wx) / den           # (r x w) / (u x w)
+        if not 0.0 <= t < cut:
+            continue
+        s = (rx * uy - ry * ux) / den           # (r x u) / (u x w)
+        if 0.0 <= s <= free_m:
+            cut = t
+    return cut
 
 
 #: the hits within this of a hit decide whether it ends a straight run (``line_end``)

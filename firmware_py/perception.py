@@ -79,6 +79,31 @@ def hit_points(pose: Pose, ranges_m: tuple[float, ...], robot: RobotGeometry) ->
     return out
 
 
+#: a beam's echo less this is what it saw free (range noise; the hit's own surface is not free)
+FREE_MARGIN_M = 0.02
+
+
+def free_rays(pose: Pose, ranges_m: tuple[float, ...], robot: RobotGeometry
+              ) -> tuple[tuple[float, float, float, float, float], ...]:
+    """Each beam of a scan as (x, y, ux, uy, free_m) in the world frame: its mount point, its
+    direction, and the length it saw free (its echo less ``FREE_MARGIN_M``; the full range when it
+    had no echo). A reading that is neither (negative, NaN) says nothing and is left out."""
+    c, s = math.cos(pose.theta), math.sin(pose.theta)
+    out = []
+    r_max = robot.beam_max_range_m
+    for rng, (mx, my, cy, sy) in zip(ranges_m, robot.sensor_frames):
+        if 0.0 <= rng < r_max:
+            free = rng - FREE_MARGIN_M
+        elif rng >= r_max:
+            free = r_max
+        else:
+            continue
+        if free <= 0.0:
+            continue
+        out.append((pose.x + c * mx - s * my, pose.y + s * mx + c * my, c * cy - s * sy, s * cy + c * sy, free))
+    return tuple(out)
+
+
 def solve_sym3(a: float, b: float, c: float, d: float, e: float, f: float,
                r0: float, r1: float, r2: float) -> tuple[float, float, float] | None:
     """Solve [[a, b, c], [b, d, e], [c, e, f]] x = r for a symmetric positive (semi)definite matrix.

@@ -35,7 +35,7 @@ from firmware_py.frozen import frozen
 from firmware_py.geometry import Circle, Pose, wrap_angle
 from firmware_py.odometry import integrate_arc, update_odometry
 from firmware_py.params import Params
-from firmware_py.perception import Track, hit_points, near_points, near_reach_m, oracle_tracks, update_tracks
+from firmware_py.perception import Track, free_rays, hit_points, near_points, near_reach_m, oracle_tracks, update_tracks
 from firmware_py.selection import AVOIDING, Behaviour, select
 from firmware_py.telemetry import Event, Mode, Phase, Telemetry
 
@@ -110,6 +110,9 @@ class ControllerState:
     seen: frozenset = frozenset()
     aim: tuple[float, float] | None = None
     near_cells: tuple[tuple[int, int], ...] = ()   #: the 5 mm cell of each of ``near`` (de-duplication)
+    #: the beams of the last two scans (perception.free_rays): where both saw through a straight
+    #: run's assumed continuation, the speed cap's ``unseen_end_m`` stops there
+    free: tuple = ()
 
 
 @frozen
@@ -162,6 +165,9 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         tracks, next_id = update_tracks(state.tracks, state.next_track_id, pose, inputs.ranges_m, robot, c, k,
                                         period_s, keep_id=active.members if active is not None else -1)
     seen = frozenset() if new_goal else state.seen   # the memory is a goal's: bounded by one exploration
+    free = state.free
+    if c.unseen_end_m > 0.0 and inputs.ranges_m and c.perception == "ranges":
+        free = free[-1:] + (free_rays(pose, inputs.ranges_m, robot),)
     if c.route and inputs.ranges_m is not None and c.perception == "ranges":
         seen = route.remember(seen, [(x, y) for _, x, y in hit_points(pose, inputs.ranges_m, robot)], c.route_cell_m)
     if target is None:
@@ -219,7 +225,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     if near:
         v_cap = min(v_cap, control_law.point_speed_cap(pose.x, pose.y, pose.theta, near, robot.robot_radius_m,
                                                        c.epsilon_m, c.v_max_m_s, c.unseen_margin_m,
-                                                       c.unseen_end_m))
+                                                       c.unseen_end_m, free))
     t_min = params.t_min_s
     if beh.mode == Mode.ATTRACTION:
         theta_tilde = theta_tilde_attraction(pose, ax, ay)
@@ -291,7 +297,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
 
     new = ControllerState(k + 1, pose, target, k1, ticks, beh.mode, beh.active, beh.a, beh.phase, V, V_bs, V_target,
                           recovering, void, tracks, next_id, (wl, wr), obstacles, sp_ref, moved, near,
-                          prog_best, prog_tick, reverse, seen, aim, near_cells)
+                          prog_best, prog_tick, reverse, seen, aim, near_cells, free)
     tel = Telemetry(k, beh.mode, beh.active, beh.a, beh.phase, theta_tilde, V, k1, V_bs, events, saturated, void, d,
                     v_out, omega_out, pose.x, pose.y, pose.theta, len(tracks), moved)
     return StepResult(new, WheelCommand(wl, wr), tel)
