@@ -225,6 +225,62 @@ def test_the_point_speed_cap_counts_a_straight_run_as_going_on_beyond_its_last_h
     assert cap(-0.2, -0.25, end) == cap(-0.2, -0.25)
     assert cap(0.2, -0.25, end) == cap(0.2, -0.25)
 
+def test_free_cut_ends_a_segment_where_a_ray_saw_through_it():
+    # the segment (0, 0) + t (1, 0), t <= 0.06; a ray going up through x = 0.02, free for 1 m
+    up = (0.02, -0.5, 0.0, 1.0, 1.0)
+    assert control_law.free_cut(0.0, 0.0, 1.0, 0.0, 0.06, [up]) == pytest.approx(0.02)
+    # a ray whose free part stops short of the segment (its echo before it) cuts nothing
+    assert control_law.free_cut(0.0, 0.0, 1.0, 0.0, 0.06, [(0.02, -0.5, 0.0, 1.0, 0.4)]) == 0.06
+    # nor one crossing the line beyond the segment, behind the hit, or running along it
+    assert control_law.free_cut(0.0, 0.0, 1.0, 0.0, 0.06, [(0.09, -0.5, 0.0, 1.0, 1.0)]) == 0.06
+    assert control_law.free_cut(0.0, 0.0, 1.0, 0.0, 0.06, [(-0.01, -0.5, 0.0, 1.0, 1.0)]) == 0.06
+    assert control_law.free_cut(0.0, 0.0, 1.0, 0.0, 0.06, [(0.5, 0.0, -1.0, 0.0, 1.0)]) == 0.06
+    # a ray pointing away from the segment (its origin past it) cuts nothing
+    assert control_law.free_cut(0.0, 0.0, 1.0, 0.0, 0.06, [(0.02, 0.5, 0.0, 1.0, 1.0)]) == 0.06
+    # the nearest crossing counts
+    two = [(0.04, -0.5, 0.0, 1.0, 1.0), (0.01, 0.5, 0.0, -1.0, 1.0)]
+    assert control_law.free_cut(0.0, 0.0, 1.0, 0.0, 0.06, two) == pytest.approx(0.01)
+
+
+def test_free_rays_are_the_beams_free_lengths_in_the_world_frame():
+    from firmware_py.perception import FREE_MARGIN_M, free_rays
+    robot = RobotGeometry(sensor_poses=((0.2, 0.0, 0.0), (0.0, 0.2, math.pi / 2), (-0.2, 0.0, math.pi)))
+    r_max = robot.beam_max_range_m
+    rays = free_rays(Pose(1.0, 2.0, math.pi / 2), (0.5, r_max, float("nan")), robot)
+    assert len(rays) == 2                               # NaN says nothing: left out
+    x, y, ux, uy, free = rays[0]                        # beam 0 looks along the heading (+y)
+    assert (x, y, ux, uy) == pytest.approx((1.0, 2.2, 0.0, 1.0), abs=1e-12)
+    assert free == pytest.approx(0.5 - FREE_MARGIN_M)   # the echo less the margin
+    assert rays[1][4] == r_max                          # no echo: free to the full range
+    assert rays[1][:4] == pytest.approx((0.8, 2.0, -1.0, 0.0), abs=1e-12)
+
+
+def test_the_straight_runs_continuation_stops_where_both_scans_saw_through_it():
+    """Hard world 10031 at 20 Hz: stopped 27 cm from a wall's true end by its assumed continuation
+    (the aim straight past it, v capped at 0, nothing to turn the robot), 100 s at one pose."""
+    rr, eps, v, un, end = 0.2, 0.15, 0.4, 0.02, 0.06
+    wall = [(-0.005 * i, 0.0) for i in range(80)]
+    through = (0.01, -0.5, 0.0, 1.0, 1.0)               # a beam crossing the line 1 cm past the end
+
+    def cap(free):
+        return control_law.point_speed_cap(0.04, -0.22, math.pi / 2, wall, rr, eps, v, un, end, free)
+    assert cap(()) == 0.0
+    assert cap(((through,), (through,))) > 0.0          # both scans saw through: the run ends there
+    assert cap(((through,),)) == 0.0                    # one scan (a dropout's "no echo"?) is not enough
+    assert cap(((through,), ())) == 0.0                 # ... nor one of two
+    short = (0.01, -0.5, 0.0, 1.0, 0.3)                 # an echo before the line: no evidence
+    assert cap(((short,), (short,))) == 0.0
+
+
+def test_a_robot_beside_a_wall_end_is_not_held_by_its_assumed_continuation_at_20_hz():
+    """Hard world 10031 at 20 Hz: a timeout at 0a28954 (the extension held the robot 100 s)."""
+    from hil.loop import controller_params, run_closed_loop
+    from hil.worlds import world
+    sc = world("hard", 10031)
+    r = run_closed_loop(sc, controller_params(sc), 20.0)
+    assert r.outcome == "reached"
+
+
 # -- the switch records: a set-point that moves after t_s --------------------------------------
 
 def _oracle_run(obstacles_at, n, target=(4.0, 0.0)):
