@@ -139,43 +139,100 @@ def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: fl
         limit = v_max_m_s * max(dist - rr, 0.0) / (epsilon_m * cos_phi)
         if limit < cap:
             cap = limit
-    if close:
-        pool_r = close_r + END_NEIGHBOURS_M
-        pool = [(px, py) for px, py in points if -pool_r < px - x < pool_r and -pool_r < py - y < pool_r]
-        # each close hit's neighbours from the 3 x 3 cells round it (cells a little wider than
-        # END_NEIGHBOURS_M, so rounding cannot push a neighbour two cells away), in pool order:
-        # the same list, and the same sums, as filtering the whole pool, without its cost per hit
-        inv = 1.0 / (1.01 * END_NEIGHBOURS_M)
-        grid: dict[tuple[int, int], list[int]] = {}
-        for i, (qx, qy) in enumerate(pool):
-            grid.setdefault((math.floor(qx * inv), math.floor(qy * inv)), []).append(i)
-        for px, py in close:
-            gx, gy = math.floor(px * inv), math.floor(py * inv)
-            idx = []
-            for kx in (gx - 1, gx, gx + 1):
-                for ky in (gy - 1, gy, gy + 1):
-                    cell = grid.get((kx, ky))
-                    if cell:
-                        idx.extend(cell)
-            idx.sort()
-            ext = line_end(px, py, [pool[i] for i in idx])
-            if ext is None:
-                continue
-            ux, uy = ext
-            ln = max(free_cut(px, py, ux, uy, end_m, scan) for scan in free) if len(free) >= 2 else end_m
-            # the nearest point to the robot of the segment p .. p + ln u
-            t = min(max((x - px) * ux + (y - py) * uy, 0.0), ln)
-            dx, dy = px + t * ux - x, py + t * uy - y
-            dist = math.hypot(dx, dy)
-            if dist <= 0.0:
-                return 0.0
-            cos_phi = (dx * ct + dy * st) / dist
-            if cos_phi <= 0.0:
-                continue
-            limit = v_max_m_s * max(dist - rr, 0.0) / (epsilon_m * cos_phi)
-            if limit < cap:
-                cap = limit
+    for qx, qy in _continuations(x, y, close, points, close_r, end_m, free):
+        dx, dy = qx - x, qy - y
+        dist = hypot(dx, dy)
+        if dist <= 0.0:
+            return 0.0
+        cos_phi = (dx * ct + dy * st) / dist
+        if cos_phi <= 0.0:
+            continue
+        limit = v_max_m_s * max(dist - rr, 0.0) / (epsilon_m * cos_phi)
+        if limit < cap:
+            cap = limit
     return cap
+
+
+def _continuations(x: float, y: float, close, points, close_r: float, end_m: float, free):
+    """For each of ``close`` that ends a straight run of ``points``: the nearest point to (x, y) of
+    the run's assumed continuation (``end_m`` beyond it, cut where both latest scans saw through)."""
+    if not close:
+        return []
+    out = []
+    pool_r = close_r + END_NEIGHBOURS_M
+    pool = [(px, py) for px, py in points if -pool_r < px - x < pool_r and -pool_r < py - y < pool_r]
+    # each close hit's neighbours from the 3 x 3 cells round it (cells a little wider than
+    # END_NEIGHBOURS_M, so rounding cannot push a neighbour two cells away), in pool order:
+    # the same list, and the same sums, as filtering the whole pool, without its cost per hit
+    inv = 1.0 / (1.01 * END_NEIGHBOURS_M)
+    grid: dict[tuple[int, int], list[int]] = {}
+    for i, (qx, qy) in enumerate(pool):
+        grid.setdefault((math.floor(qx * inv), math.floor(qy * inv)), []).append(i)
+    for px, py in close:
+        gx, gy = math.floor(px * inv), math.floor(py * inv)
+        idx = []
+        for kx in (gx - 1, gx, gx + 1):
+            for ky in (gy - 1, gy, gy + 1):
+                cell = grid.get((kx, ky))
+                if cell:
+                    idx.extend(cell)
+        idx.sort()
+        ext = line_end(px, py, [pool[i] for i in idx])
+        if ext is None:
+            continue
+        ux, uy = ext
+        ln = max(free_cut(px, py, ux, uy, end_m, scan) for scan in free) if len(free) >= 2 else end_m
+        # the nearest point to the robot of the segment p .. p + ln u
+        t = min(max((x - px) * ux + (y - py) * uy, 0.0), ln)
+        out.append((px + t * ux, py + t * uy))
+    return out
+
+
+def stall_turn(x: float, y: float, theta: float, points, robot_radius_m: float, unseen_m: float = 0.0,
+               end_m: float = 0.0, free=(), margin_rad: float = 0.2) -> float | None:
+    """The smallest turn on the spot (rad, + left) after which every hit, or straight run's assumed
+    continuation, that ``point_speed_cap`` stops the robot for (within R_r + ``unseen_m``, ahead)
+    lies at least ``margin_rad`` behind abeam; None when none stops it or no heading frees it.
+
+    Not in the paper. The cap holds v at 0 while such a point lies ahead; the control law turns only
+    towards its set-point, and where the set-point's heading has the point just ahead (a model that
+    misses the hits: a circle misfitted beside them, a wall's end met beside its continuation) the
+    robot stood still until the time limit (hard worlds 14547, 12111 at 20 Hz). Abeam, it can move
+    on along the surface and the control law takes over again.
+    """
+    rr = robot_radius_m + unseen_m
+    ct, st = math.cos(theta), math.sin(theta)
+    close_r = rr + end_m if end_m > 0.0 else 0.0
+    blockers = []
+    close = []
+    for px, py in points:
+        dx, dy = px - x, py - y
+        if not (-rr - end_m < dx < rr + end_m and -rr - end_m < dy < rr + end_m):
+            continue
+        dist = math.hypot(dx, dy)
+        if dist < close_r:
+            close.append((px, py))
+        if 0.0 < dist <= rr and dx * ct + dy * st > 0.0:
+            blockers.append(math.atan2(dy, dx))
+    for qx, qy in _continuations(x, y, close, points, close_r, end_m, free):
+        dx, dy = qx - x, qy - y
+        if 0.0 < math.hypot(dx, dy) <= rr and dx * ct + dy * st > 0.0:
+            blockers.append(math.atan2(dy, dx))
+    if not blockers:
+        return None
+    need = math.cos(0.5 * math.pi + margin_rad) + 1e-9
+    best = None
+    for b in blockers:
+        for heading in (b + 0.5 * math.pi + margin_rad, b - 0.5 * math.pi - margin_rad):
+            if all(math.cos(a - heading) <= need for a in blockers):
+                turn = _wrap(heading - theta)
+                if best is None or abs(turn) < abs(best):
+                    best = turn
+    return best
+
+
+def _wrap(a: float) -> float:
+    return math.atan2(math.sin(a), math.cos(a))
 
 
 def free_cut(px: float, py: float, ux: float, uy: float, length_m: float, rays) -> float:

@@ -111,6 +111,8 @@ class ControllerParams:
     trap_time_s: float = _f(12.0, 0.0, 1e4, doc="avoiding without getting trap_progress_m nearer the target for this "
                                                 "long: a dead end, reverse the direction a (0: never)")
     trap_progress_m: float = _f(0.05, 0.0, 100.0, doc="what counts as progress for trap_time_s")
+    stall_turn: bool = _f(True, doc="held at v = 0 by a hit ahead that the model misses: turn on the spot until it "
+                                    "is behind abeam (control_law.stall_turn), then the control law again")
     route: bool = _f(True, doc="at a dead end, route round what the range hits showed (route.py) instead of only "
                                 "reversing the direction")
     route_cell_m: float = _f(0.1, 0.01, 1.0, doc="route memory: cell size")

@@ -196,7 +196,8 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         prog_best, prog_tick = d_aim, k
     prev_beh = Behaviour(prev_mode, state.active, state.a, state.phase)
     beh = select(pose, ax, ay, obstacles, prev_beh, params, reverse)
-    if (c.trap_time_s > 0.0 and beh.mode in AVOIDING and (k - prog_tick) * period_s >= c.trap_time_s):
+    if (c.trap_time_s > 0.0 and (k - prog_tick) * period_s >= c.trap_time_s
+            and (beh.mode in AVOIDING or c.route)):
         # a dead end (a room's corner, a pocket the groups do not close): no progress for
         # trap_time_s while avoiding. Go round the other way: a reversed, and the side rule
         # reversed for the obstacles engaged from now on, until the next dead end. A switch of the
@@ -209,10 +210,12 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
             d_aim = math.hypot(ax - pose.x, ay - pose.y)
             prog_best, prog_tick = d_aim, k
             beh = select(pose, ax, ay, obstacles, prev_beh, params, reverse)
-        else:
+        elif beh.mode in AVOIDING:
             reverse = not reverse
             prog_best, prog_tick = d_aim, k
             beh = Behaviour(beh.mode, beh.active, -beh.a, beh.phase, beh.events | Event.CONTROLLER_SWITCH)
+        else:
+            prog_best, prog_tick = d_aim, k
     if aim_changed and not int(beh.events) & _SWITCH_MASK:
         # the attraction point (or the side of an obstacle's axis) changed: a set-point switch
         beh = Behaviour(beh.mode, beh.active, beh.a, beh.phase, beh.events | Event.CONTROLLER_SWITCH)
@@ -222,10 +225,12 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     near, near_cells = state.near, state.near_cells
     if tracks is not state.tracks:
         near, near_cells = near_points(near, near_cells, tracks, pose.x, pose.y, near_reach_m(robot, c))
+    point_stop = False
     if near:
-        v_cap = min(v_cap, control_law.point_speed_cap(pose.x, pose.y, pose.theta, near, robot.robot_radius_m,
-                                                       c.epsilon_m, c.v_max_m_s, c.unseen_margin_m,
-                                                       c.unseen_end_m, free))
+        point_cap = control_law.point_speed_cap(pose.x, pose.y, pose.theta, near, robot.robot_radius_m,
+                                                c.epsilon_m, c.v_max_m_s, c.unseen_margin_m, c.unseen_end_m, free)
+        point_stop = point_cap <= 0.0 < v_cap     # the hits stop the robot, the model would not
+        v_cap = min(v_cap, point_cap)
     t_min = params.t_min_s
     if beh.mode == Mode.ATTRACTION:
         theta_tilde = theta_tilde_attraction(pose, ax, ay)
@@ -289,6 +294,16 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         omega_r = wrap_angle(th_next - (theta_tilde + pose.theta)) / period_s
         omega = control_law.angular_velocity(omega_r, k1, theta_tilde)
 
+    if point_stop and c.stall_turn and control_law.linear_velocity(theta_tilde, d, c) > 0.0:
+        # held at v = 0 by hits the model misses while the control law would drive on: turn on the
+        # spot until they are behind abeam (control_law.stall_turn). Not eq. 8b: a pending
+        # switch's guarantee is void.
+        turn = control_law.stall_turn(pose.x, pose.y, pose.theta, near, robot.robot_radius_m,
+                                      c.unseen_margin_m, c.unseen_end_m, free)
+        if turn is not None:
+            v, omega = 0.0, k1 * turn
+            if recovering:
+                void = True
     wl, wr = kinematics.to_wheels(v, omega, robot)
     wl, wr, saturated = kinematics.limit(wl, wr, state.wheels, period_s, robot)
     if saturated and recovering:
