@@ -203,7 +203,8 @@ def stall_turn(x: float, y: float, theta: float, points, robot_radius_m: float, 
     rr = robot_radius_m + unseen_m
     ct, st = math.cos(theta), math.sin(theta)
     close_r = rr + end_m if end_m > 0.0 else 0.0
-    blockers = []
+    within: list[float] = []        # bearings of the points within R_r + unseen_m
+    stopped = False                 # ... one of them ahead
     close = []
     for px, py in points:
         dx, dy = px - x, py - y
@@ -212,19 +213,22 @@ def stall_turn(x: float, y: float, theta: float, points, robot_radius_m: float, 
         dist = math.hypot(dx, dy)
         if dist < close_r:
             close.append((px, py))
-        if 0.0 < dist <= rr and dx * ct + dy * st > 0.0:
-            blockers.append(math.atan2(dy, dx))
+        if 0.0 < dist <= rr:
+            within.append(math.atan2(dy, dx))
+            stopped = stopped or dx * ct + dy * st > 0.0
     for qx, qy in _continuations(x, y, close, points, close_r, end_m, free):
         dx, dy = qx - x, qy - y
-        if 0.0 < math.hypot(dx, dy) <= rr and dx * ct + dy * st > 0.0:
-            blockers.append(math.atan2(dy, dx))
-    if not blockers:
+        if 0.0 < math.hypot(dx, dy) <= rr:
+            within.append(math.atan2(dy, dx))
+            stopped = stopped or dx * ct + dy * st > 0.0
+    if not stopped:
         return None
+    # every such point behind abeam at the new heading, not only those ahead now
     need = math.cos(0.5 * math.pi + margin_rad) + 1e-9
     best = None
-    for b in blockers:
+    for b in within:
         for heading in (b + 0.5 * math.pi + margin_rad, b - 0.5 * math.pi - margin_rad):
-            if all(math.cos(a - heading) <= need for a in blockers):
+            if all(math.cos(a - heading) <= need for a in within):
                 turn = _wrap(heading - theta)
                 if best is None or abs(turn) < abs(best):
                     best = turn

@@ -281,6 +281,64 @@ def test_a_robot_beside_a_wall_end_is_not_held_by_its_assumed_continuation_at_20
     assert r.outcome == "reached"
 
 
+def test_stall_turn_turns_a_hit_ahead_to_behind_abeam_by_the_shorter_way():
+    rr, un, m = 0.2, 0.02, 0.2
+    b = math.pi / 6                                             # a hit 30 deg left, at R_r + unseen
+    hit = [((rr + un) * math.cos(b), (rr + un) * math.sin(b))]
+    turn = control_law.stall_turn(0.0, 0.0, 0.0, hit, rr, un, margin_rad=m)
+    assert turn == pytest.approx(-(math.pi / 2 - b + m))       # right, until it is m behind abeam
+    # a hit with clearance left does not stop the robot; one behind does not either
+    assert control_law.stall_turn(0.0, 0.0, 0.0, [(rr + un + 0.01, 0.0)], rr, un) is None
+    assert control_law.stall_turn(0.0, 0.0, 0.0, [(-(rr + un), 0.0)], rr, un) is None
+    assert control_law.stall_turn(0.0, 0.0, 0.0, [], rr, un) is None
+    # hits on both sides: the turn takes both behind abeam
+    both = hit + [(hit[0][0], -hit[0][1])]
+    turn = control_law.stall_turn(0.0, 0.0, 0.0, both, rr, un, margin_rad=m)
+    assert abs(turn) == pytest.approx(math.pi / 2 + b + m)
+    # hits all round: no heading frees the robot
+    ring = [((rr + un) * math.cos(a * math.pi / 4), (rr + un) * math.sin(a * math.pi / 4)) for a in range(8)]
+    assert control_law.stall_turn(0.0, 0.0, 0.0, ring, rr, un) is None
+
+
+def test_stall_turn_frees_a_robot_held_by_a_straight_runs_continuation():
+    rr, eps, v, un, end = 0.2, 0.15, 0.4, 0.02, 0.06
+    wall = [(-0.005 * i, 0.0) for i in range(80)]
+    x, y, th = 0.04, -0.22, math.pi / 2
+    assert control_law.point_speed_cap(x, y, th, wall, rr, eps, v, un, end) == 0.0
+    assert control_law.stall_turn(x, y, th, wall, rr, un) is None          # the last hit alone: no stop
+    turn = control_law.stall_turn(x, y, th, wall, rr, un, end)
+    assert turn is not None
+    assert control_law.point_speed_cap(x, y, th + turn, wall, rr, eps, v, un, end) > 0.0
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3)), min_size=1, max_size=12),
+       st.floats(-math.pi, math.pi))
+def test_after_the_stall_turn_the_point_cap_lets_the_robot_move(pts, theta):
+    rr, eps, v, un = 0.2, 0.15, 0.4, 0.02
+    assume(all(math.hypot(px, py) > 1e-6 for px, py in pts))
+    turn = control_law.stall_turn(0.0, 0.0, theta, pts, rr, un)
+    if control_law.point_speed_cap(0.0, 0.0, theta, pts, rr, eps, v, un) > 0.0:
+        assert turn is None                                     # nothing stops the robot: no turn
+    elif turn is not None:
+        assert control_law.point_speed_cap(0.0, 0.0, theta + turn, pts, rr, eps, v, un) > 0.0
+
+
+def test_a_robot_held_by_hits_its_model_misses_turns_free_at_20_hz():
+    """Hard world 12111 at 20 Hz: held at v = 0 beside a wall's end for 100 s without the stall
+    turn (the limit cycle's heading had the end's continuation just ahead)."""
+    import dataclasses
+
+    from hil.loop import controller_params, run_closed_loop
+    from hil.worlds import world
+    sc = world("hard", 12111)
+    p = controller_params(sc)
+    assert run_closed_loop(sc, p, 20.0).outcome == "reached"
+    off = dataclasses.replace(p, controller=dataclasses.replace(p.controller, stall_turn=False))
+    r = run_closed_loop(sc, off, 20.0)
+    assert r.outcome == "timeout" and r.summary()["path_length_m"] < 3.0
+
+
 # -- the switch records: a set-point that moves after t_s --------------------------------------
 
 def _oracle_run(obstacles_at, n, target=(4.0, 0.0)):
