@@ -108,8 +108,8 @@ class ControllerParams:
     hinder_hysteresis_m: float = _f(0.02, 0.0, 1.0, doc="an obstacle must hinder by this much to be engaged")
     terminal_clearance_m: float = _f(0.02, 0.0, 1.0, doc="a target inside an obstacle's R_cl: the margin shrinks, "
                                                         "never below this physical clearance (+ xi)")
-    trap_time_s: float = _f(12.0, 0.0, 1e4, doc="avoiding without getting trap_progress_m nearer the target for this "
-                                                "long: a dead end, reverse the direction a (0: never)")
+    trap_time_s: float = _f(12.0, 0.0, 1e4, doc="avoiding (or, with route, attracted) without getting trap_progress_m "
+                                                "nearer the target for this long: a dead end, route or reverse a (0: never)")
     trap_progress_m: float = _f(0.05, 0.0, 100.0, doc="what counts as progress for trap_time_s")
     stall_turn: bool = _f(True, doc="held at v = 0 by a hit ahead that the model misses: turn on the spot until it "
                                     "is behind abeam (control_law.stall_turn), then the control law again")

@@ -199,7 +199,8 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     if (c.trap_time_s > 0.0 and (k - prog_tick) * period_s >= c.trap_time_s
             and (beh.mode in AVOIDING or c.route)):
         # a dead end (a room's corner, a pocket the groups do not close): no progress for
-        # trap_time_s while avoiding. Go round the other way: a reversed, and the side rule
+        # trap_time_s while avoiding (or attracted, with the route: held by the speed cap beside
+        # hits the model misses, hard 14547 at 20 Hz). Go round the other way: a reversed, and the side rule
         # reversed for the obstacles engaged from now on, until the next dead end. A switch of the
         # set-point like any other (the gain adapts; the switch record shows it). With ``route``,
         # a route round what the hits showed comes first (a sub-target); reversing is the fallback.

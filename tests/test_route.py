@@ -179,3 +179,24 @@ def test_the_start_is_opened_only_as_far_as_the_robot_is_from_the_hits():
         assert c == route.cell_of(*start, CELL) or min(math.hypot(x - hx, y - hy) for hx, hy in hits) >= d_robot
     assert route.cell_of(0.0, 0.0, CELL) in closed             # the gap's middle, nearer both circles
     assert route.cell_of(0.0, -0.5, CELL) not in closed        # behind the robot: farther from them
+
+
+def test_a_robot_without_progress_in_attraction_is_routed_too():
+    """No progress for trap_time_s while attracted (held by the speed cap beside hits its model
+    misses: hard 14547 at 20 Hz stood 100 s) is a dead end as when avoiding: the route is asked."""
+    from firmware_py.geometry import Pose
+    from firmware_py.step import Inputs, Target, initial_state, step
+    p = _with_route(Params(), True)
+    st = dataclasses.replace(initial_state(p, Pose(0.0, 0.0, 0.0), Target(3.0, 0.0, 0.1)),
+                             seen=_wall(1.0, -1.0, 1.0), last_ticks=(0, 0), mode=Mode.ATTRACTION,
+                             tick=2000, prog_tick=0, prog_best=2.0)
+    r = step(p, st, Inputs(0, 0, None), 0.01)
+    assert r.telemetry.mode == Mode.ATTRACTION and r.state.aim is not None
+    assert abs(r.state.aim[1]) > 0.5                      # round the wall's end, not through it
+    assert int(r.telemetry.events) & int(Event.CONTROLLER_SWITCH)
+    # progress within trap_time_s: nothing asked
+    recent = dataclasses.replace(st, prog_tick=1990)
+    assert step(p, recent, Inputs(0, 0, None), 0.01).state.aim is None
+    # without the route, attraction has no direction to reverse: nothing changes
+    off = step(_with_route(p, False), st, Inputs(0, 0, None), 0.01)
+    assert off.state.aim is None and not int(off.telemetry.events) & int(Event.CONTROLLER_SWITCH)
