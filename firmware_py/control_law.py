@@ -189,7 +189,8 @@ def _continuations(x: float, y: float, close, points, close_r: float, end_m: flo
 
 
 def stall_turn(x: float, y: float, theta: float, points, robot_radius_m: float, unseen_m: float = 0.0,
-               end_m: float = 0.0, free=(), margin_rad: float = 0.2) -> float | None:
+               end_m: float = 0.0, free=(), margin_rad: float = 0.2, epsilon_m: float = 0.15,
+               v_max_m_s: float = 0.4, free_ratio: float = 0.5) -> float | None:
     """The smallest turn on the spot (rad, + left) after which every hit, or straight run's assumed
     continuation, that ``point_speed_cap`` stops the robot for (within R_r + ``unseen_m``, ahead)
     lies at least ``margin_rad`` behind abeam; None when none stops it or no heading frees it.
@@ -199,6 +200,10 @@ def stall_turn(x: float, y: float, theta: float, points, robot_radius_m: float, 
     misses the hits: a circle misfitted beside them, a wall's end met beside its continuation) the
     robot stood still until the time limit (hard worlds 14547, 12111 at 20 Hz). Abeam, it can move
     on along the surface and the control law takes over again.
+    Only a heading the point cap leaves at least ``free_ratio`` v_max (nothing else close ahead):
+    wedged at the mouth of a gap narrower than the robot, a turn to a heading that other hits
+    barely leave open was undone by the control law tick after tick (hard 10033 at 20 Hz, a
+    timeout); standing still, the dead-end timer routes it out instead.
     """
     rr = robot_radius_m + unseen_m
     ct, st = math.cos(theta), math.sin(theta)
@@ -225,14 +230,16 @@ def stall_turn(x: float, y: float, theta: float, points, robot_radius_m: float, 
         return None
     # every such point behind abeam at the new heading, not only those ahead now
     need = math.cos(0.5 * math.pi + margin_rad) + 1e-9
-    best = None
+    turns = []
     for b in within:
         for heading in (b + 0.5 * math.pi + margin_rad, b - 0.5 * math.pi - margin_rad):
             if all(math.cos(a - heading) <= need for a in within):
-                turn = _wrap(heading - theta)
-                if best is None or abs(turn) < abs(best):
-                    best = turn
-    return best
+                turns.append(_wrap(heading - theta))
+    for turn in sorted(turns, key=abs):
+        if point_speed_cap(x, y, theta + turn, points, robot_radius_m, epsilon_m, v_max_m_s, unseen_m, end_m,
+                           free) >= free_ratio * v_max_m_s:
+            return turn
+    return None
 
 
 def _wrap(a: float) -> float:

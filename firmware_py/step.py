@@ -300,7 +300,8 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         # spot until they are behind abeam (control_law.stall_turn). Not eq. 8b: a pending
         # switch's guarantee is void.
         turn = control_law.stall_turn(pose.x, pose.y, pose.theta, near, robot.robot_radius_m,
-                                      c.unseen_margin_m, c.unseen_end_m, free)
+                                      c.unseen_margin_m, c.unseen_end_m, free, epsilon_m=c.epsilon_m,
+                                      v_max_m_s=c.v_max_m_s)
         if turn is not None:
             v, omega = 0.0, k1 * turn
             if recovering:

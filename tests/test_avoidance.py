@@ -300,6 +300,25 @@ def test_stall_turn_turns_a_hit_ahead_to_behind_abeam_by_the_shorter_way():
     assert control_law.stall_turn(0.0, 0.0, 0.0, ring, rr, un) is None
 
 
+def test_stall_turn_takes_no_heading_that_other_hits_leave_barely_open():
+    """Hard 10033 at 20 Hz: wedged at a gap narrower than the robot, the shorter turn pointed at
+    another obstacle 3.5 cm away; the control law undid it tick after tick (a timeout)."""
+    rr, eps, v, un = 0.2, 0.15, 0.4, 0.02
+
+    def at(deg, d):
+        return (d * math.cos(math.radians(deg)), d * math.sin(math.radians(deg)))
+    held = [at(-80.0, rr + un)]                                  # stops the robot (ahead, no clearance)
+    small = control_law.stall_turn(0.0, 0.0, 0.0, held, rr, un, epsilon_m=eps, v_max_m_s=v)
+    assert small == pytest.approx(math.radians(21.46), abs=1e-3)   # left, 11.5 deg past abeam
+    wedged = held + [at(30.0, rr + un + 0.035)]                  # 8.5 deg ahead after that turn
+    turn = control_law.stall_turn(0.0, 0.0, 0.0, wedged, rr, un, epsilon_m=eps, v_max_m_s=v)
+    assert turn is None or abs(turn) > math.pi / 2                # not the barely open heading
+    if turn is not None:
+        assert control_law.point_speed_cap(0.0, 0.0, turn, wedged, rr, eps, v, un) >= 0.5 * v
+    boxed = wedged + [at(180.0, rr + un + 0.01), at(150.0, rr + un + 0.01), at(-150.0, rr + un + 0.01)]
+    assert control_law.stall_turn(0.0, 0.0, 0.0, boxed, rr, un, epsilon_m=eps, v_max_m_s=v) is None
+
+
 def test_stall_turn_frees_a_robot_held_by_a_straight_runs_continuation():
     rr, eps, v, un, end = 0.2, 0.15, 0.4, 0.02, 0.06
     wall = [(-0.005 * i, 0.0) for i in range(80)]
