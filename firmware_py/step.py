@@ -295,17 +295,19 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         omega_r = wrap_angle(th_next - (theta_tilde + pose.theta)) / period_s
         omega = control_law.angular_velocity(omega_r, k1, theta_tilde)
 
-    if point_stop and c.stall_turn and control_law.linear_velocity(theta_tilde, d, c) > 0.0:
+    if point_stop and c.stall_turn and not recovering and control_law.linear_velocity(theta_tilde, d, c) > 0.0:
         # held at v = 0 by hits the model misses while the control law would drive on: turn on the
-        # spot until they are behind abeam (control_law.stall_turn). Not eq. 8b: a pending
-        # switch's guarantee is void.
+        # spot until they are behind abeam (control_law.stall_turn). Not eq. 8b, so never while a
+        # switch recovers (held at v = 0, omega = k1 theta_tilde still recovers it within t_min;
+        # a turn then left a switch late, hard 10067 at 20 Hz). Only a turn after which the control
+        # law would still drive: one it would undo at once is no way out (hard 10067 and 10033:
+        # the set-point heading into a gap narrower than the robot; standing still, the dead-end
+        # timer routes the robot out).
         turn = control_law.stall_turn(pose.x, pose.y, pose.theta, near, robot.robot_radius_m,
                                       c.unseen_margin_m, c.unseen_end_m, free, epsilon_m=c.epsilon_m,
                                       v_max_m_s=c.v_max_m_s)
-        if turn is not None:
+        if turn is not None and control_law.linear_velocity(wrap_angle(theta_tilde - turn), d, c) > 0.0:
             v, omega = 0.0, k1 * turn
-            if recovering:
-                void = True
     wl, wr = kinematics.to_wheels(v, omega, robot)
     wl, wr, saturated = kinematics.limit(wl, wr, state.wheels, period_s, robot)
     if saturated and recovering:

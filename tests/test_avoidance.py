@@ -358,6 +358,25 @@ def test_a_robot_held_by_hits_its_model_misses_turns_free_at_20_hz():
     assert r.outcome == "timeout" and r.summary()["path_length_m"] < 3.0
 
 
+def test_no_stall_turn_while_a_switch_recovers_nor_one_the_control_law_would_undo():
+    """Hard 10067 at 20 Hz: the stall turn during a switch's recovery, undone by the control law
+    each tick (the set-point heading into a gap narrower than the robot), left the switch late.
+    Not turning then, every set-point-stable switch recovers within t_min + T."""
+    from hil.loop import controller_params, run_closed_loop
+    from hil.worlds import world
+    sc = world("hard", 10067)
+    s = run_closed_loop(sc, controller_params(sc), 20.0).summary()
+    limit = s["t_min_s"] + 1.0 / 20.0
+    # as hil.campaign.stats counts them: V jumped, unsaturated, not superseded, set-point kept, and
+    # not so near the run's end that t_min + T had not passed
+    stable = [sw for sw in s["switches"] if sw["recovered_in_s"] != 0.0 and not sw["saturated"]
+              and not sw["superseded"] and not sw["setpoint_moved"]
+              and not (sw["recovered_in_s"] is None and sw["t_s"] + limit > s["time_s"] + 1e-9)]
+    assert stable
+    late = [sw for sw in stable if sw["recovered_in_s"] is None or sw["recovered_in_s"] > limit + 1e-9]
+    assert late == []
+
+
 # -- the switch records: a set-point that moves after t_s --------------------------------------
 
 def _oracle_run(obstacles_at, n, target=(4.0, 0.0)):
