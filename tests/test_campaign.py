@@ -21,14 +21,14 @@ def test_hard_worlds_subset_no_collision(capsys):
     """The first 200 hard worlds (rooms, gaps, pockets, targets near obstacles; solvable with 2 cm)
     at 20 Hz, where a period is 5x longer than at the default rate and a collision was found (hard
     world 107: a wall's end forgotten beside a stopped robot): no collision, and the reached share
-    not below 94 % (192 of 200 with the route at dead ends, 183 without; docs/hard_worlds.md). About 80 s on 2 cores."""
+    not below 94 % (193 of 200 at 69d0551 with the route at dead ends, 183 without; docs/hard_worlds.md). About 80 s on 2 cores."""
     rep = run_campaign(first=0, count=200, jobs=2, family="hard", rate_hz=20.0)
     with capsys.disabled():
         print("\n" + format_report(rep))
     assert rep["count"] == 200 and rep["family"] == "hard"
     assert rep["collisions"] == 0, rep["failed_seeds"]
     assert rep["min_clearance_m"] > 0.0
-    assert rep["reached_ratio"] >= 0.94, rep["failed_seeds"]   # 192 of these 200 (193 at 302fa8d, 183 without the route)
+    assert rep["reached_ratio"] >= 0.94, rep["failed_seeds"]   # 193 of these 200 at 69d0551 (192 at b49c93c, 183 without the route)
     assert set(rep["by_feature"]) >= {"hard", "arena", "wall", "gap", "near_target", "facing_away"}
     # the guarantee's test on the hard worlds: every unsaturated, not superseded, set-point-stable
     # switch that raised V recovers within t_min + T
