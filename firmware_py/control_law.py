@@ -190,7 +190,7 @@ def _continuations(x: float, y: float, close, points, close_r: float, end_m: flo
 
 def stall_turn(x: float, y: float, theta: float, points, robot_radius_m: float, unseen_m: float = 0.0,
                end_m: float = 0.0, free=(), margin_rad: float = 0.2, epsilon_m: float = 0.15,
-               v_max_m_s: float = 0.4, free_ratio: float = 0.5) -> float | None:
+               v_max_m_s: float = 0.4, free_ratio: float = 0.5, slack_m: float = 0.0) -> float | None:
     """The smallest turn on the spot (rad, + left) after which every hit, or straight run's assumed
     continuation, that ``point_speed_cap`` stops the robot for (within R_r + ``unseen_m``, ahead)
     lies at least ``margin_rad`` behind abeam; None when none stops it or no heading frees it.
@@ -204,8 +204,11 @@ def stall_turn(x: float, y: float, theta: float, points, robot_radius_m: float, 
     wedged at the mouth of a gap narrower than the robot, a turn to a heading that other hits
     barely leave open was undone by the control law tick after tick (hard 10033 at 20 Hz, a
     timeout); standing still, the dead-end timer routes it out instead.
+    ``slack_m``: points up to this beyond R_r + ``unseen_m`` count too. The cap falls linearly to 0
+    there, so a robot closing in on them creeps ever slower and never reaches v = 0 (hard 10535 at
+    20 Hz: 2.0 cm from a circle, facing the way out, at a few um/s for 80 s).
     """
-    rr = robot_radius_m + unseen_m
+    rr = robot_radius_m + unseen_m + slack_m
     ct, st = math.cos(theta), math.sin(theta)
     close_r = rr + end_m if end_m > 0.0 else 0.0
     within: list[float] = []        # bearings of the points within R_r + unseen_m

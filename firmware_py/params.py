@@ -113,6 +113,13 @@ class ControllerParams:
     trap_progress_m: float = _f(0.05, 0.0, 100.0, doc="what counts as progress for trap_time_s")
     stall_turn: bool = _f(True, doc="held at v = 0 by a hit ahead that the model misses: turn on the spot until it "
                                     "is behind abeam (control_law.stall_turn), then the control law again")
+    stall_slack_m: float = _f(0.01, 0.0, 0.1, doc="stall_turn also for hits up to this beyond R_r + unseen_margin_m "
+                                                  "(the cap holds the robot to a creep there)")
+    stuck_radius_m: float = _f(0.2, 0.0, 10.0, doc="a dead end where the robot stayed within this of where its "
+                                                   "progress window began held it in place (see escape_turn)")
+    escape_turn: bool = _f(True, doc="a dead end that held the robot in place, with a route: attraction to the "
+                                     "route's sub-target alone until reached, turning on the spot first")
+    escape_align_rad: float = _f(0.3, 0.0, 3.2, doc="escape_turn: on the spot until the sub-target is this near ahead")
     route: bool = _f(True, doc="at a dead end, route round what the range hits showed (route.py) instead of only "
                                 "reversing the direction")
     route_cell_m: float = _f(0.1, 0.01, 1.0, doc="route memory: cell size")

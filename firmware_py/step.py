@@ -113,6 +113,12 @@ class ControllerState:
     #: the beams of the last two scans (perception.free_rays): where both saw through a straight
     #: run's assumed continuation, the speed cap's ``unseen_end_m`` stops there
     free: tuple = ()
+    #: where the robot stood when the progress window began (``prog_tick``): a dead end within
+    #: ``stuck_radius_m`` of it held the robot in place
+    prog_xy: tuple[float, float] = (0.0, 0.0)
+    #: after a dead end that held the robot in place (``escape_turn``): attraction to ``aim`` alone
+    #: until it is reached (on the spot while |theta_tilde| > escape_align_rad)
+    escape: bool = False
 
 
 @frozen
@@ -134,7 +140,7 @@ def _stopped(state: ControllerState, mode: Mode, pose: Pose, ticks: tuple[int, i
     new = ControllerState(state.tick + 1, pose, target, state.k1, ticks, mode, tracks=tracks, next_track_id=next_id,
                           V_prev=state.V_prev, V_bs=state.V_bs, V_target=state.V_target, obstacles=obstacles,
                           prog_best=state.prog_best, prog_tick=state.tick + 1, reverse=state.reverse,
-                          seen=state.seen if seen is None else seen, aim=state.aim)
+                          seen=state.seen if seen is None else seen, aim=state.aim, prog_xy=(pose.x, pose.y))
     tel = Telemetry(state.tick, mode, -1, 0, Phase.NONE, 0.0, 0.0, state.k1, state.V_bs, Event.NONE, False, False,
                     d, 0.0, 0.0, pose.x, pose.y, pose.theta, len(tracks))
     return StepResult(new, ZERO, tel)
@@ -180,22 +186,29 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         return _stopped(state, Mode.GOAL_REACHED, pose, ticks, target, tracks, next_id, d, obstacles, seen)
 
     prev_mode = Mode.IDLE if new_goal and state.mode == Mode.GOAL_REACHED else state.mode
-    prog_best, prog_tick, reverse = state.prog_best, state.prog_tick, state.reverse
+    prog_best, prog_tick, reverse, prog_xy = state.prog_best, state.prog_tick, state.reverse, state.prog_xy
     aim = None if new_goal else state.aim
+    escape = state.escape and not new_goal
     if new_goal:
-        prog_best, prog_tick, reverse = math.inf, k, False
+        prog_best, prog_tick, reverse, prog_xy = math.inf, k, False, (pose.x, pose.y)
     aim_changed = False
     if aim is not None and math.hypot(pose.x - aim[0], pose.y - aim[1]) <= c.route_reach_m:
         # a sub-target reached: the next one on a route planned from here (None: the target is in sight)
         aim = _route_aim(seen, pose, target, params)[0]
         aim_changed = True
-        prog_best, prog_tick = math.inf, k
+        escape = False
+        prog_best, prog_tick, prog_xy = math.inf, k, (pose.x, pose.y)
     ax, ay = (target.x_m, target.y_m) if aim is None else aim
     d_aim = d if aim is None else math.hypot(ax - pose.x, ay - pose.y)
     if d_aim < prog_best - c.trap_progress_m:
-        prog_best, prog_tick = d_aim, k
+        prog_best, prog_tick, prog_xy = d_aim, k, (pose.x, pose.y)
     prev_beh = Behaviour(prev_mode, state.active, state.a, state.phase)
-    beh = select(pose, ax, ay, obstacles, prev_beh, params, reverse)
+    if escape and aim is not None:
+        # on the way out of a dead end that held the robot (see below): attraction to the sub-target
+        beh = Behaviour(Mode.ATTRACTION)
+    else:
+        escape = False
+        beh = select(pose, ax, ay, obstacles, prev_beh, params, reverse)
     if (c.trap_time_s > 0.0 and (k - prog_tick) * period_s >= c.trap_time_s
             and (beh.mode in AVOIDING or c.route)):
         # a dead end (a room's corner, a pocket the groups do not close): no progress for
@@ -204,19 +217,36 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         # reversed for the obstacles engaged from now on, until the next dead end. A switch of the
         # set-point like any other (the gain adapts; the switch record shows it). With ``route``,
         # a route round what the hits showed comes first (a sub-target); reversing is the fallback.
+        # Held in place (within stuck_radius_m of where the window began: a room's corner, where
+        # the cycles of its two walls lead into each other and the speed cap holds v = 0, hard 12878
+        # at 20 Hz) the sub-target alone changes nothing: the obstacles the robot faces stay
+        # engaged. With ``escape_turn`` it is attracted to the sub-target alone until it reaches it
+        # (or the next dead end): first on the spot (v = 0, omega = k1 theta_tilde: eq. 12 with the
+        # gain adapted at this switch) until it faces it, then driving, with the speed caps as the
+        # only guard. The route's sub-target is in straight sight of the robot on the memory, at
+        # least the route's inflation from every remembered hit; the caps keep
+        # dc/dt >= -v_max c / epsilon towards anything else. Selecting again as soon as it faced
+        # the sub-target engaged the obstacle beside it again (hard 12987 at 20 Hz: wedged at the
+        # mouth of a gap narrower than the robot).
+        held = math.hypot(pose.x - prog_xy[0], pose.y - prog_xy[1]) <= c.stuck_radius_m
+        escape = False
         new_aim, found = _route_aim(seen, pose, target, params) if c.route else (None, False)
         if found and new_aim is not None:
             aim, aim_changed = new_aim, True
             ax, ay = aim
             d_aim = math.hypot(ax - pose.x, ay - pose.y)
-            prog_best, prog_tick = d_aim, k
-            beh = select(pose, ax, ay, obstacles, prev_beh, params, reverse)
+            prog_best, prog_tick, prog_xy = d_aim, k, (pose.x, pose.y)
+            escape = c.escape_turn and held
+            beh = Behaviour(Mode.ATTRACTION) if escape else select(pose, ax, ay, obstacles, prev_beh, params,
+                                                                    reverse)
         elif beh.mode in AVOIDING:
             reverse = not reverse
-            prog_best, prog_tick = d_aim, k
+            prog_best, prog_tick, prog_xy = d_aim, k, (pose.x, pose.y)
             beh = Behaviour(beh.mode, beh.active, -beh.a, beh.phase, beh.events | Event.CONTROLLER_SWITCH)
         else:
-            prog_best, prog_tick = d_aim, k
+            prog_best, prog_tick, prog_xy = d_aim, k, (pose.x, pose.y)
+    if beh.mode == Mode.ATTRACTION and prev_mode in AVOIDING and not int(beh.events) & _SWITCH_MASK:
+        beh = Behaviour(beh.mode, events=beh.events | Event.CONTROLLER_SWITCH)   # an escape turn began
     if aim_changed and not int(beh.events) & _SWITCH_MASK:
         # the attraction point (or the side of an obstacle's axis) changed: a set-point switch
         beh = Behaviour(beh.mode, beh.active, beh.a, beh.phase, beh.events | Event.CONTROLLER_SWITCH)
@@ -230,12 +260,18 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     if near:
         point_cap = control_law.point_speed_cap(pose.x, pose.y, pose.theta, near, robot.robot_radius_m,
                                                 c.epsilon_m, c.v_max_m_s, c.unseen_margin_m, c.unseen_end_m, free)
-        point_stop = point_cap <= 0.0 < v_cap     # the hits stop the robot, the model would not
+        # the hits stop the robot (or hold it to a creep: within stall_slack_m of R_r + unseen, the
+        # cap a point head-on gives), the model would not
+        point_stop = point_cap <= c.v_max_m_s * c.stall_slack_m / c.epsilon_m < v_cap
         v_cap = min(v_cap, point_cap)
     t_min = params.t_min_s
+    turning = False
     if beh.mode == Mode.ATTRACTION:
         theta_tilde = theta_tilde_attraction(pose, ax, ay)
-        v = min(control_law.linear_velocity(theta_tilde, d, c), v_cap)
+        if escape and abs(theta_tilde) > c.escape_align_rad:
+            v, turning = 0.0, True        # turning on the spot towards the sub-target first
+        else:
+            v = min(control_law.linear_velocity(theta_tilde, d, c), v_cap)
         omega_r = omega_r_attraction(v, theta_tilde, d_aim)
         sp = None
     else:
@@ -295,7 +331,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         omega_r = wrap_angle(th_next - (theta_tilde + pose.theta)) / period_s
         omega = control_law.angular_velocity(omega_r, k1, theta_tilde)
 
-    if point_stop and c.stall_turn and not recovering and control_law.linear_velocity(theta_tilde, d, c) > 0.0:
+    if point_stop and c.stall_turn and not recovering and not turning and control_law.linear_velocity(theta_tilde, d, c) > 0.0:
         # held at v = 0 by hits the model misses while the control law would drive on: turn on the
         # spot until they are behind abeam (control_law.stall_turn). Not eq. 8b, so never while a
         # switch recovers (held at v = 0, omega = k1 theta_tilde still recovers it within t_min;
@@ -305,7 +341,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         # timer routes the robot out).
         turn = control_law.stall_turn(pose.x, pose.y, pose.theta, near, robot.robot_radius_m,
                                       c.unseen_margin_m, c.unseen_end_m, free, epsilon_m=c.epsilon_m,
-                                      v_max_m_s=c.v_max_m_s)
+                                      v_max_m_s=c.v_max_m_s, slack_m=c.stall_slack_m)
         if turn is not None and control_law.linear_velocity(wrap_angle(theta_tilde - turn), d, c) > 0.0:
             v, omega = 0.0, k1 * turn
     wl, wr = kinematics.to_wheels(v, omega, robot)
@@ -316,7 +352,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
 
     new = ControllerState(k + 1, pose, target, k1, ticks, beh.mode, beh.active, beh.a, beh.phase, V, V_bs, V_target,
                           recovering, void, tracks, next_id, (wl, wr), obstacles, sp_ref, moved, near,
-                          prog_best, prog_tick, reverse, seen, aim, near_cells, free)
+                          prog_best, prog_tick, reverse, seen, aim, near_cells, free, prog_xy, escape)
     tel = Telemetry(k, beh.mode, beh.active, beh.a, beh.phase, theta_tilde, V, k1, V_bs, events, saturated, void, d,
                     v_out, omega_out, pose.x, pose.y, pose.theta, len(tracks), moved)
     return StepResult(new, WheelCommand(wl, wr), tel)

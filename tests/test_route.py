@@ -13,6 +13,7 @@ from hil.worlds import world
 import pytest
 
 CELL = 0.1
+_SWITCHES = int(Event.CONTROLLER_SWITCH | Event.OBSTACLE_SWITCH | Event.PHASE_SWITCH)
 
 
 def _wall(x: float, y0: float, y1: float) -> frozenset:
@@ -200,3 +201,86 @@ def test_a_robot_without_progress_in_attraction_is_routed_too():
     # without the route, attraction has no direction to reverse: nothing changes
     off = step(_with_route(p, False), st, Inputs(0, 0, None), 0.01)
     assert off.state.aim is None and not int(off.telemetry.events) & int(Event.CONTROLLER_SWITCH)
+
+
+# -- the escape turn: a dead end that held the robot in place ------------------------------------
+
+def _held_in_a_dead_end(p: Params, heading: float):
+    """A robot at the origin that has not moved for trap_time_s, target behind a wall: the dead end
+    fires on the next tick and the route gives a sub-target round the wall's end."""
+    from firmware_py.geometry import Pose
+    from firmware_py.step import Target, initial_state
+    return dataclasses.replace(initial_state(p, Pose(0.0, 0.0, heading), Target(3.0, 0.0, 0.1)),
+                               seen=_wall(1.0, -1.0, 1.0), last_ticks=(0, 0), mode=Mode.AVOIDANCE_REPULSIVE,
+                               tick=2000, prog_tick=0, prog_best=2.0, prog_xy=(0.05, 0.0))
+
+
+def _escape(p: Params, on: bool) -> Params:
+    return dataclasses.replace(p, controller=dataclasses.replace(p.controller, escape_turn=on))
+
+
+def test_a_dead_end_that_held_the_robot_in_place_turns_it_towards_the_sub_target_at_v_0():
+    """Held in place (a room's corner: the cycles of two walls lead into each other, hard 12878 at
+    20 Hz), the sub-target alone left the robot facing the walls: it first turns on the spot to the
+    sub-target (attraction to it at v = 0, a set-point switch), and selects again once facing it."""
+    from firmware_py.attraction import theta_tilde_attraction
+    from firmware_py.geometry import Pose
+    from firmware_py.step import Inputs, step
+    p = _with_route(Params(), True)
+    st = _held_in_a_dead_end(p, math.pi)                  # facing away from the way out
+    r = step(p, st, Inputs(0, 0, None), 0.01)
+    aim = r.state.aim
+    assert aim is not None and r.state.escape
+    assert r.telemetry.mode == Mode.ATTRACTION and r.telemetry.v_m_s == 0.0
+    assert int(r.telemetry.events) & int(Event.CONTROLLER_SWITCH)
+    tt = theta_tilde_attraction(Pose(0.0, 0.0, math.pi), *aim)
+    assert abs(tt) > p.controller.escape_align_rad
+    assert r.telemetry.omega_rad_s != 0.0 and math.copysign(1.0, r.telemetry.omega_rad_s) == math.copysign(1.0, tt)
+    # still turning: v stays 0, no new switch
+    r2 = step(p, r.state, Inputs(0, 0, None), 0.01)
+    assert r2.state.escape and r2.telemetry.v_m_s == 0.0 and not int(r2.telemetry.events) & _SWITCHES
+    # facing the sub-target: it drives there, still attracted to it alone
+    facing = math.atan2(aim[1], aim[0])
+    r3 = step(p, dataclasses.replace(r2.state, pose=Pose(0.0, 0.0, facing)), Inputs(0, 0, None), 0.01)
+    assert r3.state.escape and r3.telemetry.mode == Mode.ATTRACTION and r3.telemetry.v_m_s > 0.0
+    # the sub-target reached: the escape ends (the selection runs again)
+    there = step(p, dataclasses.replace(r3.state, pose=Pose(aim[0], aim[1], facing)), Inputs(0, 0, None), 0.01)
+    assert not there.state.escape
+
+
+def test_no_escape_where_the_robot_moved_or_it_is_off_and_facing_the_sub_target_it_drives_at_once():
+    from firmware_py.step import Inputs, step
+    p = _with_route(Params(), True)
+    st = _held_in_a_dead_end(p, math.pi)
+    moved = dataclasses.replace(st, prog_xy=(0.0, -p.controller.stuck_radius_m - 0.05))
+    r = step(p, moved, Inputs(0, 0, None), 0.01)
+    assert r.state.aim is not None and not r.state.escape          # routed, not turned
+    off = step(_escape(p, False), st, Inputs(0, 0, None), 0.01)
+    assert off.state.aim is not None and not off.state.escape
+    aim = step(p, st, Inputs(0, 0, None), 0.01).state.aim
+    assert aim is not None
+    facing = step(p, _held_in_a_dead_end(p, math.atan2(aim[1], aim[0])), Inputs(0, 0, None), 0.01)
+    assert facing.state.aim == aim and facing.state.escape and facing.telemetry.v_m_s > 0.0
+
+
+def test_a_robot_held_in_a_rooms_corner_gets_out_at_20_hz():
+    """Hard 12878 at 20 Hz: in the arena's corner the bottom wall's cycle led into the left wall's
+    and back, at v = 0, for 90 s; the route's sub-target alone changed nothing. With the escape turn
+    it is reached, without contact, and every set-point-stable switch recovers within t_min + T."""
+    sc = world("hard", 12878)
+    p = controller_params(sc)
+    assert run_closed_loop(sc, _escape(p, False), 20.0).outcome == "timeout"
+    r = run_closed_loop(sc, p, 20.0)
+    assert r.outcome == "reached" and r.min_clearance_m > 0.0
+    s = r.summary()
+    limit = s["t_min_s"] + 1.0 / 20.0
+    stable = [sw for sw in s["switches"] if sw["recovered_in_s"] != 0.0 and not sw["saturated"]
+              and not sw["superseded"] and not sw["setpoint_moved"]]
+    assert stable and all(sw["recovered_in_s"] is not None and sw["recovered_in_s"] <= limit + 1e-9 for sw in stable)
+
+
+def test_escape_settings_are_checked():
+    with pytest.raises(ConfigError, match="stuck_radius_m"):
+        params_from_tables(controller={"stuck_radius_m": -1.0})
+    with pytest.raises(ConfigError, match="escape_align_rad"):
+        params_from_tables(controller={"escape_align_rad": 4.0})
