@@ -9,7 +9,9 @@ never seen are open (the free-space assumption of D*-style planners, so the rout
 revised at the next dead end with more memory). The robot is then given the route's farthest point
 in straight sight (``route_lookahead_m`` at most) as a sub-target; the same attraction, avoidance,
 selection and gain adaptation drive it there. Reaching it plans again; once the target itself is in
-sight on the memory, the sub-target is dropped.
+sight on the memory, the sub-target is dropped. A dead end that held the robot in place (a room's
+corner) drives to the sub-target by attraction alone, turning on the spot first (``escape_turn``
+in the step): the obstacles it faced would stay engaged otherwise.
 
 A change of sub-target is a set-point switch like any other: it raises CONTROLLER_SWITCH and k1 is
 adapted for it (eq. 12 then holds towards the new point).
