@@ -14,9 +14,18 @@ or non-init fields, ``slots``) keep dataclasses' own ``__init__``.
 from __future__ import annotations
 
 import dataclasses
+import sys
 from typing import Any, Callable, TypeVar, overload
 
 T = TypeVar("T")
+
+if sys.version_info >= (3, 11):        # tells mypy (and mypyc) that @frozen makes a dataclass
+    from typing import dataclass_transform
+else:                                   # 3.10: only type checkers read it
+    def dataclass_transform(**_kwargs: Any) -> Callable[[T], T]:
+        return lambda f: f
+
+_FIELD = getattr(dataclasses, "_FIELD")   # the marker of an ordinary field (dataclasses' own)
 
 
 def _fast_init(cls: type) -> Callable[..., None] | None:
@@ -27,8 +36,8 @@ def _fast_init(cls: type) -> Callable[..., None] | None:
     names = []
     defaults: dict[str, Any] = {}
     for f in flds:
-        if f._field_type is not dataclasses._FIELD or not f.init or f.kw_only or \
-                f.default_factory is not dataclasses.MISSING:  # type: ignore[attr-defined]
+        if f._field_type is not _FIELD or not f.init or f.kw_only or \
+                f.default_factory is not dataclasses.MISSING:
             return None
         if f.default is not dataclasses.MISSING:
             defaults[f"_default_{f.name}"] = f.default
@@ -41,22 +50,25 @@ def _fast_init(cls: type) -> Callable[..., None] | None:
     exec(src, ns)  # noqa: S102 - the same technique dataclasses uses to build __init__
     init = ns["__init__"]
     init.__qualname__ = f"{cls.__qualname__}.__init__"
-    init.__doc__ = cls.__init__.__doc__
+    init.__doc__ = cls.__init__.__doc__  # type: ignore[misc]
     return init
 
 
 @overload
+@dataclass_transform(frozen_default=True)
 def frozen(cls: type[T]) -> type[T]: ...
 @overload
+@dataclass_transform(frozen_default=True)
 def frozen(cls: None = None, **kwargs: Any) -> Callable[[type[T]], type[T]]: ...
 
 
+@dataclass_transform(frozen_default=True)
 def frozen(cls: type[T] | None = None, **kwargs: Any) -> Any:
     """Decorator: a frozen dataclass with a fast ``__init__`` (see the module docstring)."""
     def wrap(c: type[T]) -> type[T]:
         c = dataclasses.dataclass(frozen=True, **kwargs)(c)
         init = _fast_init(c)
         if init is not None:
-            c.__init__ = init  # type: ignore[misc]
+            c.__init__ = init  # type: ignore[method-assign]
         return c
     return wrap if cls is None else wrap(cls)

@@ -335,7 +335,7 @@ def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m:
     ``keep_id``: the track(s) being orbited (a group's members), never forgotten."""
     keep = (keep_id,) if isinstance(keep_id, int) else keep_id
     hits = hit_points(pose, ranges_m, robot)
-    assigned: dict[int, list[tuple[float, float]]] = {}
+    assigned: dict[int, list[tuple[int, float, float]]] = {}
     free: list[tuple[int, float, float]] = []
     circles = [(t.id, t.circle.x, t.circle.y, t.circle.radius) for t in tracks if t.segment is None]
     walls = [(t.id, t.segment) for t in tracks if t.segment is not None]

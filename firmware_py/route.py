@@ -150,16 +150,16 @@ def plan(seen: frozenset[Cell], start: tuple[float, float], goal: tuple[float, f
         done.add(c)
         ci, cj = c
         for di, dj, w in _STEPS:
-            n = (ci + di, cj + dj)
-            if n in closed or n in done or not (i0 <= n[0] <= i1 and j0 <= n[1] <= j1):
+            nb = (ci + di, cj + dj)
+            if nb in closed or nb in done or not (i0 <= nb[0] <= i1 and j0 <= nb[1] <= j1):
                 continue
             if di and dj and ((ci + di, cj) in closed or (ci, cj + dj) in closed):
                 continue   # no corner cutting between two closed cells
             ng = gc + w
-            if ng < cost.get(n, math.inf):
-                cost[n] = ng
-                came[n] = c
-                heapq.heappush(heap, (ng + h(n), ng, n))
+            if ng < cost.get(nb, math.inf):
+                cost[nb] = ng
+                came[nb] = c
+                heapq.heappush(heap, (ng + h(nb), ng, nb))
     return None
 
 
