@@ -123,6 +123,7 @@ def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: fl
     lim_c = epsilon_m + rr
     close_r = rr + end_m if end_m > 0.0 else 0.0
     close = []
+    behind = -end_m - 1e-9      # the margin covers rounding in q = p + t u
     hypot = math.hypot
     for px, py in points:
         dx, dy = px - x, py - y
@@ -131,14 +132,19 @@ def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: fl
         dist = hypot(dx, dy)
         if dist >= lim_c or dist <= 0.0:
             continue
-        if dist < close_r:
+        ahead = dx * ct + dy * st
+        # a continuation ends within end_m of its hit: one behind by more than that stays behind
+        # (cos_phi <= 0 below), whatever line_end finds, so it is not looked for
+        if dist < close_r and ahead > behind:
             close.append((px, py))
-        cos_phi = (dx * ct + dy * st) / dist
+        cos_phi = ahead / dist
         if cos_phi <= 0.0:
             continue
         limit = v_max_m_s * max(dist - rr, 0.0) / (epsilon_m * cos_phi)
         if limit < cap:
             cap = limit
+    if cap == 0.0:       # nothing lowers it further (and a continuation at the robot gives 0.0 too)
+        return cap
     for qx, qy in _continuations(x, y, close, points, close_r, end_m, free):
         dx, dy = qx - x, qy - y
         dist = hypot(dx, dy)
@@ -279,7 +285,7 @@ def line_end(px: float, py: float, pool) -> tuple[float, float] | None:
     """The unit direction beyond (px, py) if it ends a straight run of the hits in ``pool`` (its
     neighbours within ``END_NEIGHBOURS_M`` all lie on one side of it along their line), else None."""
     r2 = END_NEIGHBOURS_M * END_NEIGHBOURS_M
-    nb = [(qx - px, qy - py) for qx, qy in pool if 0.0 < (qx - px) ** 2 + (qy - py) ** 2 <= r2]
+    nb = [(dx, dy) for qx, qy in pool if 0.0 < (dx := qx - px) ** 2 + (dy := qy - py) ** 2 <= r2]
     if len(nb) < 2:
         return None
     n = len(nb) + 1                 # the neighbours and the hit itself (at the origin)

@@ -108,6 +108,7 @@ def build(tracks, robot_radius_m: float, epsilon_m: float, xi_m: float, terminal
     # pair is closed (a group, when both are circles)
     eps = [epsilon_m] * n
     closed: list[tuple[int, int]] = []
+    far = 2.0 * (rr + epsilon_m)
     for i in range(n):
         si = shp[i]
         for j in range(i + 1, n):
@@ -117,7 +118,7 @@ def build(tracks, robot_radius_m: float, epsilon_m: float, xi_m: float, terminal
             else:
                 dist = shapes.skeleton_distance(skel[i], skel[j])
             gap = dist - rad[i] - rad[j]
-            if gap >= 2.0 * (rr + epsilon_m):
+            if gap >= far:
                 continue
             e = 0.5 * gap - rr
             if e < floor:

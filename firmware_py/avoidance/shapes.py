@@ -162,22 +162,29 @@ def skeleton_distance(a: tuple[Point, ...], b: tuple[Point, ...]) -> float:
 
 
 def convex_hull(points: list[Point]) -> tuple[Point, ...]:
-    """Counter-clockwise convex hull (Andrew's monotone chain); collinear points dropped."""
+    """Counter-clockwise convex hull (Andrew's monotone chain); collinear points dropped.
+
+    The cross product (a - o) x (b - o) is written out in the loops (it runs every tick for every
+    group's hull): the same arithmetic, in the same order, as a helper function."""
     pts = sorted(set(points))
     if len(pts) <= 2:
         return tuple(pts)
-
-    def cross(o: Point, a: Point, b: Point) -> float:
-        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
     lower: list[Point] = []
     for p in pts:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0.0:
+        px, py = p
+        while len(lower) >= 2:
+            (ox, oy), (ax, ay) = lower[-2], lower[-1]
+            if not (ax - ox) * (py - oy) - (ay - oy) * (px - ox) <= 0.0:
+                break
             lower.pop()
         lower.append(p)
     upper: list[Point] = []
     for p in reversed(pts):
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0.0:
+        px, py = p
+        while len(upper) >= 2:
+            (ox, oy), (ax, ay) = upper[-2], upper[-1]
+            if not (ax - ox) * (py - oy) - (ay - oy) * (px - ox) <= 0.0:
+                break
             upper.pop()
         upper.append(p)
     return tuple(lower[:-1] + upper[:-1])
@@ -185,6 +192,9 @@ def convex_hull(points: list[Point]) -> tuple[Point, ...]:
 
 _HULL_SIDES = 8
 _HULL_SCALE = 1.0 / math.cos(math.pi / _HULL_SIDES)
+#: the octagon's unit vertices (cos, sin of 2 pi k / 8), computed once
+_HULL_UNIT = tuple((math.cos(2.0 * math.pi * k / _HULL_SIDES), math.sin(2.0 * math.pi * k / _HULL_SIDES))
+                   for k in range(_HULL_SIDES))
 
 
 def enclosing(shapes: list[Shape]) -> Shape:
@@ -200,8 +210,7 @@ def enclosing(shapes: list[Shape]) -> Shape:
                 pts.append((vx, vy))
             else:
                 rr = extra * _HULL_SCALE
-                pts.extend((vx + rr * math.cos(2.0 * math.pi * k / _HULL_SIDES),
-                            vy + rr * math.sin(2.0 * math.pi * k / _HULL_SIDES)) for k in range(_HULL_SIDES))
+                pts.extend([(vx + rr * cu, vy + rr * su) for cu, su in _HULL_UNIT])
     return Shape(convex_hull(pts), rho)
 
 
