@@ -82,25 +82,31 @@ class Plant:
             e, avg = 0.0, 0.0
         ul, ur = self._cmd
         r, b = p.wheel_radius_m, p.track_width_m
+        # the state in locals over the substeps (the same arithmetic as on its attributes: this runs
+        # period / substep_s times a tick), and each trigonometric value computed once
+        wl, wr, al, ar, x, y, th = s.w_left, s.w_right, s.angle_left, s.angle_right, s.x, s.y, s.theta
+        sin, cos = math.sin, math.cos
         for _ in range(n):
-            ml = ul + (s.w_left - ul) * avg
-            mr = ur + (s.w_right - ur) * avg
-            s.w_left = ul + (s.w_left - ul) * e
-            s.w_right = ur + (s.w_right - ur) * e
-            s.angle_left += ml * h
-            s.angle_right += mr * h
+            ml = ul + (wl - ul) * avg
+            mr = ur + (wr - ur) * avg
+            wl = ul + (wl - ul) * e
+            wr = ur + (wr - ur) * e
+            al += ml * h
+            ar += mr * h
             v = 0.5 * r * (ml + mr)
             w = r * (mr - ml) / b
             dth = w * h
+            s1, c1 = sin(th + dth), cos(th + dth)
             if abs(dth) < 1e-9:
-                mid = s.theta + 0.5 * dth
-                s.x += v * h * math.cos(mid)
-                s.y += v * h * math.sin(mid)
+                mid = th + 0.5 * dth
+                x += v * h * cos(mid)
+                y += v * h * sin(mid)
             else:
                 rad = v / w
-                s.x += rad * (math.sin(s.theta + dth) - math.sin(s.theta))
-                s.y -= rad * (math.cos(s.theta + dth) - math.cos(s.theta))
-            s.theta = math.atan2(math.sin(s.theta + dth), math.cos(s.theta + dth))
+                x += rad * (s1 - sin(th))
+                y -= rad * (c1 - cos(th))
+            th = math.atan2(s1, c1)
+        s.w_left, s.w_right, s.angle_left, s.angle_right, s.x, s.y, s.theta = wl, wr, al, ar, x, y, th
         s.t += duration_s
 
     def encoders(self) -> tuple[int, int]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 
 @dataclass(frozen=True)
@@ -26,13 +27,23 @@ class World:
     obstacles: tuple[Obstacle, ...] = ()
     walls: tuple[Wall, ...] = ()
 
+    @cached_property
+    def _circles(self) -> tuple[tuple[float, float, float], ...]:
+        """(x, y, radius^2) of each obstacle: the ray caster's view, built once per world."""
+        return tuple((o.x, o.y, o.radius * o.radius) for o in self.obstacles)
+
+    @cached_property
+    def _segments(self) -> tuple[tuple[float, float, float, float], ...]:
+        """(x1, y1, x2 - x1, y2 - y1) of each wall, built once per world."""
+        return tuple((w.x1, w.y1, w.x2 - w.x1, w.y2 - w.y1) for w in self.walls)
+
     def ray(self, ox: float, oy: float, dx: float, dy: float, max_range: float) -> float:
         """Distance along the unit direction (dx, dy) from (ox, oy) to the first surface, or max_range."""
         best = max_range
-        for o in self.obstacles:
-            fx, fy = ox - o.x, oy - o.y
+        for cx, cy, r2 in self._circles:
+            fx, fy = ox - cx, oy - cy
             b = fx * dx + fy * dy
-            cc = fx * fx + fy * fy - o.radius * o.radius
+            cc = fx * fx + fy * fy - r2
             if cc <= 0.0:
                 return 0.0   # the sensor is inside the obstacle
             disc = b * b - cc
@@ -41,12 +52,11 @@ class World:
             t = -b - math.sqrt(disc)
             if 0.0 <= t < best:
                 best = t
-        for w in self.walls:
-            ex, ey = w.x2 - w.x1, w.y2 - w.y1
+        for x1, y1, ex, ey in self._segments:
             den = dx * ey - dy * ex
             if abs(den) < 1e-15:
                 continue
-            qx, qy = w.x1 - ox, w.y1 - oy
+            qx, qy = x1 - ox, y1 - oy
             t = (qx * ey - qy * ex) / den
             u = (qx * dy - qy * dx) / den
             if 0.0 <= u <= 1.0 and 0.0 <= t < best:
