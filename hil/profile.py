@@ -4,7 +4,8 @@
 (best of ``--repeat`` per tick), split into ticks with a fresh scan and ticks between scans: the
 distribution over a real run, not one tick repeated as a benchmark does. ``loop``: the in-process
 closed loop's time per tick by part (plant frames, controller receive, controller tick and the step
-inside it, plant receive, physics). ``--cprofile N`` adds the top N functions by own time.
+inside it, plant receive, physics), on the scenario or, with ``--family``, over generated worlds at
+``--rate`` (what a campaign runs). ``--cprofile N`` adds the top N functions by own time.
 
 Wall-clock figures on a shared machine: read them as the machine's, noted in the output.
 """
@@ -28,6 +29,7 @@ from firmware_py import initial_state, step
 from firmware_py.geometry import Circle, Pose
 from firmware_py.step import Inputs, Target
 from hil.loop import controller_params, default_time_limit
+from hil.worlds import FAMILIES, world
 from plant_sim import Plant, load_scenario
 from plant_sim.node import PlantNode
 
@@ -95,16 +97,15 @@ def profile_step(scenario_path: Path, repeat: int = 3, overrides: dict[str, Any]
             "repeat": repeat, "machine": machine()}
 
 
-def profile_loop(scenario_path: Path, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The in-process loop of hil.loop, timed by part (same nodes, same codec settings)."""
+def profile_loop(scenario_path: Path, overrides: dict[str, Any] | None = None, rate_hz: float = 100.0,
+                 scenarios: list | None = None) -> dict[str, Any]:
+    """The in-process loop of hil.loop, timed by part (same nodes, same codec settings), over one
+    scenario file or over ``scenarios`` (generated worlds: what a campaign runs), at ``rate_hz``."""
     import firmware_py.node as node_mod
+    from can_db.bases import build_database
     from firmware_py.node import ControllerNode
-    sc = load_scenario(scenario_path)
-    params = controller_params(sc, overrides)
-    period = 0.01
-    ctrl = ControllerNode(params, period, start=Pose(*sc.start), target=Target(*sc.target),
-                          codec=Codec(e2e_max_delta=params.runtime.e2e_max_delta, e2e_crc=False), telemetry=False)
-    plant = PlantNode(sc, period, Codec(e2e_crc=False), keep_views=False)
+    runs = scenarios if scenarios is not None else [load_scenario(scenario_path)]
+    period = 1.0 / rate_hz
     parts = dict.fromkeys(("plant_frames", "controller_receive", "controller_tick", "plant_receive", "physics"), 0.0)
     step_s = [0.0]
     real_step = node_mod.step
@@ -118,33 +119,40 @@ def profile_loop(scenario_path: Path, overrides: dict[str, Any] | None = None) -
     node_mod.step = timed_step
     n = 0
     try:
-        for _ in range(int(default_time_limit(sc, params) / period)):
-            t0 = perf()
-            frames = plant.frames()
-            t1 = perf()
-            for f in frames:
-                ctrl.receive(f)
-            t2 = perf()
-            out = ctrl.tick()
-            t3 = perf()
-            for f in out:
-                plant.receive(f)
-            t4 = perf()
-            done = ctrl.records[-1].mode.name == "GOAL_REACHED" or plant.advance()
-            t5 = perf()
-            for key, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)):
-                parts[key] += dt
-            n += 1
-            if done:
-                break
+        for sc in runs:
+            params = controller_params(sc, overrides)
+            db = build_database(params.base)
+            ctrl = ControllerNode(params, period, start=Pose(*sc.start), target=Target(*sc.target),
+                                  codec=Codec(db, e2e_max_delta=params.runtime.e2e_max_delta, e2e_crc=False),
+                                  telemetry=False)
+            plant = PlantNode(sc, period, Codec(db, e2e_crc=False), keep_views=False, base=params.base)
+            for _ in range(int(round(default_time_limit(sc, params) / period))):
+                t0 = perf()
+                frames = plant.frames()
+                t1 = perf()
+                for f in frames:
+                    ctrl.receive(f)
+                t2 = perf()
+                out = ctrl.tick()
+                t3 = perf()
+                for f in out:
+                    plant.receive(f)
+                t4 = perf()
+                done = ctrl.records[-1].mode.name == "GOAL_REACHED" or plant.advance()
+                t5 = perf()
+                for key, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)):
+                    parts[key] += dt
+                n += 1
+                if done:
+                    break
     finally:
         node_mod.step = real_step
     total = sum(parts.values())
     per_tick = {k: round(v / n * 1e6, 1) for k, v in parts.items()}
     per_tick["step_inside_tick"] = round(step_s[0] / n * 1e6, 1)
-    return {"what": "loop", "scenario": str(scenario_path), "ticks": n, "per_tick_us": per_tick,
-            "total_per_tick_us": round(total / n * 1e6, 1), "real_time_factor": round(n * period / total, 1),
-            "machine": machine()}
+    return {"what": "loop", "scenario": str(scenario_path) if scenarios is None else f"{len(runs)} worlds",
+            "rate_hz": rate_hz, "ticks": n, "per_tick_us": per_tick, "total_per_tick_us": round(total / n * 1e6, 1),
+            "real_time_factor": round(n * period / total, 1), "machine": machine()}
 
 
 def top_functions(fn, n: int) -> str:
@@ -165,20 +173,35 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeat", type=cliargs.positive_int, default=3, help="step: runs over the inputs, best kept per tick")
     p.add_argument("--cprofile", type=cliargs.positive_int, metavar="N", help="also print the top N functions by own time")
     p.add_argument("--json", action="store_true", help="print JSON only")
+    p.add_argument("--family", choices=FAMILIES, help="loop: generated worlds of this family instead of the "
+                                                      "scenario (what a campaign runs)")
+    p.add_argument("--first", type=cliargs.non_negative_int, default=0, metavar="SEED", help="loop: first world seed")
+    p.add_argument("--count", type=cliargs.positive_int, default=10, metavar="N", help="loop: number of worlds")
+    p.add_argument("--rate", type=cliargs.rate_hz, metavar="HZ", help="loop: control rate (default: 100)")
     a = p.parse_args(argv)
     if a.repeat < 1:
         p.error("--repeat must be >= 1")
+    if a.what != "loop" and (a.family or a.rate is not None):
+        p.error("--family / --rate: only with loop (step replays the scenario at 100 Hz)")
+    rate = 100.0 if a.rate is None else a.rate
     try:
         load_scenario(a.scenario)
     except Exception as e:  # noqa: BLE001 - scenario errors name the file and key
         print(f"error: {e}", file=sys.stderr)
         return 2
     ov = {"perception": a.perception} if a.perception else None
-    res = profile_step(a.scenario, a.repeat, ov) if a.what == "step" else profile_loop(a.scenario, ov)
+    worlds = [world(a.family, s) for s in range(a.first, a.first + a.count)] if a.family else None
+
+    def run() -> dict[str, Any]:
+        return profile_step(a.scenario, a.repeat, ov) if a.what == "step" else \
+            profile_loop(a.scenario, ov, rate, worlds)
+    res = run()
+    where = f"{a.family} worlds {a.first}-{a.first + a.count - 1}" if a.family else a.scenario.name
+    where += f" at {rate:g} Hz" if a.what == "loop" else ""
     if a.json:
         print(json.dumps(res, indent=2))
     else:
-        print(f"{a.what} on {a.scenario.name}, {res['ticks']} ticks; machine {res['machine']}")
+        print(f"{a.what} on {where}, {res['ticks']} ticks; machine {res['machine']}")
         if a.what == "step":
             for k in ("all", "scan_ticks", "between_scans"):
                 q = res[k]
@@ -192,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
             params, seq = record_inputs(a.scenario, ov)
             print(top_functions(lambda: [step(params, s, i, 0.01) for s, i in seq], a.cprofile))
         else:
-            print(top_functions(lambda: profile_loop(a.scenario, ov), a.cprofile))
+            print(top_functions(run, a.cprofile))
     return 0
 
 

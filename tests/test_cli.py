@@ -43,6 +43,27 @@ def test_profile_bad_scenario_exits_2(tmp_path):
     assert r.returncode == 2 and "bad.toml" in r.stderr
 
 
+def test_profile_loop_over_generated_worlds():
+    """The loop's breakdown over a campaign's worlds: every tick of each world counted, its parts named."""
+    import json
+    from hil.loop import controller_params, run_closed_loop
+    from hil.worlds import world
+    r = run("hil.profile", "loop", "--family", "easy", "--first", "100000", "--count", "2", "--rate", "20", "--json",
+            timeout=300)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    # the same worlds through hil.loop: the profile stops where a run stops (goal or collision) or at
+    # the time limit, so it counts one tick per trace row
+    ticks = 0
+    for seed in (100000, 100001):
+        sc = world("easy", seed)
+        run_ = run_closed_loop(sc, controller_params(sc), 20.0)
+        ticks += len(run_.rows) - (1 if run_.outcome == "collision" else 0)
+    assert res["ticks"] == ticks and res["rate_hz"] == 20.0
+    assert set(res["per_tick_us"]) == {"plant_frames", "controller_receive", "controller_tick", "plant_receive",
+                                       "physics", "step_inside_tick"}
+
+
 def test_controller_unusable_bus_exits_3():
     r = run("firmware_py", "-i", "socketcan", "-c", "nosuchcan0", "--max-ticks", "1")
     assert r.returncode == 3 and "cannot open the CAN bus" in r.stderr
