@@ -258,7 +258,8 @@ class Codec:
             if self.e2e_crc:
                 data = sender.protect(data)
             else:
-                data = bytearray(data)
+                if data.__class__ is not bytearray:   # the compiled layout's payload is a fresh one already
+                    data = bytearray(data)
                 data[1] = (data[1] & 0xF0) | sender.counter
                 sender.counter = (sender.counter + 1) & 0x0F
         return can.Message(arbitration_id=fid, data=data, is_extended_id=False)

@@ -133,9 +133,88 @@ class MessageLayout:
         self._dec = tuple((s.start, s.mask, 1 << (s.length - 1) if s.is_signed else 0, 1 << s.length,
                            s.is_float, s.identity, s.scale, s.offset, s.length, be) for s, be in zip(sigs, self._be))
 
+        self._encode_fn = self._compile_encode()
+        self._decode_fn = self._compile_decode()
+
     def encode(self, values: Sequence[float], strict: bool = True) -> bytearray:
         """Physical values -> payload. ``strict`` adds the DBC min/max check; a raw value that does
         not fit its bit field raises ``EncodeError`` either way (never wrapped silently)."""
+        return self._encode_fn(values, strict)
+
+    def decode(self, data: bytes | bytearray) -> list[float]:
+        """Payload (exactly ``length`` bytes; the caller checks) -> physical values in signal order."""
+        return self._decode_fn(data)
+
+    # -- the plans as straight-line code ------------------------------------------------------------
+    # The loops below walk a plan per signal; the compiled functions do the same arithmetic with the
+    # plan's constants bound as names, one block per signal, no loop (the codec runs ~10 frames a
+    # tick in-process, and every frame of the controller's cycle on a bus). The loops stay the
+    # reference: tests/test_layout.py checks both against cantools, bit for bit.
+    def _compile_encode(self) -> Callable[[Sequence[float], bool], bytearray]:
+        n = len(self._enc)
+        ns: dict[str, object] = {"EncodeError": EncodeError, "NAME": self.name, "generic": self._encode_loop,
+                                 "round": round, "isinstance": isinstance, "float": float, "int": int}
+        args = ", ".join(f"v{i}" for i in range(n))
+        lines = ["def encode(values, strict=True):",
+                 f"    if (values.__class__ is not tuple and values.__class__ is not list) or len(values) != {n}:",
+                 "        return generic(values, strict)",
+                 "    acc = 0", "    acc_be = 0", "    try:",
+                 f"        {args}, = values" if n else "        pass"]
+        for i, (start, mask, lo, hi, kind, offset, scale, lo_phys, hi_phys, is_float, sig) in enumerate(self._enc):
+            acc = "acc_be" if self._be[i] else "acc"
+            ns.update({f"S{i}": sig, f"LO{i}": lo, f"HI{i}": hi, f"OFF{i}": offset, f"SC{i}": scale,
+                       f"PLO{i}": lo_phys, f"PHI{i}": hi_phys})
+            v = f"v{i}"
+            if is_float:
+                ns[f"PK{i}"], ns[f"UN{i}"] = _FLOAT_FORMATS[sig.length].pack, _UINT_FORMATS[sig.length].unpack
+                lines += [f"        r = float({v})",
+                          f"        if strict and (r < PLO{i} or r > PHI{i}):",
+                          f"            S{i}.check_range(r, r, NAME)",
+                          f"        {acc} |= UN{i}(PK{i}(r))[0] << {start}"]
+                continue
+            raw = f"round({v})" if kind == 0 else f"round(({v} - OFF{i}) / SC{i})" if kind == 1 else f"S{i}.to_raw({v})"
+            lines += [f"        if {v}.__class__ is not float and {v}.__class__ is not int and not isinstance({v}, (int, float)):",
+                      f"            raise EncodeError('Unable to encode signal \"' + S{i}.name + '\" with type \"' "
+                      f"+ type({v}).__name__ + '\".')",
+                      f"        raw = {raw}",
+                      f"        if strict and ({v} < PLO{i} or {v} > PHI{i}):",
+                      f"            S{i}.check_range({v}, raw, NAME)",
+                      f"        if raw < LO{i} or raw > HI{i}:",
+                      f"            raise EncodeError(f'\"{{S{i}.name}}\" raw value {{raw}} does not fit {{S{i}.length}} bits "
+                      f"in message \"{{NAME}}\".')",
+                      f"        {acc} |= (raw & {mask}) << {start}"]
+        lines += ["    except (ValueError, OverflowError) as e:   # round(nan), round(inf)",
+                  "        raise EncodeError(f'message \"{NAME}\": {e}') from None",
+                  "    if acc_be:",
+                  f"        acc |= int.from_bytes(acc_be.to_bytes({self.length}, 'big'), 'little')",
+                  f"    return bytearray(acc.to_bytes({self.length}, 'little'))"]
+        self._encode_src = "\n".join(lines)
+        exec(self._encode_src, ns)  # noqa: S102 - code built from the DBC's layout, as dataclasses builds __init__
+        return ns["encode"]  # type: ignore[return-value]
+
+    def _compile_decode(self) -> Callable[[bytes | bytearray], list[float]]:
+        ns: dict[str, object] = {"int": int}
+        lines = ["def decode(data):", "    n = int.from_bytes(data, 'little')"]
+        if self._any_be:
+            lines.append("    n_be = int.from_bytes(data, 'big')")
+        outs = []
+        for i, (start, mask, sign_bit, span, is_float, identity, scale, offset, length, be) in enumerate(self._dec):
+            src = "n_be" if be else "n"
+            lines.append(f"    r{i} = ({src} >> {start}) & {mask}")
+            if is_float:
+                ns[f"PK{i}"], ns[f"UN{i}"] = _UINT_FORMATS[length].pack, _FLOAT_FORMATS[length].unpack
+                outs.append(f"UN{i}(PK{i}(r{i}))[0]")
+                continue
+            if sign_bit:
+                lines += [f"    if r{i} & {sign_bit}:", f"        r{i} -= {span}"]
+            ns[f"SC{i}"], ns[f"OFF{i}"] = scale, offset
+            outs.append(f"r{i}" if identity else f"r{i} * SC{i} + OFF{i}")
+        lines.append(f"    return [{', '.join(outs)}]")
+        exec("\n".join(lines), ns)  # noqa: S102
+        return ns["decode"]  # type: ignore[return-value]
+
+    # -- the reference loops ------------------------------------------------------------------------
+    def _encode_loop(self, values: Sequence[float], strict: bool = True) -> bytearray:
         acc = 0
         acc_be = 0
         be_flags = self._be
@@ -170,8 +249,7 @@ class MessageLayout:
             acc |= int.from_bytes(acc_be.to_bytes(self.length, "big"), "little")
         return bytearray(acc.to_bytes(self.length, "little"))
 
-    def decode(self, data: bytes | bytearray) -> list[float]:
-        """Payload (exactly ``length`` bytes; the caller checks) -> physical values in signal order."""
+    def _decode_loop(self, data: bytes | bytearray) -> list[float]:
         n = int.from_bytes(data, "little")
         n_be = int.from_bytes(data, "big") if self._any_be else 0
         out: list[float] = []

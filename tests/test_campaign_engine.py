@@ -329,7 +329,10 @@ def test_on_a_terminal_the_campaign_draws_a_bar_with_eta_and_counts(tmp_path):
     assert p.wait(timeout=120) == 0
     os.close(master)
     text = buf.decode(errors="replace")
-    frames = [f for f in text.replace("\r\n", "\n").replace("\n", "\r").split("\r") if "run/s" in f or "?run" in f]
+    # a bar frame, whatever its rate reads: "run/s", or "s/run" when a run takes over a second (a
+    # loaded machine), or "?run/s" before the first
+    frames = [f for f in text.replace("\r\n", "\n").replace("\n", "\r").split("\r")
+              if "run/s" in f or "s/run" in f]
     assert frames and "3/3" in frames[-1] and "reached=" in frames[-1] and "<" in frames[-1], text
 
 

@@ -44,9 +44,9 @@ def _reference(m, values, strict):
         return None
 
 
-def _compiled(layout, values, strict):
+def _compiled(layout, values, strict, encode=None):
     try:
-        return bytes(layout.encode(values, strict))
+        return bytes((encode or layout.encode)(values, strict))
     except EncodeError:
         return None
 
@@ -60,6 +60,9 @@ def test_encode_matches_cantools_bit_for_bit(profile, name, data, strict):
     values = [_physical(s, data) for s in m.signals]
     want, got = _reference(m, values, strict), _compiled(layout, values, strict)
     assert got == want, f"{values} strict={strict}: cantools {want!r}, compiled {got!r}"
+    # the plan's loop (the fallback for other sequences) and a generator of the same values: the same
+    assert _compiled(layout, values, strict, layout._encode_loop) == want
+    assert _compiled(layout, (v for v in values), strict) == want
 
 
 @pytest.mark.parametrize("profile,name", MESSAGES)
@@ -69,10 +72,11 @@ def test_decode_matches_cantools_exactly(profile, name, payload):
     m = DBS[profile].get_message_by_name(name)
     payload = payload[:m.length]
     want = m.decode(payload, decode_choices=False, scaling=True)
-    got = MessageLayout(m).decode(payload)
-    for s, v in zip(m.signals, got):
-        w = want[s.name]
-        assert (math.isnan(v) and math.isnan(w)) or (v == w and type(v) is type(w)), s.name
+    layout = MessageLayout(m)
+    for got in (layout.decode(payload), layout._decode_loop(payload)):
+        for s, v in zip(m.signals, got):
+            w = want[s.name]
+            assert (math.isnan(v) and math.isnan(w)) or (v == w and type(v) is type(w)), s.name
 
 
 @settings(max_examples=400, deadline=None)
