@@ -203,8 +203,8 @@ class Codec:
                 if not {"ScanIndex", "Counter", *beams} <= {s.name for s in m.signals}:
                     raise ValueError(f"{m.name}: needs signals ScanIndex, Counter, {', '.join(beams)}")
                 if backend == "compiled":
-                    self._enc_plan[m.name] = (MessageLayout(m, ["ScanIndex", *beams]), m.frame_id, _range_values)
-                    self._dec_plan[m.frame_id] = (MessageLayout(m, ["ScanIndex", *beams, "Counter"]), RangePart, None,
+                    self._enc_plan[m.name] = (MessageLayout.of(m, ["ScanIndex", *beams]), m.frame_id, _range_values)
+                    self._dec_plan[m.frame_id] = (MessageLayout.of(m, ["ScanIndex", *beams, "Counter"]), RangePart, None,
                                                   keys)
                 continue
             if cls is None or backend != "compiled":
@@ -212,8 +212,8 @@ class Codec:
             flds = [f for f in fields(cls) if f.name in cls.SIGNALS]
             enc = [f.name for f in flds if not (protected and cls.SIGNALS[f.name] in ("CRC", "Counter"))]
             getter = operator.attrgetter(*enc) if len(enc) > 1 else (lambda fr, a=operator.attrgetter(enc[0]): (a(fr),))
-            self._enc_plan[m.name] = (MessageLayout(m, [cls.SIGNALS[f] for f in enc]), m.frame_id, getter)
-            dec = MessageLayout(m, [cls.SIGNALS[f.name] for f in flds])
+            self._enc_plan[m.name] = (MessageLayout.of(m, [cls.SIGNALS[f] for f in enc]), m.frame_id, getter)
+            dec = MessageLayout.of(m, [cls.SIGNALS[f.name] for f in flds])
             # decoded values are already int (identity signals) or float (scaled/float signals);
             # convert only where the field's type says otherwise
             want = [int if f.type in ("int", int) else float for f in flds]

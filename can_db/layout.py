@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
+from types import CodeType
 from typing import Callable, Sequence
 
 import cantools
@@ -81,6 +82,22 @@ class SignalLayout:
                               f'in message "{message}", but got {value}.')
 
 
+#: generated source -> its code object: compiling is most of a layout's set-up cost, and every
+#: Codec (two per in-process run, one per process) builds the same layouts from the same DBC
+_CODE: dict[str, CodeType] = {}
+
+
+#: (cantools message, signals) -> its layout (see MessageLayout.of); keyed by the message object
+_LAYOUTS: dict[tuple, "MessageLayout"] = {}
+
+
+def _compiled(src: str) -> CodeType:
+    code = _CODE.get(src)
+    if code is None:
+        code = _CODE[src] = compile(src, "<can_db.layout generated>", "exec")
+    return code
+
+
 class MessageLayout:
     """Encode a sequence of physical values (in ``signal_names`` order) to bytes, and back.
 
@@ -88,6 +105,16 @@ class MessageLayout:
     encodes as raw 0, so a codec can list a typed frame's fields in their own order and leave the
     E2E CRC and counter, which are set after packing, to the E2E layer.
     """
+
+    @classmethod
+    def of(cls, message: cantools.database.can.Message, signals: Sequence[str] | None = None) -> "MessageLayout":
+        """The layout of ``message`` (a layout holds no state: every Codec of one database shares them;
+        a campaign builds two Codecs a run)."""
+        key = (message, None if signals is None else tuple(signals))
+        layout = _LAYOUTS.get(key)
+        if layout is None:
+            layout = _LAYOUTS[key] = cls(message, signals)
+        return layout
 
     def __init__(self, message: cantools.database.can.Message, signals: Sequence[str] | None = None):
         if message.is_multiplexed() or message.is_container:
@@ -189,7 +216,7 @@ class MessageLayout:
                   f"        acc |= int.from_bytes(acc_be.to_bytes({self.length}, 'big'), 'little')",
                   f"    return bytearray(acc.to_bytes({self.length}, 'little'))"]
         self._encode_src = "\n".join(lines)
-        exec(self._encode_src, ns)  # noqa: S102 - code built from the DBC's layout, as dataclasses builds __init__
+        exec(_compiled(self._encode_src), ns)  # noqa: S102 - code built from the DBC's layout, as dataclasses builds __init__
         return ns["encode"]  # type: ignore[return-value]
 
     def _compile_decode(self) -> Callable[[bytes | bytearray], list[float]]:
@@ -210,7 +237,7 @@ class MessageLayout:
             ns[f"SC{i}"], ns[f"OFF{i}"] = scale, offset
             outs.append(f"r{i}" if identity else f"r{i} * SC{i} + OFF{i}")
         lines.append(f"    return [{', '.join(outs)}]")
-        exec("\n".join(lines), ns)  # noqa: S102
+        exec(_compiled("\n".join(lines)), ns)  # noqa: S102
         return ns["decode"]  # type: ignore[return-value]
 
     # -- the reference loops ------------------------------------------------------------------------
