@@ -84,14 +84,32 @@ def test_plant_filters_drop_frames_it_does_not_consume_in_the_kernel():
     assert got == [0x100]
 
 
+def _wait_for_driving(frame_id: int, timeout_s: float) -> bool:
+    """True once the controller's command frames are on vcan0 (whatever the machine's start-up took)."""
+    with can.Bus(interface="socketcan", channel="vcan0") as bus:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            m = bus.recv(0.5)
+            if m is not None and m.arbitration_id == frame_id:
+                return True
+    return False
+
+
 def test_both_processes_survive_the_interface_going_down_and_reach_the_goal(tmp_path):
-    """`ip link set vcan0 down; sleep 1; ip link set vcan0 up` during a realtime run."""
+    """`ip link set vcan0 down; sleep 1; ip link set vcan0 up` during a realtime run.
+
+    Not on a fixed wall-clock schedule: on a loaded machine (the one-vCPU VM beside other work) the
+    start-up once outlasted a fixed 8 s, the outage fell before the nodes were on the bus and none was
+    seen; the outage comes 2 s after the first command frame. The time limit is generous for the
+    same reason: a realtime run on a starved CPU loses periods, and what is asserted is surviving
+    the outage, not the time to the goal."""
     out = tmp_path / "down"
     proc = subprocess.Popen([sys.executable, "-m", "hil.sil", str(ROOT / "hil" / "scenarios" / "paper.toml"),
-                             "--bus", "vcan0", "--mode", "realtime", "--out", str(out)], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--bus", "vcan0", "--mode", "realtime", "--time-limit", "300", "--out", str(out)],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(8.0)   # start-up and a few seconds of driving
+        assert _wait_for_driving(Codec().frame_id("WHEEL_CMD"), 240.0), "no WHEEL_CMD on vcan0 within 240 s"
+        time.sleep(2.0)   # a few seconds of driving
         subprocess.run(["ip", "link", "set", "vcan0", "down"], check=True)
         time.sleep(1.0)
         subprocess.run(["ip", "link", "set", "vcan0", "up"], check=True)
