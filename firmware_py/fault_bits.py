@@ -16,8 +16,11 @@ FAULT_NONFINITE = 1 << 7      #: the core produced a non-finite command: zero se
 FAULT_BASE = 1 << 8           #: the base is not ready or reports a fault (CTRL_FAULT has the details)
 FAULT_BUS = 1 << 9            #: a send or receive on the bus failed (the link is down)
 FAULT_LOST = 1 << 10          #: frames lost (an accepted E2E counter jump), or a scan used with beams missing
+#: the controller is missing most of its deadlines (``runtime.overload_missed_ratio``): beyond CTRL_STATUS's
+#: 11 bits (its CTRL_STATUS shows bit 6, overrun); CTRL_FAULT names it (source 14, overload)
+FAULT_OVERLOAD = 1 << 11
 
-STOPPING = FAULT_ENC_STALE | FAULT_RANGE_STALE | FAULT_BASE | FAULT_NONFINITE
+STOPPING = FAULT_ENC_STALE | FAULT_RANGE_STALE | FAULT_BASE | FAULT_NONFINITE | FAULT_OVERLOAD
 
 # the names that older code used for bits 2 and 3
 FAULT_ENC_E2E = FAULT_ENC_REJECTED

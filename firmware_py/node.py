@@ -31,6 +31,7 @@ Safety reactions (defined, never a crash; bits in ``firmware_py.fault_bits``):
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 from array import array
@@ -43,9 +44,10 @@ from can_db.codec import (MAX_BEAMS, NO_ECHO_RAW_M, RANGE_FRAMES, Auth, Codec, C
 from can_db.e2e import ACCEPTED, E2EStatus
 from can_db.secoc import Authenticator
 from firmware_py.bases import (AXIS_BASE, AXIS_NONE, SRC_AUTH_FAILED, SRC_BUS_ERROR, SRC_FEEDBACK_IMPLAUSIBLE,
-                               SRC_GOAL_REJECTED, SRC_NONE, BaseFault, Feedback, make_adapter)
+                               SRC_FEEDBACK_LOST, SRC_GOAL_REJECTED, SRC_NONE, SRC_OVERLOAD, SRC_RANGES_LOST,
+                               BaseFault, Feedback, make_adapter)
 from firmware_py.fault_bits import (FAULT_BASE, FAULT_BUS, FAULT_ENC_E2E, FAULT_ENC_REJECTED, FAULT_ENC_STALE,
-                                    FAULT_GOAL, FAULT_LOST, FAULT_MALFORMED, FAULT_NONFINITE, FAULT_OVERRUN,
+                                    FAULT_GOAL, FAULT_LOST, FAULT_MALFORMED, FAULT_NONFINITE, FAULT_OVERLOAD, FAULT_OVERRUN,
                                     FAULT_RANGE_E2E, FAULT_RANGE_REJECTED, FAULT_RANGE_STALE, STOPPING)
 from firmware_py.frozen import frozen
 from firmware_py.geometry import Circle, Pose
@@ -163,10 +165,13 @@ class ControllerNode:
         self.stale_enc_ticks = rt.stale_encoder_periods if fb_period is None else \
             max(rt.stale_encoder_periods, math.ceil(3.0 * fb_period / period_s - 1e-9))
         self._fb: Feedback | None = None           #: the last accepted feedback sample
-        self._fb_history: list[Feedback] = []
+        self._fb_cum = (0.0, 0.0, 0.0, 0.0)      #: the command envelope's cumulative sums at ``_fb``
+        #: accepted samples with their cumulative sums (the baseline check's references)
+        self._fb_history: list[tuple[Feedback, tuple[float, float, float, float]]] = []
         self._parts: dict[int, RangePart] = {}
         self._scan_index = -1
         self._scan_first_k = -1
+        self._scan_last_k = -1          #: the period the current scan's latest part arrived in
         self._scan: tuple[float, ...] | None = None
         self._scan_new = False
         self._scan_tick = -1
@@ -181,6 +186,11 @@ class ControllerNode:
         self.implausible = 0
         self.auth_failures = 0
         self.overruns = 0
+        self.missed = 0                  #: deadlines that got no tick (``begin``)
+        self.overload_ticks = 0          #: ticks in SAFE_STOP for overload
+        self._tick_ks: collections.deque[int] = collections.deque()
+        self._overload_window = max(1, round(self.params.runtime.overload_window_s / period_s))
+        self._overload = False
         self.last: StepResult | None = None
         self.records: list[Record] = [] if keep_record else None  # type: ignore[assignment]
         self.telemetry = telemetry
@@ -201,13 +211,16 @@ class ControllerNode:
         #: frames whose arrival completes a base feedback sample (the feedback-triggered tick)
         self.feedback_ids = adapter.feedback_ids
         # plausibility: command history as cumulative per-tick envelopes (rad of wheel travel)
-        self._cmd_l: list[float] = []    #: wheel speeds commanded over the lag window [rad/s]
-        self._cmd_r: list[float] = []
+        #: (lo, hi) wheel speeds of each period over the lag window [rad/s]
+        self._cmd_l: list[tuple[float, float]] = []
+        self._cmd_r: list[tuple[float, float]] = []
         self._w_peak = 0.0
         self._lag_ticks = max(1, math.ceil(rt.feedback_lag_s / period_s - 1e-9))
         self._baseline = max(20, math.ceil(0.2 / period_s), math.ceil(3.0 * (fb_period or 0.0) / period_s))
         self._cum = [array("d", [0.0]) * _RING for _ in range(4)]   # lo_l, hi_l, lo_r, hi_r
-        self._cum_k = 0
+        self._cum_k = 0                  #: periods accounted (0 .. _cum_k - 1)
+        self._held = (0.0, 0.0)          #: the last command sent: what the base holds until the next
+        self.stale_samples = 0           #: feedback samples too old to judge when their tick came
         self._ticks_per_rad = self.params.robot.ticks_per_rev / (2.0 * math.pi)
         # reporting: the fault in CTRL_FAULT
         self._fault: BaseFault | None = None
@@ -267,8 +280,36 @@ class ControllerNode:
         self._fault = f
         self._fault_until = self.k + self._hold_ticks
 
+    # -- the period clock ---------------------------------------------------------------------------
+    def begin(self, k: int) -> None:
+        """The next tick is period ``k`` of the node's clock (realtime: the scheduler's deadline index,
+        so deadlines that got no tick still count as time that passed). Without a call, ticks are
+        periods 0, 1, 2, ... (lockstep, the in-process loop). Call before the tick's frames are received."""
+        if k < self.k:
+            raise ValueError(f"the period clock cannot go back: period {k} after {self.k}")
+        self.missed += k - self.k
+        self.k = k
+
+    def _overloaded(self, k: int) -> bool:
+        """Most deadlines of the last window got no tick: the commands are held for several periods,
+        for which neither the gain design (k1 T < 1) nor the speed caps' reaction time hold."""
+        ticks = self._tick_ks
+        ticks.append(k)
+        while ticks[0] <= k - self._overload_window:
+            ticks.popleft()
+        missed = 1.0 - len(ticks) / min(self._overload_window, k + 1)
+        ratio = self.params.runtime.overload_missed_ratio
+        if ratio >= 1.0:
+            return False
+        self._overload = missed > (0.5 * ratio if self._overload else ratio)
+        return self._overload
+
     # -- inputs ---------------------------------------------------------------------------------
-    def receive(self, msg: can.Message) -> None:
+    def receive(self, msg: can.Message, k: int | None = None) -> None:
+        """A frame arrived; ``k``: the period it arrived in (realtime: from its receive timestamp, so a
+        frame that waited in the socket while this process was not scheduled keeps its true age);
+        default the coming tick's."""
+        k = self.k if k is None else k
         fid = msg.arbitration_id
         if msg.is_extended_id or (fid not in self._input_ids and fid not in self._base_ids):
             if msg.is_extended_id or fid not in self._known_ids:
@@ -282,7 +323,7 @@ class ControllerNode:
             self._pending_faults |= FAULT_MALFORMED
             return
         if fid in self._base_ids:
-            bits = self.base.receive(frame, msg, self.k)
+            bits = self.base.receive(frame, msg, k)
             if bits & FAULT_ENC_REJECTED:
                 self.e2e_errors += 1
             if bits & FAULT_LOST:
@@ -313,7 +354,7 @@ class ControllerNode:
                 return
             self.auth.verifier.hold(self._goal_id, msg.data)  # type: ignore[union-attr]
             self._pending_goals[bytes(msg.data)] = frame    # type: ignore[assignment]
-            self._pending_goal_k[bytes(msg.data)] = self.k
+            self._pending_goal_k[bytes(msg.data)] = k
             if len(self._pending_goals) > 8:
                 self._pending_goals.pop(next(iter(self._pending_goals)))
             return
@@ -333,8 +374,9 @@ class ControllerNode:
                 if self._parts:
                     self._complete_scan(partial=True)
                 self._scan_index = frame.scan_index
-                self._scan_first_k = self.k
+                self._scan_first_k = k
             self._parts[frame.index] = frame
+            self._scan_last_k = k
             if self.audit is not None:
                 self._scan_contrib.append(msg)
             if len(self._parts) == RANGE_FRAMES:
@@ -352,7 +394,7 @@ class ControllerNode:
             p = parts.get(i)
             beams.extend(p.beams if p is not None else (nan, nan, nan, nan))
         self._scan = tuple(beams[:self.n_beams])
-        self._scan_new, self._scan_tick, self._scan_used = True, self.k, self._scan_index
+        self._scan_new, self._scan_tick, self._scan_used = True, self._scan_last_k, self._scan_index
         if partial:
             self.partial_scans += 1
             self._pending_faults |= FAULT_LOST
@@ -361,14 +403,46 @@ class ControllerNode:
             self._scan_msgs, self._scan_contrib = self._scan_contrib, []
 
     # -- plausibility of the base's feedback -----------------------------------------------------
-    def _record_command(self, left: float, right: float) -> None:
-        """Append this tick's command envelope (over the lag window) to the cumulative sums."""
+    # Time here is the period clock (``begin``): the commands are accounted per period, the periods a
+    # late tick skipped included (the base held the last command through them), and a sample is
+    # stamped with the period it arrived in. A tick that comes late therefore never makes the wheels
+    # look faster than their commands: what is compared is travel and commands over the same time.
+    def _fill_periods(self, k: int) -> None:
+        """Account the held command for the periods before ``k`` that got no tick."""
+        gap = k - self._cum_k
+        if gap <= 0:
+            return
+        left, right = self._held
+        if gap > _RING:
+            # a long pause (the process was stopped): by now the envelope is the held one; only the
+            # last _RING periods need entries
+            c, i = self._cum, self._cum_k % _RING
+            skip = (gap - _RING) * self.period_s
+            base = (c[0][i] + min(0.0, left) * skip, c[1][i] + max(0.0, left) * skip,
+                    c[2][i] + min(0.0, right) * skip, c[3][i] + max(0.0, right) * skip)
+            self._cum_k += gap - _RING
+            i = self._cum_k % _RING
+            for n in range(4):
+                c[n][i] = base[n]
+            gap = _RING
+        for _ in range(gap):
+            self._record_command(left, right, fresh=False)
+
+    def _record_command(self, left: float, right: float, fresh: bool = True) -> None:
+        """Account period ``_cum_k``: its command envelope (over the lag window) into the cumulative
+        sums. A period without a fresh command (its tick was skipped) holds the last one, or nothing:
+        the base may have stopped itself for want of a command (its timeout), so zero is in its range."""
         ls, rs = self._cmd_l, self._cmd_r
-        ls.append(left)
-        rs.append(right)
+        if fresh:
+            ls.append((left, left))
+            rs.append((right, right))
+        else:
+            ls.append((min(0.0, left), max(0.0, left)))
+            rs.append((min(0.0, right), max(0.0, right)))
         if len(ls) > self._lag_ticks + 1:
             del ls[0], rs[0]
-        lo_l, hi_l, lo_r, hi_r = min(ls), max(ls), min(rs), max(rs)
+        lo_l, hi_l = min(x[0] for x in ls), max(x[1] for x in ls)
+        lo_r, hi_r = min(x[0] for x in rs), max(x[1] for x in rs)
         #: the largest wheel speed commanded over the lag window (the jitter allowance's scale)
         self._w_peak = max(-lo_l, hi_l, -lo_r, hi_r)
         T = self.period_s
@@ -379,36 +453,42 @@ class ControllerNode:
         c[2][j] = c[2][i] + lo_r * T
         c[3][j] = c[3][i] + hi_r * T
         self._cum_k += 1
+        if fresh:
+            self._held = (left, right)
 
-    def _plausible(self, s: Feedback) -> str:
+    def _cum_at(self, k: int) -> tuple[float, float, float, float] | None:
+        """The cumulative envelope at the start of period ``k`` (None: older than the ring keeps)."""
+        if k > self._cum_k or k <= self._cum_k - _RING:
+            return None
+        i = k % _RING
+        c = self._cum
+        return (c[0][i], c[1][i], c[2][i], c[3][i])
+
+    def _plausible(self, s: Feedback, cum: tuple[float, float, float, float]) -> str:
         """'' when the sample fits what the commands allow, else why not: against the last accepted
-        sample (a jump), and against the newest accepted one at least ``_baseline`` ticks older (a wheel
-        that keeps running against its command: over one period that hides in the jitter allowance)."""
+        sample (a jump), and against the newest accepted one at least ``_baseline`` periods older (a
+        wheel that keeps running against its command: over one period that hides in the jitter
+        allowance). Each reference carries its own cumulative sums, so it never gets too old to
+        compare with (a base silent for minutes is judged on the commands of those minutes: zero)."""
         ref = self._fb
         if ref is None:
             return ""
-        why = self._consistent(ref, s)
+        why = self._consistent(ref, self._fb_cum, s, cum)
         if why:
             return why
-        old = None
-        for h in reversed(self._fb_history):
+        for h, hc in reversed(self._fb_history):
             if h.k <= s.k - self._baseline:
-                old = h
-                break
-        return self._consistent(old, s) if old is not None and old is not ref else ""
+                return self._consistent(h, hc, s, cum) if h is not ref else ""
+        return ""
 
-    def _consistent(self, ref: Feedback, s: Feedback) -> str:
-        a, b = ref.k, s.k   # the commands of ticks a .. b-1 moved the wheels between the two samples
+    def _consistent(self, ref: Feedback, ref_cum: tuple[float, float, float, float], s: Feedback,
+                    cum: tuple[float, float, float, float]) -> str:
+        a, b = ref.k, s.k   # the commands of periods a .. b-1 moved the wheels between the two samples
         if b < a:
             return "older than the last accepted sample"
-        if b - a >= _RING - 1 or a < self._cum_k - _RING + 2:
-            return "the last accepted sample is too old to compare with"
-        bits = self.params.robot.encoder_counter_bits
-        m = 1 << bits
+        m = 1 << self.params.robot.encoder_counter_bits
         half = m >> 1
         tpr = self._ticks_per_rad
-        c = self._cum
-        ia, ib = a % _RING, min(b, self._cum_k) % _RING
         elapsed = (b - a) * self.period_s
         rt = self.params.runtime
         # the base may run off its command by the tolerance while it follows (the lag), the sample
@@ -426,8 +506,8 @@ class ControllerNode:
             if d >= half:
                 d -= m
             travel = d / tpr
-            lo = c[lo_i][ib] - c[lo_i][ia] - slack
-            hi = c[hi_i][ib] - c[hi_i][ia] + slack
+            lo = cum[lo_i] - ref_cum[lo_i] - slack
+            hi = cum[hi_i] - ref_cum[hi_i] + slack
             if lo > 0.0:
                 lo = max(0.0, lo - short)
             if hi < 0.0:
@@ -440,16 +520,20 @@ class ControllerNode:
     def _accept_feedback(self, k: int) -> int:
         faults = 0
         for s in self.base.take_samples(k):
-            why = self._plausible(s)
+            cum = self._cum_at(s.k)
+            if cum is None:
+                self.stale_samples += 1     # it waited longer than the command record reaches: too old to use
+                continue
+            why = self._plausible(s, cum)
             if why:
                 self.implausible += 1
                 faults |= FAULT_ENC_REJECTED
                 self._raise(BaseFault(SRC_FEEDBACK_IMPLAUSIBLE, AXIS_BASE, text=f"feedback rejected: {why}",
                                       blocking=False))
                 continue
-            self._fb = s
+            self._fb, self._fb_cum = s, cum
             h = self._fb_history
-            h.append(s)
+            h.append((s, cum))
             if len(h) > 64:
                 del h[:32]
             if self.audit is not None:
@@ -477,18 +561,32 @@ class ControllerNode:
         self._pending_faults = 0
         if bus_error:
             self._raise(BaseFault(SRC_BUS_ERROR, AXIS_NONE, text="the bus is down or refusing frames", blocking=False))
+        self._fill_periods(k)
         faults |= self._accept_feedback(k)
         health = self.base.health(k)
         if health is not None:
             faults |= FAULT_BASE if health.blocking else 0
         fb = self._fb
+        stale: BaseFault | None = None     #: why the inputs are too old (CTRL_FAULT, when the base is fine)
         if fb is None or k - fb.k > self.stale_enc_ticks:
             faults |= FAULT_ENC_STALE
+            if fb is not None:
+                stale = BaseFault(SRC_FEEDBACK_LOST, self.base.feedback_axis(k),
+                                  text=f"no valid base feedback for {(k - fb.k) * self.period_s:.2f} s")
         if self._parts and k > self._scan_first_k:
             self._complete_scan(partial=True)    # its other parts did not come within a period
         if self.params.controller.perception == "ranges" and (
                 self._scan is None or k - self._scan_tick > rt.stale_range_periods):
             faults |= FAULT_RANGE_STALE
+            if stale is None and self._scan is not None:
+                stale = BaseFault(SRC_RANGES_LOST, AXIS_NONE,
+                                  text=f"no range scan for {(k - self._scan_tick) * self.period_s:.2f} s")
+        if self._overloaded(k):
+            faults |= FAULT_OVERLOAD
+            self.overload_ticks += 1
+            n = self._overload_window - len(self._tick_ks)
+            stale = BaseFault(SRC_OVERLOAD, AXIS_NONE, code=min(255, n),
+                              text=f"overload: {n} of the last {self._overload_window} deadlines got no tick")
         stop = bool(faults & STOPPING)
         ranges = self._scan if self._scan_new else None
         if ranges is not None and self.audit is not None and not stop:
@@ -516,8 +614,12 @@ class ControllerNode:
         t = res.telemetry
         if overrun:
             self.overruns += 1
-        # the fault CTRL_FAULT reports: the base's own (while it lasts), else the latest transient one
-        shown = health if health is not None else (self._fault if k <= self._fault_until else None)
+        # the fault CTRL_FAULT reports: an overload (it is the cause of what else goes wrong), the
+        # base's own (while it lasts), why the inputs are stale, else the latest transient one
+        if faults & FAULT_OVERLOAD or health is None:
+            shown = stale if stale is not None else (self._fault if k <= self._fault_until else None)
+        else:
+            shown = health
         if self.records is not None:
             self.records.append(Record(k, t.mode, t.V, t.k1, t.v_m_s, t.omega_rad_s, cmd.left_rad_s,
                                        cmd.right_rad_s, t.theta_tilde, t.active_obstacle, t.events,

@@ -154,6 +154,11 @@ class RuntimeParams:
     feedback_tolerance_rad_s: float = _f(2.0, 0.0, 1e4, doc="feedback plausibility: how far a wheel may run from "
                                                              "what it was commanded, for up to feedback_lag_s")
     feedback_lag_s: float = _f(0.1, 0.0, 10.0, doc="feedback plausibility: how long a wheel may take to follow a command")
+    overload_missed_ratio: float = _f(0.5, 0.0, 1.0, lo_open=True,
+                                      doc="SAFE_STOP (CTRL_FAULT 'overload') while more than this share of "
+                                          "the deadlines of the last overload_window_s got no tick; it ends "
+                                          "when the share is back under half of it (1: never)")
+    overload_window_s: float = _f(1.0, 0.0, 60.0, lo_open=True, doc="the window of overload_missed_ratio")
     goal_workspace_m: tuple[float, float, float, float] = field(
         default=(-100.0, -100.0, 100.0, 100.0),
         metadata={"doc": "[x_min, y_min, x_max, y_max]: a goal outside is rejected (the first one too)"})

@@ -11,10 +11,8 @@ from __future__ import annotations
 
 import gc
 import math
-import os
 import threading
 import time
-import warnings
 from dataclasses import dataclass
 from typing import Callable, TextIO
 
@@ -22,6 +20,7 @@ import can
 
 from can_db.codec import FrameError
 from can_db.link import BusLink
+from can_db.process import request_realtime  # noqa: F401  (the controller's --rt; shared with the plant)
 from firmware_py.node import ControllerNode
 
 #: SYNC.Tick that ends a lockstep run (the simulated base sends it when its run is over)
@@ -107,7 +106,9 @@ class Scheduler:
         self.period_s = period_s
         self.spin_s = spin_s
         self.clock, self.sleep = clock, sleep
-        self.next = clock() + period_s
+        self.t0 = clock()             #: deadline 0: the first tick runs at once
+        self.next = self.t0 + period_s
+        self.index = 0                #: the deadline index of the tick about to run (skipped ones count)
         self.overruns = 0
         self.skipped = 0
         self.lateness = Histogram()   #: wake-up time minus deadline, like cyclictest's latency
@@ -131,6 +132,7 @@ class Scheduler:
                 t = self.clock()
             self.lateness.add(max(0.0, t - self.next))
             self.next += self.period_s
+            self.index += 1
             return False
         self.overruns += 1
         missed = math.floor((now - self.next) / self.period_s)
@@ -138,7 +140,39 @@ class Scheduler:
         self.next += (missed + 1) * self.period_s
         self.sleep(max(0.0, self.next - self.clock()))
         self.next += self.period_s
+        self.index += missed + 2
         return True
+
+
+class ArrivalClock:
+    """A frame's receive timestamp as a period of the loop's clock: the period it arrived in.
+
+    The kernel stamps each frame as it arrives (SocketCAN and udp_multicast: SO_TIMESTAMPNS, on the
+    wall clock); the loop keeps time on the monotonic clock. A frame that waited in the socket while
+    this process was not scheduled is thereby judged by when it came, not by when it was read, so a
+    starved tick never makes the base's feedback look stale or its wheels look too fast. A stamp that
+    cannot be right (none, in the future, or older than ``max_age_s``: a bus without timestamps, a
+    clock step) falls back to the coming tick's period, as in lockstep, and is counted.
+    """
+
+    def __init__(self, period_s: float, t0: float, clock: Callable[[], float] = time.monotonic,
+                 wall: Callable[[], float] = time.time, max_age_s: float = 2.0):
+        self.period_s, self.t0, self.clock, self.wall, self.max_age_s = period_s, t0, clock, wall, max_age_s
+        self.offset = wall() - clock()
+        self.unusable = 0            #: frames whose timestamp could not be used
+
+    def resync(self) -> None:
+        """Re-measure the wall clock against the monotonic one (it may be slewed or stepped)."""
+        self.offset = self.wall() - self.clock()
+
+    def period_of(self, timestamp: float, k_next: int) -> int:
+        """The period ``timestamp`` (wall clock) fell in, at most ``k_next`` (the coming tick's)."""
+        age = self.wall() - timestamp
+        if not timestamp or not -0.001 <= age <= self.max_age_s:
+            self.unusable += 1
+            return k_next
+        k = math.ceil((timestamp - self.offset - self.t0) / self.period_s - 1e-6)
+        return k if k < k_next else k_next
 
 
 class FeedbackTrigger:
@@ -156,15 +190,18 @@ class FeedbackTrigger:
         self.period_s = period_s
         self.link, self.node, self.trigger_ids = link, node, frozenset(trigger_ids)
         self.clock, self.wall = clock, wall
+        self.arrivals: ArrivalClock | None = None   #: set by the loop: stamps the frames received here
         self.overruns = 0            # (a tick never misses a deadline here; kept for the stats' shape)
         self.skipped = 0
         self.watchdog_ticks = 0
         self.lateness = Histogram()
-        self._last = clock()
+        self._last = self.t0 = clock()
+        self.index = 0               #: the period of the tick about to run, on the clock from ``t0``
 
     def wait(self) -> bool:
         deadline = self._last + 1.5 * self.period_s
         recv, receive, ids = self.link.recv, self.node.receive, self.trigger_ids
+        arrivals = self.arrivals
         while True:
             timeout = deadline - self.clock()
             if timeout <= 0.0:
@@ -173,12 +210,19 @@ class FeedbackTrigger:
             m = recv(timeout)
             if m is None:
                 continue
-            receive(m)
+            if arrivals is not None:
+                # the tick comes in the period after the last one at the earliest
+                receive(m, arrivals.period_of(m.timestamp, max(self.index + 1, math.ceil(
+                    (self.clock() - self.t0) / self.period_s - 1e-6))))
+            else:
+                receive(m)
             if m.arbitration_id in ids and self.node.base.has_samples():
                 if m.timestamp:
                     self.lateness.add(max(0.0, self.wall() - m.timestamp))
                 break
         self._last = self.clock()
+        # ticks follow the base's clock, not fixed deadlines: the period they fall in, never repeated
+        self.index = max(self.index + 1, math.ceil((self._last - self.t0) / self.period_s - 1e-6))
         return False
 
 
@@ -198,6 +242,7 @@ class LoopStats:
     #: sent, the reports encoded) / the report frames sent
     phases: dict[str, Histogram] | None = None
     gc: GcMonitor | None = None
+    arrivals: ArrivalClock | None = None
 
     def add_exec(self, dt: float) -> None:
         self.ticks += 1
@@ -214,6 +259,7 @@ class LoopStats:
                 "exec": self.exec_hist.summary() if self.exec_hist else None,
                 "lateness": self.lateness.summary() if self.lateness else None,
                 "phases": {k: h.summary() for k, h in self.phases.items()} if self.phases else None,
+                "timestamps_unusable": self.arrivals.unusable if self.arrivals else None,
                 "gc": self.gc.summary() if self.gc else None}
 
 
@@ -279,12 +325,23 @@ def _realtime_loop(link: BusLink, node: ControllerNode, stop: threading.Event, r
     perf = time.perf_counter
     drain_h, tick_h, send_h = stats.phases["drain"], stats.phases["tick"], stats.phases["send"]  # type: ignore[index]
     receive = node.receive
+    arrivals = ArrivalClock(node.period_s, sched.t0, sched.clock)
+    stats.arrivals = arrivals
+    if isinstance(sched, FeedbackTrigger):
+        sched.arrivals = arrivals
+    k_next = 0
+
+    def stamped(m: can.Message) -> None:
+        receive(m, arrivals.period_of(m.timestamp, k_next))
 
     def emit(msgs: list[can.Message]) -> None:
         _send(link, msgs, stats)
     while not stop.is_set() and (max_ticks is None or stats.ticks < max_ticks):
         t0 = perf()
-        link.drain(receive)
+        k_next = sched.index
+        node.begin(k_next)   # the period clock: deadlines that got no tick are time that passed
+        arrivals.resync()
+        link.drain(stamped)
         t1 = perf()
         out = node.tick(overrun, bus_error=not link.up, emit=emit)   # the command goes out inside the tick
         t2 = perf()
@@ -344,22 +401,3 @@ def run_lockstep(link: BusLink, node: ControllerNode, stop: threading.Event, rec
         last_sync = k
         rec.write(node)
     return stats
-
-
-def request_realtime(cpu: int | None = None, priority: int = 50) -> list[str]:
-    """SCHED_FIFO, CPU affinity and gc.freeze(); returns warnings for what was not permitted."""
-    notes = []
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (PermissionError, OSError, AttributeError) as e:
-        notes.append(f"SCHED_FIFO not permitted ({e}); running SCHED_OTHER")
-    if cpu is not None:
-        try:
-            os.sched_setaffinity(0, {cpu})
-        except (OSError, AttributeError) as e:
-            notes.append(f"CPU affinity {cpu} not permitted ({e})")
-    gc.collect()
-    gc.freeze()
-    for n in notes:
-        warnings.warn(n, RuntimeWarning, stacklevel=2)
-    return notes

@@ -24,6 +24,7 @@ from can_db.bases import BASES, ProfileError, base_from_table
 from can_db.bases import build_database
 from can_db.codec import Codec
 from can_db.link import BusLink
+from can_db.process import request_realtime
 from can_db.report import BusRecord, switch_table
 from can_db.config import BusConfigError, base_table, load_bus_config
 from can_db.secoc import KeyError_, make_authenticator
@@ -44,8 +45,7 @@ def summary(node: PlantNode, outcome: str, v_min: float) -> dict:
             recs.append(BusRecord.from_frames(k, v.status, v.telem))
     x, y = node.truth[-1][1:3] if node.truth else sc.start[:2]
     return {
-        "scenario": sc.name, "outcome": outcome, "time_s": round(node.k * node.period_s, 6)
-        if outcome != "reached" else round((len(node.truth) - 1) * node.period_s, 6),
+        "scenario": sc.name, "outcome": outcome, "time_s": round(node.k * node.period_s, 6),
         "min_clearance_m": round(node.min_clearance_m, 6), "path_length_m": round(node.path_length_m, 6),
         "final_distance_m": round(math.hypot(x - sc.target[0], y - sc.target[1]), 6),
         "rate_hz": 1.0 / node.period_s, "cmd_timeouts": node.cmd_timeouts, "cmd_e2e_errors": node.cmd_e2e_errors,
@@ -74,6 +74,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="lockstep: end the run as controller_lost when it has not replied for S s of wall time")
     p.add_argument("--watchdog-ms", type=cliargs.non_negative, default=100.0, metavar="MS",
                    help="realtime: the base's loop watchdog (0: off); it fires when the loop stalls this long")
+    p.add_argument("--rt", action="store_true", help="SCHED_FIFO and gc.freeze() (realtime; warns if not permitted)")
+    p.add_argument("--priority", type=cliargs.priority, default=45, help="SCHED_FIFO priority with --rt (default 45)")
     p.add_argument("--out", type=Path, default=Path("out") / "plant", help="output directory")
     a = p.parse_args(argv)
     cliargs.check_out_dir(p, a.out)
@@ -107,6 +109,8 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    if a.rt:
+        request_realtime(priority=a.priority)
     print("READY", flush=True)
     outcome = "aborted"
     try:
@@ -125,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         s["link"] = link.stats.as_dict()
         s["base"] = node.base.summary()
         s["watchdog_fired"] = getattr(node, "watchdog_fired", 0)
+        s["late_periods"], s["stalled_periods"] = node.late_periods, node.stalled_periods
         (a.out / "summary.json").write_text(json.dumps(s, indent=2) + "\n", encoding="utf-8")
     print(f"{sc.name}: {outcome} in {s['time_s']:.2f} s, min clearance {s['min_clearance_m']:.3f} m, "
           f"cmd timeouts {node.cmd_timeouts}, base {node.base.state_name() or node.base_cfg.profile}", file=sys.stderr)

@@ -57,6 +57,9 @@ class PlantNode:
         cycle_ms = self.codec.message("RANGES_0").cycle_time or 0
         self.range_every = max(1, round(cycle_ms / 1000.0 / self.period_s)) if cycle_ms else 1
         self.k = 0
+        self._scan_slot = -1
+        self.late_periods = 0         #: realtime: periods integrated late (the loop caught up with the wall clock)
+        self.stalled_periods = 0      #: realtime: periods lost beyond the catch-up limit (simulated time fell behind)
         self.malformed = 0
         self.rejected_status = 0      #: CTRL_STATUS frames failing E2E (ignored)
         self.truth: list[tuple[float, float, float, float]] = []
@@ -85,8 +88,10 @@ class PlantNode:
         s = self.plant.state
         self.truth.append((self.k * self.period_s, s.x, s.y, s.theta))
         out = self.base.publish(self.t, (s.angle_left, s.angle_right), (s.w_left, s.w_right))
-        if self.k % self.range_every == 0:   # encode_range maps every value into the signal's span
-            out += [self.codec.encode(p, strict=False) for p in split_scan(self.plant.ranges(), self.k // self.range_every)]
+        slot = self.k // self.range_every
+        if slot > self._scan_slot:   # a scan per sensor cycle (also when a late loop skipped its tick)
+            self._scan_slot = slot   # encode_range maps every value into the signal's span
+            out += [self.codec.encode(p, strict=False) for p in split_scan(self.plant.ranges(), slot)]
         return out
 
     def sync(self) -> can.Message:

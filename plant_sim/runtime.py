@@ -15,6 +15,7 @@ ends the run as "controller_lost"), then one physics period.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from typing import Callable
@@ -65,7 +66,7 @@ def _end(link: BusLink, node: PlantNode, lockstep: bool) -> None:
 
 
 def run_realtime(link: BusLink, node: PlantNode, n_max: int, stop: threading.Event,
-                 watchdog_s: float | None = None) -> str:
+                 watchdog_s: float | None = None, catch_up: int = 50) -> str:
     outcome = "timeout"
     receive = node.receive
     wd_stop = threading.Event()
@@ -80,26 +81,41 @@ def run_realtime(link: BusLink, node: PlantNode, n_max: int, stop: threading.Eve
         wd.run(wd_stop, min(0.01, watchdog_s / 4))
     try:
         _publish(link, node)
-        nxt = time.monotonic() + node.period_s
+        t0 = time.monotonic()
+        T = node.period_s
         while not stop.is_set():
             link.drain(receive)
             if node.goal_reached():
                 outcome = "reached"
                 break
-            if node.k >= n_max:
-                break
-            if node.advance():
+            # the wheels of a real base keep turning while this process waits for a CPU: the physics
+            # catches up with every period that passed (at most ``catch_up`` at once; beyond that the
+            # simulated time falls behind the wall clock, counted in ``node.stalled_periods``)
+            n = math.floor((time.monotonic() - t0) / T + 1e-6) - node.stalled_periods - node.k
+            if n > catch_up:
+                node.stalled_periods += n - catch_up
+                n = catch_up
+            hit = False
+            for _ in range(n):
+                if node.k >= n_max:
+                    break
+                if node.advance():
+                    hit = True
+                    break
+            if hit:
                 outcome = "collision"
                 break
-            _publish(link, node)
-            if wd is not None:
-                wd.progress()
+            if node.k >= n_max:
+                break
+            if n > 0:
+                node.late_periods += n - 1
+                _publish(link, node)
+                if wd is not None:
+                    wd.progress()
+            nxt = t0 + (node.k + node.stalled_periods + 1) * T
             now = time.monotonic()
             if nxt > now:
                 time.sleep(nxt - now)
-                nxt += node.period_s
-            else:
-                nxt += node.period_s * (int((now - nxt) / node.period_s) + 1)
     finally:
         wd_stop.set()
         _end(link, node, lockstep=False)

@@ -33,7 +33,7 @@ try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -198,3 +198,39 @@ def default_time_limit_s(scenario: Scenario, v_max_m_s: float) -> float:
         return scenario.time_limit_s
     d = math.hypot(scenario.target[0] - scenario.start[0], scenario.target[1] - scenario.start[1])
     return 30.0 + 6.0 * d / v_max_m_s
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, Mapping):
+        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(f"no TOML form for {v!r}")
+
+
+def scenario_toml(sc: Scenario) -> str:
+    """The scenario as a scenario file (``load_scenario`` reads back the same world): how a generated
+    world (``hil.worlds``) reaches a process that takes a file, such as ``python -m plant_sim``."""
+    lines = [f"name = {_toml_value(sc.name)}", "",
+             "[start]", f"x = {sc.start[0]!r}", f"y = {sc.start[1]!r}", f"theta = {sc.start[2]!r}", "",
+             "[target]", f"x = {sc.target[0]!r}", f"y = {sc.target[1]!r}", f"radius = {sc.target[2]!r}"]
+    for o in sc.world.obstacles:
+        lines += ["", "[[obstacle]]", f"x = {o.x!r}", f"y = {o.y!r}", f"radius = {o.radius!r}"]
+    for w in sc.world.walls:
+        lines += ["", "[[wall]]", f"x1 = {w.x1!r}", f"y1 = {w.y1!r}", f"x2 = {w.x2!r}", f"y2 = {w.y2!r}"]
+    for name, table in (("robot", sc.robot_table), ("controller", sc.controller_table), ("base", sc.base_table)):
+        if table:
+            lines += ["", f"[{name}]"] + [f"{k} = {_toml_value(v)}" for k, v in table.items()]
+    emu = {f.name: getattr(sc.emulation, f.name) for f in fields(sc.emulation)
+           if getattr(sc.emulation, f.name) != f.default}
+    if emu:
+        lines += ["", "[emulation]"] + [f"{k} = {_toml_value(v)}" for k, v in emu.items()]
+    if sc.time_limit_s > 0.0:
+        lines += ["", "[sim]", f"time_limit_s = {sc.time_limit_s!r}"]
+    return "\n".join(lines) + "\n"

@@ -24,11 +24,12 @@ from can_db.codec import Codec, Frame
 
 # CTRL_FAULT.Source
 (SRC_NONE, SRC_BASE_LOST, SRC_AXIS_ERROR, SRC_AXIS_STATE, SRC_BASE_ERROR, SRC_MODE_REFUSED, SRC_BASE_STOPPED,
- SRC_FEEDBACK_IMPLAUSIBLE, SRC_AUTH_FAILED, SRC_GOAL_REJECTED, SRC_BUS_ERROR, SRC_WAITING) = range(12)
+ SRC_FEEDBACK_IMPLAUSIBLE, SRC_AUTH_FAILED, SRC_GOAL_REJECTED, SRC_BUS_ERROR, SRC_WAITING, SRC_FEEDBACK_LOST,
+ SRC_RANGES_LOST, SRC_OVERLOAD) = range(15)
 AXIS_LEFT, AXIS_RIGHT, AXIS_BASE, AXIS_NONE = 0, 1, 254, 255
 SOURCE_NAMES = ("none", "base lost", "axis error", "axis not in closed loop", "base error", "command mode refused",
                 "base stopped", "feedback implausible", "authentication failed", "goal rejected", "bus error",
-                "waiting for the base")
+                "waiting for the base", "feedback lost", "range scans lost", "overload")
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,10 @@ class BaseAdapter:
         """The feedback samples completed since the last call (tick k), oldest first."""
         s, self._samples = self._samples, []
         return s
+
+    def feedback_axis(self, k: int) -> int:
+        """The axis whose feedback is the oldest (CTRL_FAULT's axis when the feedback goes stale)."""
+        return AXIS_BASE
 
     def has_samples(self) -> bool:
         """A feedback sample completed since the last ``take_samples`` (the feedback trigger's test)."""

@@ -121,6 +121,10 @@ class ODriveAdapter(BaseAdapter):
             ax.last_error, ax.disarm_reason = frame.active_errors or ax.last_error, frame.disarm_reason
         return 0
 
+    def feedback_axis(self, k):
+        oldest = min(self.axes.values(), key=lambda a: a.est_k)
+        return AXIS_CODE[oldest.name]
+
     def _ticks(self, ax: Axis) -> int:
         return round(self.sign[ax.name] * ax.x_rev * self.ticks_per_turn) & self.mask  # type: ignore[operator]
 

@@ -1,0 +1,229 @@
+"""Deadline truth: a controller tick that comes late is not a fault of the base.
+
+Simulated clock, no bus. The base (the plant) runs every period, as a real base does whatever the
+controller's CPU is doing; the controller misses deadlines in bursts (a starved process) and, at the
+tick it gets, receives everything that arrived meanwhile, each frame stamped with the period it
+arrived in (what ``firmware_py.runtime`` does from the kernel's receive timestamps).
+"""
+
+import random
+from pathlib import Path
+
+import pytest
+
+from firmware_py import Mode, Params
+from firmware_py.geometry import Pose
+from firmware_py.node import ControllerNode
+from firmware_py.runtime import ArrivalClock
+from firmware_py.step import Target
+from plant_sim import load_scenario
+from plant_sim.node import PlantNode
+
+ROOT = Path(__file__).resolve().parents[1]
+SC = load_scenario(ROOT / "hil" / "scenarios" / "paper.toml")
+T = 0.01
+
+
+def starved_run(skips: set[int], *, period_clock: bool = True, base: str = "lcnav", n: int = 2600):
+    """The closed loop at period T where the controller gets no tick at the deadlines in ``skips``.
+    ``period_clock=False``: the controller is not told which deadline each tick is (every tick is
+    the next period, and frames are stamped with the tick that reads them): the behaviour before."""
+    params = Params()
+    if base != "lcnav":
+        from firmware_py.params import params_from_tables
+        params = params_from_tables(base=params, base_table={"profile": base})
+    ctrl = ControllerNode(params, T, start=Pose(*SC.start), target=Target(*SC.target))
+    plant = PlantNode(SC, T, base=params.base)
+    queue = []          # (arrival period, frame) not read yet
+    modes = []
+    for k in range(n):
+        queue += [(k, f) for f in plant.frames()]
+        if k not in skips:
+            if period_clock:
+                ctrl.begin(k)
+            for kr, f in queue:
+                ctrl.receive(f, kr if period_clock else None)
+            queue = []
+            for f in ctrl.tick():
+                plant.receive(f)
+            modes.append(ctrl.records[-1].mode)
+            if modes[-1] == Mode.GOAL_REACHED:
+                break
+        if plant.advance():
+            break
+    return ctrl, plant, modes
+
+
+def bursts(seed: int, n: int, every: int, longest: int) -> set[int]:
+    """Deadlines missed in bursts of 1..``longest`` periods, about one burst per ``every`` periods."""
+    rng = random.Random(seed)
+    out: set[int] = set()
+    k = 200                      # after bring-up
+    while k < n:
+        k += rng.randint(every // 2, every + every // 2)
+        out.update(range(k, k + rng.randint(1, longest)))
+    return out
+
+
+@pytest.mark.parametrize("base", ["lcnav", "odrive", "agilex"])
+def test_late_ticks_never_make_good_feedback_implausible(base):
+    skips = bursts(seed=7, n=2600, every=25, longest=8)
+    ctrl, plant, modes = starved_run(skips, base=base)
+    assert ctrl.implausible == 0, ctrl.last_fault_text
+    assert modes[-1] == Mode.GOAL_REACHED
+    # nothing stopped the robot once it was up: the feedback was fresh at every tick it got
+    first_drive = next(i for i, m in enumerate(modes) if m not in (Mode.SAFE_STOP, Mode.IDLE))
+    assert Mode.SAFE_STOP not in modes[first_drive:]
+
+
+def test_without_the_period_clock_the_same_schedule_is_rejected():
+    """The cause the issue asked for: counted in ticks, the commands of the periods a late tick
+    skipped are missing, the wheels seem to outrun them, the feedback is rejected and goes stale."""
+    skips = bursts(seed=7, n=2600, every=25, longest=8)
+    ctrl, _, modes = starved_run(skips, period_clock=False)
+    assert ctrl.implausible > 0
+    assert Mode.SAFE_STOP in modes[300:]
+
+
+def test_a_stall_longer_than_the_base_timeout_is_not_implausible():
+    """The controller stops for 0.5 s while driving: the base times out and stops its wheels (lcnav:
+    after 3 periods without a command). Zero is in the range of every period without a command."""
+    skips = set(range(700, 750))
+    ctrl, plant, modes = starved_run(skips)
+    assert ctrl.implausible == 0, ctrl.last_fault_text
+    assert plant.cmd_timeouts >= 1          # the base did stop for want of commands
+    assert modes[-1] == Mode.GOAL_REACHED
+
+
+def test_stale_feedback_is_judged_by_arrival_not_by_the_tick_that_reads_it():
+    """Feedback that stopped coming is stale after stale_encoder_periods of the period clock, even
+    when no tick ran in between (a stopped base is still seen as stopped after a late tick)."""
+    params = Params()
+    ctrl = ControllerNode(params, T, start=Pose(*SC.start), target=Target(*SC.target))
+    plant = PlantNode(SC, T)
+    for k in range(300):
+        ctrl.begin(k)
+        for f in plant.frames():
+            ctrl.receive(f, k)
+        for f in ctrl.tick():
+            plant.receive(f)
+        plant.advance()
+    assert ctrl.records[-1].mode != Mode.SAFE_STOP
+    ctrl.begin(300 + params.runtime.stale_encoder_periods + 1)   # the base went silent, the tick came late
+    ctrl.tick()
+    assert ctrl.records[-1].mode == Mode.SAFE_STOP
+
+
+def test_the_period_clock_cannot_go_back():
+    ctrl = ControllerNode(Params(), T)
+    ctrl.begin(5)
+    with pytest.raises(ValueError, match="cannot go back"):
+        ctrl.begin(4)
+
+
+class _Clocks:
+    def __init__(self):
+        self.mono, self.wall_off = 100.0, 1.7e9
+
+    def clock(self):
+        return self.mono
+
+    def wall(self):
+        return self.mono + self.wall_off
+
+
+def test_arrival_clock_stamps_the_period_a_frame_arrived_in():
+    c = _Clocks()
+    ac = ArrivalClock(0.01, t0=100.0, clock=c.clock, wall=c.wall)
+    c.mono = 100.0 + 0.25                       # the tick of period 25 reads a frame
+    arrived = 100.0 + 0.2034 + c.wall_off       # ... that arrived during period 21 (0.20-0.21 s)
+    assert ac.period_of(arrived, 25) == 21
+    assert ac.period_of(c.wall() + 0.5, 25) == 25      # from the future: not usable
+    assert ac.period_of(0.0, 25) == 25                 # no timestamp
+    assert ac.period_of(c.wall() - 10.0, 25) == 25     # older than max_age_s: a clock step
+    assert ac.unusable == 3
+    assert ac.period_of(100.0 + 0.2499 + c.wall_off, 25) == 25   # never after the coming tick
+
+
+def _up_and_running(base: str = "lcnav", n: int = 300):
+    params = Params()
+    if base != "lcnav":
+        from firmware_py.params import params_from_tables
+        params = params_from_tables(base=params, base_table={"profile": base})
+    ctrl = ControllerNode(params, T, start=Pose(*SC.start), target=Target(*SC.target))
+    plant = PlantNode(SC, T, base=params.base)
+    for k in range(n):
+        ctrl.begin(k)
+        for f in plant.frames():
+            ctrl.receive(f, k)
+        for f in ctrl.tick():
+            plant.receive(f)
+        plant.advance()
+    assert ctrl.records[-1].mode != Mode.SAFE_STOP
+    return ctrl, plant
+
+
+def _fault_frame(out):
+    from can_db.codec import Codec
+    return [Codec().decode(m) for m in out if m.arbitration_id == 0x113][-1]   # the latest CTRL_FAULT
+
+
+@pytest.mark.parametrize("base, axis", [("lcnav", 254), ("odrive", 1)])
+def test_feedback_lost_is_named_in_ctrl_fault(base, axis):
+    from firmware_py.bases import SRC_FEEDBACK_LOST
+    from firmware_py.node import FAULT_ENC_STALE
+    ctrl, plant = _up_and_running(base)
+    # the base's feedback stops (for ODrive: the right axis's estimates only)
+    lost = {ctrl.codec.frame_id("Right_Get_Encoder_Estimates")} if base == "odrive" else set(ctrl.base.feedback_ids)
+    k = ctrl.k
+    out = []
+    for i in range(6):
+        ctrl.begin(k + i)
+        for f in plant.frames():
+            if f.arbitration_id not in lost:
+                ctrl.receive(f, k + i)
+        out += ctrl.tick()
+        plant.advance()
+    rec = ctrl.records[-1]
+    assert rec.mode == Mode.SAFE_STOP and rec.fault_bits & FAULT_ENC_STALE
+    assert rec.fault_source == SRC_FEEDBACK_LOST
+    fr = _fault_frame(out)
+    assert fr.source == SRC_FEEDBACK_LOST and fr.axis == axis
+    assert "no valid base feedback" in ctrl.last_fault_text
+
+
+def test_ranges_lost_is_named_in_ctrl_fault():
+    from firmware_py.bases import SRC_RANGES_LOST
+    ctrl, plant = _up_and_running()
+    k = ctrl.k
+    for i in range(10):
+        ctrl.begin(k + i)
+        for f in plant.frames():
+            if not 0x212 <= f.arbitration_id <= 0x215:
+                ctrl.receive(f, k + i)
+        ctrl.tick()
+        plant.advance()
+    assert ctrl.records[-1].mode == Mode.SAFE_STOP and ctrl.records[-1].fault_source == SRC_RANGES_LOST
+
+
+def test_overload_stops_says_so_and_ends_with_the_load():
+    """Most deadlines of a second without a tick: SAFE_STOP named 'overload' (CTRL_FAULT source 14,
+    with the count); once ticks come on time again the stop ends by itself."""
+    from firmware_py.bases import SRC_OVERLOAD
+    from firmware_py.node import FAULT_OVERLOAD
+    # one tick in three for 2 s, then every tick
+    skips = {k for k in range(600, 800) if k % 3}
+    ctrl, plant, modes = starved_run(skips)
+    recs = ctrl.records
+    over = [r for r in recs if r.fault_bits & FAULT_OVERLOAD]
+    assert over and all(r.mode == Mode.SAFE_STOP and r.fault_source == SRC_OVERLOAD for r in over)
+    assert ctrl.overload_ticks == len(over)
+    assert min(r.tick for r in over) >= 600 and max(r.tick for r in over) < 900
+    assert modes[-1] == Mode.GOAL_REACHED and ctrl.implausible == 0
+    assert "overload" in ctrl.last_fault_text or any(r.fault_source == SRC_OVERLOAD for r in recs)
+
+
+def test_a_few_late_ticks_are_no_overload():
+    from firmware_py.node import FAULT_OVERLOAD
+    ctrl, _, modes = starved_run(bursts(seed=3, n=2600, every=25, longest=8))
+    assert not any(r.fault_bits & FAULT_OVERLOAD for r in ctrl.records)
