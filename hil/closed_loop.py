@@ -17,13 +17,15 @@ from can_db import cliargs
 from can_db.bases import BASES
 from firmware_py.params import ConfigError, load_params, params_from_tables
 from hil.loop import controller_params, run_closed_loop, trace_csv
-from plant_sim import ScenarioError, load_scenario
+from hil.worlds import load_source
+from plant_sim import ScenarioError
 from plant_sim.bases import EmulationError, emulation_from_table, emulation_table, parse_assignments
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """Options shared by the harnesses that run one scenario."""
-    p.add_argument("scenario", help="scenario TOML file (see README: Scenario format)")
+    p.add_argument("scenario", help="scenario TOML file (see README: Scenario format), or a generated world "
+                                    "FAMILY:SEED (e.g. hard:10001; families easy, hard)")
     p.add_argument("--gain", choices=("constant", "paper", "discrete"), help="k1 adaptation (default: discrete)")
     p.add_argument("--velocity-law", choices=("bounded", "paper"), help="linear velocity law (default: bounded)")
     p.add_argument("--perception", choices=("ranges", "oracle"), help="obstacles from range beams or true circles")
@@ -41,7 +43,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
 def run_setup(args: argparse.Namespace):
     """(scenario, params) for the run options, with --config, --base and --emulation applied; raises
     ScenarioError / ConfigError / EmulationError for bad input."""
-    scenario = load_scenario(args.scenario)
+    scenario = load_source(args.scenario)
     params = controller_params(scenario, overrides(args))
     if args.config:
         params = load_params(args.config, params)

@@ -131,19 +131,12 @@ def from_world(source: str, rate_hz: float, gain: str | None) -> dict[str, Any]:
     """Run a scenario file or FAMILY:SEED here and keep, per tick, the active obstacle's R_cl outline."""
     from firmware_py.avoidance.obstacles import find
     from hil.loop import controller_params, run_closed_loop
-    if source.endswith(".toml"):
-        from plant_sim import ScenarioError, load_scenario
-        try:
-            sc = load_scenario(source)
-        except ScenarioError as e:
-            raise ReplayError(str(e)) from None
-    else:
-        from hil.worlds import FAMILIES, world
-        fam, _, seed = source.partition(":")
-        if fam not in FAMILIES or not seed.isdigit():
-            raise ReplayError(f"{source!r}: expected a run directory, a bus.log, a scenario .toml or FAMILY:SEED "
-                              f"(families: {', '.join(FAMILIES)})")
-        sc = world(fam, int(seed))
+    from hil.worlds import load_source
+    from plant_sim import ScenarioError
+    try:
+        sc = load_source(source)
+    except ScenarioError as e:
+        raise ReplayError(str(e)) from None
     params = controller_params(sc, {"gain": gain} if gain else None)
     shapes: list[list[list[float]]] = []
     index: dict[str, int] = {}

@@ -29,13 +29,16 @@ import can
 
 from can_db import cliargs
 from can_db.bases import build_database
+from can_db.process import realtime_permitted
 from can_db.report import switch_table
 from firmware_py.node import RECORD_COLUMNS, Record, bus_params
 from firmware_py.params import ConfigError, params_to_toml
 from hil.buslog import DEFAULT_RCVBUF, check_log, controller_frame_ids, describe, expected_frames
 from hil.closed_loop import add_run_arguments, run_setup
 from hil.loop import default_time_limit, make_summary, trace_csv, trace_row
-from plant_sim import ScenarioError, load_scenario
+from hil.worlds import load_source
+from plant_sim import ScenarioError
+from plant_sim.scenario import scenario_toml
 from plant_sim.bases import EmulationError
 
 UDP_GROUP = "239.74.163.2"
@@ -183,12 +186,15 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
             kill_signal: str = "KILL", log_rcvbuf: int = DEFAULT_RCVBUF, stall_logger_s: float | None = None,
             kill_plant_after_s: float | None = None,
             echo=lambda line: None, emulation: list[str] | None = None, trigger: str = "period",
-            faults: str | None = None) -> dict:
+            faults: str | None = None, rt: bool = False) -> dict:
     """With ``faults``: the controller on ``channel``, the plant on a second bus (vcan0 -> vcan1; a
     second multicast group and port), ``python -m hil.faults forward`` between them; the recorder
     logs the controller's side."""
-    sc = load_scenario(scenario_path)
+    sc = load_source(str(scenario_path))
     out.mkdir(parents=True, exist_ok=True)
+    # the plant process reads the world from a file: this run's copy (a generated world has no other)
+    scenario_file = out / "scenario.toml"
+    scenario_file.write_text(scenario_toml(sc), encoding="utf-8")
     for stale in ("summary.json", "trace.csv", "bus.log", "controller_stats.json"):
         (out / stale).unlink(missing_ok=True)   # never mistake a previous run's files for this one's
     (out / "params.toml").write_text(params_to_toml(params), encoding="utf-8")
@@ -205,10 +211,10 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
     ctrl_cmd = [sys.executable, "-m", "firmware_py", *bus_args, "--mode", mode, "--rate", repr(rate_hz),
                 "--config", str(out / "params.toml"), "--start", *map(repr, sc.start),
                 "--goal", *map(repr, sc.target), "--record", str(out / "controller.csv"), "--idle-exit", "10",
-                "--stats", str(out / "controller_stats.json"), "--trigger", trigger]
-    plant_cmd = [sys.executable, "-m", "plant_sim", str(scenario_path), *plant_bus_args, "--mode", mode, "--rate",
+                "--stats", str(out / "controller_stats.json"), "--trigger", trigger] + (["--rt"] if rt else [])
+    plant_cmd = [sys.executable, "-m", "plant_sim", str(scenario_file), *plant_bus_args, "--mode", mode, "--rate",
                  repr(rate_hz), "--time-limit", repr(limit), "--v-min", repr(params.controller.V_min),
-                 "--config", str(out / "params.toml"), "--out", str(out / "plant")]
+                 "--config", str(out / "params.toml"), "--out", str(out / "plant")] + (["--rt"] if rt else [])
     for e in emulation or []:
         plant_cmd += ["--emulation", e]
     # The observer: its own process with a large kernel buffer, started first, drained last.
@@ -310,10 +316,12 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
                       db=db)
     bus_info = plot_bus_figures(out, out / "bus.log", sc, params, rate_hz, check)
     echo(describe(check))
-    summary["sil"] = {"bus": f"{iface}:{channel}", "mode": mode, "wall_s": round(wall, 3),
+    summary["sil"] = {"bus": f"{iface}:{channel}", "mode": mode, "rt": rt, "wall_s": round(wall, 3),
                       "real_time_factor": round(plant_summary["time_s"] / wall, 2) if wall > 0 and
                       plant_summary["time_s"] else None,
                       "plant_rc": plant_rc, "controller_rc": ctrl_rc, "cmd_timeouts": plant_summary["cmd_timeouts"],
+                      "plant_late_periods": plant_summary.get("late_periods"),
+                      "plant_stalled_periods": plant_summary.get("stalled_periods"),
                       "cmd_e2e_errors": plant_summary["cmd_e2e_errors"], "controller_stats": cstats,
                       "last_controller_tick": n_ctrl_ticks - 1, "faults": fwd, "controller_stderr":
                       (out / "controller.stderr").read_text().strip().splitlines()[-1:], "bus_log": bus_info}
@@ -344,6 +352,9 @@ def main(argv: list[str] | None = None) -> int:
                         "start; what it loses is reported, the run does not depend on it")
     p.add_argument("--trigger", choices=("period", "feedback"), default="period",
                    help="the controller's --trigger (realtime): fixed deadlines, or on the base's feedback")
+    p.add_argument("--rt", choices=("auto", "on", "off"), default="auto",
+                   help="realtime: run the controller and the plant at SCHED_FIFO (their --rt), so other "
+                        "work on the machine cannot delay their periods; auto (default): when permitted")
     a = p.parse_args(argv)
     cliargs.check_out_dir(p, a.out)
     try:
@@ -370,7 +381,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         s = run_sil(Path(a.scenario), params, bus[0], bus[1], a.mode, a.rate, out, a.time_limit, a.bitrate,
                     a.kill_controller_after, a.kill_signal, a.log_rcvbuf, a.stall_logger, a.kill_plant_after, echo=print,
-                    emulation=a.emulation, trigger=a.trigger, faults=a.faults)
+                    emulation=a.emulation, trigger=a.trigger, faults=a.faults,
+                    rt=a.mode == "realtime" and (a.rt == "on" or (a.rt == "auto" and realtime_permitted())))
     except (RuntimeError, OSError, can.CanError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 3

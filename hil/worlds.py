@@ -228,3 +228,19 @@ def world(family: str, seed: int) -> Scenario:
     if family == "easy":
         return random_world(seed)
     raise ValueError(f"unknown world family {family!r} (known: {', '.join(FAMILIES)})")
+
+
+def load_source(source: str) -> Scenario:
+    """A scenario file (``*.toml``) or a generated world ``FAMILY:SEED`` (e.g. ``hard:10001``); a bad
+    one is a ScenarioError naming it."""
+    from plant_sim import ScenarioError, load_scenario
+    fam, sep, seed = source.partition(":")
+    if sep and fam in FAMILIES:
+        if not seed.isdigit():
+            raise ScenarioError(f"{source!r}: FAMILY:SEED needs a non-negative integer seed")
+        return world(fam, int(seed))
+    from pathlib import Path
+    if not source.endswith(".toml") and not Path(source).exists():
+        raise ScenarioError(f"{source!r}: expected a scenario .toml or FAMILY:SEED (families: {', '.join(FAMILIES)})")
+    return load_scenario(source)
+

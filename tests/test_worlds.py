@@ -2,6 +2,7 @@
 the plant's range noise and dropouts seeded."""
 
 import dataclasses
+from pathlib import Path
 
 import pytest
 
@@ -69,3 +70,23 @@ def test_range_dropouts_and_noise_are_seeded():
     many = [r for s in range(40) for r in _scan(dataclasses.replace(noisy, noise_seed=s))]
     kept = sum(r < base.beam_max_range_m for r in many)
     assert 0.55 < kept / (40 * echoes) < 0.85                   # about 70 % of the echoes survive
+
+
+def test_a_generated_world_written_as_a_scenario_file_reads_back_the_same(tmp_path):
+    from hil.worlds import load_source
+    from plant_sim import ScenarioError, load_scenario
+    from plant_sim.scenario import scenario_toml
+    for source in ("hard:10001", "easy:3"):
+        sc = load_source(source)
+        f = tmp_path / "w.toml"
+        f.write_text(scenario_toml(sc))
+        back = load_scenario(f)
+        assert (back.name, back.start, back.target, back.world) == (sc.name, sc.start, sc.target, sc.world)
+    paper = load_source(str(Path(__file__).resolve().parents[1] / "hil" / "scenarios" / "paper.toml"))
+    f.write_text(scenario_toml(paper))
+    back = load_scenario(f)
+    assert (back.robot, back.controller_table, back.base, back.emulation) == \
+        (paper.robot, paper.controller_table, paper.base, paper.emulation)
+    for bad in ("hard:x", "nofamily:3", "missing.toml", "nothing"):
+        with pytest.raises(ScenarioError):
+            load_source(bad)
