@@ -97,7 +97,8 @@ def clearance_speed_cap(x: float, y: float, theta: float, circles, robot_radius_
 
 
 def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: float, epsilon_m: float,
-                    v_max_m_s: float, unseen_m: float = 0.0, end_m: float = 0.0, free=()) -> float:
+                    v_max_m_s: float, unseen_m: float = 0.0, end_m: float = 0.0, free=(),
+                    conts: "Continuations | None" = None, work=None) -> float:
     """``clearance_speed_cap`` against measured surface points instead of fitted shapes.
 
     The fitted circles and walls are a model: two obstacles merged into one circle, or a circle
@@ -116,6 +117,8 @@ def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: fl
     Without it a robot stopped beside a wall's true end by the extension stayed stopped: the
     control law aimed past the end, the cap held v at 0, and nothing turned it (hard world 10031
     at 20 Hz, 100 s at one pose; 34 of the 40 such timeouts in the 10,000 were reached before).
+    ``conts``: the continuations of these points and scans (``Continuations``), kept from tick to
+    tick by the step; without it they are found afresh.
     """
     cap = v_max_m_s
     ct, st = math.cos(theta), math.sin(theta)
@@ -143,9 +146,13 @@ def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: fl
         limit = v_max_m_s * max(dist - rr, 0.0) / (epsilon_m * cos_phi)
         if limit < cap:
             cap = limit
-    if cap == 0.0:       # nothing lowers it further (and a continuation at the robot gives 0.0 too)
+    if work is not None:
+        work.caps += len(points)
+    if cap == 0.0 or not close:  # nothing lowers it further (and a continuation at the robot gives 0.0 too)
         return cap
-    for qx, qy in _continuations(x, y, close, points, close_r, end_m, free):
+    if conts is None:
+        conts = Continuations(points, free, end_m)
+    for qx, qy in conts.nearest(x, y, close, work):
         dx, dy = qx - x, qy - y
         dist = hypot(dx, dy)
         if dist <= 0.0:
@@ -162,41 +169,125 @@ def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: fl
 def _continuations(x: float, y: float, close, points, close_r: float, end_m: float, free):
     """For each of ``close`` that ends a straight run of ``points``: the nearest point to (x, y) of
     the run's assumed continuation (``end_m`` beyond it, cut where both latest scans saw through)."""
-    if not close:
-        return []
-    out = []
-    pool_r = close_r + END_NEIGHBOURS_M
-    pool = [(px, py) for px, py in points if -pool_r < px - x < pool_r and -pool_r < py - y < pool_r]
-    # each close hit's neighbours from the 3 x 3 cells round it (cells a little wider than
-    # END_NEIGHBOURS_M, so rounding cannot push a neighbour two cells away), in pool order:
-    # the same list, and the same sums, as filtering the whole pool, without its cost per hit
-    inv = 1.0 / (1.01 * END_NEIGHBOURS_M)
-    grid: dict[tuple[int, int], list[int]] = {}
-    for i, (qx, qy) in enumerate(pool):
-        grid.setdefault((math.floor(qx * inv), math.floor(qy * inv)), []).append(i)
-    for px, py in close:
-        gx, gy = math.floor(px * inv), math.floor(py * inv)
-        idx = []
+    return Continuations(points, free, end_m).nearest(x, y, close) if close else []
+
+
+class Continuations:
+    """The straight-run continuations of the speed cap's hits: for a hit, the direction its run goes
+    on in (``line_end`` over its neighbours within ``END_NEIGHBOURS_M``) and how far (``end_m``, cut by
+    ``free_cut`` where both latest scans saw through).
+
+    Each is found when the cap first needs it and kept from tick to tick (``follow``): a direction
+    while no hit within reach of it came or went, a length while the scans are the same. What a
+    hit's run is depends on its neighbours, not on where the robot is, so nothing needs finding
+    again between scans, and on a scan only where the hits changed (before, every near hit's run
+    was found again every tick: most of a hard world's worst ticks). The neighbours are taken in a
+    fixed (sorted) order, so a value is the same whenever it is found: a memo of a pure function.
+    """
+
+    __slots__ = ("points", "free", "end_m", "_ends", "_lens", "_grid", "_set")
+
+    def __init__(self, points, free, end_m: float):
+        self.points, self.free, self.end_m = points, free, end_m
+        self._ends: dict[tuple[float, float], tuple[float, float] | None] = {}
+        self._lens: dict[tuple[float, float], float] = {}
+        self._grid: dict[tuple[int, int], list[tuple[float, float]]] | None = None
+        self._set: frozenset | None = None
+
+    @staticmethod
+    def follow(prev: "Continuations | None", points, free, end_m: float, work=None) -> "Continuations":
+        """The continuations for these hits and scans, keeping what ``prev`` found that still holds."""
+        if prev is not None and prev.points is points and prev.free is free and prev.end_m == end_m:
+            return prev
+        new = Continuations(points, free, end_m)
+        if prev is None or prev.end_m != end_m or not prev._ends:
+            return new
+        if prev.points is points:
+            new._ends, new._set, new._grid = prev._ends, prev._set, prev._grid
+        else:
+            now = new.point_set()
+            changed = now ^ prev.point_set()
+            if work is not None:
+                work.caps += len(points) + len(prev.points)
+            inv = _CONT_INV
+            dirty = {(math.floor(px * inv), math.floor(py * inv)) for px, py in changed}
+            for p, e in prev._ends.items():
+                if p in now:
+                    gx, gy = math.floor(p[0] * inv), math.floor(p[1] * inv)
+                    if not any((gx + i, gy + j) in dirty for i in (-1, 0, 1) for j in (-1, 0, 1)):
+                        new._ends[p] = e
+        if prev.free is free:
+            new._lens = {p: ln for p, ln in prev._lens.items() if p in new._ends}
+        return new
+
+    def point_set(self) -> frozenset:
+        if self._set is None:
+            self._set = frozenset(self.points)
+        return self._set
+
+    def _neighbour_grid(self) -> dict[tuple[int, int], list[tuple[float, float]]]:
+        if self._grid is None:
+            inv = _CONT_INV
+            grid: dict[tuple[int, int], list[tuple[float, float]]] = {}
+            for q in self.points:
+                grid.setdefault((math.floor(q[0] * inv), math.floor(q[1] * inv)), []).append(q)
+            self._grid = grid
+        return self._grid
+
+    def end(self, p: tuple[float, float], work=None) -> tuple[float, float] | None:
+        """The direction the straight run ``p`` ends goes on in, or None (``line_end``)."""
+        ends = self._ends
+        if p in ends:
+            return ends[p]
+        grid = self._neighbour_grid()
+        inv = _CONT_INV
+        gx, gy = math.floor(p[0] * inv), math.floor(p[1] * inv)
+        pool: list[tuple[float, float]] = []
         for kx in (gx - 1, gx, gx + 1):
             for ky in (gy - 1, gy, gy + 1):
                 cell = grid.get((kx, ky))
                 if cell:
-                    idx.extend(cell)
-        idx.sort()
-        ext = line_end(px, py, [pool[i] for i in idx])
-        if ext is None:
-            continue
-        ux, uy = ext
-        ln = max(free_cut(px, py, ux, uy, end_m, scan) for scan in free) if len(free) >= 2 else end_m
-        # the nearest point to the robot of the segment p .. p + ln u
-        t = min(max((x - px) * ux + (y - py) * uy, 0.0), ln)
-        out.append((px + t * ux, py + t * uy))
-    return out
+                    pool.extend(cell)
+        pool.sort()
+        if work is not None:
+            work.caps += len(pool)
+        e = ends[p] = line_end(p[0], p[1], pool)
+        return e
+
+    def length(self, p: tuple[float, float], u: tuple[float, float], work=None) -> float:
+        """How far the run goes on beyond ``p``: ``end_m``, cut where a beam of both scans saw through."""
+        lens = self._lens
+        if p in lens:
+            return lens[p]
+        free = self.free
+        if len(free) >= 2:
+            ln = max(free_cut(p[0], p[1], u[0], u[1], self.end_m, scan) for scan in free)
+            if work is not None:
+                work.caps += sum(len(scan) for scan in free)
+        else:
+            ln = self.end_m
+        lens[p] = ln
+        return ln
+
+    def nearest(self, x: float, y: float, close, work=None) -> list[tuple[float, float]]:
+        """For each of ``close`` that ends a straight run: the point of its continuation nearest (x, y)."""
+        out = []
+        for p in close:
+            u = self.end(p, work)
+            if u is None:
+                continue
+            ln = self.length(p, u, work)
+            ux, uy = u
+            px, py = p
+            t = min(max((x - px) * ux + (y - py) * uy, 0.0), ln)
+            out.append((px + t * ux, py + t * uy))
+        return out
 
 
 def stall_turn(x: float, y: float, theta: float, points, robot_radius_m: float, unseen_m: float = 0.0,
                end_m: float = 0.0, free=(), margin_rad: float = 0.2, epsilon_m: float = 0.15,
-               v_max_m_s: float = 0.4, free_ratio: float = 0.5, slack_m: float = 0.0) -> float | None:
+               v_max_m_s: float = 0.4, free_ratio: float = 0.5, slack_m: float = 0.0,
+               conts: Continuations | None = None, work=None) -> float | None:
     """The smallest turn on the spot (rad, + left) after which every hit, or straight run's assumed
     continuation, that ``point_speed_cap`` stops the robot for (within R_r + ``unseen_m``, ahead)
     lies at least ``margin_rad`` behind abeam; None when none stops it or no heading frees it.
@@ -213,7 +304,10 @@ def stall_turn(x: float, y: float, theta: float, points, robot_radius_m: float, 
     ``slack_m``: points up to this beyond R_r + ``unseen_m`` count too. The cap falls linearly to 0
     there, so a robot closing in on them creeps ever slower and never reaches v = 0 (hard 10535 at
     20 Hz: 2.0 cm from a circle, facing the way out, at a few um/s for 80 s).
+    ``conts``: as for ``point_speed_cap``.
     """
+    if conts is None:
+        conts = Continuations(points, free, end_m)
     rr = robot_radius_m + unseen_m + slack_m
     ct, st = math.cos(theta), math.sin(theta)
     close_r = rr + end_m if end_m > 0.0 else 0.0
@@ -230,7 +324,9 @@ def stall_turn(x: float, y: float, theta: float, points, robot_radius_m: float, 
         if 0.0 < dist <= rr:
             within.append(math.atan2(dy, dx))
             stopped = stopped or dx * ct + dy * st > 0.0
-    for qx, qy in _continuations(x, y, close, points, close_r, end_m, free):
+    if work is not None:
+        work.caps += len(points)
+    for qx, qy in conts.nearest(x, y, close, work):
         dx, dy = qx - x, qy - y
         if 0.0 < math.hypot(dx, dy) <= rr:
             within.append(math.atan2(dy, dx))
@@ -246,7 +342,7 @@ def stall_turn(x: float, y: float, theta: float, points, robot_radius_m: float, 
                 turns.append(_wrap(heading - theta))
     for turn in sorted(turns, key=abs):
         if point_speed_cap(x, y, theta + turn, points, robot_radius_m, epsilon_m, v_max_m_s, unseen_m, end_m,
-                           free) >= free_ratio * v_max_m_s:
+                           free, conts, work) >= free_ratio * v_max_m_s:
             return turn
     return None
 
@@ -276,6 +372,9 @@ def free_cut(px: float, py: float, ux: float, uy: float, length_m: float, rays) 
 
 #: the hits within this of a hit decide whether it ends a straight run (``line_end``)
 END_NEIGHBOURS_M = 0.1
+#: 1 / the neighbour grid's cell (a little wider than END_NEIGHBOURS_M, so rounding cannot push a
+#: neighbour two cells away): a hit's neighbours are all in the 3 x 3 cells round its own
+_CONT_INV = 1.0 / (1.01 * END_NEIGHBOURS_M)
 _END_LINE_RMS_M = 0.005     # the run is straight: RMS distance from its principal axis
 _END_SPAN_M = 0.03          # ... and spans at least this (two hits 5 mm apart say nothing)
 _END_SLACK_M = 0.005        # the hit is the run's end: no neighbour lies farther along the axis

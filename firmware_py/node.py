@@ -54,6 +54,7 @@ from firmware_py.geometry import Circle, Pose
 from firmware_py.params import ConfigError, Params
 from firmware_py.step import ZERO, Inputs, StepResult, Target, initial_state, step
 from firmware_py.telemetry import Event, Mode
+from firmware_py.work import PARTS as WORK_PARTS
 
 __all__ = ["ControllerNode", "Record", "RECORD_COLUMNS", "bus_params", "FAULT_ENC_STALE", "FAULT_RANGE_STALE",
            "FAULT_ENC_E2E", "FAULT_RANGE_E2E", "FAULT_ENC_REJECTED", "FAULT_RANGE_REJECTED", "FAULT_GOAL",
@@ -62,7 +63,7 @@ __all__ = ["ControllerNode", "Record", "RECORD_COLUMNS", "bus_params", "FAULT_EN
 
 RECORD_COLUMNS = ("tick", "mode", "V", "k1", "v_m_s", "omega_rad_s", "w_left_rad_s", "w_right_rad_s", "theta_tilde",
                   "active", "events", "saturated", "x_odom_m", "y_odom_m", "V_bs", "guarantee_void", "fault_bits",
-                  "fault_source", "setpoint_moved")
+                  "fault_source", "setpoint_moved") + tuple(f"work_{p}" for p in WORK_PARTS)
 
 #: CTRL_FAULT.Code of a rejected goal
 GOAL_NOT_FINITE, GOAL_RADIUS, GOAL_OUTSIDE, GOAL_TOO_FAR, GOAL_NOT_AUTHENTIC = range(1, 6)
@@ -94,6 +95,7 @@ class Record:
     fault_bits: int
     fault_source: int = 0
     setpoint_moved: bool = False
+    work: tuple[int, ...] = ()    #: the step's work units by part (``firmware_py.work.PARTS``)
 
     def csv(self) -> str:
         return ",".join((str(self.tick), self.mode.name, repr(self.V), repr(self.k1), repr(self.v_m_s),
@@ -101,7 +103,7 @@ class Record:
                          repr(self.theta_tilde), str(self.active_obstacle), str(int(self.events)),
                          str(int(self.saturated)), repr(self.x_m), repr(self.y_m), repr(self.V_bs),
                          str(int(self.guarantee_void)), str(self.fault_bits), str(self.fault_source),
-                         str(int(self.setpoint_moved))))
+                         str(int(self.setpoint_moved)), *(str(w) for w in (self.work or (0,) * len(WORK_PARTS)))))
 
     @classmethod
     def parse(cls, line: str) -> "Record":
@@ -109,7 +111,7 @@ class Record:
         return cls(int(f[0]), Mode[f[1]], float(f[2]), float(f[3]), float(f[4]), float(f[5]), float(f[6]),
                    float(f[7]), float(f[8]), int(f[9]), Event(int(f[10])), f[11] == "1", float(f[12]), float(f[13]),
                    float(f[14]), f[15] == "1", int(f[16]), int(f[17]) if len(f) > 17 else 0,
-                   len(f) > 18 and f[18] == "1")
+                   len(f) > 18 and f[18] == "1", tuple(int(v) for v in f[19:19 + len(WORK_PARTS)]))
 
 
 def bus_params(params: Params, counter_bits: int | None = None) -> Params:
@@ -624,7 +626,7 @@ class ControllerNode:
             self.records.append(Record(k, t.mode, t.V, t.k1, t.v_m_s, t.omega_rad_s, cmd.left_rad_s,
                                        cmd.right_rad_s, t.theta_tilde, t.active_obstacle, t.events,
                                        t.saturated, t.x_m, t.y_m, t.V_bs, t.guarantee_void, faults,
-                                       shown.source if shown is not None else SRC_NONE, t.setpoint_moved))
+                                       shown.source if shown is not None else SRC_NONE, t.setpoint_moved, res.work))
         tick16 = k & 0xFFFF
         if k % rt.status_every == 0:
             # events and faults of skipped ticks are OR-ed into the next status sent, never lost

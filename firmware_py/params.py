@@ -130,7 +130,11 @@ class ControllerParams:
     route_lookahead_m: float = _f(1.0, 0.1, 100.0, doc="route: the sub-target is at most this far along the route")
     route_reach_m: float = _f(0.25, 0.01, 10.0, doc="route: a sub-target this near is reached (plan again)")
     route_max_cells: int = _f(40000, 100, 10_000_000, doc="route: a search box larger than this gives no route "
-                                                          "(bounds a dead end's tick)")
+                                                          "(bounds a plan's work)")
+    route_work_per_s: float = _f(200000.0, 1.0, 1e9, doc="route: work units a plan may take per second of control "
+                                                         "(x T a tick; at least one atomic step a tick, so any "
+                                                         "value makes progress); the rest of a plan continues "
+                                                         "next tick while the robot keeps to what it did")
     setpoint_moved_tol_rad: float = _f(0.005, 0.0, 1.0, doc="a pending switch's set-point direction moved by more "
                                                           "(perception revised its obstacle): its record says so")
 

@@ -296,7 +296,7 @@ NEAR_POINTS_MAX = 512
 
 def near_points(prev: tuple[tuple[float, float], ...], prev_cells: tuple[tuple[int, int], ...],
                 tracks: tuple[Track, ...], x: float, y: float,
-                reach: float) -> tuple[tuple[tuple[float, float], ...], tuple[tuple[int, int], ...]]:
+                reach: float, work=None) -> tuple[tuple[tuple[float, float], ...], tuple[tuple[int, int], ...]]:
     """The speed cap's evidence: the hits within ``reach`` (box) of (x, y), the ones kept from the
     last scan first, then the tracks' points, one per 5 mm cell; returned with their cells.
 
@@ -310,6 +310,8 @@ def near_points(prev: tuple[tuple[float, float], ...], prev_cells: tuple[tuple[i
     out_cells: list[tuple[int, int]] = []
     cells: set[tuple[int, int]] = set()
     sources = [(prev, prev_cells)] + [(t.points, t.cells) for t in tracks]
+    if work is not None:
+        work.near += sum(len(pts) for pts, _ in sources)
     for pts, pcs in sources:
         if len(pcs) != len(pts):            # a track without cells (none today): derive them
             pcs = tuple(_cell(p) for p in pts)
@@ -330,7 +332,7 @@ def _is_near(t: Track, x: float, y: float, reach: float) -> bool:
 
 def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tuple[float, ...],
                   robot: RobotGeometry, c: ControllerParams, tick: int, period_s: float,
-                  keep_id: int | tuple[int, ...] = -1) -> tuple[tuple[Track, ...], int]:
+                  keep_id: int | tuple[int, ...] = -1, work=None) -> tuple[tuple[Track, ...], int]:
     """One perception update: associate hits to tracks, start tracks from new clusters, merge, expire.
     ``keep_id``: the track(s) being orbited (a group's members), never forgotten."""
     keep = (keep_id,) if isinstance(keep_id, int) else keep_id
@@ -340,6 +342,7 @@ def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m:
     circles = [(t.id, t.circle.x, t.circle.y, t.circle.radius) for t in tracks if t.segment is None]
     walls = [(t.id, t.segment) for t in tracks if t.segment is not None]
     hypot, gate = math.hypot, c.associate_gate_m
+    units = len(hits) * (len(circles) + len(walls))        # each hit against each track
     for h in hits:
         _, hx, hy = h
         best, best_err = -1, gate
@@ -367,6 +370,7 @@ def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m:
                 continue
             sums = add_sums(add_sums(t.sums, added, 1.0), evicted, -1.0) if t.sums else point_sums(pts, pts[0])
             fit = _refit(t.id, pts, cells, sums, t, tick, c, viewer)
+            units += len(pts) * _GN_ITERATIONS       # a refit: at most a fit's iterations over its points
             if _round(fit, viewer) and not _round(t, viewer):
                 # these hits would bend the track's circle round the robot: they are another
                 # surface (start their own tracks); the track keeps its fit
@@ -393,7 +397,10 @@ def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m:
             continue
         out.append(Track(next_id, circle, pts, tick, cells, sums, seg))
         next_id += 1
+    units += len(out) * len(out) * 2                    # the merge's pair tests (at least one pass)
     out = _merge(out, c, keep, viewer)
+    if work is not None:
+        work.perception += units
     memory_ticks = c.obstacle_memory_s / period_s
     reach = near_reach_m(robot, c)
     return tuple(t for t in out if t.id in keep or tick - t.last_seen_tick <= memory_ticks

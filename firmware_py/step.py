@@ -24,6 +24,7 @@ Sampled-data choices (the paper is continuous-time):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from firmware_py import control_law, gain, kinematics, route
@@ -38,6 +39,7 @@ from firmware_py.params import Params
 from firmware_py.perception import Track, free_rays, hit_points, near_points, near_reach_m, oracle_tracks, update_tracks
 from firmware_py.selection import AVOIDING, Behaviour, select
 from firmware_py.telemetry import Event, Mode, Phase, Telemetry
+from firmware_py.work import Work
 
 SWITCH_EVENTS = Event.CONTROLLER_SWITCH | Event.OBSTACLE_SWITCH | Event.PHASE_SWITCH
 _SWITCH_MASK = int(SWITCH_EVENTS)   # tested as a plain int: IntFlag's & runs Python code each tick
@@ -119,6 +121,17 @@ class ControllerState:
     #: after a dead end that held the robot in place (``escape_turn``): attraction to ``aim`` alone
     #: until it is reached (on the spot while |theta_tilde| > escape_align_rad)
     escape: bool = False
+    #: the route plan under way (``route.RouteJob``, worked off ``route_work_per_s`` x T a tick), what it
+    #: is for (``PLAN_DEAD_END`` / ``PLAN_NEXT``), whether that dead end held the robot, and the units
+    #: of search done (the job's progress as this state knows it: see ``route.resume``)
+    plan: route.RouteJob | None = dataclasses.field(default=None, compare=False)
+    plan_for: int = 0
+    plan_held: bool = False
+    plan_units: int = 0
+    #: the closed cells derived from ``seen`` (``route.RouteMemory`` per inflation): a cache, not state
+    route_memory: tuple | None = dataclasses.field(default=None, compare=False, repr=False)
+    #: the straight-run continuations of ``near`` (``control_law.Continuations``): a cache, not state
+    conts: control_law.Continuations | None = dataclasses.field(default=None, compare=False, repr=False)
 
 
 @frozen
@@ -126,6 +139,12 @@ class StepResult:
     state: ControllerState
     command: WheelCommand
     telemetry: Telemetry
+    #: the step's work units by part (``work.PARTS``): its cost, counted the same on every machine
+    work: tuple[int, ...] = (0, 0, 0, 0, 0)
+
+
+#: what a route plan is for: the way out of a dead end, or the next sub-target after one was reached
+PLAN_NONE, PLAN_DEAD_END, PLAN_NEXT = 0, 1, 2
 
 
 def initial_state(params: Params, pose: Pose = Pose(0.0, 0.0, 0.0), target: Target | None = None) -> ControllerState:
@@ -135,21 +154,24 @@ def initial_state(params: Params, pose: Pose = Pose(0.0, 0.0, 0.0), target: Targ
 
 def _stopped(state: ControllerState, mode: Mode, pose: Pose, ticks: tuple[int, int], target: Target | None,
              tracks: tuple[Track, ...], next_id: int, d: float, obstacles: tuple[Obstacle, ...] = (),
-             seen: frozenset | None = None) -> StepResult:
-    # a stop is not a dead end: the progress window restarts when the robot moves again
+             seen: frozenset | None = None, work: Work | None = None) -> StepResult:
+    # a stop is not a dead end: the progress window restarts when the robot moves again (and a
+    # route plan under way is dropped: the next dead end asks again from where the robot is then)
     new = ControllerState(state.tick + 1, pose, target, state.k1, ticks, mode, tracks=tracks, next_track_id=next_id,
                           V_prev=state.V_prev, V_bs=state.V_bs, V_target=state.V_target, obstacles=obstacles,
                           prog_best=state.prog_best, prog_tick=state.tick + 1, reverse=state.reverse,
-                          seen=state.seen if seen is None else seen, aim=state.aim, prog_xy=(pose.x, pose.y))
+                          seen=state.seen if seen is None else seen, aim=state.aim, prog_xy=(pose.x, pose.y),
+                          route_memory=state.route_memory)
     tel = Telemetry(state.tick, mode, -1, 0, Phase.NONE, 0.0, 0.0, state.k1, state.V_bs, Event.NONE, False, False,
                     d, 0.0, 0.0, pose.x, pose.y, pose.theta, len(tracks))
-    return StepResult(new, ZERO, tel)
+    return StepResult(new, ZERO, tel, work.parts() if work is not None else (0, 0, 0, 0, 0))
 
 
 def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float) -> StepResult:
     """One control period. See the module docstring for the order of operations."""
     robot, c = params.robot, params.controller
     k = state.tick
+    work = Work()
     modulus = 1 << robot.encoder_counter_bits
     ticks = (inputs.ticks_left % modulus, inputs.ticks_right % modulus)
     pose = state.pose if state.last_ticks is None else update_odometry(state.pose, state.last_ticks, ticks, robot)[0]
@@ -169,7 +191,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     else:
         active = obstacles_mod.find(obstacles, state.active) if avoiding else None
         tracks, next_id = update_tracks(state.tracks, state.next_track_id, pose, inputs.ranges_m, robot, c, k,
-                                        period_s, keep_id=active.members if active is not None else -1)
+                                        period_s, keep_id=active.members if active is not None else -1, work=work)
     seen = frozenset() if new_goal else state.seen   # the memory is a goal's: bounded by one exploration
     free = state.free
     if c.unseen_end_m > 0.0 and inputs.ranges_m and c.perception == "ranges":
@@ -177,13 +199,14 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     if c.route and inputs.ranges_m is not None and c.perception == "ranges":
         seen = route.remember(seen, [(x, y) for _, x, y in hit_points(pose, inputs.ranges_m, robot)], c.route_cell_m)
     if target is None:
-        return _stopped(state, Mode.IDLE, pose, ticks, None, tracks, next_id, 0.0, obstacles, seen)
+        return _stopped(state, Mode.IDLE, pose, ticks, None, tracks, next_id, 0.0, obstacles, seen, work)
     if tracks is not state.tracks or new_goal or target != state.target or (tracks and not obstacles):
         obstacles = obstacles_mod.build(tracks, robot.robot_radius_m, c.epsilon_m, c.xi_m, c.terminal_clearance_m,
                                         (target.x_m, target.y_m))
+        work.obstacles += len(tracks) * (len(tracks) + 1) // 2
     d = target_distance(pose, target.x_m, target.y_m)
     if d <= target.radius_m or (state.mode == Mode.GOAL_REACHED and not new_goal):
-        return _stopped(state, Mode.GOAL_REACHED, pose, ticks, target, tracks, next_id, d, obstacles, seen)
+        return _stopped(state, Mode.GOAL_REACHED, pose, ticks, target, tracks, next_id, d, obstacles, seen, work)
 
     prev_mode = Mode.IDLE if new_goal and state.mode == Mode.GOAL_REACHED else state.mode
     prog_best, prog_tick, reverse, prog_xy = state.prog_best, state.prog_tick, state.reverse, state.prog_xy
@@ -192,12 +215,24 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     if new_goal:
         prog_best, prog_tick, reverse, prog_xy = math.inf, k, False, (pose.x, pose.y)
     aim_changed = False
-    if aim is not None and math.hypot(pose.x - aim[0], pose.y - aim[1]) <= c.route_reach_m:
-        # a sub-target reached: the next one on a route planned from here (None: the target is in sight)
-        aim = _route_aim(seen, pose, target, params)[0]
-        aim_changed = True
-        escape = False
-        prog_best, prog_tick, prog_xy = math.inf, k, (pose.x, pose.y)
+    budget = max(1, int(c.route_work_per_s * period_s))
+    if new_goal:
+        plan, plan_for, plan_held = None, PLAN_NONE, False
+    else:
+        plan, plan_for, plan_held = route.resume(state.plan, state.plan_units), state.plan_for, state.plan_held
+    memory = state.route_memory
+    if aim is not None and plan is None and seen and math.hypot(pose.x - aim[0], pose.y - aim[1]) <= c.route_reach_m:
+        # a sub-target reached: the next one on a route planned from here (None: the target is in
+        # sight); until the plan is done (most take one tick) the robot keeps to the reached one
+        plan, plan_for = _new_plan(seen, pose, target, params, memory), PLAN_NEXT
+        memory = plan.memory
+    if plan is not None and plan_for == PLAN_NEXT:
+        done, new_aim, _ = _work_plan(plan, budget, work, params)
+        if done:
+            aim, plan, plan_for = new_aim, None, PLAN_NONE
+            aim_changed = True
+            escape = False
+            prog_best, prog_tick, prog_xy = math.inf, k, (pose.x, pose.y)
     ax, ay = (target.x_m, target.y_m) if aim is None else aim
     d_aim = d if aim is None else math.hypot(ax - pose.x, ay - pose.y)
     if d_aim < prog_best - c.trap_progress_m:
@@ -209,8 +244,22 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     else:
         escape = False
         beh = select(pose, ax, ay, obstacles, prev_beh, params, reverse)
-    if (c.trap_time_s > 0.0 and (k - prog_tick) * period_s >= c.trap_time_s
-            and (beh.mode in AVOIDING or c.route)):
+        work.obstacles += len(obstacles)
+    dead_end = (c.trap_time_s > 0.0 and (k - prog_tick) * period_s >= c.trap_time_s
+                and (beh.mode in AVOIDING or c.route) and plan is None)
+    if dead_end and c.route and seen:
+        # the plan comes first: worked from this tick on, its answer acted on when it is done
+        plan, plan_for = _new_plan(seen, pose, target, params, memory), PLAN_DEAD_END
+        memory = plan.memory
+        plan_held = math.hypot(pose.x - prog_xy[0], pose.y - prog_xy[1]) <= c.stuck_radius_m
+    answer = None
+    if plan is not None and plan_for == PLAN_DEAD_END:
+        done, new_aim, found = _work_plan(plan, budget, work, params)
+        if done:
+            answer, plan, plan_for = (new_aim, found), None, PLAN_NONE
+    elif dead_end:
+        answer = (None, False)                   # no route: the direction rule alone
+    if answer is not None:
         # a dead end (a room's corner, a pocket the groups do not close): no progress for
         # trap_time_s while avoiding (or attracted, with the route: held by the speed cap beside
         # hits the model misses, hard 14547 at 20 Hz). Go round the other way: a reversed, and the side rule
@@ -228,15 +277,14 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         # dc/dt >= -v_max c / epsilon towards anything else. Selecting again as soon as it faced
         # the sub-target engaged the obstacle beside it again (hard 12987 at 20 Hz: wedged at the
         # mouth of a gap narrower than the robot).
-        held = math.hypot(pose.x - prog_xy[0], pose.y - prog_xy[1]) <= c.stuck_radius_m
         escape = False
-        new_aim, found = _route_aim(seen, pose, target, params) if c.route else (None, False)
+        new_aim, found = answer
         if found and new_aim is not None:
             aim, aim_changed = new_aim, True
             ax, ay = aim
             d_aim = math.hypot(ax - pose.x, ay - pose.y)
             prog_best, prog_tick, prog_xy = d_aim, k, (pose.x, pose.y)
-            escape = c.escape_turn and held
+            escape = c.escape_turn and plan_held
             beh = Behaviour(Mode.ATTRACTION) if escape else select(pose, ax, ay, obstacles, prev_beh, params,
                                                                     reverse)
         elif beh.mode in AVOIDING:
@@ -251,15 +299,19 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         # the attraction point (or the side of an obstacle's axis) changed: a set-point switch
         beh = Behaviour(beh.mode, beh.active, beh.a, beh.phase, beh.events | Event.CONTROLLER_SWITCH)
 
+    work.caps += len(tracks)
     v_cap = control_law.clearance_speed_cap(pose.x, pose.y, pose.theta, [t.shape for t in tracks],
                                             robot.robot_radius_m, c.epsilon_m, c.v_max_m_s)
     near, near_cells = state.near, state.near_cells
     if tracks is not state.tracks:
-        near, near_cells = near_points(near, near_cells, tracks, pose.x, pose.y, near_reach_m(robot, c))
+        near, near_cells = near_points(near, near_cells, tracks, pose.x, pose.y, near_reach_m(robot, c), work)
     point_stop = False
+    conts = None
     if near:
+        conts = control_law.Continuations.follow(state.conts, near, free, c.unseen_end_m, work)
         point_cap = control_law.point_speed_cap(pose.x, pose.y, pose.theta, near, robot.robot_radius_m,
-                                                c.epsilon_m, c.v_max_m_s, c.unseen_margin_m, c.unseen_end_m, free)
+                                                c.epsilon_m, c.v_max_m_s, c.unseen_margin_m, c.unseen_end_m, free,
+                                                conts, work)
         # the hits stop the robot (or hold it to a creep: within stall_slack_m of R_r + unseen, the
         # cap a point head-on gives), the model would not
         point_stop = point_cap <= c.v_max_m_s * c.stall_slack_m / c.epsilon_m < v_cap
@@ -341,7 +393,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         # timer routes the robot out).
         turn = control_law.stall_turn(pose.x, pose.y, pose.theta, near, robot.robot_radius_m,
                                       c.unseen_margin_m, c.unseen_end_m, free, epsilon_m=c.epsilon_m,
-                                      v_max_m_s=c.v_max_m_s, slack_m=c.stall_slack_m)
+                                      v_max_m_s=c.v_max_m_s, slack_m=c.stall_slack_m, conts=conts, work=work)
         if turn is not None and control_law.linear_velocity(wrap_angle(theta_tilde - turn), d, c) > 0.0:
             v, omega = 0.0, k1 * turn
     wl, wr = kinematics.to_wheels(v, omega, robot)
@@ -352,29 +404,59 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
 
     new = ControllerState(k + 1, pose, target, k1, ticks, beh.mode, beh.active, beh.a, beh.phase, V, V_bs, V_target,
                           recovering, void, tracks, next_id, (wl, wr), obstacles, sp_ref, moved, near,
-                          prog_best, prog_tick, reverse, seen, aim, near_cells, free, prog_xy, escape)
+                          prog_best, prog_tick, reverse, seen, aim, near_cells, free, prog_xy, escape,
+                          plan, plan_for, plan_held, plan.units if plan is not None else 0, memory, conts)
     tel = Telemetry(k, beh.mode, beh.active, beh.a, beh.phase, theta_tilde, V, k1, V_bs, events, saturated, void, d,
                     v_out, omega_out, pose.x, pose.y, pose.theta, len(tracks), moved)
-    return StepResult(new, WheelCommand(wl, wr), tel)
+    return StepResult(new, WheelCommand(wl, wr), tel, work.parts())
+
+
+def _route_tries(params: Params) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The inflations a plan searches with, in turn, and the goal's open radius for each: the full
+    one first; when that closes every way (a pocket whose exits are narrower than the limit cycles
+    like), the narrower one, then the robot's radius."""
+    c = params.controller
+    tries = (c.route_inflate_m, c.route_inflate_narrow_m, params.robot.robot_radius_m) \
+        if c.route_inflate_narrow_m > 0.0 else (c.route_inflate_m,)
+    return tries, tuple(max(c.route_cell_m, inf + c.route_cell_m) for inf in tries)
+
+
+def _new_plan(seen: frozenset, pose: Pose, target: Target, params: Params, memory) -> route.RouteJob:
+    c = params.controller
+    tries, goal_open = _route_tries(params)
+    goal_open = tuple(max(target.radius_m, g) for g in goal_open)
+    return route.RouteJob(seen, (pose.x, pose.y), (target.x_m, target.y_m), c.route_cell_m, tries, goal_open,
+                          max_cells=c.route_max_cells, memory=memory)
+
+
+def _work_plan(plan: route.RouteJob, budget: int, work: Work, params: Params
+               ) -> tuple[bool, tuple[float, float] | None, bool]:
+    """Work the plan for this tick (the memory's closed cells first, then the search): (done,
+    sub-target (None: the target is in sight, or no route), route found)."""
+    spent = 0
+    while spent < budget and not plan.done:
+        m = plan.memory_to_grow()
+        spent += m.grow(budget - spent) if m is not None else plan.advance(budget - spent)
+    work.route += spent
+    if not plan.done:
+        return False, None, False
+    return (True, *_answer(plan, params))
+
+
+def _answer(plan: route.RouteJob, params: Params) -> tuple[tuple[float, float] | None, bool]:
+    c = params.controller
+    if plan.result is None:
+        return None, False
+    path, blocked = plan.result
+    point, at_end = route.subtarget(path, blocked, c.route_cell_m, c.route_lookahead_m, 2.0 * c.route_reach_m)
+    return (None if at_end else point), True
 
 
 def _route_aim(seen: frozenset, pose: Pose, target: Target, params: Params) -> tuple[tuple[float, float] | None, bool]:
-    """(sub-target, route found): the route's farthest point in sight, or None when the target is."""
-    c = params.controller
+    """(sub-target, route found) of a plan run to completion at once (tools and tests; the step
+    works a plan off its budget instead)."""
     if not seen:
         return None, False
-    # with the full inflation first; when that closes every way (a pocket whose exits are narrower
-    # than the limit cycles like), once more with the narrower one
-    res = None
-    tries = (c.route_inflate_m, c.route_inflate_narrow_m, params.robot.robot_radius_m) \
-        if c.route_inflate_narrow_m > 0.0 else (c.route_inflate_m,)
-    for inflate in tries:
-        res = route.plan(seen, (pose.x, pose.y), (target.x_m, target.y_m), c.route_cell_m, inflate,
-                         goal_open_m=max(target.radius_m, inflate + c.route_cell_m), max_cells=c.route_max_cells)
-        if res is not None:
-            break
-    if res is None:
-        return None, False
-    path, closed = res
-    point, at_end = route.subtarget(path, closed, c.route_cell_m, c.route_lookahead_m, 2.0 * c.route_reach_m)
-    return (None if at_end else point), True
+    plan = _new_plan(seen, pose, target, params, None)
+    plan.run()
+    return _answer(plan, params)

@@ -16,6 +16,7 @@ from firmware_py.avoidance.shapes import from_segment
 from firmware_py.geometry import Circle, Pose
 from firmware_py.node import ControllerNode, Record
 from firmware_py.params import RobotGeometry, params_from_tables
+from firmware_py.work import PARTS as WORK_PARTS
 from firmware_py.step import Target
 from firmware_py.telemetry import Mode
 from can_db.bases import build_database
@@ -76,12 +77,27 @@ class Run:
 
     def summary(self) -> dict[str, Any]:
         return make_summary(self.scenario, self.params, self.rate_hz, self.outcome, self.time_s, self.min_clearance_m,
-                            self.path_length_m, self.rows, self.switches())
+                            self.path_length_m, self.rows, self.switches(), self.records)
+
+
+def work_summary(records: list[Record]) -> dict[str, Any] | None:
+    """The steps' work units (``firmware_py.work``) over a run: p50, p99 and the worst tick of the
+    total, and each part's worst. The same on every machine: a world whose tick would not fit its
+    period shows here without a clock."""
+    rows = [(sum(r.work), r.tick, r.work) for r in records if r.work]
+    if not rows:
+        return None
+    totals = sorted(t for t, _, _ in rows)
+    worst = max(rows)
+    return {"p50": totals[len(totals) // 2], "p99": totals[min(len(totals) - 1, int(0.99 * len(totals)))],
+            "max": worst[0], "max_tick": worst[1],
+            "max_by_part": {p: max(w[i] for _, _, w in rows) for i, p in enumerate(WORK_PARTS)},
+            "at_max_by_part": dict(zip(WORK_PARTS, worst[2]))}
 
 
 def make_summary(scenario: Scenario, params: Params, rate_hz: float, outcome: str, time_s: float,
                  min_clearance_m: float, path_length_m: float, rows: list[tuple],
-                 switches: list[dict[str, Any]]) -> dict[str, Any]:
+                 switches: list[dict[str, Any]], records: list[Record] | None = None) -> dict[str, Any]:
     last = rows[-1] if rows else None
     final_d = math.hypot(last[1] - scenario.target[0], last[2] - scenario.target[1]) if last else None
     return {
@@ -96,6 +112,7 @@ def make_summary(scenario: Scenario, params: Params, rate_hz: float, outcome: st
         "velocity_law": params.controller.velocity_law,
         "perception": params.controller.perception,
         "t_min_s": params.t_min_s,
+        "work_units": work_summary(records) if records else None,
         "switches": switches,
     }
 

@@ -300,7 +300,7 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
     (out / "trace.csv").write_text(trace_csv(rows), encoding="utf-8")
     summary = make_summary(sc, params, rate_hz, plant_summary["outcome"], plant_summary["time_s"],
                            plant_summary["min_clearance_m"], plant_summary["path_length_m"], rows,
-                           switch_table(recs, params.controller.V_min, 1.0 / rate_hz))
+                           switch_table(recs, params.controller.V_min, 1.0 / rate_hz), recs)
     stats_path = out / "controller_stats.json"
     cstats = json.loads(stats_path.read_text()) if stats_path.exists() else None
     n_ctrl_ticks = cstats["ticks"] if cstats else sum(1 for _ in (out / "controller.csv").open()) - 1

@@ -74,6 +74,21 @@ def test_the_sub_target_is_in_sight_far_enough_along_and_the_target_itself_when_
     assert route.subtarget(free, closed2, CELL, lookahead_m=1.0)[1] is True
 
 
+def _planned(p: Params, st, inputs, period_s: float = 0.01, limit: int = 500):
+    """Step until the route plan under way, if one started, is done (a plan is worked off a budget a
+    tick: most take one, a large memory several); the result of the tick it was done at."""
+    from firmware_py.step import step
+    r = step(p, st, inputs, period_s)
+    n = 1
+    while r.state.plan is not None and n < limit:
+        assert r.telemetry.mode == st.mode or r.telemetry.mode in (Mode.ATTRACTION, Mode.AVOIDANCE_ATTRACTIVE,
+                                                                    Mode.AVOIDANCE_REPULSIVE)
+        r = step(p, r.state, inputs, period_s)
+        n += 1
+    assert r.state.plan is None, f"the plan was not done in {limit} ticks"
+    return r
+
+
 def _with_route(p: Params, on: bool) -> Params:
     return dataclasses.replace(p, controller=dataclasses.replace(p.controller, route=on))
 
@@ -191,7 +206,7 @@ def test_a_robot_without_progress_in_attraction_is_routed_too():
     st = dataclasses.replace(initial_state(p, Pose(0.0, 0.0, 0.0), Target(3.0, 0.0, 0.1)),
                              seen=_wall(1.0, -1.0, 1.0), last_ticks=(0, 0), mode=Mode.ATTRACTION,
                              tick=2000, prog_tick=0, prog_best=2.0)
-    r = step(p, st, Inputs(0, 0, None), 0.01)
+    r = _planned(p, st, Inputs(0, 0, None))
     assert r.telemetry.mode == Mode.ATTRACTION and r.state.aim is not None
     assert abs(r.state.aim[1]) > 0.5                      # round the wall's end, not through it
     assert int(r.telemetry.events) & int(Event.CONTROLLER_SWITCH)
@@ -228,7 +243,7 @@ def test_a_dead_end_that_held_the_robot_in_place_turns_it_towards_the_sub_target
     from firmware_py.step import Inputs, step
     p = _with_route(Params(), True)
     st = _held_in_a_dead_end(p, math.pi)                  # facing away from the way out
-    r = step(p, st, Inputs(0, 0, None), 0.01)
+    r = _planned(p, st, Inputs(0, 0, None))
     aim = r.state.aim
     assert aim is not None and r.state.escape
     assert r.telemetry.mode == Mode.ATTRACTION and r.telemetry.v_m_s == 0.0
@@ -253,13 +268,13 @@ def test_no_escape_where_the_robot_moved_or_it_is_off_and_facing_the_sub_target_
     p = _with_route(Params(), True)
     st = _held_in_a_dead_end(p, math.pi)
     moved = dataclasses.replace(st, prog_xy=(0.0, -p.controller.stuck_radius_m - 0.05))
-    r = step(p, moved, Inputs(0, 0, None), 0.01)
+    r = _planned(p, moved, Inputs(0, 0, None))
     assert r.state.aim is not None and not r.state.escape          # routed, not turned
-    off = step(_escape(p, False), st, Inputs(0, 0, None), 0.01)
+    off = _planned(_escape(p, False), st, Inputs(0, 0, None))
     assert off.state.aim is not None and not off.state.escape
-    aim = step(p, st, Inputs(0, 0, None), 0.01).state.aim
+    aim = _planned(p, st, Inputs(0, 0, None)).state.aim
     assert aim is not None
-    facing = step(p, _held_in_a_dead_end(p, math.atan2(aim[1], aim[0])), Inputs(0, 0, None), 0.01)
+    facing = _planned(p, _held_in_a_dead_end(p, math.atan2(aim[1], aim[0])), Inputs(0, 0, None))
     assert facing.state.aim == aim and facing.state.escape and facing.telemetry.v_m_s > 0.0
 
 
@@ -284,3 +299,73 @@ def test_escape_settings_are_checked():
         params_from_tables(controller={"stuck_radius_m": -1.0})
     with pytest.raises(ConfigError, match="escape_align_rad"):
         params_from_tables(controller={"escape_align_rad": 4.0})
+
+
+# -- bounded work per tick: the plan as an anytime search -----------------------------------------
+
+def _maze_memory():
+    """A memory whose plan takes many ticks at a small budget: a room whose only way out is 1.5 m
+    wide at the far end of its right wall, the target beyond that wall."""
+    pts = [(1.0, y / 20) for y in range(-80, 51)] + [(x / 20, 4.0) for x in range(-40, 21)]
+    pts += [(x / 20, -4.0) for x in range(-40, 21)] + [(-2.0, y / 20) for y in range(-80, 81)]
+    return route.remember(frozenset(), pts, CELL)
+
+
+def _maze_state(p: Params):
+    from firmware_py.geometry import Pose
+    from firmware_py.step import Target, initial_state
+    return dataclasses.replace(initial_state(p, Pose(0.0, 0.0, 0.0), Target(4.0, 0.0, 0.1)),
+                               seen=_maze_memory(), last_ticks=(0, 0), mode=Mode.AVOIDANCE_ATTRACTIVE,
+                               tick=2000, prog_tick=0, prog_best=4.0, prog_xy=(0.5, 0.5))
+
+
+def test_a_large_plan_is_worked_off_its_budget_tick_by_tick_and_gives_the_unbudgeted_answer():
+    from firmware_py.geometry import Pose
+    from firmware_py.step import Inputs, Target, _route_aim, step
+    from firmware_py.work import PARTS
+    p = params_from_tables(controller={"route_work_per_s": 50000.0})     # 500 units a tick at 100 Hz
+    budget = int(p.controller.route_work_per_s * 0.01)
+    largest_step = max(len(route._offsets(inf, CELL)) for inf in (0.4, 0.25, 0.2)) + 8 + 200
+    st = _maze_state(p)
+    r = step(p, st, Inputs(0, 0, None), 0.01)
+    ticks, worst = 1, r.work[PARTS.index("route")]
+    while r.state.plan is not None:
+        # meanwhile, what the selection gives without a plan (nothing tracked here: attraction)
+        assert r.state.aim is None and r.telemetry.mode == Mode.ATTRACTION
+        r = step(p, r.state, Inputs(0, 0, None), 0.01)
+        ticks += 1
+        worst = max(worst, r.work[PARTS.index("route")])
+    assert ticks > 5, "not a large plan"
+    assert worst <= budget + largest_step
+    assert r.state.aim is not None and int(r.telemetry.events) & int(Event.CONTROLLER_SWITCH)
+    assert r.state.aim == _route_aim(st.seen, Pose(0.0, 0.0, 0.0), Target(4.0, 0.0, 0.1), p)[0]
+
+
+def test_a_state_stepped_again_mid_plan_gives_the_same_result():
+    """The plan's search is kept in the state by reference and worked on in place; stepping an older
+    state again (a replay, a test) rebuilds it to that state's progress: the step stays a function."""
+    from firmware_py.step import Inputs, step
+    p = params_from_tables(controller={"route_work_per_s": 50000.0})
+    r = step(p, _maze_state(p), Inputs(0, 0, None), 0.01)
+    for _ in range(3):
+        r = step(p, r.state, Inputs(0, 0, None), 0.01)
+    mid = r.state
+    first = step(p, mid, Inputs(0, 0, None), 0.01)
+    ahead = first
+    for _ in range(5):                     # the shared search moves on
+        ahead = step(p, ahead.state, Inputs(0, 0, None), 0.01)
+    again = step(p, mid, Inputs(0, 0, None), 0.01)
+    assert again == first and again.state.plan_units == first.state.plan_units
+    a, b = again, first
+    while a.state.plan is not None:
+        a = step(p, a.state, Inputs(0, 0, None), 0.01)
+    while b.state.plan is not None:
+        b = step(p, b.state, Inputs(0, 0, None), 0.01)
+    assert a.state.aim == b.state.aim and a.state.aim is not None
+
+
+def test_the_route_budget_is_checked():
+    with pytest.raises(ConfigError, match="route_work_per_s"):
+        params_from_tables(controller={"route_work_per_s": 0.0})
+    with pytest.raises(ConfigError, match="route_work_per_s"):
+        params_from_tables(controller={"route_work_per_s": -5.0})

@@ -92,9 +92,23 @@ def report(results: list[dict[str, Any]], first: int, count: int, overrides: dic
             1 for sw in unsat if sw["recovered_in_s"] is not None and sw["recovered_in_s"] <= t_min + period + 1e-9),
         "worst_recovery_s": max((sw["recovered_in_s"] for sw in unsat if sw["recovered_in_s"] is not None), default=None),
         "t_min_s": t_min,
+        "work_units": _work(results),
         "failed_seeds": [(r["seed"], r["outcome"]) for r in results if r["outcome"] != "reached"],
         "results": results,
     }
+
+
+def _work(results: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The steps' work units over the campaign: the worlds' worst tick and p99 (their median and the
+    worst world), so a world whose tick would not fit a period shows without a clock."""
+    w = [(r["work_units"]["max"], r["work_units"]["p99"], r["seed"]) for r in results if r.get("work_units")]
+    if not w:
+        return None
+    worst = max(w)
+    p99s = sorted(x[1] for x in w)
+    maxes = sorted(x[0] for x in w)
+    return {"worst_tick": worst[0], "worst_seed": worst[2], "worst_p99": max(p99s),
+            "median_world_p99": p99s[len(p99s) // 2], "median_world_max": maxes[len(maxes) // 2]}
 
 
 def format_report(rep: dict[str, Any]) -> str:
@@ -114,6 +128,10 @@ def format_report(rep: dict[str, Any]) -> str:
         f"t_min + T {rep['unsaturated_jumps_recovered_within_t_min']} (worst {rep['worst_recovery_s']} s, "
         f"t_min {rep['t_min_s']:.3f} s)",
     ]
+    w = rep.get("work_units")
+    if w:
+        lines.append(f"  work units per tick: worst {w['worst_tick']} (seed {w['worst_seed']}), worst world's p99 "
+                     f"{w['worst_p99']}, median world's p99 {w['median_world_p99']} and worst {w['median_world_max']}")
     if rep.get("family") == "hard":
         for tag, c in rep["by_feature"].items():
             n = sum(c.values())
