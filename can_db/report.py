@@ -46,7 +46,7 @@ def switch_table(telemetry: Sequence[Any], V_min: float, period_s: float) -> lis
     Recovery is measured from the V trace itself, not from the controller's RECOVERED flag; a switch
     not recovered before the next switch or the end of the run has ``recovered_in_s = None``, and
     ``superseded = True`` when it was the next switch that came first (that switch inherits the
-    pending target, see firmware_py.step).
+    pending target, see firmware_py.core.step).
     """
     idx = [i for i, t in enumerate(telemetry) if int(t.events) & SWITCH_MASK]
     out = []

@@ -15,11 +15,11 @@ from can_db import cliargs
 from can_db.bases import BASES
 from can_db.link import BusLink
 from can_db.secoc import SecurityError, make_authenticator
-from firmware_py.geometry import Pose
+from firmware_py.core.geometry import Pose
 from firmware_py.node import ControllerNode
 from firmware_py.params import ConfigError, Params, load_params, params_from_tables
 from firmware_py.runtime import RecordWriter, Scheduler, request_realtime, run_lockstep, run_realtime
-from firmware_py.step import Target
+from firmware_py.core.step import Target
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -49,12 +49,12 @@ from firmware_py.bases import (AXIS_BASE, AXIS_NONE, SRC_AUTH_FAILED, SRC_BUS_ER
 from firmware_py.fault_bits import (FAULT_BASE, FAULT_BUS, FAULT_ENC_E2E, FAULT_ENC_REJECTED, FAULT_ENC_STALE,
                                     FAULT_GOAL, FAULT_LOST, FAULT_MALFORMED, FAULT_NONFINITE, FAULT_OVERLOAD, FAULT_OVERRUN,
                                     FAULT_RANGE_E2E, FAULT_RANGE_REJECTED, FAULT_RANGE_STALE, STOPPING)
-from firmware_py.frozen import frozen
-from firmware_py.geometry import Circle, Pose
+from firmware_py.core.frozen import frozen
+from firmware_py.core.geometry import Circle, Pose
 from firmware_py.params import ConfigError, Params
-from firmware_py.step import ZERO, Inputs, StepResult, Target, initial_state, step
-from firmware_py.telemetry import Event, Mode
-from firmware_py.work import PARTS as WORK_PARTS
+from firmware_py.core.step import ZERO, Inputs, StepResult, Target, initial_state, step
+from firmware_py.core.telemetry import Event, Mode
+from firmware_py.core.work import PARTS as WORK_PARTS
 
 __all__ = ["ControllerNode", "Record", "RECORD_COLUMNS", "bus_params", "FAULT_ENC_STALE", "FAULT_RANGE_STALE",
            "FAULT_ENC_E2E", "FAULT_RANGE_E2E", "FAULT_ENC_REJECTED", "FAULT_RANGE_REJECTED", "FAULT_GOAL",
@@ -95,7 +95,7 @@ class Record:
     fault_bits: int
     fault_source: int = 0
     setpoint_moved: bool = False
-    work: tuple[int, ...] = ()    #: the step's work units by part (``firmware_py.work.PARTS``)
+    work: tuple[int, ...] = ()    #: the step's work units by part (``firmware_py.core.work.PARTS``)
 
     def csv(self) -> str:
         return ",".join((str(self.tick), self.mode.name, repr(self.V), repr(self.k1), repr(self.v_m_s),

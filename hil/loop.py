@@ -12,13 +12,13 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
 from firmware_py import Params
-from firmware_py.avoidance.shapes import from_segment
-from firmware_py.geometry import Circle, Pose
+from firmware_py.core.avoidance.shapes import from_segment
+from firmware_py.core.geometry import Circle, Pose
 from firmware_py.node import ControllerNode, Record
 from firmware_py.params import RobotGeometry, params_from_tables
-from firmware_py.work import PARTS as WORK_PARTS
-from firmware_py.step import Target
-from firmware_py.telemetry import Mode
+from firmware_py.core.work import PARTS as WORK_PARTS
+from firmware_py.core.step import Target
+from firmware_py.core.telemetry import Mode
 from can_db.bases import build_database
 from can_db.codec import Codec
 from can_db.secoc import make_authenticator
@@ -81,7 +81,7 @@ class Run:
 
 
 def work_summary(records: list[Record]) -> dict[str, Any] | None:
-    """The steps' work units (``firmware_py.work``) over a run: p50, p99 and the worst tick of the
+    """The steps' work units (``firmware_py.core.work``) over a run: p50, p99 and the worst tick of the
     total, and each part's worst. The same on every machine: a world whose tick would not fit its
     period shows here without a clock."""
     rows = [(sum(r.work), r.tick, r.work) for r in records if r.work]

@@ -70,7 +70,7 @@ def claim(runs: dict[str, Run]) -> str:
                        "exponentially (see the 'saturated' column)."))
         if u2:
             out.append(f"  {u2} switch(es) under {name} were superseded by the next switch before V came back: "
-                       "that switch inherits the pending target (firmware_py.step), so the guarantee is carried on, "
+                       "that switch inherits the pending target (firmware_py.core.step), so the guarantee is carried on, "
                        "not dropped.")
     return "\n".join(out)
 

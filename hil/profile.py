@@ -26,8 +26,8 @@ from typing import Any
 from can_db import cliargs
 from can_db.codec import Codec
 from firmware_py import initial_state, step
-from firmware_py.geometry import Circle, Pose
-from firmware_py.step import Inputs, Target
+from firmware_py.core.geometry import Circle, Pose
+from firmware_py.core.step import Inputs, Target
 from hil.loop import controller_params, default_time_limit
 from hil.worlds import FAMILIES, world
 from plant_sim import Plant, load_scenario

@@ -40,7 +40,7 @@ def world_doc(scenario, params) -> dict[str, Any]:
 
 def _offset_outline(ob, n: int = 20) -> list[list[float]]:
     """The R_cl boundary of a perceived obstacle: a circle, or a shape's hull offset by r_cl."""
-    from firmware_py.geometry import Circle
+    from firmware_py.core.geometry import Circle
     shape = ob.shape
     if isinstance(shape, Circle):
         return [[round(shape.x + ob.r_cl * math.cos(2 * math.pi * i / 36), 3),
@@ -129,7 +129,7 @@ def from_bus_log(log: Path, scenario: Path | None, base: str | None, rate_hz: fl
 
 def from_world(source: str, rate_hz: float, gain: str | None) -> dict[str, Any]:
     """Run a scenario file or FAMILY:SEED here and keep, per tick, the active obstacle's R_cl outline."""
-    from firmware_py.avoidance.obstacles import find
+    from firmware_py.core.avoidance.obstacles import find
     from hil.loop import controller_params, run_closed_loop
     from hil.worlds import load_source
     from plant_sim import ScenarioError

@@ -7,11 +7,11 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from firmware_py import control_law, kinematics
-from firmware_py.avoidance import limit_cycle, obstacles, shapes
-from firmware_py.avoidance.shapes import Shape, from_segment
-from firmware_py.geometry import Circle, Pose, wrap_angle
-from firmware_py.odometry import integrate_arc
+from firmware_py.core import control_law, kinematics
+from firmware_py.core.avoidance import limit_cycle, obstacles, shapes
+from firmware_py.core.avoidance.shapes import Shape, from_segment
+from firmware_py.core.geometry import Circle, Pose, wrap_angle
+from firmware_py.core.odometry import integrate_arc
 from firmware_py.params import ControllerParams, RobotGeometry
 
 ROBOT = RobotGeometry()
@@ -243,7 +243,7 @@ def test_free_cut_ends_a_segment_where_a_ray_saw_through_it():
 
 
 def test_free_rays_are_the_beams_free_lengths_in_the_world_frame():
-    from firmware_py.perception import FREE_MARGIN_M, free_rays
+    from firmware_py.core.perception import FREE_MARGIN_M, free_rays
     robot = RobotGeometry(sensor_poses=((0.2, 0.0, 0.0), (0.0, 0.2, math.pi / 2), (-0.2, 0.0, math.pi)))
     r_max = robot.beam_max_range_m
     rays = free_rays(Pose(1.0, 2.0, math.pi / 2), (0.5, r_max, float("nan")), robot)
@@ -384,7 +384,7 @@ def _oracle_run(obstacles_at, n, target=(4.0, 0.0)):
     import dataclasses
 
     from firmware_py import Inputs, Params, initial_state, step
-    from firmware_py.step import Target
+    from firmware_py.core.step import Target
     p = Params()
     p = dataclasses.replace(p, controller=dataclasses.replace(p.controller, perception="oracle"))
     s = initial_state(p, Pose(0.0, 0.0, 0.0), Target(target[0], target[1], 0.1))
@@ -413,7 +413,7 @@ def test_a_switch_whose_obstacle_moves_after_t_s_says_so_and_voids_its_guarantee
 
 def test_the_switch_table_marks_moved_and_superseded_switches_void():
     from can_db.report import switch_table
-    from firmware_py.telemetry import Event, Mode, Phase, Telemetry
+    from firmware_py.core.telemetry import Event, Mode, Phase, Telemetry
 
     def tel(k, V, ev=Event.NONE, moved=False):
         return Telemetry(k, Mode.ATTRACTION, -1, 0, Phase.NONE, math.sqrt(2 * V), V, 1.0, 0.01, ev, False, False,
@@ -427,7 +427,7 @@ def test_the_switch_table_marks_moved_and_superseded_switches_void():
 
 
 def test_discrete_gain_designs_for_whole_periods_before_t_min_minus_the_lag_margin():
-    from firmware_py import gain
+    from firmware_py.core import gain
     assert gain.design_steps(0.375, 0.03, 0.1) == 3      # 10 Hz: lands by 0.3 s, not 0.4 s
     assert gain.design_steps(0.375, 0.03, 0.01) == 34
     assert gain.design_steps(0.05, 0.03, 0.1) == 1       # at least one period
@@ -437,8 +437,8 @@ def test_discrete_gain_designs_for_whole_periods_before_t_min_minus_the_lag_marg
 
 def test_reverse_goes_round_a_newly_engaged_obstacle_the_other_way():
     from firmware_py import Params
-    from firmware_py.selection import Behaviour, select
-    from firmware_py.telemetry import Mode
+    from firmware_py.core.selection import Behaviour, select
+    from firmware_py.core.telemetry import Mode
     o = obstacles.build([_T(0, Circle(1.5, 0.2, 0.3))], 0.2, 0.15, 0.03, 0.02, (4.0, 0.0))
     pose = Pose(0.0, 0.0, 0.0)
     plain = select(pose, 4.0, 0.0, o, Behaviour(Mode.ATTRACTION), Params())
@@ -459,8 +459,8 @@ def test_a_dead_end_is_left_by_going_round_the_other_way():
     assert without.outcome == "timeout"
     run = run_closed_loop(sc, controller_params(sc, {"route": False}))
     assert run.outcome == "reached" and run.min_clearance_m > 0.0
-    from firmware_py.selection import AVOIDING
-    from firmware_py.telemetry import Event
+    from firmware_py.core.selection import AVOIDING
+    from firmware_py.core.telemetry import Event
     rec = run.records
     flips = sum(1 for r0, r1 in zip(rec, rec[1:]) if r0.mode in AVOIDING and r1.mode in AVOIDING
                 and r0.active_obstacle == r1.active_obstacle and r1.events & Event.CONTROLLER_SWITCH)

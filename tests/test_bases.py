@@ -17,10 +17,10 @@ from can_db.codec import Codec, CtrlFault
 from firmware_py.bases import (AXIS_BASE, AXIS_LEFT, AXIS_RIGHT, SRC_AXIS_ERROR, SRC_BASE_ERROR, SRC_BASE_LOST,
                                SRC_MODE_REFUSED)
 from firmware_py.bases.odrive import ODriveAdapter, float32_half_ulp
-from firmware_py.geometry import Pose
+from firmware_py.core.geometry import Pose
 from firmware_py.node import FAULT_BASE, FAULT_ENC_STALE, ControllerNode
 from firmware_py.params import params_from_tables
-from firmware_py.telemetry import Mode
+from firmware_py.core.telemetry import Mode
 from hil.loop import controller_params, run_closed_loop
 from plant_sim import load_scenario
 from plant_sim.bases import EmulationConfig

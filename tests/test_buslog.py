@@ -7,9 +7,9 @@ import can
 
 from can_db.codec import Codec
 from firmware_py import Params
-from firmware_py.geometry import Pose
+from firmware_py.core.geometry import Pose
 from firmware_py.node import ControllerNode
-from firmware_py.step import Target
+from firmware_py.core.step import Target
 from hil.buslog import check_log, describe, expected_frames, read_bus_log, with_breaks
 from plant_sim import load_scenario
 from plant_sim.node import PlantNode

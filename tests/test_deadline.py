@@ -12,10 +12,10 @@ from pathlib import Path
 import pytest
 
 from firmware_py import Mode, Params
-from firmware_py.geometry import Pose
+from firmware_py.core.geometry import Pose
 from firmware_py.node import ControllerNode
 from firmware_py.runtime import ArrivalClock
-from firmware_py.step import Target
+from firmware_py.core.step import Target
 from plant_sim import load_scenario
 from plant_sim.node import PlantNode
 

@@ -4,11 +4,11 @@ import math
 
 import pytest
 
-from firmware_py import control_law, gain, kinematics
-from firmware_py.avoidance import limit_cycle
-from firmware_py.attraction import omega_r_attraction, target_distance, theta_tilde_attraction
-from firmware_py.geometry import Circle, Pose, wrap_angle
-from firmware_py.odometry import integrate_arc, tick_delta, update_odometry, wheel_travel
+from firmware_py.core import control_law, gain, kinematics
+from firmware_py.core.avoidance import limit_cycle
+from firmware_py.core.attraction import omega_r_attraction, target_distance, theta_tilde_attraction
+from firmware_py.core.geometry import Circle, Pose, wrap_angle
+from firmware_py.core.odometry import integrate_arc, tick_delta, update_odometry, wheel_travel
 from firmware_py.params import ControllerParams, Params, RobotGeometry
 
 

@@ -159,7 +159,7 @@ def test_a_babbling_node_is_counted_and_ignored():
 
 
 def test_the_goal_limits_reject_a_far_goal_even_as_the_first_goal():
-    from firmware_py.geometry import Pose
+    from firmware_py.core.geometry import Pose
     from firmware_py.node import ControllerNode
     from firmware_py.params import ConfigError
     from can_db.codec import BaseStatus

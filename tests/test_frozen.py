@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_py.frozen import frozen
-from firmware_py.perception import solve_sym3
+from firmware_py.core.frozen import frozen
+from firmware_py.core.perception import solve_sym3
 
 
 @frozen

@@ -17,7 +17,7 @@ from can_db.bases import BASES, BaseConfig, build_database
 from can_db.codec import Codec
 from can_db.secoc import SecurityConfig
 from firmware_py import Params
-from firmware_py.geometry import Pose
+from firmware_py.core.geometry import Pose
 from firmware_py.node import ControllerNode
 from firmware_py.params import params_from_tables
 from plant_sim import load_scenario

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_py import gain
+from firmware_py.core import gain
 from firmware_py.params import ControllerParams
 from plant_sim.physics import Plant, PlantParams
 from plant_sim.world import World

@@ -7,12 +7,12 @@ import pytest
 
 from can_db.codec import Codec, Goal, WheelCmd
 from firmware_py import Mode, Params
-from firmware_py.geometry import Pose
+from firmware_py.core.geometry import Pose
 from firmware_py.node import (FAULT_ENC_E2E, FAULT_ENC_STALE, FAULT_LOST, FAULT_MALFORMED, FAULT_RANGE_STALE,
                               ControllerNode, bus_params)
 from firmware_py.params import ConfigError, RobotGeometry
 from firmware_py.runtime import Scheduler
-from firmware_py.step import Target
+from firmware_py.core.step import Target
 from plant_sim import load_scenario
 from plant_sim.node import STATE_CMD_TIMEOUT, STATE_RUNNING, PlantNode
 
@@ -346,7 +346,7 @@ def test_non_finite_command_is_replaced_by_zero_and_reported(monkeypatch):
 
     import firmware_py.node as node_mod
     from firmware_py.node import FAULT_NONFINITE
-    from firmware_py.step import WheelCommand
+    from firmware_py.core.step import WheelCommand
     ctrl, plant = pair()
     real = node_mod.step
 

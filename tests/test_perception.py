@@ -4,9 +4,9 @@ import math
 
 import pytest
 
-from firmware_py.geometry import Circle, Pose
+from firmware_py.core.geometry import Circle, Pose
 from firmware_py.params import ControllerParams, RobotGeometry
-from firmware_py.perception import fit_circle, hit_points, initial_circle, oracle_tracks, update_tracks
+from firmware_py.core.perception import fit_circle, hit_points, initial_circle, oracle_tracks, update_tracks
 from plant_sim.world import Obstacle, Wall, World
 
 ROBOT = RobotGeometry()
@@ -97,7 +97,7 @@ def test_oracle_tracks_are_the_true_circles():
 
 def test_incremental_fit_sums_equal_a_fresh_pass_over_the_kept_points():
     import random
-    from firmware_py.perception import _add_points, add_sums, point_sums
+    from firmware_py.core.perception import _add_points, add_sums, point_sums
     rng = random.Random(3)
     pts, cells, sums = (), (), None
     for _ in range(200):
@@ -155,7 +155,7 @@ def test_a_track_beside_the_robot_is_not_forgotten_when_it_falls_between_the_bea
 
 
 def test_near_hits_stay_evidence_while_in_reach_after_their_track_lets_them_go():
-    from firmware_py.perception import NEAR_POINTS_MAX, Track, near_points
+    from firmware_py.core.perception import NEAR_POINTS_MAX, Track, near_points
     stub_end = (1.0, 0.5)
     old = Track(0, Circle(0.0, 0.0, 0.5), (stub_end, (0.5, 0.0)), 0)
     near, nc = near_points((), (), (old,), 1.0, 0.4, 0.7)

@@ -5,11 +5,11 @@ import math
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from firmware_py import control_law, gain, kinematics
-from firmware_py.avoidance import limit_cycle
-from firmware_py.attraction import omega_r_attraction, target_distance, theta_tilde_attraction
-from firmware_py.geometry import Circle, Pose
-from firmware_py.odometry import tick_delta, update_odometry
+from firmware_py.core import control_law, gain, kinematics
+from firmware_py.core.avoidance import limit_cycle
+from firmware_py.core.attraction import omega_r_attraction, target_distance, theta_tilde_attraction
+from firmware_py.core.geometry import Circle, Pose
+from firmware_py.core.odometry import tick_delta, update_odometry
 from firmware_py.params import ControllerParams, RobotGeometry
 
 C = ControllerParams()
@@ -20,7 +20,7 @@ angle = st.floats(-math.pi, math.pi, allow_nan=False)
 
 def _advance(p: Pose, v: float, w: float, T: float, n: int = 20) -> Pose:
     """Ideal unicycle under a held (v, omega) for T, integrated finely (exact arc per sub-step)."""
-    from firmware_py.odometry import integrate_arc
+    from firmware_py.core.odometry import integrate_arc
     for _ in range(n):
         p = integrate_arc(p, v * T / n, w * T / n)
     return p

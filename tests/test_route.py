@@ -1,12 +1,12 @@
-"""Dead-end escape by sub-targets (firmware_py/route.py): the hit memory, the grid route, the
+"""Dead-end escape by sub-targets (firmware_py/core/route.py): the hit memory, the grid route, the
 sub-target, and what the step does with them."""
 
 import dataclasses
 import math
 
-from firmware_py import route
+from firmware_py.core import route
 from firmware_py.params import ConfigError, Params, params_from_tables
-from firmware_py.telemetry import Event, Mode
+from firmware_py.core.telemetry import Event, Mode
 from hil.loop import controller_params, run_closed_loop
 from hil.worlds import world
 
@@ -77,7 +77,7 @@ def test_the_sub_target_is_in_sight_far_enough_along_and_the_target_itself_when_
 def _planned(p: Params, st, inputs, period_s: float = 0.01, limit: int = 500):
     """Step until the route plan under way, if one started, is done (a plan is worked off a budget a
     tick: most take one, a large memory several); the result of the tick it was done at."""
-    from firmware_py.step import step
+    from firmware_py.core.step import step
     r = step(p, st, inputs, period_s)
     n = 1
     while r.state.plan is not None and n < limit:
@@ -131,8 +131,8 @@ def test_route_settings_are_checked():
 
 
 def test_a_new_goal_starts_a_new_memory_and_drops_the_sub_target():
-    from firmware_py.geometry import Pose
-    from firmware_py.step import Inputs, Target, initial_state, step
+    from firmware_py.core.geometry import Pose
+    from firmware_py.core.step import Inputs, Target, initial_state, step
     p = _with_route(Params(), True)
     st = dataclasses.replace(initial_state(p, Pose(0.0, 0.0, 0.0), Target(3.0, 0.0, 0.1)),
                              seen=frozenset({(10, 0), (10, 1)}), aim=(1.0, 1.0), last_ticks=(0, 0))
@@ -143,8 +143,8 @@ def test_a_new_goal_starts_a_new_memory_and_drops_the_sub_target():
 
 
 def test_a_gap_the_full_inflation_closes_is_searched_again_with_the_narrow_one():
-    from firmware_py.geometry import Pose
-    from firmware_py.step import Target, _route_aim
+    from firmware_py.core.geometry import Pose
+    from firmware_py.core.step import Target, _route_aim
     # a wall x = 1 from y = -3 to 3 with a 0.8 m gap at y = 0 (y in -0.4..0.4), closed at both ends by
     # walls back to x = -1, so the only way is the gap: 0.8 m < 2 * 0.4 m + the cells' slack
     pts = [(1.0, y / 20) for y in range(-60, -8)] + [(1.0, y / 20) for y in range(9, 61)]
@@ -164,8 +164,8 @@ def test_a_gap_both_inflations_close_on_the_grid_is_searched_with_the_robot_radi
     """A 0.7 m gap (hits 0.35 m either side of its middle) is wide for a 0.4 m robot, but on the 0.1 m
     grid the 0.25 m inflation closes it (a cell is closed within inflation + half a diagonal of a hit's
     cell): a third search with the robot's radius finds it."""
-    from firmware_py.geometry import Pose
-    from firmware_py.step import Target, _route_aim
+    from firmware_py.core.geometry import Pose
+    from firmware_py.core.step import Target, _route_aim
     pts = [(1.0, y / 20) for y in range(-60, -6)] + [(1.0, y / 20) for y in range(7, 61)]
     pts += [(x / 20, -3.0) for x in range(-20, 21)] + [(x / 20, 3.0) for x in range(-20, 21)]
     pts += [(-1.0, y / 20) for y in range(-60, 61)]
@@ -200,8 +200,8 @@ def test_the_start_is_opened_only_as_far_as_the_robot_is_from_the_hits():
 def test_a_robot_without_progress_in_attraction_is_routed_too():
     """No progress for trap_time_s while attracted (held by the speed cap beside hits its model
     misses: hard 14547 at 20 Hz stood 100 s) is a dead end as when avoiding: the route is asked."""
-    from firmware_py.geometry import Pose
-    from firmware_py.step import Inputs, Target, initial_state, step
+    from firmware_py.core.geometry import Pose
+    from firmware_py.core.step import Inputs, Target, initial_state, step
     p = _with_route(Params(), True)
     st = dataclasses.replace(initial_state(p, Pose(0.0, 0.0, 0.0), Target(3.0, 0.0, 0.1)),
                              seen=_wall(1.0, -1.0, 1.0), last_ticks=(0, 0), mode=Mode.ATTRACTION,
@@ -223,8 +223,8 @@ def test_a_robot_without_progress_in_attraction_is_routed_too():
 def _held_in_a_dead_end(p: Params, heading: float):
     """A robot at the origin that has not moved for trap_time_s, target behind a wall: the dead end
     fires on the next tick and the route gives a sub-target round the wall's end."""
-    from firmware_py.geometry import Pose
-    from firmware_py.step import Target, initial_state
+    from firmware_py.core.geometry import Pose
+    from firmware_py.core.step import Target, initial_state
     return dataclasses.replace(initial_state(p, Pose(0.0, 0.0, heading), Target(3.0, 0.0, 0.1)),
                                seen=_wall(1.0, -1.0, 1.0), last_ticks=(0, 0), mode=Mode.AVOIDANCE_REPULSIVE,
                                tick=2000, prog_tick=0, prog_best=2.0, prog_xy=(0.05, 0.0))
@@ -238,9 +238,9 @@ def test_a_dead_end_that_held_the_robot_in_place_turns_it_towards_the_sub_target
     """Held in place (a room's corner: the cycles of two walls lead into each other, hard 12878 at
     20 Hz), the sub-target alone left the robot facing the walls: it first turns on the spot to the
     sub-target (attraction to it at v = 0, a set-point switch), and selects again once facing it."""
-    from firmware_py.attraction import theta_tilde_attraction
-    from firmware_py.geometry import Pose
-    from firmware_py.step import Inputs, step
+    from firmware_py.core.attraction import theta_tilde_attraction
+    from firmware_py.core.geometry import Pose
+    from firmware_py.core.step import Inputs, step
     p = _with_route(Params(), True)
     st = _held_in_a_dead_end(p, math.pi)                  # facing away from the way out
     r = _planned(p, st, Inputs(0, 0, None))
@@ -264,7 +264,7 @@ def test_a_dead_end_that_held_the_robot_in_place_turns_it_towards_the_sub_target
 
 
 def test_no_escape_where_the_robot_moved_or_it_is_off_and_facing_the_sub_target_it_drives_at_once():
-    from firmware_py.step import Inputs, step
+    from firmware_py.core.step import Inputs, step
     p = _with_route(Params(), True)
     st = _held_in_a_dead_end(p, math.pi)
     moved = dataclasses.replace(st, prog_xy=(0.0, -p.controller.stuck_radius_m - 0.05))
@@ -312,17 +312,17 @@ def _maze_memory():
 
 
 def _maze_state(p: Params):
-    from firmware_py.geometry import Pose
-    from firmware_py.step import Target, initial_state
+    from firmware_py.core.geometry import Pose
+    from firmware_py.core.step import Target, initial_state
     return dataclasses.replace(initial_state(p, Pose(0.0, 0.0, 0.0), Target(4.0, 0.0, 0.1)),
                                seen=_maze_memory(), last_ticks=(0, 0), mode=Mode.AVOIDANCE_ATTRACTIVE,
                                tick=2000, prog_tick=0, prog_best=4.0, prog_xy=(0.5, 0.5))
 
 
 def test_a_large_plan_is_worked_off_its_budget_tick_by_tick_and_gives_the_unbudgeted_answer():
-    from firmware_py.geometry import Pose
-    from firmware_py.step import Inputs, Target, _route_aim, step
-    from firmware_py.work import PARTS
+    from firmware_py.core.geometry import Pose
+    from firmware_py.core.step import Inputs, Target, _route_aim, step
+    from firmware_py.core.work import PARTS
     p = params_from_tables(controller={"route_work_per_s": 50000.0})     # 500 units a tick at 100 Hz
     budget = int(p.controller.route_work_per_s * 0.01)
     largest_step = max(len(route._offsets(inf, CELL)) for inf in (0.4, 0.25, 0.2)) + 8 + 200
@@ -344,7 +344,7 @@ def test_a_large_plan_is_worked_off_its_budget_tick_by_tick_and_gives_the_unbudg
 def test_a_state_stepped_again_mid_plan_gives_the_same_result():
     """The plan's search is kept in the state by reference and worked on in place; stepping an older
     state again (a replay, a test) rebuilds it to that state's progress: the step stays a function."""
-    from firmware_py.step import Inputs, step
+    from firmware_py.core.step import Inputs, step
     p = params_from_tables(controller={"route_work_per_s": 50000.0})
     r = step(p, _maze_state(p), Inputs(0, 0, None), 0.01)
     for _ in range(3):

@@ -5,8 +5,8 @@ import math
 import pytest
 
 from firmware_py import Event, Inputs, Mode, Params, initial_state, step
-from firmware_py.geometry import Pose
-from firmware_py.step import Target
+from firmware_py.core.geometry import Pose
+from firmware_py.core.step import Target
 from plant_sim import Plant, PlantParams
 from plant_sim.world import Obstacle, Wall, World
 

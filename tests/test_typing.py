@@ -8,8 +8,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-CORE = ["step.py", "perception.py", "control_law.py", "avoidance", "selection.py", "route.py", "attraction.py",
-        "gain.py", "geometry.py", "kinematics.py", "odometry.py", "telemetry.py", "params.py", "frozen.py"]
+CORE = [f"core/{m}" for m in ("step.py", "perception.py", "control_law.py", "avoidance", "selection.py", "route.py",
+                               "attraction.py", "gain.py", "geometry.py", "kinematics.py", "odometry.py",
+                               "telemetry.py", "frozen.py", "work.py")] + ["params.py"]
 
 
 def test_core_type_checks(tmp_path):
@@ -25,7 +26,7 @@ def test_mypy_sees_frozen_constructors(tmp_path):
     no constructor arguments at all, and reported every correct call instead)."""
     pytest.importorskip("mypy", reason="mypy is in the [test] extra")
     bad = tmp_path / "bad.py"
-    bad.write_text("from firmware_py.geometry import Pose\nPose(1.0, 2.0, 0.5)\nPose(1.0, 2.0)\nPose(1.0, 2.0, 0.5, 9)\n")
+    bad.write_text("from firmware_py.core.geometry import Pose\nPose(1.0, 2.0, 0.5)\nPose(1.0, 2.0)\nPose(1.0, 2.0, 0.5, 9)\n")
     r = subprocess.run([sys.executable, "-m", "mypy", "--follow-imports=silent", "--ignore-missing-imports",
                         "--no-incremental", "--cache-dir", str(tmp_path / "cache"), str(bad)], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert r.returncode == 1

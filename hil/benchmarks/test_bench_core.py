@@ -8,8 +8,8 @@ In the default test run (``--benchmark-disable``) each body runs once, as a smok
 import platform
 
 from firmware_py import initial_state, step
-from firmware_py.geometry import Pose
-from firmware_py.step import Inputs, Target
+from firmware_py.core.geometry import Pose
+from firmware_py.core.step import Inputs, Target
 from hil.loop import controller_params, run_closed_loop
 from plant_sim import Plant, load_scenario
 from hil.paper_figures import DEFAULT_SCENARIO
@@ -25,7 +25,7 @@ def _mid_run_state(perception: str):
     params = controller_params(sc, {"perception": perception})
     plant = Plant(sc.robot, sc.world, *sc.start)
     state = initial_state(params, Pose(*sc.start), Target(*sc.target))
-    oracle = tuple(__import__("firmware_py.geometry", fromlist=["Circle"]).Circle(o.x, o.y, o.radius)
+    oracle = tuple(__import__("firmware_py.core.geometry", fromlist=["Circle"]).Circle(o.x, o.y, o.radius)
                    for o in sc.world.obstacles) if perception == "oracle" else ()
     for _ in range(600):
         inp = Inputs(*plant.encoders(), plant.ranges(), oracle)

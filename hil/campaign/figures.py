@@ -27,7 +27,7 @@ def _plt():
 
 def plot_failure(path: Path, family: str, seed: int, point: Mapping[str, Any]) -> None:
     """One world's run drawn: the path, the obstacles with their R_cl, the last 300 switches."""
-    from firmware_py.telemetry import Event
+    from firmware_py.core.telemetry import Event
     from hil.loop import run_closed_loop
     from hil.plots import plot_trajectory
     from hil.worlds import world

@@ -27,19 +27,19 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from firmware_py import control_law, gain, kinematics, route
-from firmware_py.attraction import omega_r_attraction, target_distance, theta_tilde_attraction
-from firmware_py.avoidance import limit_cycle
-from firmware_py.avoidance import obstacles as obstacles_mod
-from firmware_py.avoidance.obstacles import Obstacle
-from firmware_py.frozen import frozen
-from firmware_py.geometry import Circle, Pose, wrap_angle
-from firmware_py.odometry import integrate_arc, update_odometry
+from firmware_py.core import control_law, gain, kinematics, route
+from firmware_py.core.attraction import omega_r_attraction, target_distance, theta_tilde_attraction
+from firmware_py.core.avoidance import limit_cycle
+from firmware_py.core.avoidance import obstacles as obstacles_mod
+from firmware_py.core.avoidance.obstacles import Obstacle
+from firmware_py.core.frozen import frozen
+from firmware_py.core.geometry import Circle, Pose, wrap_angle
+from firmware_py.core.odometry import integrate_arc, update_odometry
 from firmware_py.params import Params
-from firmware_py.perception import Track, free_rays, hit_points, near_points, near_reach_m, oracle_tracks, update_tracks
-from firmware_py.selection import AVOIDING, Behaviour, select
-from firmware_py.telemetry import Event, Mode, Phase, Telemetry
-from firmware_py.work import Work
+from firmware_py.core.perception import Track, free_rays, hit_points, near_points, near_reach_m, oracle_tracks, update_tracks
+from firmware_py.core.selection import AVOIDING, Behaviour, select
+from firmware_py.core.telemetry import Event, Mode, Phase, Telemetry
+from firmware_py.core.work import Work
 
 SWITCH_EVENTS = Event.CONTROLLER_SWITCH | Event.OBSTACLE_SWITCH | Event.PHASE_SWITCH
 _SWITCH_MASK = int(SWITCH_EVENTS)   # tested as a plain int: IntFlag's & runs Python code each tick

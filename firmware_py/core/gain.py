@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 
-from firmware_py.frozen import frozen
+from firmware_py.core.frozen import frozen
 from firmware_py.params import ControllerParams
 
 

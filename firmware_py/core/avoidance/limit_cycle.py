@@ -36,9 +36,9 @@ from __future__ import annotations
 
 import math
 
-from firmware_py.avoidance import shapes
-from firmware_py.avoidance.shapes import Shape
-from firmware_py.geometry import Circle, Pose, segment_distance, wrap_angle
+from firmware_py.core.avoidance import shapes
+from firmware_py.core.avoidance.shapes import Shape
+from firmware_py.core.geometry import Circle, Pose, segment_distance, wrap_angle
 
 
 def r_cl(obstacle: Circle | Shape, robot_radius_m: float, epsilon_m: float) -> float:

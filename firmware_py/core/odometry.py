@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from firmware_py.geometry import Pose, wrap_angle
+from firmware_py.core.geometry import Pose, wrap_angle
 from firmware_py.params import RobotGeometry
 
 COUNTER_MODULUS = 1 << 32

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from firmware_py.frozen import frozen
+from firmware_py.core.frozen import frozen
 
 TWO_PI = 2.0 * math.pi
 

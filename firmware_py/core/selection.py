@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import math
 
-from firmware_py.avoidance import limit_cycle, shapes
-from firmware_py.avoidance import obstacles as obstacles_mod
-from firmware_py.avoidance.obstacles import Obstacle
-from firmware_py.frozen import frozen
-from firmware_py.geometry import Circle, Pose
+from firmware_py.core.avoidance import limit_cycle, shapes
+from firmware_py.core.avoidance import obstacles as obstacles_mod
+from firmware_py.core.avoidance.obstacles import Obstacle
+from firmware_py.core.frozen import frozen
+from firmware_py.core.geometry import Circle, Pose
 from firmware_py.params import Params
-from firmware_py.telemetry import Event, Mode, Phase
+from firmware_py.core.telemetry import Event, Mode, Phase
 
 AVOIDING = (Mode.AVOIDANCE_ATTRACTIVE, Mode.AVOIDANCE_REPULSIVE)
 

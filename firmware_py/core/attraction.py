@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from firmware_py.geometry import Pose, wrap_angle
+from firmware_py.core.geometry import Pose, wrap_angle
 
 
 def target_distance(pose: Pose, x_t: float, y_t: float) -> float:

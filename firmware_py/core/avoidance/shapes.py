@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import math
 
-from firmware_py.frozen import frozen
-from firmware_py.geometry import Circle
+from firmware_py.core.frozen import frozen
+from firmware_py.core.geometry import Circle
 
 Point = tuple[float, float]
 

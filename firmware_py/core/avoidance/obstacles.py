@@ -31,10 +31,10 @@ from __future__ import annotations
 
 import math
 
-from firmware_py.avoidance import shapes
-from firmware_py.avoidance.shapes import Shape
-from firmware_py.frozen import frozen
-from firmware_py.geometry import Circle
+from firmware_py.core.avoidance import shapes
+from firmware_py.core.avoidance.shapes import Shape
+from firmware_py.core.frozen import frozen
+from firmware_py.core.geometry import Circle
 
 #: a group's id: this plus its smallest member's track id (ids below it are tracks)
 GROUP_ID_BASE = 1 << 20

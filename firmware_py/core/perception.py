@@ -27,9 +27,9 @@ from __future__ import annotations
 
 import math
 
-from firmware_py.avoidance.shapes import Shape
-from firmware_py.frozen import frozen
-from firmware_py.geometry import Circle, Pose
+from firmware_py.core.avoidance.shapes import Shape
+from firmware_py.core.frozen import frozen
+from firmware_py.core.geometry import Circle, Pose
 from firmware_py.params import ControllerParams, RobotGeometry
 
 _PRIOR_WEIGHT = 1e-3   # in units of "one hit point"; regularises only the degenerate short-arc case

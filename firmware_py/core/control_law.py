@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import math
 
-from firmware_py.avoidance import shapes
-from firmware_py.geometry import Circle
+from firmware_py.core.avoidance import shapes
+from firmware_py.core.geometry import Circle
 from firmware_py.params import ControllerParams
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import enum
 
-from firmware_py.frozen import frozen
+from firmware_py.core.frozen import frozen
 
 
 class Mode(enum.IntEnum):
