@@ -465,3 +465,30 @@ def test_a_dead_end_is_left_by_going_round_the_other_way():
     flips = sum(1 for r0, r1 in zip(rec, rec[1:]) if r0.mode in AVOIDING and r1.mode in AVOIDING
                 and r0.active_obstacle == r1.active_obstacle and r1.events & Event.CONTROLLER_SWITCH)
     assert flips >= 1
+
+
+def test_the_kept_continuations_are_the_ones_found_afresh():
+    """Continuations keeps each hit's straight-run direction from scan to scan while no neighbour
+    of it came or went: at every tick of a room run, each kept value is what a fresh search of the
+    same hits gives, bit for bit (a memo, not an approximation)."""
+    from hil.loop import controller_params, run_closed_loop
+    from hil.worlds import world
+    sc = world("hard", 10001)
+    checked = [0]
+
+    def observe(ctrl) -> None:
+        st = ctrl.state
+        conts = st.conts
+        if conts is None or not conts._ends:
+            return
+        fresh = control_law.Continuations(st.near, st.free, conts.end_m)
+        for p, e in conts._ends.items():
+            assert fresh.end(p) == e, p
+            checked[0] += 1
+        for p, ln in conts._lens.items():
+            u = conts._ends[p]
+            if u is not None:
+                assert fresh.length(p, u) == ln, p
+
+    run_closed_loop(sc, controller_params(sc), 100.0, 8.0, observe=observe)
+    assert checked[0] > 500

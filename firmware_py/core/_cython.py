@@ -6,7 +6,7 @@ compiled = False
 double = float
 bint = bool
 Py_ssize_t = int
-longlong = int
+longlong = long = int
 int = int  # noqa: A001 - Cython's C int, a Python int here
 
 

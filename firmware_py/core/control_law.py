@@ -19,6 +19,15 @@ from __future__ import annotations
 
 import math
 
+try:
+    import cython
+except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
+    from firmware_py.core import _cython as cython
+if cython.compiled:
+    from cython.cimports.libc.math import sqrt
+else:
+    from math import sqrt
+
 from firmware_py.core.avoidance import shapes
 from firmware_py.core.geometry import Circle
 from firmware_py.params import ControllerParams
@@ -58,6 +67,11 @@ def angular_velocity(omega_r: float, k1: float, theta_tilde: float) -> float:
     return omega_r + k1 * theta_tilde
 
 
+@cython.locals(x=cython.double, y=cython.double, theta=cython.double, robot_radius_m=cython.double,
+               epsilon_m=cython.double, v_max_m_s=cython.double, cap=cython.double, ct=cython.double,
+               st=cython.double, dx=cython.double, dy=cython.double, r=cython.double, qx=cython.double,
+               qy=cython.double, dist=cython.double, clearance=cython.double, cos_phi=cython.double,
+               limit=cython.double)
 def clearance_speed_cap(x: float, y: float, theta: float, circles, robot_radius_m: float, epsilon_m: float,
                         v_max_m_s: float) -> float:
     """Largest v whose approach speed towards any obstacle (circles, or shapes: towards the nearest
@@ -83,7 +97,7 @@ def clearance_speed_cap(x: float, y: float, theta: float, circles, robot_radius_
                 return 0.0
             dx, dy = qx - x, qy - y
             r = o.radius_m
-        dist = math.hypot(dx, dy)
+        dist = sqrt(dx * dx + dy * dy)
         clearance = dist - r - robot_radius_m
         if clearance >= epsilon_m or dist <= 0.0:
             continue
@@ -96,6 +110,12 @@ def clearance_speed_cap(x: float, y: float, theta: float, circles, robot_radius_
     return cap
 
 
+@cython.locals(x=cython.double, y=cython.double, theta=cython.double, robot_radius_m=cython.double,
+               epsilon_m=cython.double, v_max_m_s=cython.double, unseen_m=cython.double, end_m=cython.double,
+               cap=cython.double, ct=cython.double, st=cython.double, rr=cython.double, lim_c=cython.double,
+               close_r=cython.double, behind=cython.double, px=cython.double, py=cython.double, dx=cython.double,
+               dy=cython.double, dist=cython.double, ahead=cython.double, cos_phi=cython.double,
+               limit=cython.double, qx=cython.double, qy=cython.double)
 def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: float, epsilon_m: float,
                     v_max_m_s: float, unseen_m: float = 0.0, end_m: float = 0.0, free=(),
                     conts: "Continuations | None" = None, work=None) -> float:
@@ -127,12 +147,11 @@ def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: fl
     close_r = rr + end_m if end_m > 0.0 else 0.0
     close = []
     behind = -end_m - 1e-9      # the margin covers rounding in q = p + t u
-    hypot = math.hypot
     for px, py in points:
         dx, dy = px - x, py - y
         if not (-lim_c < dx < lim_c and -lim_c < dy < lim_c):    # hypot >= |dx|, |dy|: out of reach
             continue
-        dist = hypot(dx, dy)
+        dist = sqrt(dx * dx + dy * dy)
         if dist >= lim_c or dist <= 0.0:
             continue
         ahead = dx * ct + dy * st
@@ -154,7 +173,7 @@ def point_speed_cap(x: float, y: float, theta: float, points, robot_radius_m: fl
         conts = Continuations(points, free, end_m)
     for qx, qy in conts.nearest(x, y, close, work):
         dx, dy = qx - x, qy - y
-        dist = hypot(dx, dy)
+        dist = sqrt(dx * dx + dy * dy)
         if dist <= 0.0:
             return 0.0
         cos_phi = (dx * ct + dy * st) / dist
@@ -178,11 +197,13 @@ class Continuations:
     ``free_cut`` where both latest scans saw through).
 
     Each is found when the cap first needs it and kept from tick to tick (``follow``): a direction
-    while no hit within reach of it came or went, a length while the scans are the same. What a
-    hit's run is depends on its neighbours, not on where the robot is, so nothing needs finding
-    again between scans, and on a scan only where the hits changed (before, every near hit's run
-    was found again every tick: most of a hard world's worst ticks). The neighbours are taken in a
-    fixed (sorted) order, so a value is the same whenever it is found: a memo of a pure function.
+    while no hit within ``END_NEIGHBOURS_M`` of it came or went, a length while the scans are the
+    same. What a hit's run is depends on its neighbours, not on where the robot is, so nothing needs
+    finding again between scans, and on a scan only where the hits changed (before, every near
+    hit's run was found again every tick: most of a hard world's worst ticks). The neighbours are
+    summed cell by cell in a fixed order and, within a cell, in the hits' own order, which the near
+    set keeps from scan to scan (``perception.near_points``): a kept value is the one found afresh
+    would be, a memo of a pure function.
     """
 
     __slots__ = ("points", "free", "end_m", "_ends", "_lens", "_grid", "_set")
@@ -208,14 +229,8 @@ class Continuations:
             now = new.point_set()
             changed = now ^ prev.point_set()
             if work is not None:
-                work.caps += len(points) + len(prev.points)
-            inv = _CONT_INV
-            dirty = {(math.floor(px * inv), math.floor(py * inv)) for px, py in changed}
-            for p, e in prev._ends.items():
-                if p in now:
-                    gx, gy = math.floor(p[0] * inv), math.floor(p[1] * inv)
-                    if not any((gx + i, gy + j) in dirty for i in (-1, 0, 1) for j in (-1, 0, 1)):
-                        new._ends[p] = e
+                work.caps += len(points) + len(prev.points) + len(prev._ends)
+            new._ends = _still_valid(prev._ends, now, changed)
         if prev.free is free:
             new._lens = {p: ln for p, ln in prev._lens.items() if p in new._ends}
         return new
@@ -248,7 +263,6 @@ class Continuations:
                 cell = grid.get((kx, ky))
                 if cell:
                     pool.extend(cell)
-        pool.sort()
         if work is not None:
             work.caps += len(pool)
         e = ends[p] = line_end(p[0], p[1], pool)
@@ -308,6 +322,18 @@ def stall_turn(x: float, y: float, theta: float, points, robot_radius_m: float, 
     """
     if conts is None:
         conts = Continuations(points, free, end_m)
+    return _stall_turn(x, y, theta, points, robot_radius_m, unseen_m, end_m, free, margin_rad, epsilon_m,
+                       v_max_m_s, free_ratio, slack_m, conts, work)
+
+
+@cython.locals(x=cython.double, y=cython.double, theta=cython.double, robot_radius_m=cython.double,
+               unseen_m=cython.double, end_m=cython.double, margin_rad=cython.double, epsilon_m=cython.double,
+               v_max_m_s=cython.double, free_ratio=cython.double, slack_m=cython.double, rr=cython.double,
+               ct=cython.double, st=cython.double, close_r=cython.double, px=cython.double, py=cython.double,
+               dx=cython.double, dy=cython.double, dist=cython.double, qx=cython.double, qy=cython.double,
+               stopped=cython.bint, need=cython.double)
+def _stall_turn(x, y, theta, points, robot_radius_m, unseen_m, end_m, free, margin_rad, epsilon_m, v_max_m_s,
+                free_ratio, slack_m, conts, work):
     rr = robot_radius_m + unseen_m + slack_m
     ct, st = math.cos(theta), math.sin(theta)
     close_r = rr + end_m if end_m > 0.0 else 0.0
@@ -318,7 +344,7 @@ def stall_turn(x: float, y: float, theta: float, points, robot_radius_m: float, 
         dx, dy = px - x, py - y
         if not (-rr - end_m < dx < rr + end_m and -rr - end_m < dy < rr + end_m):
             continue
-        dist = math.hypot(dx, dy)
+        dist = sqrt(dx * dx + dy * dy)
         if dist < close_r:
             close.append((px, py))
         if 0.0 < dist <= rr:
@@ -328,7 +354,7 @@ def stall_turn(x: float, y: float, theta: float, points, robot_radius_m: float, 
         work.caps += len(points)
     for qx, qy in conts.nearest(x, y, close, work):
         dx, dy = qx - x, qy - y
-        if 0.0 < math.hypot(dx, dy) <= rr:
+        if 0.0 < sqrt(dx * dx + dy * dy) <= rr:
             within.append(math.atan2(dy, dx))
             stopped = stopped or dx * ct + dy * st > 0.0
     if not stopped:
@@ -351,6 +377,10 @@ def _wrap(a: float) -> float:
     return math.atan2(math.sin(a), math.cos(a))
 
 
+@cython.locals(px=cython.double, py=cython.double, ux=cython.double, uy=cython.double, length_m=cython.double,
+               cut=cython.double, ox=cython.double, oy=cython.double, wx=cython.double, wy=cython.double,
+               free_m=cython.double, den=cython.double, rx=cython.double, ry=cython.double, t=cython.double,
+               s=cython.double)
 def free_cut(px: float, py: float, ux: float, uy: float, length_m: float, rays) -> float:
     """How far the segment (px, py) + t (ux, uy), 0 <= t <= length_m, goes before a ray of ``rays``
     ((x, y, wx, wy, free_m): unit direction w, free over 0 <= s <= free_m) crosses it: a thin
@@ -370,6 +400,38 @@ def free_cut(px: float, py: float, ux: float, uy: float, length_m: float, rays) 
     return cut
 
 
+@cython.locals(r2=cython.double, px=cython.double, py=cython.double, qx=cython.double, qy=cython.double,
+               dx=cython.double, dy=cython.double, d2=cython.double, inv=cython.double, gx=cython.long,
+               gy=cython.long, i=cython.long, j=cython.long, hit=cython.bint)
+def _still_valid(ends: dict, now: frozenset, changed) -> dict:
+    """The entries of ``ends`` whose hit is still there and had no neighbour come or go."""
+    inv = _CONT_INV
+    r2 = END_NEIGHBOURS_M * END_NEIGHBOURS_M
+    moved: dict[tuple[int, int], list[tuple[float, float]]] = {}
+    for q in changed:
+        moved.setdefault((math.floor(q[0] * inv), math.floor(q[1] * inv)), []).append(q)
+    out = {}
+    for p, e in ends.items():
+        if p not in now:
+            continue
+        px, py = p
+        gx, gy = math.floor(px * inv), math.floor(py * inv)
+        hit = False
+        for i in range(-1, 2):
+            for j in range(-1, 2):
+                near = moved.get((gx + i, gy + j))
+                if near is None:
+                    continue
+                for qx, qy in near:
+                    dx, dy = qx - px, qy - py
+                    d2 = dx * dx + dy * dy
+                    if d2 <= r2:
+                        hit = True
+        if not hit:
+            out[p] = e
+    return out
+
+
 #: the hits within this of a hit decide whether it ends a straight run (``line_end``)
 END_NEIGHBOURS_M = 0.1
 #: 1 / the neighbour grid's cell (a little wider than END_NEIGHBOURS_M, so rounding cannot push a
@@ -380,27 +442,52 @@ _END_SPAN_M = 0.03          # ... and spans at least this (two hits 5 mm apart s
 _END_SLACK_M = 0.005        # the hit is the run's end: no neighbour lies farther along the axis
 
 
+@cython.locals(px=cython.double, py=cython.double, r2=cython.double, qx=cython.double, qy=cython.double,
+               dx=cython.double, dy=cython.double, d2=cython.double, sx=cython.double, sy=cython.double,
+               sxx=cython.double, syy=cython.double, sxy=cython.double, k=cython.Py_ssize_t, n=cython.double,
+               mx=cython.double, my=cython.double, cxx=cython.double, cyy=cython.double, cxy=cython.double,
+               half=cython.double, root=cython.double, phi=cython.double, ux=cython.double, uy=cython.double,
+               t=cython.double, lo=cython.double, hi=cython.double)
 def line_end(px: float, py: float, pool) -> tuple[float, float] | None:
     """The unit direction beyond (px, py) if it ends a straight run of the hits in ``pool`` (its
-    neighbours within ``END_NEIGHBOURS_M`` all lie on one side of it along their line), else None."""
+    neighbours within ``END_NEIGHBOURS_M`` all lie on one side of it along their line), else None.
+    Two passes over the pool, sums accumulated in its order (no lists: compiled, no allocation)."""
     r2 = END_NEIGHBOURS_M * END_NEIGHBOURS_M
-    nb = [(dx, dy) for qx, qy in pool if 0.0 < (dx := qx - px) ** 2 + (dy := qy - py) ** 2 <= r2]
-    if len(nb) < 2:
+    sx = sy = sxx = syy = sxy = 0.0
+    k = 0
+    for qx, qy in pool:
+        dx, dy = qx - px, qy - py
+        d2 = dx * dx + dy * dy
+        if 0.0 < d2 <= r2:
+            sx += dx
+            sy += dy
+            sxx += dx * dx
+            syy += dy * dy
+            sxy += dx * dy
+            k += 1
+    if k < 2:
         return None
-    n = len(nb) + 1                 # the neighbours and the hit itself (at the origin)
-    xs, ys = [q[0] for q in nb], [q[1] for q in nb]
-    mx, my = sum(xs) / n, sum(ys) / n
-    cxx = sum([a * a for a in xs]) / n - mx * mx
-    cyy = sum([b * b for b in ys]) / n - my * my
-    cxy = sum([a * b for a, b in nb]) / n - mx * my
+    n = k + 1                       # the neighbours and the hit itself (at the origin)
+    mx, my = sx / n, sy / n
+    cxx = sxx / n - mx * mx
+    cyy = syy / n - my * my
+    cxy = sxy / n - mx * my
     half = 0.5 * (cxx - cyy)
     root = math.sqrt(half * half + cxy * cxy)
     if math.sqrt(max(0.0, 0.5 * (cxx + cyy) - root)) > _END_LINE_RMS_M:
         return None
     phi = 0.5 * math.atan2(2.0 * cxy, cxx - cyy)
     ux, uy = math.cos(phi), math.sin(phi)
-    ts = [qx * ux + qy * uy for qx, qy in nb]
-    lo, hi = min(ts), max(ts)
+    lo, hi = math.inf, -math.inf
+    for qx, qy in pool:
+        dx, dy = qx - px, qy - py
+        d2 = dx * dx + dy * dy
+        if 0.0 < d2 <= r2:
+            t = dx * ux + dy * uy
+            if t < lo:
+                lo = t
+            if t > hi:
+                hi = t
     if hi - lo < _END_SPAN_M:
         return None
     if hi <= _END_SLACK_M:

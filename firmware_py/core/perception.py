@@ -27,6 +27,15 @@ from __future__ import annotations
 
 import math
 
+try:
+    import cython
+except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
+    from firmware_py.core import _cython as cython
+if cython.compiled:
+    from cython.cimports.libc.math import sqrt
+else:
+    from math import sqrt
+
 from firmware_py.core.avoidance.shapes import Shape
 from firmware_py.core.frozen import frozen
 from firmware_py.core.geometry import Circle, Pose
@@ -65,9 +74,13 @@ def find_track(tracks: tuple[Track, ...], track_id: int) -> Track | None:
     return None
 
 
+@cython.locals(c=cython.double, s=cython.double, r_max=cython.double, rng=cython.double, mx=cython.double,
+               my=cython.double, cy=cython.double, sy=cython.double, ux=cython.double, uy=cython.double,
+               x=cython.double, y=cython.double)
 def hit_points(pose: Pose, ranges_m: tuple[float, ...], robot: RobotGeometry) -> list[tuple[int, float, float]]:
     """(beam index, x, y) in the world frame for every beam that reports an echo (< max range)."""
     c, s = math.cos(pose.theta), math.sin(pose.theta)
+    x, y = pose.x, pose.y
     out = []
     r_max = robot.beam_max_range_m
     for i, (rng, (mx, my, cy, sy)) in enumerate(zip(ranges_m, robot.sensor_frames)):
@@ -75,7 +88,7 @@ def hit_points(pose: Pose, ranges_m: tuple[float, ...], robot: RobotGeometry) ->
             continue
         # beam direction: rotate the sensor's (cos, sin) of yaw by theta (no per-beam trig)
         ux, uy = c * cy - s * sy, s * cy + c * sy
-        out.append((i, pose.x + c * mx - s * my + rng * ux, pose.y + s * mx + c * my + rng * uy))
+        out.append((i, x + c * mx - s * my + rng * ux, y + s * mx + c * my + rng * uy))
     return out
 
 
@@ -83,12 +96,16 @@ def hit_points(pose: Pose, ranges_m: tuple[float, ...], robot: RobotGeometry) ->
 FREE_MARGIN_M = 0.02
 
 
+@cython.locals(c=cython.double, s=cython.double, r_max=cython.double, rng=cython.double, mx=cython.double,
+               my=cython.double, cy=cython.double, sy=cython.double, free=cython.double, x=cython.double,
+               y=cython.double)
 def free_rays(pose: Pose, ranges_m: tuple[float, ...], robot: RobotGeometry
               ) -> tuple[tuple[float, float, float, float, float], ...]:
     """Each beam of a scan as (x, y, ux, uy, free_m) in the world frame: its mount point, its
     direction, and the length it saw free (its echo less ``FREE_MARGIN_M``; the full range when it
     had no echo). A reading that is neither (negative, NaN) says nothing and is left out."""
     c, s = math.cos(pose.theta), math.sin(pose.theta)
+    x, y = pose.x, pose.y
     out = []
     r_max = robot.beam_max_range_m
     for rng, (mx, my, cy, sy) in zip(ranges_m, robot.sensor_frames):
@@ -100,7 +117,7 @@ def free_rays(pose: Pose, ranges_m: tuple[float, ...], robot: RobotGeometry
             continue
         if free <= 0.0:
             continue
-        out.append((pose.x + c * mx - s * my, pose.y + s * mx + c * my, c * cy - s * sy, s * cy + c * sy, free))
+        out.append((x + c * mx - s * my, y + s * mx + c * my, c * cy - s * sy, s * cy + c * sy, free))
     return tuple(out)
 
 
@@ -142,6 +159,10 @@ def point_sums(points, origin: tuple[float, float]) -> tuple[float, ...]:
     return add_sums((origin[0], origin[1]) + (0.0,) * 9, points, 1.0)
 
 
+@cython.locals(ox=cython.double, oy=cython.double, n=cython.double, sx=cython.double, sy=cython.double,
+               sxx=cython.double, syy=cython.double, sxy=cython.double, sxz=cython.double, syz=cython.double,
+               sz=cython.double, px=cython.double, py=cython.double, x=cython.double, y=cython.double,
+               z=cython.double, sign=cython.double)
 def add_sums(s: tuple[float, ...], points, sign: float) -> tuple[float, ...]:
     """``s`` with ``points`` added (sign = 1) or removed (sign = -1): O(len(points)), not O(track)."""
     ox, oy, n, sx, sy, sxx, syy, sxy, sxz, syz, sz = s
@@ -193,6 +214,11 @@ def fit_circle(points: tuple[tuple[float, float], ...], guess: Circle, c: Contro
     return _fit_geometric(points, guess, c)
 
 
+@cython.locals(cx=cython.double, cy=cython.double, r=cython.double, r_prior=cython.double, a00=cython.double,
+               a01=cython.double, a02=cython.double, a11=cython.double, a12=cython.double, a22=cython.double,
+               b0=cython.double, b1=cython.double, b2=cython.double, px=cython.double, py=cython.double,
+               dx=cython.double, dy=cython.double, rho=cython.double, j0=cython.double, j1=cython.double,
+               res=cython.double, r_c=cython.double, mx=cython.double, my=cython.double, n=cython.double)
 def _fit_geometric(points: tuple[tuple[float, float], ...], guess: Circle, c: ControllerParams) -> Circle:
     """Geometric circle fit with a weak radius prior, started from ``guess``; radius clamped."""
     cx, cy, r = guess.x, guess.y, guess.radius
@@ -201,10 +227,9 @@ def _fit_geometric(points: tuple[tuple[float, float], ...], guess: Circle, c: Co
         for _ in range(_GN_ITERATIONS):
             a00 = a01 = a02 = a11 = a12 = a22 = 0.0
             b0 = b1 = b2 = 0.0
-            hypot = math.hypot
             for px, py in points:
                 dx, dy = px - cx, py - cy
-                rho = hypot(dx, dy)
+                rho = sqrt(dx * dx + dy * dy)
                 if rho < 1e-9:
                     continue
                 j0, j1 = -dx / rho, -dy / rho      # d(residual)/d(cx, cy); d/dr = -1
@@ -294,6 +319,7 @@ def near_reach_m(robot: RobotGeometry, c: ControllerParams) -> float:
 NEAR_POINTS_MAX = 512
 
 
+@cython.locals(x=cython.double, y=cython.double, reach=cython.double, px=cython.double, py=cython.double)
 def near_points(prev: tuple[tuple[float, float], ...], prev_cells: tuple[tuple[int, int], ...],
                 tracks: tuple[Track, ...], x: float, y: float,
                 reach: float, work=None) -> tuple[tuple[tuple[float, float], ...], tuple[tuple[int, int], ...]]:
@@ -316,18 +342,43 @@ def near_points(prev: tuple[tuple[float, float], ...], prev_cells: tuple[tuple[i
         if len(pcs) != len(pts):            # a track without cells (none today): derive them
             pcs = tuple(_cell(p) for p in pts)
         for p, cl in zip(pts, pcs):
-            if abs(p[0] - x) < reach and abs(p[1] - y) < reach and cl not in cells:
+            px, py = p
+            if -reach < px - x < reach and -reach < py - y < reach and cl not in cells:
                 cells.add(cl)
                 out.append(p)
                 out_cells.append(cl)
     if len(out) > NEAR_POINTS_MAX:
-        order = sorted(range(len(out)), key=lambda i: (out[i][0] - x) ** 2 + (out[i][1] - y) ** 2)[:NEAR_POINTS_MAX]
+        # the nearest, kept in their order (the continuations' sums rely on the hits keeping theirs)
+        order = sorted(sorted(range(len(out)), key=lambda i: (out[i][0] - x) ** 2 + (out[i][1] - y) ** 2)
+                       [:NEAR_POINTS_MAX])
         out, out_cells = [out[i] for i in order], [out_cells[i] for i in order]
     return tuple(out), tuple(out_cells)
 
 
+@cython.locals(x=cython.double, y=cython.double, reach=cython.double, px=cython.double, py=cython.double)
 def _is_near(t: Track, x: float, y: float, reach: float) -> bool:
-    return any(abs(px - x) < reach and abs(py - y) < reach for px, py in t.points)
+    for px, py in t.points:
+        if -reach < px - x < reach and -reach < py - y < reach:
+            return True
+    return False
+
+
+@cython.locals(hx=cython.double, hy=cython.double, gate=cython.double, extend_m=cython.double,
+               best_err=cython.double, cx=cython.double, cy=cython.double, cr=cython.double, dx=cython.double,
+               dy=cython.double, err=cython.double)
+def _associate(hx: float, hy: float, circles, walls, gate: float, extend_m: float) -> int:
+    """The track a hit belongs to (the one nearest it, within ``gate``), or -1."""
+    best, best_err = -1, gate
+    for tid, cx, cy, cr in circles:
+        dx, dy = hx - cx, hy - cy
+        err = abs(sqrt(dx * dx + dy * dy) - cr)
+        if err < best_err:
+            best, best_err = tid, err
+    for tid, sg in walls:
+        err = _wall_error(sg, hx, hy, extend_m)
+        if err < best_err:
+            best, best_err = tid, err
+    return best
 
 
 def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tuple[float, ...],
@@ -341,19 +392,9 @@ def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m:
     free: list[tuple[int, float, float]] = []
     circles = [(t.id, t.circle.x, t.circle.y, t.circle.radius) for t in tracks if t.segment is None]
     walls = [(t.id, t.segment) for t in tracks if t.segment is not None]
-    hypot, gate = math.hypot, c.associate_gate_m
     units = len(hits) * (len(circles) + len(walls))        # each hit against each track
     for h in hits:
-        _, hx, hy = h
-        best, best_err = -1, gate
-        for tid, cx, cy, cr in circles:
-            err = abs(hypot(hx - cx, hy - cy) - cr)
-            if err < best_err:
-                best, best_err = tid, err
-        for tid, sg in walls:
-            err = _wall_error(sg, hx, hy, c.wall_extend_m)
-            if err < best_err:
-                best, best_err = tid, err
+        best = _associate(h[1], h[2], circles, walls, c.associate_gate_m, c.wall_extend_m)
         if best >= 0:
             assigned.setdefault(best, []).append(h)
         else:
@@ -450,14 +491,17 @@ def _merge(tracks: list[Track], c: ControllerParams, keep: tuple[int, ...],
 
 # -- walls ------------------------------------------------------------------------------------
 
+@cython.locals(x=cython.double, y=cython.double, extend_m=cython.double, x1=cython.double, y1=cython.double,
+               x2=cython.double, y2=cython.double, ex=cython.double, ey=cython.double, L=cython.double,
+               ux=cython.double, uy=cython.double, t=cython.double)
 def _wall_error(seg: tuple[float, float, float, float], x: float, y: float, extend_m: float) -> float:
     """Distance of (x, y) from a wall's line if it projects within ``extend_m`` of the wall's extent,
     else infinity (a hit beyond the end of what was seen may still be the same wall)."""
     x1, y1, x2, y2 = seg
     ex, ey = x2 - x1, y2 - y1
-    L = math.hypot(ex, ey)
+    L = sqrt(ex * ex + ey * ey)
     if L <= 0.0:
-        return math.hypot(x - x1, y - y1)
+        return sqrt((x - x1) * (x - x1) + (y - y1) * (y - y1))
     ux, uy = ex / L, ey / L
     t = (x - x1) * ux + (y - y1) * uy
     if t < -extend_m or t > L + extend_m:

@@ -14,6 +14,15 @@ from __future__ import annotations
 
 import math
 
+try:
+    import cython
+except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
+    from firmware_py.core import _cython as cython
+if cython.compiled:
+    from cython.cimports.libc.math import sqrt
+else:
+    from math import sqrt
+
 from firmware_py.core.frozen import frozen
 from firmware_py.core.geometry import Circle
 
@@ -45,6 +54,12 @@ def as_shape(o: Shape | Circle) -> Shape:
     return o if isinstance(o, Shape) else from_circle(o)
 
 
+@cython.locals(x=cython.double, y=cython.double, n=cython.Py_ssize_t, m=cython.Py_ssize_t, i=cython.Py_ssize_t,
+               best=cython.double, ax=cython.double, ay=cython.double, bx=cython.double, by=cython.double,
+               ex=cython.double, ey=cython.double, l2=cython.double, wx=cython.double, wy=cython.double,
+               t=cython.double, qx=cython.double, qy=cython.double, d2=cython.double, ln=cython.double,
+               bqx=cython.double, bqy=cython.double, bex=cython.double, bey=cython.double, inside=cython.bint,
+               edge=cython.bint, vx=cython.double, vy=cython.double)
 def closest(vertices: tuple[Point, ...], x: float, y: float) -> tuple[float, float, float, float, bool]:
     """(qx, qy, ex, ey, inside): the skeleton's point nearest to (x, y); (ex, ey) the unit direction of
     the edge it lies on, or (0, 0) when it is a vertex (where the nearest point does not move as
@@ -55,7 +70,7 @@ def closest(vertices: tuple[Point, ...], x: float, y: float) -> tuple[float, flo
         vx, vy = vertices[0]
         return vx, vy, 0.0, 0.0, False
     best = math.inf
-    bq = (0.0, 0.0, 0.0, 0.0)
+    bqx = bqy = bex = bey = 0.0
     inside = n >= 3
     m = n if n >= 3 else 1
     for i in range(m):
@@ -76,25 +91,31 @@ def closest(vertices: tuple[Point, ...], x: float, y: float) -> tuple[float, flo
             qx, qy, edge = bx, by, False
         else:
             qx, qy, edge = ax + t * ex, ay + t * ey, True
-        d2 = (x - qx) ** 2 + (y - qy) ** 2
+        d2 = (x - qx) * (x - qx) + (y - qy) * (y - qy)
         if d2 < best:
             best = d2
             if edge:
-                ln = math.sqrt(l2)
-                bq = (qx, qy, ex / ln, ey / ln)
+                ln = sqrt(l2)
+                bqx, bqy, bex, bey = qx, qy, ex / ln, ey / ln
             else:
-                bq = (qx, qy, 0.0, 0.0)
+                bqx, bqy, bex, bey = qx, qy, 0.0, 0.0
     if inside:
         return x, y, 0.0, 0.0, True
-    return bq[0], bq[1], bq[2], bq[3], False
+    return bqx, bqy, bex, bey, False
 
 
+@cython.locals(x=cython.double, y=cython.double, qx=cython.double, qy=cython.double)
 def distance(vertices: tuple[Point, ...], x: float, y: float) -> float:
     """Distance from (x, y) to the skeleton (0 inside a polygon)."""
     qx, qy, _, _, inside = closest(vertices, x, y)
-    return 0.0 if inside else math.hypot(x - qx, y - qy)
+    return 0.0 if inside else sqrt((x - qx) * (x - qx) + (y - qy) * (y - qy))
 
 
+@cython.locals(p1x=cython.double, p1y=cython.double, q1x=cython.double, q1y=cython.double, p2x=cython.double,
+               p2y=cython.double, q2x=cython.double, q2y=cython.double, d1x=cython.double, d1y=cython.double,
+               d2x=cython.double, d2y=cython.double, rx=cython.double, ry=cython.double, a=cython.double,
+               e=cython.double, f=cython.double, c=cython.double, b=cython.double, den=cython.double,
+               s=cython.double, t=cython.double, cx=cython.double, cy=cython.double)
 def _seg_seg(p1x: float, p1y: float, q1x: float, q1y: float, p2x: float, p2y: float, q2x: float,
              q2y: float) -> tuple[float, float]:
     """(distance, s): the closest approach of segments P1Q1 and P2Q2, s in [0, 1] along P1Q1."""
@@ -105,7 +126,7 @@ def _seg_seg(p1x: float, p1y: float, q1x: float, q1y: float, p2x: float, p2y: fl
     e = d2x * d2x + d2y * d2y
     f = d2x * rx + d2y * ry
     if a <= 1e-18 and e <= 1e-18:
-        return math.hypot(rx, ry), 0.0
+        return sqrt(rx * rx + ry * ry), 0.0
     if a <= 1e-18:
         s, t = 0.0, min(max(f / e, 0.0), 1.0)
     else:
@@ -122,9 +143,13 @@ def _seg_seg(p1x: float, p1y: float, q1x: float, q1y: float, p2x: float, p2y: fl
             elif t > 1.0:
                 t, s = 1.0, min(max((b - c) / a, 0.0), 1.0)
     cx, cy = p1x + d1x * s - (p2x + d2x * t), p1y + d1y * s - (p2y + d2y * t)
-    return math.hypot(cx, cy), s
+    return sqrt(cx * cx + cy * cy), s
 
 
+@cython.locals(px=cython.double, py=cython.double, tx=cython.double, ty=cython.double, n=cython.Py_ssize_t,
+               m=cython.Py_ssize_t, i=cython.Py_ssize_t, best=cython.double, best_s=cython.double,
+               ax=cython.double, ay=cython.double, bx=cython.double, by=cython.double, d=cython.double,
+               s=cython.double, vx=cython.double, vy=cython.double)
 def path_distance(px: float, py: float, tx: float, ty: float, vertices: tuple[Point, ...]) -> tuple[float, float]:
     """(distance, s): how close the path P -> T comes to the skeleton, and where along it (s in [0, 1]).
     s > 0 means the closest approach is ahead of P (for a circle: its centre projects past P)."""
@@ -161,6 +186,8 @@ def skeleton_distance(a: tuple[Point, ...], b: tuple[Point, ...]) -> float:
     return best
 
 
+@cython.locals(px=cython.double, py=cython.double, ox=cython.double, oy=cython.double, ax=cython.double,
+               ay=cython.double)
 def convex_hull(points: list[Point]) -> tuple[Point, ...]:
     """Counter-clockwise convex hull (Andrew's monotone chain); collinear points dropped.
 
