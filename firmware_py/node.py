@@ -194,6 +194,10 @@ class ControllerNode:
         self._overload_window = max(1, round(self.params.runtime.overload_window_s / period_s))
         self._overload = False
         self.last: StepResult | None = None
+        #: the realtime loop's timing of the core step alone (a clock and a histogram it injects;
+        #: None: not timed, as in lockstep and the in-process loop)
+        self.clock = None
+        self.step_hist = None
         self.records: list[Record] = [] if keep_record else None  # type: ignore[assignment]
         self.telemetry = telemetry
         self._status_events = 0   # accumulated between CTRL_STATUS frames (status_every > 1)
@@ -595,8 +599,12 @@ class ControllerNode:
             self.audit.extend(self._scan_msgs)
         self._scan_new = False
         ticks_l, ticks_r = (fb.ticks_left, fb.ticks_right) if fb is not None else (0, 0)
+        clock = self.clock
+        t_step = clock() if clock is not None else 0.0
         res = step(self.params, self.state, Inputs(ticks_l, ticks_r, ranges, self.oracle, self._goal, stop),
                    self.period_s)
+        if clock is not None:
+            self.step_hist.add(clock() - t_step)
         self._goal = None
         if not (math.isfinite(res.command.left_rad_s) and math.isfinite(res.command.right_rad_s)):
             # never put a NaN/inf on the bus (it would not encode, and the loop would die): stop the

@@ -239,7 +239,7 @@ class LoopStats:
     exec_hist: Histogram | None = None
     lateness: Histogram | None = None
     #: the cycle split (realtime): drain + decode inputs / node.tick (step, the command encoded and
-    #: sent, the reports encoded) / the report frames sent
+    #: sent, the reports encoded) / the report frames sent; and the core step alone (within tick)
     phases: dict[str, Histogram] | None = None
     gc: GcMonitor | None = None
     arrivals: ArrivalClock | None = None
@@ -306,7 +306,8 @@ def run_realtime(link: BusLink, node: ControllerNode, stop: threading.Event, rec
     sched = FeedbackTrigger(node.period_s, link, node, trigger_ids) if trigger_ids else \
         (scheduler or Scheduler(node.period_s))
     stats = LoopStats()
-    stats.phases = {"drain": Histogram(), "tick": Histogram(), "send": Histogram()}
+    stats.phases = {"drain": Histogram(), "tick": Histogram(), "send": Histogram(), "step": Histogram()}
+    node.clock, node.step_hist = time.perf_counter, stats.phases["step"]   # the core step alone, inside "tick"
     stats.gc = GcMonitor()
     try:
         _realtime_loop(link, node, stop, rec, max_ticks, sched, stats, on_tick)

@@ -56,7 +56,7 @@ def test_realtime_loop_reports_drain_tick_and_send_phases():
     finally:
         bus.shutdown()
     d = stats.as_dict()
-    assert set(d["phases"]) == {"drain", "tick", "send"}
+    assert set(d["phases"]) == {"drain", "tick", "send", "step"}
     assert all(d["phases"][k]["n"] == 25 for k in d["phases"])
     assert d["exec"]["n"] == 25
     assert len(d["gc"]["collections_by_generation"]) == 3

@@ -4,11 +4,21 @@ from __future__ import annotations
 
 import math
 
+try:
+    import cython
+except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
+    from firmware_py.core import _cython as cython
+if cython.compiled:
+    from cython.cimports.libc.math import sqrt
+else:
+    from math import sqrt
+
 from firmware_py.core.frozen import frozen
 
 TWO_PI = 2.0 * math.pi
 
 
+@cython.locals(angle_rad=cython.double, a=cython.double)
 def wrap_angle(angle_rad: float) -> float:
     """Wrap an angle into ]-pi, pi], the interval the paper uses for theta_tilde (eq. 4)."""
     a = math.fmod(angle_rad, TWO_PI)
@@ -37,12 +47,16 @@ class Circle:
     radius: float
 
 
+@cython.locals(px=cython.double, py=cython.double, qx=cython.double, qy=cython.double, ox=cython.double,
+               oy=cython.double, dx=cython.double, dy=cython.double, l2=cython.double, t=cython.double,
+               tc=cython.double, ex=cython.double, ey=cython.double)
 def segment_distance(px: float, py: float, qx: float, qy: float, ox: float, oy: float) -> tuple[float, float]:
     """Distance from point O to segment PQ, and the projection parameter t of O on PQ (unclamped)."""
     dx, dy = qx - px, qy - py
     l2 = dx * dx + dy * dy
     if l2 == 0.0:
-        return math.hypot(ox - px, oy - py), 0.0
+        return sqrt((ox - px) * (ox - px) + (oy - py) * (oy - py)), 0.0
     t = ((ox - px) * dx + (oy - py) * dy) / l2
     tc = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
-    return math.hypot(ox - (px + tc * dx), oy - (py + tc * dy)), t
+    ex, ey = ox - (px + tc * dx), oy - (py + tc * dy)
+    return sqrt(ex * ex + ey * ey), t

@@ -25,6 +25,7 @@ keeps are only the most recent ``track_points_max``.
 
 from __future__ import annotations
 
+import functools
 import math
 
 try:
@@ -59,9 +60,11 @@ class Track:
     #: (x1, y1, x2, y2) when the points lie on a line: a wall (avoided as a segment, not a circle)
     segment: tuple[float, float, float, float] | None = None
 
-    @property
+    @functools.cached_property
     def shape(self) -> Circle | Shape:
-        """What avoidance goes around: the circle, or the capsule of radius 0 around the segment."""
+        """What avoidance goes around: the circle, or the capsule of radius 0 around the segment
+        (made once per track: cached_property fills the instance's dict, which frozen allows; not a
+        field, so eq, hash and replace() ignore it)."""
         s = self.segment
         return self.circle if s is None else Shape(((s[0], s[1]), (s[2], s[3])), 0.0)
 

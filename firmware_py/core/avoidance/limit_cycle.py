@@ -36,6 +36,11 @@ from __future__ import annotations
 
 import math
 
+try:
+    import cython
+except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
+    from firmware_py.core import _cython as cython
+
 from firmware_py.core.avoidance import shapes
 from firmware_py.core.avoidance.shapes import Shape
 from firmware_py.core.geometry import Circle, Pose, segment_distance, wrap_angle
@@ -52,6 +57,11 @@ def field(xn: float, yn: float, a: int) -> tuple[float, float]:
     return a * yn + xn * s, -a * xn + yn * s
 
 
+@cython.locals(r_c=cython.double, a=cython.double, qx=cython.double, qy=cython.double, ex=cython.double,
+               ey=cython.double, px=cython.double, py=cython.double, theta=cython.double, xn=cython.double,
+               yn=cython.double, s=cython.double, f=cython.double, g=cython.double, theta_d=cython.double,
+               ct=cython.double, st=cython.double, dot=cython.double, xd=cython.double, yd=cython.double,
+               fd=cython.double, gd=cython.double, n2=cython.double, omega_r_per_v=cython.double)
 def setpoint(pose: Pose, obstacle: Circle | Shape, r_c: float, a: int) -> tuple[float, float, float]:
     """(theta_d, theta_tilde, omega_r per unit v) for following the limit cycle at ``r_c``.
 
@@ -61,17 +71,18 @@ def setpoint(pose: Pose, obstacle: Circle | Shape, r_c: float, a: int) -> tuple[
     (the obstacle is static; see the module docstring for J_q). f^2 + g^2 = rho^2 (1 + s^2) vanishes
     only on the skeleton. Multiply the third value by the commanded v to get omega_r.
     """
+    px, py, theta = pose.x, pose.y, pose.theta
     if isinstance(obstacle, Circle):
         qx, qy, ex, ey = obstacle.x, obstacle.y, 0.0, 0.0
     else:
-        qx, qy, ex, ey, _ = shapes.closest(obstacle.vertices, pose.x, pose.y)
-    xn = (pose.x - qx) / r_c
-    yn = (pose.y - qy) / r_c
+        qx, qy, ex, ey, _ = shapes.closest(obstacle.vertices, px, py)
+    xn = (px - qx) / r_c
+    yn = (py - qy) / r_c
     s = 1.0 - xn * xn - yn * yn
     f = a * yn + xn * s
     g = -a * xn + yn * s
     theta_d = math.atan2(g, f)
-    ct, st = math.cos(pose.theta), math.sin(pose.theta)
+    ct, st = math.cos(theta), math.sin(theta)
     if ex != 0.0 or ey != 0.0:
         dot = ct * ex + st * ey
         ct, st = ct - dot * ex, st - dot * ey
@@ -81,7 +92,7 @@ def setpoint(pose: Pose, obstacle: Circle | Shape, r_c: float, a: int) -> tuple[
     gd = (-a - 2.0 * xn * yn) * xd + (s - 2.0 * yn * yn) * yd
     n2 = f * f + g * g
     omega_r_per_v = (f * gd - g * fd) / n2 if n2 > 1e-18 else 0.0
-    return theta_d, wrap_angle(theta_d - pose.theta), omega_r_per_v
+    return theta_d, wrap_angle(theta_d - theta), omega_r_per_v
 
 
 def hinders(pose: Pose, x_t: float, y_t: float, obstacle: Circle | Shape, r_cl_m: float,

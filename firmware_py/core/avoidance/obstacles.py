@@ -31,6 +31,15 @@ from __future__ import annotations
 
 import math
 
+try:
+    import cython
+except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
+    from firmware_py.core import _cython as cython
+if cython.compiled:
+    from cython.cimports.libc.math import sqrt
+else:
+    from math import sqrt
+
 from firmware_py.core.avoidance import shapes
 from firmware_py.core.avoidance.shapes import Shape
 from firmware_py.core.frozen import frozen
@@ -93,6 +102,37 @@ def _clip(wall: Shape, x: float, y: float, half_m: float) -> Shape | None:
     return Shape(((ax + t0 * ux, ay + t0 * uy), (ax + t1 * ux, ay + t1 * uy)), wall.radius_m)
 
 
+@cython.locals(rr=cython.double, epsilon_m=cython.double, floor=cython.double, far=cython.double,
+               n=cython.Py_ssize_t, i=cython.Py_ssize_t, j=cython.Py_ssize_t, dx=cython.double, dy=cython.double,
+               dist=cython.double, gap=cython.double, e=cython.double, circ_i=cython.bint)
+def _passages(shp: list, rad: list[float], skel: list, rr: float, epsilon_m: float, floor: float
+              ) -> tuple[list[float], list[tuple[int, int]]]:
+    """Each obstacle's margin after its narrow passages, and the closed pairs (see ``build``)."""
+    n = len(shp)
+    eps = [epsilon_m] * n
+    closed: list[tuple[int, int]] = []
+    far = 2.0 * (rr + epsilon_m)
+    for i in range(n):
+        si = shp[i]
+        circ_i = isinstance(si, Circle)
+        for j in range(i + 1, n):
+            sj = shp[j]
+            if circ_i and isinstance(sj, Circle):
+                dx, dy = si.x - sj.x, si.y - sj.y
+                dist = sqrt(dx * dx + dy * dy)
+            else:
+                dist = shapes.skeleton_distance(skel[i], skel[j])
+            gap = dist - rad[i] - rad[j]
+            if gap >= far:
+                continue
+            e = 0.5 * gap - rr
+            if e < floor:
+                closed.append((i, j))
+            else:
+                eps[i], eps[j] = min(eps[i], e), min(eps[j], e)
+    return eps, closed
+
+
 def build(tracks, robot_radius_m: float, epsilon_m: float, xi_m: float, terminal_clearance_m: float,
           target: tuple[float, float] | None) -> tuple[Obstacle, ...]:
     """The obstacles of these tracks: each track with its margin, then each group."""
@@ -106,25 +146,7 @@ def build(tracks, robot_radius_m: float, epsilon_m: float, xi_m: float, terminal
     # narrow passages: a pair the robot fits between only with a smaller margin shrinks both
     # margins so that their R_cl regions no longer overlap: eps = gap / 2 - R_r; below the floor the
     # pair is closed (a group, when both are circles)
-    eps = [epsilon_m] * n
-    closed: list[tuple[int, int]] = []
-    far = 2.0 * (rr + epsilon_m)
-    for i in range(n):
-        si = shp[i]
-        for j in range(i + 1, n):
-            sj = shp[j]
-            if isinstance(si, Circle) and isinstance(sj, Circle):
-                dist = math.hypot(si.x - sj.x, si.y - sj.y)
-            else:
-                dist = shapes.skeleton_distance(skel[i], skel[j])
-            gap = dist - rad[i] - rad[j]
-            if gap >= far:
-                continue
-            e = 0.5 * gap - rr
-            if e < floor:
-                closed.append((i, j))
-            else:
-                eps[i], eps[j] = min(eps[i], e), min(eps[j], e)
+    eps, closed = _passages(shp, rad, skel, rr, epsilon_m, floor)
     out: list[Obstacle] = []
     for i, t in enumerate(tracks):
         e, term = margin_for(shp[i], target, rr, eps[i], xi_m, terminal_clearance_m)
