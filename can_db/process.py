@@ -32,6 +32,22 @@ def request_realtime(cpu: int | None = None, priority: int = 50) -> list[str]:
     return notes
 
 
+def cpus() -> int:
+    """The CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def realtime_helps() -> bool:
+    """Would SCHED_FIFO for a SIL run's nodes help here: permitted, and at least two CPUs. On one CPU
+    the nodes at SCHED_FIFO leave the run's other processes (the fault forwarder, the bus recorder,
+    a tool taking a link down) the kernel's 5 % of RT throttling: measured in the one-vCPU VM, the
+    forwarder fell behind until the run timed out."""
+    return cpus() >= 2 and realtime_permitted()
+
+
 def realtime_permitted() -> bool:
     """Can this process's children get SCHED_FIFO? (Tried on this process and undone.)"""
     try:

@@ -114,6 +114,12 @@ class Record:
                    len(f) > 18 and f[18] == "1", tuple(int(v) for v in f[19:19 + len(WORK_PARTS)]))
 
 
+def _core_build() -> str:
+    """How this process runs the core (compiled or pure Python: firmware_py.core.build)."""
+    from firmware_py import core
+    return core.build()["summary"]
+
+
 def bus_params(params: Params, counter_bits: int | None = None) -> Params:
     """The parameters as the controller must use them behind the DBC: the adapter's encoder counter
     width (lcnav's ENCODERS carry 24 bits), and a check that beams, ranges and speeds fit the frames."""
@@ -675,4 +681,6 @@ class ControllerNode:
                 "partial_scans": self.partial_scans, "goals_rejected": self.goals_rejected,
                 "feedback_implausible": self.implausible, "auth_failures": self.auth_failures
                 + (self.auth.verifier.rejected_mac + self.auth.verifier.rejected_stale if self.auth else 0),
-                "faults_raised": self._fault_count, "last_fault": self.last_fault_text, "base": self.base.summary()}
+                "faults_raised": self._fault_count, "last_fault": self.last_fault_text, "base": self.base.summary(),
+                "stale_samples": self.stale_samples, "missed_deadlines": self.missed,
+                "overload_ticks": self.overload_ticks, "core": _core_build()}

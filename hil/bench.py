@@ -22,6 +22,7 @@ can be had (realtime).
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import multiprocessing
 import os
@@ -120,12 +121,18 @@ def _timed_run(source: str, rate: float) -> tuple[list[float], list[int], str, f
         times.append(perf() - t)
         return r
     node_mod.step = timed
+    # the collector off while timed: this harness keeps every tick's record and trace row, which the
+    # controller writes out and drops, and a full collection over them would land in some step (the
+    # controller's own collections are in the realtime report's gc figures)
+    gc.collect()
+    gc.disable()
     try:
         t0 = perf()
         run = run_closed_loop(sc, params, rate)
         wall = perf() - t0
     finally:
         node_mod.step = real
+        gc.enable()
     work = [sum(r.work) for r in run.records]
     return times, work, run.outcome, wall, len(run.records) / rate
 
@@ -207,27 +214,61 @@ def classify_stops(records) -> dict[str, Any]:
 
 
 def _realtime_world(source: str, rate: float, iface: str, channel: str, out: Path, rt: bool,
-                    time_limit_s: float | None) -> dict[str, Any]:
+                    time_limit_s: float | None, base: str = "lcnav") -> dict[str, Any]:
+    import dataclasses
+
     from firmware_py.node import Record
+    from firmware_py.params import params_from_tables
     from hil.loop import controller_params, run_closed_loop
     from hil.sil import run_sil
     from hil.worlds import load_source
     sc = load_source(source)
-    params = controller_params(sc)
-    lockstep = run_closed_loop(sc, params, rate, time_limit_s).outcome
-    d = out / f"{source.replace('/', '_').replace(':', '_')}@{rate:g}"
+    params = params_from_tables(base=controller_params(sc), base_table={"profile": base})
+    lockstep = run_closed_loop(dataclasses.replace(sc, base=params.base), params, rate, time_limit_s).outcome
+    d = out / f"{source.replace('/', '_').replace(':', '_')}@{rate:g}-{base}"
     s = run_sil(Path(source), params, iface, channel, "realtime", rate, d, time_limit_s, rt=rt)
     si = s["sil"]
     cs = si.get("controller_stats") or {}
     recs = [Record.parse(line) for line in (d / "controller.csv").read_text().splitlines()[1:] if line]
     step = (cs.get("phases") or {}).get("step") or {}
-    return {"world": source, "rate_hz": rate, "outcome": s["outcome"], "lockstep_outcome": lockstep,
+    return {"world": source, "rate_hz": rate, "base": base, "outcome": s["outcome"], "lockstep_outcome": lockstep,
             "overruns": cs.get("overruns"), "skipped": cs.get("skipped"),
             "step_us": {"p50": step.get("p50_us"), "p99": step.get("p99_us"), "max": step.get("max_us")},
             "work": {k: (s.get("work_units") or {}).get(k) for k in ("p99", "max")},
             "feedback_implausible": cs.get("feedback_implausible"), "safe_stop": classify_stops(recs),
             "plant_late_periods": si.get("plant_late_periods"), "plant_stalled_periods": si.get("plant_stalled_periods"),
-            "bus_log_complete": (si.get("bus_log") or {}).get("complete"), "rt": si.get("rt"), "out": str(d)}
+            "command_gap_ms": command_gap_ms(d / "bus.log", params),
+            "bus_log_complete": (si.get("bus_log") or {}).get("complete"), "rt": si.get("rt"),
+            "controller_core": cs.get("core"), "out": str(d)}
+
+
+#: the controller's command frames per base profile: the base stops (lcnav, AgileX) or its watchdog
+#: fires (ODrive, 0.2 s as commissioned) when they stop coming
+COMMAND_FRAMES = {"lcnav": ("WHEEL_CMD",), "odrive": ("Left_Set_Input_Vel", "Right_Set_Input_Vel"),
+                  "agilex": ("MOTION_COMMAND",)}
+
+
+def command_gap_ms(log: Path, params) -> float | None:
+    """The longest interval between two of the controller's command frames on the bus (each ID), from
+    the recorder's log: how long the base went without a command (the ODrive watchdog's measure)."""
+    import can
+
+    from can_db.bases import build_database
+    from can_db.codec import Codec
+    codec = Codec(build_database(params.base))
+    ids = {codec.frame_id(n) for n in COMMAND_FRAMES[params.base.profile]}
+    last: dict[int, float] = {}
+    worst = 0.0
+    try:
+        for m in can.LogReader(str(log)):
+            if m.arbitration_id in ids:
+                t0 = last.get(m.arbitration_id)
+                if t0 is not None:
+                    worst = max(worst, m.timestamp - t0)
+                last[m.arbitration_id] = m.timestamp
+    except (OSError, ValueError):
+        return None
+    return round(worst * 1e3, 1) if last else None
 
 
 def _spinners(n: int) -> list[multiprocessing.Process]:
@@ -243,13 +284,13 @@ def _spin() -> None:
 
 
 def bench_realtime(sources: list[str], rates: list[float], iface: str, channel: str, out: Path, load: int,
-                   rt: bool, time_limit_s: float | None, echo=print) -> dict[str, Any]:
+                   rt: bool, time_limit_s: float | None, echo=print, base: str = "lcnav") -> dict[str, Any]:
     spin = _spinners(load)
     worlds = []
     try:
         for r in rates:
             for src in sources:
-                w = _realtime_world(src, r, iface, channel, out, rt, time_limit_s)
+                w = _realtime_world(src, r, iface, channel, out, rt, time_limit_s, base)
                 worlds.append(w)
                 echo(_line(w))
     finally:
@@ -257,7 +298,8 @@ def bench_realtime(sources: list[str], rates: list[float], iface: str, channel: 
             p.terminate()
     bad = [w for w in worlds if w["safe_stop"]["unexplained"] or
            (w["lockstep_outcome"] == "reached" and w["outcome"] != "reached")]
-    return {"what": "realtime", "machine": machine(), "core": build(), "bus": f"{iface}:{channel}", "load": load,
+    return {"what": "realtime", "machine": machine(), "core": build(), "bus": f"{iface}:{channel}", "base": base,
+            "load": load,
             "rt": rt, "worlds": worlds,
             "totals": {"runs": len(worlds), "overruns": sum(w["overruns"] or 0 for w in worlds),
                        "unexplained_safe_stop_ticks": sum(w["safe_stop"]["unexplained"] for w in worlds),
@@ -271,7 +313,8 @@ def _line(w: dict[str, Any]) -> str:
     st = w["safe_stop"]
     return (f"{w['world']} @ {w['rate_hz']:g} Hz: {w['outcome']} (lockstep {w['lockstep_outcome']}), overruns "
             f"{w['overruns']}, skipped {w['skipped']}, step p50/p99/max {w['step_us']['p50']}/{w['step_us']['p99']}/"
-            f"{w['step_us']['max']} us, work max {w['work']['max']}, implausible {w['feedback_implausible']}, "
+            f"{w['step_us']['max']} us, work max {w['work']['max']}, longest command gap {w['command_gap_ms']} ms, "
+            f"implausible {w['feedback_implausible']}, "
             f"SAFE_STOP during the run {st['unexplained']} {st['during'] or ''}")
 
 
@@ -280,7 +323,8 @@ def _line(w: dict[str, Any]) -> str:
 def markdown(rep: dict[str, Any]) -> str:
     lines = [f"# hil.bench {rep['what']}", "", f"Machine: {rep['machine']}; core: {rep['core']}.", ""]
     if rep["what"] == "step":
-        lines += [f"Each tick's core step timed in the in-process loop, the minimum of {rep['repeat']} runs.", "",
+        lines += [f"Each tick's core step timed in the in-process loop, the minimum of {rep['repeat']} runs "
+                  "(the garbage collector off while timed: the harness keeps every tick's record).", "",
                   "| rate | worlds | ticks | step p50 µs | p99 µs | max µs (world) | work max (world) | loop × real time (median) | goals |",
                   "|---|---|---|---|---|---|---|---|---|"]
         for r, b in rep["by_rate"].items():
@@ -300,18 +344,19 @@ def markdown(rep: dict[str, Any]) -> str:
                          f"{w['step_us']['p99']} | {w['step_us']['max']} | {w['work']['p99']} | {w['work']['max']} |")
     else:
         t = rep["totals"]
-        lines += [f"Realtime SIL on {rep['bus']}, {rep['load']} spinning process(es) beside it, SCHED_FIFO "
+        lines += [f"Realtime SIL on {rep['bus']} (base {rep.get('base', 'lcnav')}), {rep['load']} spinning process(es) "
+                  "beside it, SCHED_FIFO "
                   f"{'on' if rep['rt'] else 'off'}. Runs {t['runs']}: reached {t['reached']} (lockstep "
                   f"{t['lockstep_reached']}), overruns {t['overruns']}, feedback rejected as implausible "
                   f"{t['feedback_implausible']}, SAFE_STOP ticks with no explanation {t['unexplained_safe_stop_ticks']}; "
                   f"failed: {', '.join(t['failed']) or 'none'}.", "",
-                  "| world | rate | outcome (lockstep) | overruns | skipped | step p50 / p99 / max µs | work max | implausible | SAFE_STOP start / during (causes) / after |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "| world | rate | outcome (lockstep) | overruns | skipped | step p50 / p99 / max µs | work max | longest command gap ms | implausible | SAFE_STOP start / during (causes) / after |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for w in rep["worlds"]:
             st = w["safe_stop"]
             lines.append(f"| {w['world']} | {w['rate_hz']:g} | {w['outcome']} ({w['lockstep_outcome']}) | {w['overruns']} | "
                          f"{w['skipped']} | {w['step_us']['p50']} / {w['step_us']['p99']} / {w['step_us']['max']} | "
-                         f"{w['work']['max']} | {w['feedback_implausible']} | {st['start_up']} / {st['unexplained']} "
+                         f"{w['work']['max']} | {w['command_gap_ms']} | {w['feedback_implausible']} | {st['start_up']} / {st['unexplained']} "
                          f"{st['during'] or ''} / {st['after_the_run']} |")
     return "\n".join(lines) + "\n"
 
@@ -330,6 +375,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--load", type=cliargs.non_negative_int, default=0, metavar="N",
                    help="realtime: N spinning processes beside each run (2: both cores of this machine busy)")
     p.add_argument("--rt", choices=("auto", "on", "off"), default="auto", help="realtime: as hil.sil --rt")
+    p.add_argument("--base", choices=("lcnav", "odrive", "agilex"), default="lcnav", help="realtime: the base profile")
     p.add_argument("--time-limit", type=cliargs.positive, metavar="S", help="simulated seconds per run (default: the world's)")
     p.add_argument("--check", action="store_true", help="realtime: exit 1 on a SAFE_STOP with no explanation, or a "
                                                         "world lockstep reaches and real time does not")
@@ -349,7 +395,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.what == "step":
         rep = bench_step(sources, rates, a.repeat, a.jobs)
     else:
-        from can_db.process import realtime_permitted
+        from can_db.process import realtime_helps
         from hil.sil import VCAN_HELP, in_private_netns, reexec_in_netns, resolve_bus
         bus = resolve_bus(a.bus)
         if bus is None:
@@ -361,8 +407,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"error: {VCAN_HELP}", file=sys.stderr)
                 return 3
             return rc
-        rt = a.rt == "on" or (a.rt == "auto" and realtime_permitted())
-        rep = bench_realtime(sources, rates, bus[0], bus[1], out, a.load, rt, a.time_limit)
+        rt = a.rt == "on" or (a.rt == "auto" and realtime_helps())
+        rep = bench_realtime(sources, rates, bus[0], bus[1], out, a.load, rt, a.time_limit, base=a.base)
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.json").write_text(json.dumps(rep, indent=1) + "\n", encoding="utf-8")
     md = markdown(rep)

@@ -629,6 +629,7 @@ def main(argv: list[str] | None = None) -> int:
     f.add_argument("--faults", required=True, metavar="SPEC")
     f.add_argument("--config", type=Path, help="params TOML whose [base] describes the bus (frame names in SPEC)")
     f.add_argument("--stats", type=Path, help="write the layer's counts and the links' counters here at exit")
+    f.add_argument("--rt", action="store_true", help="SCHED_FIFO (the simulated bus keeps up with the nodes at theirs)")
     a = p.parse_args(argv)
     if a.cmd == "campaign":
         cliargs.check_out_dir(p, a.out)
@@ -662,6 +663,9 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    if a.rt:
+        from can_db.process import request_realtime
+        request_realtime()
     try:
         stats = forward(akw, bkw, a.faults, db, stop, ready=lambda: print("READY", flush=True))
     except (can.CanError, OSError) as e:

@@ -29,7 +29,7 @@ import can
 
 from can_db import cliargs
 from can_db.bases import build_database
-from can_db.process import realtime_permitted
+from can_db.process import realtime_helps
 from can_db.report import switch_table
 from firmware_py.node import RECORD_COLUMNS, Record, bus_params
 from firmware_py.params import ConfigError, params_to_toml
@@ -232,7 +232,8 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
             b_channel, b_port = second_bus(iface, channel)
             fwd_cmd = [sys.executable, "-m", "hil.faults", "forward", "-a", f"{iface}:{channel}", "-b",
                        f"{iface}:{b_channel}" + (f":{b_port}" if b_port else ""), "--faults", faults,
-                       "--config", str(out / "params.toml"), "--stats", str(out / "forwarder.json")]
+                       "--config", str(out / "params.toml"), "--stats", str(out / "forwarder.json")] + \
+                (["--rt"] if rt else [])
             forwarder = subprocess.Popen(fwd_cmd, stdout=subprocess.PIPE, stderr=open(out / "forwarder.stderr", "w"),
                                          text=True, env=env)
             _wait_ready(forwarder, "the fault forwarder")
@@ -353,8 +354,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--trigger", choices=("period", "feedback"), default="period",
                    help="the controller's --trigger (realtime): fixed deadlines, or on the base's feedback")
     p.add_argument("--rt", choices=("auto", "on", "off"), default="auto",
-                   help="realtime: run the controller and the plant at SCHED_FIFO (their --rt), so other "
-                        "work on the machine cannot delay their periods; auto (default): when permitted")
+                   help="realtime: run the controller, the plant and the fault forwarder at SCHED_FIFO (their "
+                        "--rt), so other work on the machine cannot delay their periods; auto (default): when "
+                        "permitted and there are at least two CPUs (on one they starve the run's other processes)")
     a = p.parse_args(argv)
     cliargs.check_out_dir(p, a.out)
     try:
@@ -382,7 +384,7 @@ def main(argv: list[str] | None = None) -> int:
         s = run_sil(Path(a.scenario), params, bus[0], bus[1], a.mode, a.rate, out, a.time_limit, a.bitrate,
                     a.kill_controller_after, a.kill_signal, a.log_rcvbuf, a.stall_logger, a.kill_plant_after, echo=print,
                     emulation=a.emulation, trigger=a.trigger, faults=a.faults,
-                    rt=a.mode == "realtime" and (a.rt == "on" or (a.rt == "auto" and realtime_permitted())))
+                    rt=a.mode == "realtime" and (a.rt == "on" or (a.rt == "auto" and realtime_helps())))
     except (RuntimeError, OSError, can.CanError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 3

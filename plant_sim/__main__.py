@@ -75,7 +75,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--watchdog-ms", type=cliargs.non_negative, default=100.0, metavar="MS",
                    help="realtime: the base's loop watchdog (0: off); it fires when the loop stalls this long")
     p.add_argument("--rt", action="store_true", help="SCHED_FIFO and gc.freeze() (realtime; warns if not permitted)")
-    p.add_argument("--priority", type=cliargs.priority, default=45, help="SCHED_FIFO priority with --rt (default 45)")
+    p.add_argument("--priority", type=cliargs.priority, default=50,
+                   help="SCHED_FIFO priority with --rt (default 50, the controller's: a slow controller tick "
+                        "must not hold the simulated base's period)")
     p.add_argument("--out", type=Path, default=Path("out") / "plant", help="output directory")
     a = p.parse_args(argv)
     cliargs.check_out_dir(p, a.out)
