@@ -192,6 +192,8 @@ class ControllerNode:
         self.partial_scans = 0
         self.goals_rejected = 0
         self.implausible = 0
+        self.recovered = 0               #: rejected streams taken back (``_plausible_again``)
+        self._chain = None               #: (first, its sums, last, its sums) of the run since a rejection
         self.auth_failures = 0
         self.overruns = 0
         self.missed = 0                  #: deadlines that got no tick (``begin``)
@@ -493,8 +495,36 @@ class ControllerNode:
                 return self._consistent(h, hc, s, cum) if h is not ref else ""
         return ""
 
+    def _plausible_again(self, s: Feedback, cum: tuple[float, float, float, float]) -> bool:
+        """A rejected sample: does it end a run of samples that have followed the commands among
+        themselves for the baseline (0.2 s), whose jump from the last accepted one a transport delay
+        of up to ``feedback_delay_max_s`` explains? Then the feedback is plausible again and taken
+        back (a base's frames held up in a starved forwarder and sent in a burst were rejected, and
+        before this the controller never drove again). A larger jump (a base that rebooted, frames
+        replayed from long ago) is never taken back."""
+        delay = self.params.runtime.feedback_delay_max_s
+        ch = self._chain
+        if ch is None or self._consistent(ch[2], ch[3], s, cum):
+            self._chain = ch = (s, cum, s, cum)       # a new run starts here
+        else:
+            self._chain = ch = (ch[0], ch[1], s, cum)
+        if delay <= 0.0 or self._fb is None or s.k - ch[0].k < self._baseline:
+            return False
+        # the last accepted sample may have been measured up to ``delay`` before its stamp: the wheels
+        # then also travelled under the commands of that time (in their direction only: a wheel that
+        # runs against its command is never explained by a delay)
+        a = self._fb.k
+        before = self._cum_at(a - max(1, math.ceil(delay / self.period_s - 1e-9)))
+        if before is None:
+            return False
+        c = self._fb_cum
+        widen = (min(0.0, c[0] - before[0]), max(0.0, c[1] - before[1]), min(0.0, c[2] - before[2]),
+                 max(0.0, c[3] - before[3]))
+        return not self._consistent(self._fb, self._fb_cum, ch[0], ch[1], widen)
+
     def _consistent(self, ref: Feedback, ref_cum: tuple[float, float, float, float], s: Feedback,
-                    cum: tuple[float, float, float, float]) -> str:
+                    cum: tuple[float, float, float, float],
+                    widen: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)) -> str:
         a, b = ref.k, s.k   # the commands of periods a .. b-1 moved the wheels between the two samples
         if b < a:
             return "older than the last accepted sample"
@@ -518,8 +548,8 @@ class ControllerNode:
             if d >= half:
                 d -= m
             travel = d / tpr
-            lo = cum[lo_i] - ref_cum[lo_i] - slack
-            hi = cum[hi_i] - ref_cum[hi_i] + slack
+            lo = cum[lo_i] - ref_cum[lo_i] - slack + widen[lo_i]
+            hi = cum[hi_i] - ref_cum[hi_i] + slack + widen[hi_i]
             if lo > 0.0:
                 lo = max(0.0, lo - short)
             if hi < 0.0:
@@ -537,12 +567,19 @@ class ControllerNode:
                 self.stale_samples += 1     # it waited longer than the command record reaches: too old to use
                 continue
             why = self._plausible(s, cum)
-            if why:
+            if why and not self._plausible_again(s, cum):
                 self.implausible += 1
                 faults |= FAULT_ENC_REJECTED
                 self._raise(BaseFault(SRC_FEEDBACK_IMPLAUSIBLE, AXIS_BASE, text=f"feedback rejected: {why}",
                                       blocking=False))
                 continue
+            if why:
+                self.recovered += 1
+                self._fb_history.clear()      # the references before the jump are of the old stream
+                self._raise(BaseFault(SRC_FEEDBACK_IMPLAUSIBLE, AXIS_BASE, code=1, blocking=False,
+                                      text="feedback plausible again: it has followed the commands for "
+                                           f"{(s.k - self._chain[0].k) * self.period_s:.2f} s since it was rejected"))
+            self._chain = None
             self._fb, self._fb_cum = s, cum
             h = self._fb_history
             h.append((s, cum))
@@ -679,7 +716,8 @@ class ControllerNode:
         """Counters for the stats file: what was rejected, lost, implausible, and the base's state."""
         return {"malformed": self.malformed, "e2e_errors": self.e2e_errors, "lost_frames": self.lost_frames,
                 "partial_scans": self.partial_scans, "goals_rejected": self.goals_rejected,
-                "feedback_implausible": self.implausible, "auth_failures": self.auth_failures
+                "feedback_implausible": self.implausible, "feedback_recovered": self.recovered,
+                "auth_failures": self.auth_failures
                 + (self.auth.verifier.rejected_mac + self.auth.verifier.rejected_stale if self.auth else 0),
                 "faults_raised": self._fault_count, "last_fault": self.last_fault_text, "base": self.base.summary(),
                 "stale_samples": self.stale_samples, "missed_deadlines": self.missed,

@@ -158,6 +158,13 @@ class RuntimeParams:
     feedback_tolerance_rad_s: float = _f(2.0, 0.0, 1e4, doc="feedback plausibility: how far a wheel may run from "
                                                              "what it was commanded, for up to feedback_lag_s")
     feedback_lag_s: float = _f(0.1, 0.0, 10.0, doc="feedback plausibility: how long a wheel may take to follow a command")
+    feedback_delay_max_s: float = _f(0.25, 0.0, 10.0,
+                                     doc="feedback plausibility: after rejections, a stream that follows the "
+                                         "commands again for 0.2 s is taken back when its jump from the last "
+                                         "accepted sample is what the commands of this much time before it "
+                                         "explain (its frames were held up and sent in a burst); a larger "
+                                         "jump, or one against the commands (a reboot, a replay, a wheel "
+                                         "wired backwards), never is (0: never take a stream back)")
     overload_missed_ratio: float = _f(0.5, 0.0, 1.0, lo_open=True,
                                       doc="SAFE_STOP (CTRL_FAULT 'overload') while more than this share of "
                                           "the deadlines of the last overload_window_s got no tick; it ends "

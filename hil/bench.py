@@ -197,12 +197,14 @@ def _goals(goals: dict[str, float], measured: dict[str, float]) -> dict[str, Any
 
 def classify_stops(records) -> dict[str, Any]:
     """SAFE_STOP ticks of a run: before the robot first moved (start-up: waiting for the base), after
-    it last moved or reached the goal (the run is over), and between, by the cause CTRL_FAULT named
-    (none of those has an explanation in a run with nothing injected)."""
+    it reached the goal (the run is over), and between, by the cause CTRL_FAULT named (none of those
+    has an explanation in a run with nothing injected)."""
     from firmware_py.bases import SOURCE_NAMES
     modes = [r.mode.name for r in records]
     first = next((i for i, m in enumerate(modes) if m in MOVING), len(modes))
-    last = max((i for i, m in enumerate(modes) if m in MOVING or m == "GOAL_REACHED"), default=-1)
+    # the run is over at the goal; a run that did not get there ends when the records do (a robot
+    # that stopped for good before is stopped during the run)
+    last = next((i for i, m in enumerate(modes) if m == "GOAL_REACHED"), len(modes) - 1)
     during: dict[str, int] = {}
     for r in records[first:last + 1]:
         if r.mode.name == "SAFE_STOP":

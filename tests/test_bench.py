@@ -40,6 +40,8 @@ def test_safe_stops_before_the_robot_moves_and_after_the_run_are_explained_the_r
     assert c["start_up"] == 2 and c["after_the_run"] == 2
     assert c["during"] == {"feedback lost": 1, "overload": 1} and c["unexplained"] == 2
     assert bench.classify_stops([_rec(0, S, 11)] * 3)["start_up"] == 3     # never moved: all start-up
+    stuck = bench.classify_stops([_rec(0, S, 11), _rec(1, A), _rec(2, S, 7), _rec(3, S, 7)])
+    assert stuck["during"] == {"feedback implausible": 2} and stuck["after_the_run"] == 0   # no goal: not over
 
 
 def test_step_bench_reports_every_world_and_the_goals(tmp_path):

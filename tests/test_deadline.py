@@ -17,6 +17,8 @@ from firmware_py.node import ControllerNode
 from firmware_py.runtime import ArrivalClock
 from firmware_py.core.step import Target
 from plant_sim import load_scenario
+from can_db.bases.lcnav import Encoders
+from can_db.codec import Codec
 from plant_sim.node import PlantNode
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -227,3 +229,66 @@ def test_a_few_late_ticks_are_no_overload():
     from firmware_py.node import FAULT_OVERLOAD
     ctrl, _, modes = starved_run(bursts(seed=3, n=2600, every=25, longest=8))
     assert not any(r.fault_bits & FAULT_OVERLOAD for r in ctrl.records)
+
+
+def _delayed_then_on_time(delay_from: int, delay_to: int, delay: int, *, jump: int = 0, n: int = 2600,
+                          delay_max_s: float | None = None):
+    """The base's feedback frames of ticks ``delay_from`` .. ``delay_to`` arrive ``delay`` periods late
+    (a forwarder that fell behind), each stamped with the period it was read in; then it catches up
+    (what it held, in order, in one tick) and they are on time again.
+    ``jump``: ticks added to the encoder counters from ``delay_to`` on (a stream that jumped)."""
+    params = Params()
+    if delay_max_s is not None:
+        from firmware_py.params import params_from_tables
+        params = params_from_tables(base=params, runtime={"feedback_delay_max_s": delay_max_s})
+    ctrl = ControllerNode(params, T, start=Pose(*SC.start), target=Target(*SC.target))
+    plant = PlantNode(SC, T, base=params.base)
+    late: dict[int, list] = {}
+    modes = []
+    enc = ctrl.codec.frame_id("ENCODERS")
+    codec = Codec()
+    for k in range(n):
+        ctrl.begin(k)
+        for f in plant.frames():
+            if f.arbitration_id == enc and jump and k >= delay_to:
+                e = codec.decode(f)
+                f = codec.encode(Encoders((e.ticks_left + jump) % (1 << 24), (e.ticks_right + jump) % (1 << 24),
+                                          e.counter), strict=False)
+            if f.arbitration_id == enc and delay_from <= k < delay_to:
+                late.setdefault(k + delay, []).append(f)
+                continue
+            if f.arbitration_id == enc and k == delay_to:     # it catches up: what it held, in order
+                for kk in sorted(late):
+                    for g in late.pop(kk):
+                        ctrl.receive(g, k)
+            ctrl.receive(f, k)
+        for f in late.pop(k, []):
+            ctrl.receive(f, k)
+        for f in ctrl.tick():
+            plant.receive(f)
+        modes.append(ctrl.records[-1].mode)
+        if modes[-1] == Mode.GOAL_REACHED or plant.advance():
+            break
+    return ctrl, modes
+
+
+def test_feedback_that_was_late_and_comes_on_time_again_is_taken_back():
+    """ENCODERS 150 ms late for 4 s (a forwarder that fell behind), then on time: the on-time samples
+    are judged against references stamped 150 ms after they were measured, the wheels seem to outrun
+    their commands, and they are rejected; without taking a stream back (feedback_delay_max_s = 0,
+    what the controller did before) every later one was too and the robot never drove again. The
+    stream follows the commands and its jump is what 150 ms of delay explains: taken back, the robot
+    drives on to the goal."""
+    ctrl, modes = _delayed_then_on_time(300, 700, 15)
+    assert 0 < ctrl.implausible < 100 and ctrl.recovered >= 1, ctrl.last_fault_text
+    assert modes[-1] == Mode.GOAL_REACHED
+    never, modes = _delayed_then_on_time(300, 700, 15, delay_max_s=0.0)
+    assert never.recovered == 0 and never.implausible > 1000 and modes[-1] == Mode.SAFE_STOP
+
+
+def test_a_stream_that_jumped_is_never_taken_back():
+    """Counters that jump by far more than any delay explains (a base that rebooted, frames replayed
+    from long ago): rejected for good, the robot stays stopped (restart the controller)."""
+    ctrl, modes = _delayed_then_on_time(300, 700, 1, jump=4000)
+    assert ctrl.recovered == 0 and ctrl.implausible > 100
+    assert modes[-1] == Mode.SAFE_STOP

@@ -130,14 +130,17 @@ def test_both_processes_survive_the_interface_going_down_and_reach_the_goal(tmp_
 
 
 def test_sil_through_the_fault_forwarder_vcan0_to_vcan1(tmp_path):
+    """At 20 Hz: in the one-vCPU VM the controller, the plant and the Python forwarder between them do
+    not all fit 100 Hz periods; the controller then stops for overload (it says so) and the run
+    times out. 20 Hz leaves the forwarder room, which is what is tested here, not the rate."""
     out = tmp_path / "fwd"
     r = subprocess.run([sys.executable, "-m", "hil.sil", str(ROOT / "hil" / "scenarios" / "paper.toml"), "--bus", "vcan0",
-                        "--mode", "realtime", "--faults", "drop:p=0.2;seed=1", "--out", str(out)], cwd=ROOT,
-                       capture_output=True, text=True, timeout=600)
+                        "--mode", "realtime", "--rate", "20", "--faults", "drop:p=0.2;seed=1", "--out", str(out)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["outcome"] == "reached"
-    assert s["sil"]["faults"]["counts"]["dropped"] > 1000
+    assert s["sil"]["faults"]["counts"]["dropped"] > 300
     assert s["sil"]["controller_stats"]["lost_frames"] > 0
 
 
