@@ -193,6 +193,7 @@ class ControllerNode:
         self.goals_rejected = 0
         self.implausible = 0
         self.recovered = 0               #: rejected streams taken back (``_plausible_again``)
+        self.rejection_texts = ["", ""]  #: why the first and the latest rejected sample were
         self._chain = None               #: (first, its sums, last, its sums) of the run since a rejection
         self.auth_failures = 0
         self.overruns = 0
@@ -228,7 +229,7 @@ class ControllerNode:
         #: (lo, hi) wheel speeds of each period over the lag window [rad/s]
         self._cmd_l: list[tuple[float, float]] = []
         self._cmd_r: list[tuple[float, float]] = []
-        self._w_peak = 0.0
+        self._peak = array("d", [0.0]) * _RING   #: each period's largest commanded wheel speed (lag window)
         self._lag_ticks = max(1, math.ceil(rt.feedback_lag_s / period_s - 1e-9))
         self._baseline = max(20, math.ceil(0.2 / period_s), math.ceil(3.0 * (fb_period or 0.0) / period_s))
         self._cum = [array("d", [0.0]) * _RING for _ in range(4)]   # lo_l, hi_l, lo_r, hi_r
@@ -458,7 +459,7 @@ class ControllerNode:
         lo_l, hi_l = min(x[0] for x in ls), max(x[1] for x in ls)
         lo_r, hi_r = min(x[0] for x in rs), max(x[1] for x in rs)
         #: the largest wheel speed commanded over the lag window (the jitter allowance's scale)
-        self._w_peak = max(-lo_l, hi_l, -lo_r, hi_r)
+        self._peak[self._cum_k % _RING] = max(-lo_l, hi_l, -lo_r, hi_r)
         T = self.period_s
         i, j = self._cum_k % _RING, (self._cum_k + 1) % _RING
         c = self._cum
@@ -510,17 +511,29 @@ class ControllerNode:
             self._chain = ch = (ch[0], ch[1], s, cum)
         if delay <= 0.0 or self._fb is None or s.k - ch[0].k < self._baseline:
             return False
-        # the last accepted sample may have been measured up to ``delay`` before its stamp: the wheels
-        # then also travelled under the commands of that time (in their direction only: a wheel that
-        # runs against its command is never explained by a delay)
-        a = self._fb.k
-        before = self._cum_at(a - max(1, math.ceil(delay / self.period_s - 1e-9)))
+        # the jump to the run's first sample, against the last accepted one and against the baseline's
+        # reference before it (a wheel running against its command shows there, not between two
+        # samples), each widened by what its sample's stamp may lag its measurement
+        refs = [(self._fb, self._fb_cum)]
+        for h, hc in reversed(self._fb_history):
+            if h.k <= ch[0].k - self._baseline:
+                if h is not self._fb:
+                    refs.append((h, hc))
+                break
+        return all(self._delay_explains(ref, rc, ch[0], ch[1], delay) for ref, rc in refs)
+
+    def _delay_explains(self, ref: Feedback, ref_cum: tuple[float, float, float, float], s: Feedback,
+                        cum: tuple[float, float, float, float], delay: float) -> bool:
+        """Is ``s`` consistent with ``ref`` if ``ref`` was measured up to ``delay`` before its stamp? The
+        wheels then also travelled under the commands of that time, in their direction only: a wheel
+        that runs against its command is never explained by a delay."""
+        before = self._cum_at(ref.k - max(1, math.ceil(delay / self.period_s - 1e-9)))
         if before is None:
             return False
-        c = self._fb_cum
+        c = ref_cum
         widen = (min(0.0, c[0] - before[0]), max(0.0, c[1] - before[1]), min(0.0, c[2] - before[2]),
                  max(0.0, c[3] - before[3]))
-        return not self._consistent(self._fb, self._fb_cum, ch[0], ch[1], widen)
+        return not self._consistent(ref, ref_cum, s, cum, widen)
 
     def _consistent(self, ref: Feedback, ref_cum: tuple[float, float, float, float], s: Feedback,
                     cum: tuple[float, float, float, float],
@@ -535,7 +548,15 @@ class ControllerNode:
         rt = self.params.runtime
         # the base may run off its command by the tolerance while it follows (the lag), the sample
         # may have arrived one period late or early (jitter), and the sensor quantises
-        w_peak = self._w_peak
+        # the largest wheel speed commanded while the wheels moved between the two samples (the
+        # scale of the jitter and of a stop for lost commands): over the whole interval, not the
+        # latest lag window (after a stop that one is 0, and a sample compared with one from 1 s
+        # before, while driving, was rejected for running short by a few centimetres)
+        peak = self._peak
+        w_peak = 0.0
+        for j in range(max(a, self._cum_k - _RING + 1, b - 4096), min(b + 1, self._cum_k)):
+            if peak[j % _RING] > w_peak:
+                w_peak = peak[j % _RING]
         slack = (rt.feedback_tolerance_rad_s * min(elapsed + self.period_s, rt.feedback_lag_s)
                  + 2.0 * self.period_s * w_peak + 3.0 / tpr)
         # a base that lost its commands stops itself and follows again at the next one: it runs
@@ -569,6 +590,7 @@ class ControllerNode:
             why = self._plausible(s, cum)
             if why and not self._plausible_again(s, cum):
                 self.implausible += 1
+                self.rejection_texts[0 if self.implausible == 1 else 1] = f"period {s.k}: {why}"
                 faults |= FAULT_ENC_REJECTED
                 self._raise(BaseFault(SRC_FEEDBACK_IMPLAUSIBLE, AXIS_BASE, text=f"feedback rejected: {why}",
                                       blocking=False))
@@ -717,6 +739,7 @@ class ControllerNode:
         return {"malformed": self.malformed, "e2e_errors": self.e2e_errors, "lost_frames": self.lost_frames,
                 "partial_scans": self.partial_scans, "goals_rejected": self.goals_rejected,
                 "feedback_implausible": self.implausible, "feedback_recovered": self.recovered,
+                "feedback_rejections": [t for t in self.rejection_texts if t],
                 "auth_failures": self.auth_failures
                 + (self.auth.verifier.rejected_mac + self.auth.verifier.rejected_stale if self.auth else 0),
                 "faults_raised": self._fault_count, "last_fault": self.last_fault_text, "base": self.base.summary(),
