@@ -312,6 +312,23 @@ class Codec:
                 for f in fields(cls) if f.name in cls.SIGNALS]
         return cls(*keys, *vals)
 
+    def as_device_reads(self, msg: can.Message, min_len: int = 0) -> can.Message | None:
+        """``msg`` as a device that reads the bytes it needs sees it: a shorter payload padded with
+        zeros to the DBC's length (a remote frame read as all zeros), a longer one cut to it; None
+        when it has fewer than ``min_len`` bytes (what such a device ignores). For the emulations of
+        devices that do not check a frame's length (ODrive's published CANSimple firmware reads its
+        signals from the buffer whatever the DLC); lcnav's own frames stay strict (``decode``)."""
+        m = self._by_id.get(msg.arbitration_id)
+        if m is None or msg.is_extended_id or msg.is_error_frame:
+            return msg
+        data = b"" if msg.is_remote_frame else bytes(msg.data[:msg.dlc])
+        if len(data) < min_len:
+            return None
+        if len(data) == m.length and not msg.is_remote_frame and msg.dlc == m.length:
+            return msg
+        return can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id, is_extended_id=False,
+                           data=(data + bytes(m.length))[:m.length], channel=msg.channel)
+
     def check_crc(self, msg: can.Message) -> bool:
         """The CRC half of the E2E check alone, no state change (True for unprotected frames). With an
         authenticator, the counter is checked only once the frame is authentic (``check_counter``),

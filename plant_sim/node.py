@@ -108,6 +108,15 @@ class PlantNode:
             if msg.is_extended_id or fid not in self._known:
                 self.malformed += 1
             return   # frames nobody here acts on (CTRL_POSE, our own): ignored
+        need = self.base.reads.get(fid)
+        if need is not None:
+            dev = self.codec.as_device_reads(msg, need)
+            if dev is None:
+                self.malformed += 1      # too short for what the device reads: it ignores it
+                return
+            if dev is not msg:
+                self.base.padded += 1
+                msg = dev
         try:
             frame = self.codec.decode(msg)
         except FrameError:

@@ -101,7 +101,7 @@ def test_byte_vectors_computed_by_hand_from_the_protocol_descriptions():
     assert (m.arbitration_id, bytes(m.data)) == (0x02D, bytes.fromhex("0000803f00000000"))
     # Set_Axis_State CLOSED_LOOP_CONTROL (8) to node 0: ID 0x007, uint32 LE
     m = od.encode(OdSetAxisState("Left", 8))
-    assert (m.arbitration_id, bytes(m.data)) == (0x007, bytes.fromhex("08000000"))
+    assert (m.arbitration_id, bytes(m.data)) == (0x007, bytes.fromhex("0800000000000000"))   # 8 bytes, as ODrive's DBC
     # heartbeat of node 1: error 0x01000000 (watchdog), state IDLE
     hb = od.decode(can.Message(arbitration_id=0x021, data=bytes.fromhex("0000000101000000"), is_extended_id=False))
     assert hb == OdHeartbeat("Right", 0x01000000, 1, 0, 0)

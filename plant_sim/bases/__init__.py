@@ -130,6 +130,10 @@ class BaseEmulation:
     def __init__(self, cfg: BaseConfig, emu: EmulationConfig, robot, codec: Codec, period_s: float):
         self.cfg, self.emu, self.robot, self.codec, self.period_s = cfg, emu, robot, codec, period_s
         self.listen_ids: frozenset[int] = frozenset()
+        #: frames the device reads by their bytes whatever their length: ID -> the fewest bytes it
+        #: needs (shorter: padded with zeros, as the device's buffer is; fewer than that: ignored)
+        self.reads: dict[int, int] = {}
+        self.padded = 0            #: frames read with a length other than the DBC's
         self.malformed = 0
         self.cmd_timeouts = 0
         self.rejected = 0
@@ -163,7 +167,7 @@ class BaseEmulation:
 
     def summary(self) -> dict:
         return {"profile": self.profile, "cmd_timeouts": self.cmd_timeouts, "rejected": self.rejected,
-                "malformed": self.malformed}
+                "malformed": self.malformed, "read_with_other_length": self.padded}
 
 
 def make_emulation(cfg: BaseConfig, emu: EmulationConfig, robot, codec: Codec, period_s: float,

@@ -27,6 +27,9 @@ class AgilexEmulation(BaseEmulation):
     def __init__(self, cfg, emu, robot, codec, period_s):
         super().__init__(cfg, emu, robot, codec, period_s)
         self.listen_ids = frozenset(codec.frame_id(n) for n in ("MOTION_COMMAND", "CTRL_MODE_CONFIG", "STATE_RESET"))
+        # the Scout and Tracer manuals give CTRL_MODE_CONFIG and STATE_RESET as one byte (421#01);
+        # ugv_sdk sends all eight: both are read (a motion command needs its eight bytes)
+        self.reads = {codec.frame_id("CTRL_MODE_CONFIG"): 1, codec.frame_id("STATE_RESET"): 1}
         self.mode = agx.MODE_STANDBY
         self.cmd: tuple[float, float] | None = None
         self.cmd_t = -math.inf

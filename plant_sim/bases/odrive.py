@@ -63,6 +63,10 @@ class ODriveEmulation(BaseEmulation):
             for cmd in ("Set_Axis_State", "Set_Controller_Mode", "Set_Input_Vel", "Clear_Errors"):
                 self.ids[codec.frame_id(f"{n}_{cmd}")] = n
         self.listen_ids = frozenset(self.ids)
+        # ODrive's published CANSimple firmware checks no length: each command reads its signals'
+        # bytes from the frame's buffer (Set_Axis_State with DLC 4 or 8, Clear_Errors with DLC 0 or 1
+        # or as a remote frame, as ODrive's DBC, its examples and ros_odrive send them)
+        self.reads = {fid: 0 for fid in self.ids}
         self.node_of = {codec.frame_id(f"{n}_Heartbeat") >> 5: n for n in od.AXES}
         self.fault_fired = False
         self.watchdog_trips = 0
