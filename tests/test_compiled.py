@@ -1,6 +1,7 @@
 """The compiled core (Cython, from the same .py files) against its source run as plain Python: the
 same bytes on a fixed set of worlds, and a build that is older than its source is never used."""
 
+import ast
 import hashlib
 import json
 import os
@@ -18,7 +19,9 @@ ROOT = Path(__file__).resolve().parents[1]
 #: among them: hard 90 at 20 Hz goes round a dead end), an easy world, the ODrive and AgileX bases
 RUNS = [("hil/scenarios/paper.toml", 100.0, 30.0, "lcnav"), ("hard:10001", 100.0, 12.0, "lcnav"),
         ("hard:10001", 20.0, 40.0, "lcnav"), ("hard:90", 20.0, 120.0, "lcnav"), ("easy:100003", 100.0, 15.0, "lcnav"),
-        ("hil/scenarios/paper.toml", 100.0, 8.0, "odrive"), ("hil/scenarios/paper.toml", 100.0, 8.0, "agilex")]
+        ("hil/scenarios/paper.toml", 100.0, 8.0, "odrive"), ("hil/scenarios/paper.toml", 100.0, 8.0, "agilex"),
+        # a stall turn (compiled, its candidate filter once passed every heading: cython/cython#5732)
+        ("hard:10011", 20.0, 40.0, "lcnav"), ("hard:10005", 100.0, 8.0, "lcnav")]
 
 SCRIPT = r"""
 import hashlib, json, sys
@@ -82,3 +85,40 @@ def test_build_says_how_the_core_runs():
     b = core.build()
     assert set(b) >= {"compiled", "source", "built", "summary"}
     assert "firmware_py.core.step" in b["compiled"] + b["source"]
+
+
+def _closure_reads_of_typed_names(tree: ast.AST) -> list[str]:
+    """Names a ``@cython.locals`` function types that a lambda, generator expression or nested def of
+    it reads: Cython gives such a closure its own, unset copy of the name (cython/cython#5732), so the
+    compiled core computes with 0.0 where the source has the value."""
+    found = []
+    for fn in ast.walk(tree):
+        if not isinstance(fn, ast.FunctionDef):
+            continue
+        typed: set[str] = set()
+        for d in fn.decorator_list:
+            if isinstance(d, ast.Call) and ast.unparse(d.func) == "cython.locals":
+                typed |= {k.arg for k in d.keywords if k.arg}
+        if not typed:
+            continue
+        for inner in ast.walk(fn):
+            if inner is fn or not isinstance(inner, (ast.Lambda, ast.GeneratorExp, ast.FunctionDef)):
+                continue
+            for n in ast.walk(inner):
+                if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Load) and n.id in typed:
+                    found.append(f"{fn.name}:{inner.lineno} reads {n.id}")
+    return found
+
+
+def test_the_guard_sees_a_closure_over_a_typed_name():
+    src = "@cython.locals(x=cython.double)\ndef f(xs, x):\n    return all(v > x for v in xs)\n"
+    assert _closure_reads_of_typed_names(ast.parse(src)) == ["f:3 reads x"]
+    ok = "@cython.locals(x=cython.double)\ndef f(xs, x):\n    return all([v > x for v in xs])\n"
+    assert _closure_reads_of_typed_names(ast.parse(ok)) == []
+
+
+def test_no_closure_in_the_core_reads_a_name_its_function_types():
+    bad = []
+    for path in sorted((ROOT / "firmware_py" / "core").rglob("*.py")):
+        bad += [f"{path.relative_to(ROOT)}:{b}" for b in _closure_reads_of_typed_names(ast.parse(path.read_text()))]
+    assert bad == []

@@ -24,7 +24,12 @@ import warnings
 from pathlib import Path
 
 _HERE = Path(__file__).resolve().parent
-_PURE = os.environ.get("LCNAV_PURE", "") not in ("", "0")
+_PURE_ENV = os.environ.get("LCNAV_PURE", "")
+#: LCNAV_PURE=1: every module from source; LCNAV_PURE=route,control_law: those only (to find which
+#: module's build differs from its source)
+_PURE = _PURE_ENV in ("1", "all")
+_PURE_MODULES = frozenset() if _PURE or _PURE_ENV in ("", "0") else \
+    frozenset(f"{__name__}.{m.strip()}" for m in _PURE_ENV.split(",") if m.strip())
 _LOADED: dict[str, str] = {}      #: module -> "compiled" / "source" (what this process imported)
 
 
@@ -51,7 +56,7 @@ class _CoreFinder(importlib.abc.MetaPathFinder):
         if not src.is_file():
             return None                       # a subpackage: the usual machinery
         digest = _BUILT.get(name)
-        if digest is not None and not _PURE:
+        if digest is not None and not _PURE and name not in _PURE_MODULES:
             if hashlib.sha256(src.read_bytes()).hexdigest() == digest:
                 for suffix in importlib.machinery.EXTENSION_SUFFIXES:
                     ext = src.with_name(parts[-1] + suffix)

@@ -331,7 +331,7 @@ def stall_turn(x: float, y: float, theta: float, points, robot_radius_m: float, 
                v_max_m_s=cython.double, free_ratio=cython.double, slack_m=cython.double, rr=cython.double,
                ct=cython.double, st=cython.double, close_r=cython.double, px=cython.double, py=cython.double,
                dx=cython.double, dy=cython.double, dist=cython.double, qx=cython.double, qy=cython.double,
-               stopped=cython.bint, need=cython.double)
+               stopped=cython.bint, need=cython.double, clear=cython.bint)
 def _stall_turn(x, y, theta, points, robot_radius_m, unseen_m, end_m, free, margin_rad, epsilon_m, v_max_m_s,
                 free_ratio, slack_m, conts, work):
     rr = robot_radius_m + unseen_m + slack_m
@@ -364,7 +364,14 @@ def _stall_turn(x, y, theta, points, robot_radius_m, unseen_m, end_m, free, marg
     turns = []
     for b in within:
         for heading in (b + 0.5 * math.pi + margin_rad, b - 0.5 * math.pi - margin_rad):
-            if all(math.cos(a - heading) <= need for a in within):
+            # a loop, not all(<genexpr>): Cython gives a generator its own, unset copy of a name typed by
+            # @cython.locals (cython/cython#5732); compiled, every heading passed (hard world 10011)
+            clear = True
+            for a in within:
+                if math.cos(a - heading) > need:
+                    clear = False
+                    break
+            if clear:
                 turns.append(_wrap(heading - theta))
     for turn in sorted(turns, key=abs):
         if point_speed_cap(x, y, theta + turn, points, robot_radius_m, epsilon_m, v_max_m_s, unseen_m, end_m,

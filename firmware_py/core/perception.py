@@ -352,8 +352,9 @@ def near_points(prev: tuple[tuple[float, float], ...], prev_cells: tuple[tuple[i
                 out_cells.append(cl)
     if len(out) > NEAR_POINTS_MAX:
         # the nearest, kept in their order (the continuations' sums rely on the hits keeping theirs)
-        order = sorted(sorted(range(len(out)), key=lambda i: (out[i][0] - x) ** 2 + (out[i][1] - y) ** 2)
-                       [:NEAR_POINTS_MAX])
+        # (squared distances first, not a key lambda over x, y: see _stall_turn on cython/cython#5732)
+        d2 = [(p[0] - x) ** 2 + (p[1] - y) ** 2 for p in out]
+        order = sorted(sorted(range(len(out)), key=d2.__getitem__)[:NEAR_POINTS_MAX])
         out, out_cells = [out[i] for i in order], [out_cells[i] for i in order]
     return tuple(out), tuple(out_cells)
 
