@@ -32,8 +32,9 @@ SC = load_scenario(ROOT / "hil" / "scenarios" / "paper.toml")
 T = 0.01
 
 
-def setup(profile, **emu):
-    params = params_from_tables(base=controller_params(SC), base_table={"profile": profile})
+def setup(profile, model=None, **emu):
+    table = {"profile": profile} if model is None else {"profile": profile, "model": model}
+    params = params_from_tables(base=controller_params(SC), base_table=table)
     sc = dataclasses.replace(SC, base=params.base, emulation=EmulationConfig(**emu))
     db = build_database(params.base)
     ctrl = ControllerNode(params, T, start=Pose(*sc.start), target=sc.target, codec=Codec(db))
@@ -217,7 +218,7 @@ def test_agilex_error_code_is_safe_stop_and_reported():
     log = []
     step(ctrl, plant, 400, log)
     stop = next(r.tick for r in ctrl.records if r.tick >= 300 and r.mode == Mode.SAFE_STOP)
-    assert stop <= 303
+    assert stop <= 300 + round(agx.MODELS[agx.DEFAULT_MODEL].system_state_period_s / T) + 2   # the next SYSTEM_STATE
     f = [x for x in faults_sent(log, codec) if x.source == SRC_BASE_ERROR][0]
     assert (f.axis, f.code) == (AXIS_BASE, 0x0100)
 
@@ -242,14 +243,15 @@ def test_agilex_base_stops_500_ms_after_the_last_motion_command():
 
 def test_agilex_v_and_omega_come_from_the_limited_wheel_speeds():
     ctrl, plant, codec = setup("agilex")
-    step(ctrl, plant, 5)
+    step(ctrl, plant, 25)       # the Scout 2.0's SYSTEM_STATE (100 ms) confirmed command mode
     robot = ctrl.params.robot
     f = codec.decode(ctrl.base.command(12.0, 6.0, 10, 0)[0])
     r, b = robot.wheel_radius_m, robot.track_width_m
     assert f.linear_m_s == pytest.approx(r * 9.0, abs=1e-3) and f.angular_rad_s == pytest.approx(r * -6.0 / b, abs=1e-3)
 
 
-@pytest.mark.parametrize("profile,period", [("lcnav", T), ("agilex", 0.02), ("odrive", 0.01)])
+@pytest.mark.parametrize("profile,period", [("lcnav", T), ("agilex", agx.MODELS[agx.DEFAULT_MODEL].odometry_period_s),
+                                            ("odrive", 0.01)])
 def test_feedback_lost_is_safe_stop_within_three_feedback_periods(profile, period):
     ctrl, plant, codec = setup(profile, feedback_lost_at_s=3.0)
     step(ctrl, plant, 400)

@@ -4,6 +4,7 @@ wheel wired backwards."""
 
 import dataclasses
 import io
+import math
 import re
 import threading
 import time
@@ -64,7 +65,10 @@ def test_it_finds_the_base_and_measures_its_cycles(capsys, profile):
         assert 50 < period("heartbeat") < 200 and 5 < period("encoder estimates") < 20
         assert "left_node_id = 0" in out and "right_node_id = 1" in out
     elif profile == "agilex":
-        assert "AgileX base: vehicle state 0, control mode 0" in out and 10 < period("ODOMETRY") < 40
+        assert "AgileX base ([base] model = scout2: Scout 2.0): vehicle state 0, control mode 0" in out
+        assert 10 < period("ODOMETRY") < 40 and 60 < period("SYSTEM_STATE") < 200
+        m = re.search(r"heartbeat_timeout_s = ([0-9.]+)", out)
+        assert m and float(m.group(1)) >= 3 * period("SYSTEM_STATE") / 1000 - 0.01   # never under 3 cycles
     else:
         assert 50 < period("BASE_STATUS") < 200
 
@@ -101,3 +105,65 @@ def test_a_missing_device_is_reported(capsys):
     rc = main(["-i", "virtual", "-c", "empty-bus", "--base", "odrive", "--listen", "0.3"], stdin=io.StringIO(""))
     out = capsys.readouterr().out
     assert rc == 1 and "no ODrive heartbeat" in out and "the left axis (node 0) is not on the bus" in out
+
+
+# -- faults during the spin: the tool stops commanding at once, names the fault and the axis, exits 1
+
+def _motion_after_fault(node):
+    """The emulated AgileX base's last motion command (the tool's stop frame must be the last word)."""
+    return node.base.cmd
+
+
+@pytest.mark.parametrize("emu,words", [
+    ({"axis_error_at_s": 1.6, "fault_axis": "left"}, ["left axis", "DRV_FAULT"]),
+    ({"heartbeat_lost_at_s": 1.6, "fault_axis": "left"}, ["left axis", "base lost"]),
+])
+def test_an_odrive_fault_during_the_spin_stops_it_and_is_named(capsys, emu, words):
+    rc, out, node = commission(capsys, "odrive", f"odfault-{sorted(emu)[0]}", CONFIRM + "\n", ["--spin"], **emu)
+    assert rc == 1, out
+    problems = out.split("PROBLEMS:", 1)[1]
+    assert all(w in problems for w in words), out
+    assert "did not move as commanded" not in problems
+
+
+@pytest.mark.parametrize("emu,words", [
+    ({"error_code_at_s": 1.6, "error_code": 0x0100}, ["base error", "MOTOR_DRIVER_FAILURE"]),
+    ({"error_code_at_s": 0.0, "error_code": 0x0100}, ["MOTOR_DRIVER_FAILURE"]),
+    ({"heartbeat_lost_at_s": 1.6}, ["base lost", "no SYSTEM_STATE"]),
+])
+def test_an_agilex_fault_or_silence_during_the_spin_stops_it_and_is_named(capsys, emu, words):
+    rc, out, node = commission(capsys, "agilex", f"agxfault-{sorted(emu)[0]}-{emu.get('error_code_at_s')}",
+                               CONFIRM + "\n", ["--spin"], **emu)
+    assert rc == 1, out
+    problems = out.split("PROBLEMS:", 1)[1]
+    assert all(w in problems for w in words), out
+    assert "did not move as commanded" not in problems and "no problem found" not in out
+    assert _motion_after_fault(node) in (None, (0.0, 0.0))   # nothing but a stop after the fault
+
+
+def test_the_steady_speed_comes_from_the_frames_timestamps_not_an_assumed_rate():
+    """A base that publishes 67 frames/s instead of 100 at an irregular pace: the speed measured over
+    the frames' own timestamps is the true one."""
+    from firmware_py.bases import Feedback
+    from firmware_py.commission import _steady_speed
+    tpr = 4096 / (2 * math.pi)
+    t, samples = 0.0, []
+    for i in range(60):
+        t += (0.010, 0.020)[i % 2] * 1.0      # 15 ms on average: 67 frames/s
+        ticks = round(2.0 * t * tpr)          # 2 rad/s
+        samples.append(Feedback(ticks, ticks, i, 0, (can.Message(timestamp=t),)))
+    assert _steady_speed(samples, 0, tpr, 32) == pytest.approx(2.0, rel=0.01)
+
+
+def test_suggested_timeout_is_never_under_three_cycles():
+    from firmware_py.commission import suggested_timeout
+    assert suggested_timeout(0.1, 0.1) == pytest.approx(0.3)
+    assert suggested_timeout(0.1, 0.25) == pytest.approx(0.45)
+    assert suggested_timeout(0.02, None) == pytest.approx(0.06)
+
+
+def test_an_unknown_agilex_model_is_exit_2_with_the_list(capsys):
+    rc = main(["-i", "virtual", "-c", "nomodel", "--base", "agilex", "--model", "scout9", "--listen", "0.1"],
+              stdin=io.StringIO(""))
+    err = capsys.readouterr().err
+    assert rc == 2 and "scout9" in err and all(n in err for n in ("scout2", "hunter2", "tracer", "generic"))

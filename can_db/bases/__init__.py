@@ -62,6 +62,9 @@ class BaseConfig:
     heartbeat_timeout_s: float = field(default=0.35, metadata={"doc": "no heartbeat / system state for this long -> SAFE_STOP"})
     rearm: str = field(default="watchdog", metadata={"doc": "odrive: re-arm an axis after an error: 'watchdog' (only after its "
                                                             "watchdog expired, e.g. after a bus outage) or 'never'"})
+    model: str = field(default=agilex.DEFAULT_MODEL,
+                       metadata={"doc": "agilex: the base model, for its cycles and its error word: "
+                                        + " | ".join(agilex.MODELS)})
     ids: tuple[tuple[str, int], ...] = field(default=(), metadata={"doc": "[base.ids]: lcnav frame name -> 11-bit ID"})
 
     def id_overrides(self) -> dict[str, int]:
@@ -109,6 +112,11 @@ def base_from_table(table: Mapping[str, Any] | None, where: str = "base") -> Bas
             vals[k] = v
         elif k in ("gear_ratio", "heartbeat_timeout_s"):
             vals[k] = _pos(w, v)
+        elif k == "model":
+            if v not in agilex.MODELS:
+                raise ProfileError(f"{w}: unknown AgileX model {v!r}; models: "
+                                   + ", ".join(f"{n} ({m.title})" for n, m in agilex.MODELS.items()))
+            vals[k] = v
         elif k == "rearm":
             if v not in ("watchdog", "never"):
                 raise ProfileError(f"{w}: must be 'watchdog' or 'never'; got {v!r}")
@@ -120,6 +128,13 @@ def base_from_table(table: Mapping[str, Any] | None, where: str = "base") -> Bas
     cfg = BaseConfig(**vals)
     if cfg.profile == "odrive" and cfg.left_node_id == cfg.right_node_id:
         raise ProfileError(f"{where}.right_node_id: must differ from left_node_id ({cfg.left_node_id})")
+    if cfg.profile == "agilex":
+        m = agilex.MODELS[cfg.model]
+        least = 3.0 * m.system_state_period_s
+        if cfg.heartbeat_timeout_s < least - 1e-9:
+            raise ProfileError(f"{where}.heartbeat_timeout_s: {cfg.heartbeat_timeout_s} s is under 3 cycles of the "
+                               f"{m.title}'s SYSTEM_STATE ({1000 * m.system_state_period_s:.0f} ms): the controller "
+                               f"would stop on a base that is fine; use at least {least:.2f} s")
     build_database(cfg, where)   # refuse a bus where two messages share an ID, naming the key
     return cfg
 

@@ -2,7 +2,9 @@
 
 Facts from AgileX's published description and the open ugv_sdk: 500 kbit/s, big-endian signals,
 the base ignores motion commands unless in CAN command mode (requested with CTRL_MODE_CONFIG,
-confirmed in SYSTEM_STATE.Control_Mode) and stops when no motion command came for 500 ms.
+confirmed in SYSTEM_STATE.Control_Mode) and stops when no motion command came for 500 ms. The
+models differ in their cycles and in their error word: ``MODELS`` (``[base] model``), each with
+its source.
 """
 
 from __future__ import annotations
@@ -21,17 +23,94 @@ PROTOCOL_IDS = frozenset([0x111, 0x121, 0x131, 0x141, 0x211, 0x221, 0x231, 0x241
 COMMAND_TIMEOUT_S = 0.5
 MODE_STANDBY, MODE_CAN_COMMAND = 0, 1
 VEHICLE_NORMAL, VEHICLE_ESTOP, VEHICLE_EXCEPTION = 0, 1, 2
+#: SYSTEM_STATE.Error_Code is one big-endian 16-bit word: the manuals' "byte [4]" is its high byte
+#: (bit n of byte 4 is 0x0100 << n), "byte [5]" its low byte (bit n is 0x0001 << n)
 ERROR_BATTERY_LOW_FAILURE, ERROR_BATTERY_LOW_WARNING, ERROR_RC_LOST = 0x1, 0x2, 0x4
-#: error bits that are warnings (the base keeps driving); any other bit is a fault
-WARNING_BITS = ERROR_BATTERY_LOW_WARNING
-ERROR_NAMES = {0x1: "BATTERY_UNDER_VOLTAGE_FAILURE", 0x2: "BATTERY_UNDER_VOLTAGE_WARNING", 0x4: "RC_SIGNAL_LOST",
-               0x100: "MOTOR1_COMM_FAILURE", 0x200: "MOTOR2_COMM_FAILURE", 0x400: "MOTOR3_COMM_FAILURE",
-               0x800: "MOTOR4_COMM_FAILURE"}
 
 
-def error_names(code: int) -> str:
-    """The error code's bits by name ('NONE' for 0)."""
-    return flag_names(code, ERROR_NAMES)
+@dataclass(frozen=True)
+class ErrorBit:
+    """One bit of a model's Error_Code: its name, whether it stops the robot, and the source."""
+
+    mask: int
+    name: str
+    stops: bool      #: True: a fault (the controller stops, the base does too); False: a warning, drive on
+
+
+@dataclass(frozen=True)
+class Model:
+    """What differs between AgileX bases that speak protocol v2: the cycles and the error word."""
+
+    name: str
+    title: str
+    system_state_period_s: float   #: SYSTEM_STATE (0x211), the heartbeat
+    motion_state_period_s: float   #: MOTION_STATE (0x221)
+    odometry_period_s: float       #: ODOMETRY (0x311)
+    errors: tuple[ErrorBit, ...]
+    source: str                    #: where the facts are from
+
+    @property
+    def warning_bits(self) -> int:
+        return sum(b.mask for b in self.errors if not b.stops)
+
+    @property
+    def names(self) -> dict[int, str]:
+        return {b.mask: b.name for b in self.errors}
+
+    def fault_bits(self, code: int) -> int:
+        """The bits of ``code`` that stop the robot: every bit not a known warning (an unknown bit
+        is a fault: nothing says it is harmless)."""
+        return code & ~self.warning_bits
+
+    def error_names(self, code: int) -> str:
+        return flag_names(code, self.names)
+
+
+_B = ErrorBit
+#: ugv_sdk's protocol v2 error word (``agilex_message.h``), the vendor's own host decoder
+_UGV_SDK = (_B(0x0001, "BATTERY_UNDER_VOLTAGE_FAILURE", True), _B(0x0002, "BATTERY_UNDER_VOLTAGE_WARNING", False),
+            _B(0x0004, "RC_SIGNAL_LOST", True), _B(0x0008, "MOTOR1_COMM_FAILURE", True),
+            _B(0x0010, "MOTOR2_COMM_FAILURE", True), _B(0x0020, "MOTOR3_COMM_FAILURE", True),
+            _B(0x0040, "MOTOR4_COMM_FAILURE", True), _B(0x0080, "STEERING_ENCODER_FAILURE", True),
+            _B(0x0100, "MOTOR_DRIVER_FAILURE", True), _B(0x0200, "HIGH_LEVEL_COMM_FAILURE", True))
+MODELS: dict[str, Model] = {m.name: m for m in (
+    Model("scout2", "Scout 2.0", 0.1, 0.02, 0.02, _UGV_SDK,
+          "cycles: Scout 2.0 user manual (SYSTEM_STATE 100 ms, MOTION_STATE 20 ms); error word: ugv_sdk "
+          "agilex_message.h (the manual's table was not available to us); ODOMETRY's 20 ms assumed as MOTION_STATE's"),
+    Model("hunter2", "Hunter 2.0", 0.1, 0.02, 0.02,
+          (_B(0x0001, "BATTERY_UNDER_VOLTAGE_FAILURE", True), _B(0x0004, "RC_SIGNAL_LOST", True),
+           _B(0x0008, "STEERING_MOTOR_COMM_FAILURE", True), _B(0x0010, "REAR_RIGHT_MOTOR_COMM_FAILURE", True),
+           _B(0x0020, "REAR_LEFT_MOTOR_COMM_FAILURE", True), _B(0x0080, "STEERING_ENCODER_FAILURE", True),
+           _B(0x0100, "DRIVE_STATUS_FAILURE", True), _B(0x0200, "HIGH_LEVEL_COMM_FAILURE", True)),
+          "Hunter 2.0 user manual, table 3.1 and its failure description (SYSTEM_STATE 100 ms); "
+          "MOTION_STATE and ODOMETRY 20 ms assumed"),
+    Model("tracer", "Tracer / Tracer Mini", 0.02, 0.02, 0.02,
+          (_B(0x0001, "BATTERY_UNDER_VOLTAGE_FAILURE", True), _B(0x0002, "BATTERY_UNDER_VOLTAGE_WARNING", False),
+           _B(0x0004, "RC_DISCONNECTED", True), _B(0x0200, "EXT_12V_OVERCURRENT", False),
+           _B(0x8000, "ANTI_COLLISION_STRIP", True)),
+          "Tracer Mini user manual, table 3.1 and its fault description (SYSTEM_STATE 20 ms, MOTION_STATE 20 ms); "
+          "ODOMETRY 20 ms assumed"),
+    Model("generic", "any other protocol v2 base", 0.02, 0.02, 0.02, _UGV_SDK,
+          "ugv_sdk agilex_message.h; 20 ms cycles (the fastest any model's manual gives: a timeout from "
+          "them is the strictest)"),
+)}
+DEFAULT_MODEL = "scout2"
+#: the default model's table (what code without a [base] model means)
+WARNING_BITS = MODELS[DEFAULT_MODEL].warning_bits
+ERROR_NAMES = MODELS[DEFAULT_MODEL].names
+
+
+def model(name: str) -> Model:
+    """The model ``name``; ValueError listing the models otherwise."""
+    try:
+        return MODELS[name]
+    except KeyError:
+        raise ValueError(f"unknown AgileX model {name!r} (models: {', '.join(MODELS)})") from None
+
+
+def error_names(code: int, model_name: str = DEFAULT_MODEL) -> str:
+    """The error code's bits by name, as ``model_name`` defines them ('NONE' for 0)."""
+    return MODELS[model_name].error_names(code)
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ which does its own kinematics, drives the same curvature the core's saturation p
 control rate (100 Hz) it is far inside the base's 500 ms command timeout. Odometry: ODOMETRY's
 integer millimetres per side, turned into cumulative ticks of ``robot.ticks_per_rev`` per wheel
 turn. Health: SYSTEM_STATE missing for ``heartbeat_timeout_s``, a vehicle state other than normal,
-an error code with a fault bit (warnings excepted), or CAN command mode refused: blocking, reported
+an error code with a fault bit of the model's error word (warnings excepted), or CAN command mode refused: blocking, reported
 with the code. On exit: a zero motion command.
 """
 
@@ -26,9 +26,10 @@ MODE_TRIES = 4
 class AgilexAdapter(BaseAdapter):
     profile = "agilex"
     counter_bits = 32
-    feedback_period_s = 0.02   #: ODOMETRY's cycle
 
     def __init__(self, cfg, robot, codec, period_s):
+        self.model = agx.MODELS[cfg.model]
+        self.feedback_period_s = self.model.odometry_period_s   #: ODOMETRY's cycle
         super().__init__(cfg, robot, codec, period_s)
         self.state_id = codec.frame_id("SYSTEM_STATE")
         self.odo_id = codec.frame_id("ODOMETRY")
@@ -68,11 +69,11 @@ class AgilexAdapter(BaseAdapter):
         if k - self.state_k > self.timeout_ticks:
             return BaseFault(SRC_BASE_LOST, AXIS_BASE, st.error_code, st.control_mode,
                              f"no SYSTEM_STATE for {(k - self.state_k) * self.period_s:.2f} s")
-        if st.vehicle_state != agx.VEHICLE_NORMAL or st.error_code & ~agx.WARNING_BITS:
+        if st.vehicle_state != agx.VEHICLE_NORMAL or self.model.fault_bits(st.error_code):
             what = {agx.VEHICLE_ESTOP: "emergency stop", agx.VEHICLE_EXCEPTION: "system exception"}.get(
                 st.vehicle_state, "normal" if st.vehicle_state == 0 else f"state {st.vehicle_state}")
             return BaseFault(SRC_BASE_ERROR, AXIS_BASE, st.error_code, st.control_mode,
-                             f"base: {what}, error {agx.error_names(st.error_code)} (0x{st.error_code:04X})")
+                             f"base: {what}, error {self.model.error_names(st.error_code)} (0x{st.error_code:04X})")
         if not self._mode_ok():
             src = SRC_WAITING if self.mode_tries <= MODE_TRIES else SRC_MODE_REFUSED
             return BaseFault(src, AXIS_BASE, 0, st.control_mode,
@@ -103,5 +104,6 @@ class AgilexAdapter(BaseAdapter):
         st = self.state
         d.update(control_mode=None if st is None else st.control_mode,
                  error_code=None if st is None else st.error_code,
-                 error_names=None if st is None else agx.error_names(st.error_code))
+                 error_names=None if st is None else self.model.error_names(st.error_code),
+                 model=self.model.name)
         return d

@@ -40,7 +40,7 @@ class EmulationConfig:
     fault_axis: str = "left"              #: odrive: the axis the axis-error and heartbeat-lost switches act on
     axis_error_code: int = 0x20           #: odrive: its Axis_Error (0x20 DRV_FAULT)
     error_code_at_s: float = -1.0         #: agilex: an error code in SYSTEM_STATE from this time
-    error_code: int = 0x0100              #: agilex: which (0x0100 motor 1 communication failure)
+    error_code: int = 0x0100              #: agilex: which (0x0100: motor driver failure, Scout 2.0 / ugv_sdk)
     mode_refused: bool = False            #: odrive: the axes never enter closed loop; agilex: stays in standby
     wheel_backwards: str = ""             #: "left" / "right": that wheel turns against its command
     pos_offset_rev: float = 0.0           #: odrive: the axes' position estimates start here (float32 far from zero)

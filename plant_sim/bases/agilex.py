@@ -3,8 +3,9 @@
 It starts in standby (remote-control mode) and ignores MOTION_COMMAND until CTRL_MODE_CONFIG asks
 for CAN command mode (SYSTEM_STATE.Control_Mode then says 1); it does its own kinematics (v, omega
 -> wheel speeds with its true track width), stops when no motion command came for 500 ms, and
-publishes SYSTEM_STATE, MOTION_STATE and ODOMETRY (integer millimetres per side) every 20 ms on its
-own cycle. Fault switches: an error code from a time on (the base then stops, as it does for a
+publishes SYSTEM_STATE, MOTION_STATE and ODOMETRY (integer millimetres per side) on the cycles of
+its model (``[base] model``: Scout 2.0's SYSTEM_STATE every 100 ms, Tracer's every 20 ms), and
+reads its error word as that model does (a fault bit stops it, a warning does not). Fault switches: an error code from a time on (the base then stops, as it does for a
 fault), the system state lost, command mode refused, a wheel that turns against its command.
 """
 
@@ -34,7 +35,10 @@ class AgilexEmulation(BaseEmulation):
         self.cmd: tuple[float, float] | None = None
         self.cmd_t = -math.inf
         o = emu.clock_offset_s
-        self.state_cycle, self.motion_cycle, self.odo_cycle = Cycle(0.02, o), Cycle(0.02, o + 0.0004), Cycle(0.02, o + 0.0008)
+        self.model = m = agx.MODELS[cfg.model]
+        self.state_cycle = Cycle(m.system_state_period_s, o)
+        self.motion_cycle = Cycle(m.motion_state_period_s, o + 0.0004)
+        self.odo_cycle = Cycle(m.odometry_period_s, o + 0.0008)
         self.count = 0
         self.mode_requests = 0
         self.ignored = 0            #: motion commands outside CAN command mode
@@ -61,7 +65,7 @@ class AgilexEmulation(BaseEmulation):
                 self.cmd, self.cmd_t, self.cmd_msg = (frame.linear_m_s, frame.angular_rad_s), t, msg
 
     def setpoints(self, t):
-        if self._error_now(t) & ~agx.WARNING_BITS:
+        if self.model.fault_bits(self._error_now(t)):
             return 0.0, 0.0     # a fault: the base stops by itself
         if self.cmd is None or t - self.cmd_t > agx.COMMAND_TIMEOUT_S + 1e-9:
             if self.cmd is not None and not self._timed_out:
@@ -85,7 +89,7 @@ class AgilexEmulation(BaseEmulation):
         if self.state_cycle.due(t) and (e.heartbeat_lost_at_s < 0 or t < e.heartbeat_lost_at_s - 1e-9):
             err = self._error_now(t)
             self.count = (self.count + 1) & 0xFF
-            out.append(self.codec.encode(agx.AgxSystemState(agx.VEHICLE_NORMAL if not err & ~agx.WARNING_BITS
+            out.append(self.codec.encode(agx.AgxSystemState(agx.VEHICLE_NORMAL if not self.model.fault_bits(err)
                                                             else agx.VEHICLE_EXCEPTION, self.mode, 25.2, err,
                                                             self.count)))
         feedback = e.feedback_lost_at_s < 0 or t < e.feedback_lost_at_s - 1e-9
@@ -109,5 +113,5 @@ class AgilexEmulation(BaseEmulation):
 
     def summary(self):
         d = super().summary()
-        d.update(mode=self.mode, mode_requests=self.mode_requests, ignored_commands=self.ignored)
+        d.update(model=self.model.name, mode=self.mode, mode_requests=self.mode_requests, ignored_commands=self.ignored)
         return d
