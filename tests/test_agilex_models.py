@@ -94,7 +94,7 @@ def test_a_heartbeat_timeout_under_three_system_state_cycles_is_refused():
 
 
 def test_the_model_names_the_fault_in_the_controllers_text():
-    ctrl, plant, codec = setup("agilex", model="hunter2", error_code_at_s=1.0, error_code=0x0020)
+    ctrl, plant, codec = setup("agilex", model="tracer", error_code_at_s=1.0, error_code=0x8000)
     step(ctrl, plant, 150)
     h = ctrl.base.health(ctrl.k)
-    assert h is not None and "REAR_LEFT_MOTOR_COMM_FAILURE" in h.text
+    assert h is not None and "ANTI_COLLISION_STRIP" in h.text

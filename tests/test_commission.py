@@ -166,4 +166,4 @@ def test_an_unknown_agilex_model_is_exit_2_with_the_list(capsys):
     rc = main(["-i", "virtual", "-c", "nomodel", "--base", "agilex", "--model", "scout9", "--listen", "0.1"],
               stdin=io.StringIO(""))
     err = capsys.readouterr().err
-    assert rc == 2 and "scout9" in err and all(n in err for n in ("scout2", "hunter2", "tracer", "generic"))
+    assert rc == 2 and "scout9" in err and all(n in err for n in ("scout2", "tracer", "generic"))

@@ -39,7 +39,9 @@ class ErrorBit:
 
 @dataclass(frozen=True)
 class Model:
-    """What differs between AgileX bases that speak protocol v2: the cycles and the error word."""
+    """What differs between AgileX bases that speak protocol v2: the cycles and the error word. Only
+    differential (skid-steer) bases: the controller commands v and omega; an Ackermann base (Hunter)
+    steers by its Steering_Angle, which this controller does not command."""
 
     name: str
     title: str
@@ -75,15 +77,9 @@ _UGV_SDK = (_B(0x0001, "BATTERY_UNDER_VOLTAGE_FAILURE", True), _B(0x0002, "BATTE
             _B(0x0100, "MOTOR_DRIVER_FAILURE", True), _B(0x0200, "HIGH_LEVEL_COMM_FAILURE", True))
 MODELS: dict[str, Model] = {m.name: m for m in (
     Model("scout2", "Scout 2.0", 0.1, 0.02, 0.02, _UGV_SDK,
-          "cycles: Scout 2.0 user manual (SYSTEM_STATE 100 ms, MOTION_STATE 20 ms); error word: ugv_sdk "
-          "agilex_message.h (the manual's table was not available to us); ODOMETRY's 20 ms assumed as MOTION_STATE's"),
-    Model("hunter2", "Hunter 2.0", 0.1, 0.02, 0.02,
-          (_B(0x0001, "BATTERY_UNDER_VOLTAGE_FAILURE", True), _B(0x0004, "RC_SIGNAL_LOST", True),
-           _B(0x0008, "STEERING_MOTOR_COMM_FAILURE", True), _B(0x0010, "REAR_RIGHT_MOTOR_COMM_FAILURE", True),
-           _B(0x0020, "REAR_LEFT_MOTOR_COMM_FAILURE", True), _B(0x0080, "STEERING_ENCODER_FAILURE", True),
-           _B(0x0100, "DRIVE_STATUS_FAILURE", True), _B(0x0200, "HIGH_LEVEL_COMM_FAILURE", True)),
-          "Hunter 2.0 user manual, table 3.1 and its failure description (SYSTEM_STATE 100 ms); "
-          "MOTION_STATE and ODOMETRY 20 ms assumed"),
+          "cycles: Scout 2.0 user manual, protocol v2 (SYSTEM_STATE 100 ms, MOTION_STATE 20 ms); error word: "
+          "ugv_sdk agilex_message.h, which the Hunter 2.0 manual's failure table (same protocol, same 100 ms) "
+          "agrees with wherever it defines a bit; ODOMETRY's 20 ms assumed as MOTION_STATE's"),
     Model("tracer", "Tracer / Tracer Mini", 0.02, 0.02, 0.02,
           (_B(0x0001, "BATTERY_UNDER_VOLTAGE_FAILURE", True), _B(0x0002, "BATTERY_UNDER_VOLTAGE_WARNING", False),
            _B(0x0004, "RC_DISCONNECTED", True), _B(0x0200, "EXT_12V_OVERCURRENT", False),
