@@ -357,3 +357,25 @@ def test_sigterm_is_handled_as_ctrl_c_exit_143_rows_kept(tmp_path):
     kept = int(stderr.split("terminated (SIGTERM): ")[1].split(" of ")[0])
     with ResultStore(out) as st:
         assert len(list(st.rows())) == kept >= 2
+
+
+def test_wilson_holds_the_rate_for_every_n_up_to_1000_at_none_and_all():
+    """At k = 0 and k = n the formula's bound is 0 or 1 only up to rounding; the report's error bars
+    (rate - lo, hi - rate) must never be negative."""
+    for n in range(1, 1001):
+        lo, hi = stats.wilson(n, n)
+        assert hi == 1.0 and 0.0 < lo <= 1.0, n
+        lo, hi = stats.wilson(0, n)
+        assert lo == 0.0 and 0.0 <= hi < 1.0, n
+        for k in (1, n // 2, n - 1):
+            if 0 < k < n:
+                lo, hi = stats.wilson(k, n)
+                assert lo <= k / n <= hi, (k, n)
+
+
+@pytest.mark.parametrize("outcome", ["reached", "timeout"])
+def test_the_feature_chart_draws_when_every_world_has_the_same_outcome(tmp_path, outcome):
+    from hil.campaign.figures import _features_png
+    rows = [_row(s, outcome, tags=("hard", "gap", "wall")) for s in range(7)]
+    _features_png(tmp_path / "f.png", rows)
+    assert (tmp_path / "f.png").stat().st_size > 1000

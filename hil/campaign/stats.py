@@ -16,14 +16,21 @@ Z95 = 1.959963984540054
 
 
 def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval for k successes in n trials (0..1); (nan, nan) for n = 0."""
+    """Wilson score interval for k successes in n trials (0..1); (nan, nan) for n = 0. It always holds
+    k / n: at k = n (or 0) the formula's bound is 1 (or 0) only up to rounding (wilson(n, n)[1] was
+    1 - 1e-16 for 164 of the n up to 399, and a report's error bar went negative)."""
     if n == 0:
         return math.nan, math.nan
     p = k / n
     d = 1 + z * z / n
     c = (p + z * z / (2 * n)) / d
     h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return max(0.0, c - h), min(1.0, c + h)
+    lo, hi = max(0.0, c - h), min(1.0, c + h)
+    if k == 0:
+        lo = 0.0
+    if k == n:
+        hi = 1.0
+    return min(lo, p), max(hi, p)
 
 
 def newcombe(k1: int, n1: int, k2: int, n2: int) -> tuple[float, float]:
