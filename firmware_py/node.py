@@ -666,8 +666,8 @@ class ControllerNode:
         ticks_l, ticks_r = (fb.ticks_left, fb.ticks_right) if fb is not None else (0, 0)
         clock = self.clock
         t_step = clock() if clock is not None else 0.0
-        res = step(self.params, self.state, Inputs(ticks_l, ticks_r, ranges, self.oracle, self._goal, stop),
-                   self.period_s)
+        res = step(self.params, self.state, Inputs(ticks_l, ticks_r, ranges, self.oracle, self._goal, stop,
+                                                   fb is not None), self.period_s)
         if clock is not None:
             self.step_hist.add(clock() - t_step)
         self._goal = None

@@ -292,3 +292,29 @@ def test_a_stream_that_jumped_is_never_taken_back():
     ctrl, modes = _delayed_then_on_time(300, 700, 1, jump=4000)
     assert ctrl.recovered == 0 and ctrl.implausible > 100
     assert modes[-1] == Mode.SAFE_STOP
+
+
+@pytest.mark.parametrize("base", ["lcnav", "odrive", "agilex"])
+def test_odometry_starts_at_the_first_sample_not_at_placeholder_ticks(base):
+    """A controller (re)started beside a base whose wheels have turned for a while (its counters far
+    from zero) ticks a few times before the first feedback arrives. Before, the placeholder ticks
+    (0, 0) of those ticks became the odometry's reference and the first sample read as a jump: the
+    restarted controller believed itself metres from its --start pose."""
+    params = Params()
+    if base != "lcnav":
+        from firmware_py.params import params_from_tables
+        params = params_from_tables(base=params, base_table={"profile": base})
+    ctrl = ControllerNode(params, T, start=Pose(*SC.start), target=Target(*SC.target))
+    plant = PlantNode(SC, T, base=params.base)
+    plant.plant.state.angle_left, plant.plant.state.angle_right = 937.0, 412.0   # rad: the base drove before
+    for _ in range(5):                   # no frame yet (the base's first cycle has not come)
+        ctrl.tick()
+    assert ctrl.state.pose == Pose(*SC.start)
+    for _ in range(30):
+        for f in plant.frames():
+            ctrl.receive(f)
+        for f in ctrl.tick():
+            plant.receive(f)
+        plant.advance()
+    p, true = ctrl.state.pose, plant.plant.state     # odometry follows the robot from where it stood
+    assert abs(p.x - true.x) < 0.02 and abs(p.y - true.y) < 0.02 and abs(p.theta - true.theta) < 0.05, (p, true)

@@ -65,6 +65,10 @@ class Inputs:
     obstacles: tuple = ()                #: true circles and walls (Shape), only with perception = "oracle"
     goal: Target | None = None           #: a goal received at this tick, if any
     fault: bool = False                  #: the runtime found the inputs stale or invalid
+    #: False while no wheel feedback has arrived yet: the ticks are placeholders, and odometry starts
+    #: from the first real sample (the start pose is where the robot is then, whatever the base's
+    #: counters read: a restarted controller's base keeps counting from where it was)
+    ticks_valid: bool = True
 
 
 @frozen
@@ -173,8 +177,11 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     k = state.tick
     work = Work()
     modulus = 1 << robot.encoder_counter_bits
-    ticks = (inputs.ticks_left % modulus, inputs.ticks_right % modulus)
-    pose = state.pose if state.last_ticks is None else update_odometry(state.pose, state.last_ticks, ticks, robot)[0]
+    if inputs.ticks_valid:
+        ticks = (inputs.ticks_left % modulus, inputs.ticks_right % modulus)
+        pose = state.pose if state.last_ticks is None else update_odometry(state.pose, state.last_ticks, ticks, robot)[0]
+    else:
+        ticks, pose = state.last_ticks, state.pose     # type: ignore[assignment]  # None until the first sample
     new_goal = inputs.goal is not None and inputs.goal != state.target
     target = inputs.goal if inputs.goal is not None else state.target
 
