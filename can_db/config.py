@@ -11,16 +11,13 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
-
+from can_db import files
+from can_db.files import CutMessage
 from can_db.bases import BaseConfig, ProfileError, base_from_table
 from can_db.secoc import SecurityConfig, SecurityError, security_from_table
 
 
-class BusConfigError(ValueError):
+class BusConfigError(CutMessage, ValueError):
     """The file cannot be read, or its [base] / [security] table is bad; names the file and key."""
 
 
@@ -32,16 +29,9 @@ def base_table(cfg: BaseConfig) -> dict[str, Any]:
 
 
 def read_toml(path: str | Path, error: type[Exception] = ValueError) -> dict[str, Any]:
-    """A TOML file's tables; ``error`` (naming the file) when it cannot be read or parsed."""
-    p = Path(path)
-    try:
-        return tomllib.loads(p.read_text(encoding="utf-8"))
-    except OSError as e:
-        raise error(f"{p}: cannot read: {e.strerror or e}") from None
-    except UnicodeDecodeError:
-        raise error(f"{p}: not UTF-8 text") from None
-    except tomllib.TOMLDecodeError as e:
-        raise error(f"{p}: not valid TOML: {e}") from None
+    """A TOML file's tables; ``error`` (naming the file) when it cannot be read or parsed, is not a
+    regular file, is too large or nests too deep (``can_db.files``)."""
+    return files.read_toml(path, error, "params file")
 
 
 def load_bus_config(path: str | Path) -> tuple[BaseConfig, SecurityConfig]:

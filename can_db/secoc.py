@@ -32,12 +32,15 @@ from typing import Any, Mapping
 from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
 
+from can_db import files
+from can_db.files import CutMessage
+
 MAC_BITS = 32
 PENDING = 4            #: unauthenticated frames kept per ID, waiting for their authenticator
 FV_BLOCK = 1 << 20     #: freshness values reserved per write of the freshness file
 
 
-class SecurityError(ValueError):
+class SecurityError(CutMessage, ValueError):
     """A bad [security] table; names the key."""
 
 
@@ -48,10 +51,7 @@ class KeyError_(SecurityError):
 def load_key(path: str | Path) -> bytes:
     """A 128-bit key from a file: 32 hex digits (whitespace ignored) or 16 raw bytes."""
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as e:
-        raise KeyError_(f"{p}: cannot read the key: {e.strerror or e}") from None
+    raw = files.read_regular(p, KeyError_, "key file", limit=4096)
     text = raw.decode("ascii", "replace").strip()
     if len(text) == 32 and all(c in "0123456789abcdefABCDEF" for c in text):
         return bytes.fromhex(text)

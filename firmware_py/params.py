@@ -15,10 +15,11 @@ from typing import Any, Mapping
 
 from can_db.bases import BaseConfig, ProfileError, base_from_table
 from can_db.config import base_table, read_toml
+from can_db.files import CutMessage
 from can_db.secoc import SecurityConfig, SecurityError, security_from_table
 
 
-class ConfigError(ValueError):
+class ConfigError(CutMessage, ValueError):
     """A parameter file or table is invalid; the message names the source and the key."""
 
 

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from can_db import cliargs
+from can_db.files import CutMessage
 
 PAPER = "hil/scenarios/paper.toml"
 DEFAULT_WORLDS = "hard:10000-10019"
@@ -41,7 +42,7 @@ PAPER_GOALS = {"p50_us": 10.0, "p99_us": 50.0}
 MOVING = ("ATTRACTION", "AVOIDANCE_ATTRACTIVE", "AVOIDANCE_REPULSIVE")
 
 
-class BenchError(ValueError):
+class BenchError(CutMessage, ValueError):
     """A bad --worlds or --rate value; names it."""
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 import dataclasses
 
 from can_db import cliargs
+from can_db.files import safe_name
 from can_db.bases import BASES
 from firmware_py.params import ConfigError, load_params, params_from_tables
 from hil.loop import controller_params, run_closed_loop, trace_csv
@@ -98,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, ConfigError, EmulationError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    out = args.out or Path("out") / "closed_loop" / scenario.name
+    out = args.out or Path("out") / "closed_loop" / safe_name(scenario.name)
     cliargs.check_out_dir(p, out)
     if args.faults:
         from hil.faults import SpecError, parse_spec

@@ -53,12 +53,13 @@ import can
 from can_db.busload import frame_bits
 from can_db.codec import Codec, Encoders, Goal, WheelCmd
 from can_db.e2e import protect
+from can_db.files import CutMessage
 
 UP, DOWN = "up", "down"
 KINDS = ("drop", "delay", "dup", "reorder", "corrupt", "replay", "forge", "babble", "down")
 
 
-class SpecError(ValueError):
+class SpecError(CutMessage, ValueError):
     """A bad --faults SPEC; names the clause and the key."""
 
 

@@ -19,13 +19,14 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from can_db import cliargs
+from can_db.files import CutMessage
 
 #: the CONTROLLER_SWITCH | OBSTACLE_SWITCH | PHASE_SWITCH event bits
 SWITCH_BITS = 7
 MAX_SAMPLES = 6000
 
 
-class ReplayError(ValueError):
+class ReplayError(CutMessage, ValueError):
     """The source cannot be replayed; the message says why."""
 
 

@@ -29,21 +29,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping
 
+from can_db import files
 from can_db.bases import BaseConfig, ProfileError, base_from_table
+from can_db.files import CutMessage
 from plant_sim.bases import EmulationConfig, EmulationError, emulation_from_table
 from plant_sim.physics import PlantParams
 from plant_sim.world import Obstacle, Wall, World
 
 
-class ScenarioError(ValueError):
+class ScenarioError(CutMessage, ValueError):
     """A scenario file is invalid; the message names the file, the key and the problem."""
 
 
@@ -179,16 +177,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
 
 def load_scenario(path: str | Path) -> Scenario:
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as e:
-        raise ScenarioError(f"{path}: cannot read: {e.strerror or e}") from None
-    except UnicodeDecodeError:
-        raise ScenarioError(f"{path}: not UTF-8 text") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(f"{path}: not valid TOML: {e}") from None
+    data = files.read_toml(path, ScenarioError, "scenario")
     return parse_scenario(data, str(path))
 
 

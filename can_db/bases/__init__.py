@@ -24,12 +24,13 @@ from typing import Any, Mapping
 import cantools
 
 from can_db.bases import agilex, lcnav, odrive
+from can_db.files import CutMessage
 
 BASES = ("lcnav", "odrive", "agilex")
 ROBOT_DBC = "robot.dbc"
 
 
-class ProfileError(ValueError):
+class ProfileError(CutMessage, ValueError):
     """A bad [base] table or an impossible bus layout; the message names the key."""
 
 

@@ -21,6 +21,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+from can_db.files import CutMessage
 from firmware_py.params import ConfigError, ControllerParams, Params, RobotGeometry, RuntimeParams, params_from_tables
 from plant_sim import Scenario, ScenarioError
 from plant_sim.physics import PlantParams
@@ -34,7 +35,7 @@ except ModuleNotFoundError:  # Python 3.10
 SECTIONS = ("rate", "controller.", "runtime.", "robot.")
 
 
-class PointError(ValueError):
+class PointError(CutMessage, ValueError):
     """A sweep or override key or value that no run could use; the message names it."""
 
 

@@ -24,9 +24,10 @@ import can
 
 from can_db.bases import BaseConfig
 from can_db.codec import Codec, Frame
+from can_db.files import CutMessage
 
 
-class EmulationError(ValueError):
+class EmulationError(CutMessage, ValueError):
     """A bad [emulation] table or --emulation value; names the key."""
 
 
