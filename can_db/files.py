@@ -54,9 +54,11 @@ def _kind(mode: int) -> str:
 
 
 def read_regular(path: str | Path, error: type[Exception], what: str = "file",
-                 limit: int = TEXT_LIMIT_BYTES) -> bytes:
+                 limit: int = TEXT_LIMIT_BYTES, secret: bool = False) -> bytes:
     """The bytes of the regular file ``path`` (symlinks followed), at most ``limit``; ``error`` naming
-    the file otherwise. Opened without blocking, so a FIFO is refused instead of waited on."""
+    the file otherwise. Opened without blocking, so a FIFO is refused instead of waited on. With
+    ``secret`` (a key), as ssh treats a private key: only a file of this user that no one else may
+    read or write."""
     p = Path(path)
     try:
         fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0) | getattr(os, "O_CLOEXEC", 0))
@@ -68,6 +70,13 @@ def read_regular(path: str | Path, error: type[Exception], what: str = "file",
             raise error(f"{p}: {_kind(st.st_mode)}, not a regular file: the {what} must be a file")
         if st.st_size > limit:
             raise error(f"{p}: {st.st_size} bytes, more than a {what} can be ({limit} bytes)")
+        if secret:
+            if hasattr(os, "geteuid") and st.st_uid != os.geteuid():
+                raise error(f"{p}: owned by user {st.st_uid}, not by this user ({os.geteuid()}): a {what} must be "
+                            f"the user's own (chown it, or use a copy of your own with mode 600)")
+            if st.st_mode & 0o077:
+                raise error(f"{p}: mode {stat.S_IMODE(st.st_mode):04o} lets others read or change the {what}: "
+                            f"chmod 600 {p} (and treat a key others could read as known)")
         chunks, n = [], 0
         while n <= limit:
             b = os.read(fd, min(1 << 16, limit + 1 - n))

@@ -49,15 +49,23 @@ class KeyError_(SecurityError):
 
 
 def load_key(path: str | Path) -> bytes:
-    """A 128-bit key from a file: 32 hex digits (whitespace ignored) or 16 raw bytes."""
+    """A 128-bit key from a file of this user's, mode 600 (no one else may read or change it; as ssh
+    treats a private key): 32 hex digits (whitespace around them ignored) or 16 raw bytes. An
+    all-zero key, or one that repeats a pattern of 1-4 bytes, is refused: it is no secret."""
     p = Path(path)
-    raw = files.read_regular(p, KeyError_, "key file", limit=4096)
+    raw = files.read_regular(p, KeyError_, "key file", limit=256, secret=True)
     text = raw.decode("ascii", "replace").strip()
     if len(text) == 32 and all(c in "0123456789abcdefABCDEF" for c in text):
-        return bytes.fromhex(text)
-    if len(raw) == 16:
-        return raw
-    raise KeyError_(f"{p}: expected a 128-bit key (32 hex digits), got {len(raw)} bytes")
+        key = bytes.fromhex(text)
+    elif len(raw) == 16:
+        key = raw
+    else:
+        raise KeyError_(f"{p}: expected a 128-bit key: 32 hex digits, or 16 raw bytes; got {len(raw)} bytes")
+    for n in (1, 2, 4):
+        if key == key[:n] * (16 // n):
+            raise KeyError_(f"{p}: the key repeats {key[:n].hex()} (a pattern of {n} byte{'s' if n > 1 else ''}): "
+                            "no secret; generate one, e.g. python3 -c 'import secrets; print(secrets.token_hex(16))'")
+    return key
 
 
 def mac(key: bytes, frame_id: int, payload: bytes | bytearray, freshness: int) -> int:

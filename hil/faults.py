@@ -411,6 +411,7 @@ def _key_file() -> str:
     p = d / "campaign.key"
     if not p.exists():
         p.write_text("000102030405060708090a0b0c0d0e0f\n")   # a test key; the campaign's own
+    p.chmod(0o600)
     return str(p)
 
 

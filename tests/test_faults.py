@@ -24,6 +24,7 @@ PARAMS = controller_params(SC)
 def keyed(frames, tmp_path):
     key = tmp_path / "k.key"
     key.write_text("2b7e151628aed2a6abf7158809cf4f3c\n")
+    key.chmod(0o600)
     return dataclasses.replace(PARAMS, security=SecurityConfig(key_file=str(key), authenticate=tuple(frames)))
 
 

@@ -31,6 +31,7 @@ N = 1_000_000
 def test_a_million_random_frames_raise_nothing(tmp_path):
     key = tmp_path / "k.key"
     key.write_text("000102030405060708090a0b0c0d0e0f\n")
+    key.chmod(0o600)
     sc = load_scenario(ROOT / "hil" / "scenarios" / "paper.toml")
     rng = random.Random(20261214)
     t0 = time.perf_counter()

@@ -1,5 +1,7 @@
 """The SecOC-style authenticator (can_db.secoc): the MAC, freshness that outlives restarts, pairing."""
 
+import os
+
 import pytest
 from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
@@ -74,8 +76,10 @@ def test_freshness_is_reserved_in_blocks_and_grows_across_restarts(tmp_path):
 def test_keys_and_the_security_table_are_validated(tmp_path):
     k = tmp_path / "k"
     k.write_text("2b7e151628aed2a6abf7158809cf4f3c\n")
+    k.chmod(0o600)
     assert load_key(k) == KEY
     (tmp_path / "short").write_text("abcd")
+    (tmp_path / "short").chmod(0o600)
     with pytest.raises(KeyError_, match="128-bit"):
         load_key(tmp_path / "short")
     with pytest.raises(KeyError_, match="cannot read"):
@@ -89,3 +93,44 @@ def test_keys_and_the_security_table_are_validated(tmp_path):
     assert make_authenticator(SecurityConfig(), "controller") is None   # no key: no authenticator
     auth = make_authenticator(cfg, "controller")
     assert isinstance(auth, Authenticator) and (tmp_path / "k.controller.fv").exists()
+
+
+def _key(tmp_path, name, data, mode=0o600):
+    p = tmp_path / name
+    p.write_bytes(data)
+    p.chmod(mode)
+    return p
+
+
+def test_both_key_forms_are_read(tmp_path):
+    assert load_key(_key(tmp_path, "hex", b"  2b7e151628aed2a6abf7158809cf4f3c\n")) == KEY
+    assert load_key(_key(tmp_path, "raw", KEY)) == KEY
+
+
+@pytest.mark.parametrize("mode", [0o644, 0o640, 0o666, 0o604, 0o620])
+def test_a_key_others_may_read_or_change_is_refused(tmp_path, mode):
+    with pytest.raises(KeyError_, match=f"mode {mode:04o}.*chmod 600"):
+        load_key(_key(tmp_path, "k", KEY.hex().encode(), mode))
+
+
+def test_a_key_owned_by_another_user_is_refused(tmp_path):
+    p = _key(tmp_path, "k", KEY.hex().encode())
+    other = os.geteuid() + 1
+    try:
+        os.chown(p, other, -1)
+    except PermissionError:
+        pytest.skip("cannot give a file to another user here (not root)")
+    with pytest.raises(KeyError_, match=f"owned by user {other}"):
+        load_key(p)
+
+
+@pytest.mark.parametrize("key", [bytes(16), b"\xff" * 16, b"\xab\xcd" * 8, b"\xde\xad\xbe\xef" * 4])
+def test_an_all_zero_or_repeated_key_is_refused(tmp_path, key):
+    with pytest.raises(KeyError_, match="repeats"):
+        load_key(_key(tmp_path, "k", key.hex().encode()))
+
+
+@pytest.mark.parametrize("data", [b"", b"2b7e", KEY.hex().encode() * 2, b"x" * 17])
+def test_a_key_of_the_wrong_size_is_refused(tmp_path, data):
+    with pytest.raises(KeyError_, match="128-bit"):
+        load_key(_key(tmp_path, "k", data))
