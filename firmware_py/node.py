@@ -552,9 +552,11 @@ class ControllerNode:
         # scale of the jitter and of a stop for lost commands): over the whole interval, not the
         # latest lag window (after a stop that one is 0, and a sample compared with one from 1 s
         # before, while driving, was rejected for running short by a few centimetres)
+        # (from the period before ``a``: a sample may be one period late, and two samples that
+        # arrived in the same, latest period have no command between them yet)
         peak = self._peak
         w_peak = 0.0
-        for j in range(max(a, self._cum_k - _RING + 1, b - 4096), min(b + 1, self._cum_k)):
+        for j in range(max(a - 1, 0, self._cum_k - _RING + 1, b - 4096), min(b + 1, self._cum_k)):
             if peak[j % _RING] > w_peak:
                 w_peak = peak[j % _RING]
         slack = (rt.feedback_tolerance_rad_s * min(elapsed + self.period_s, rt.feedback_lag_s)

@@ -273,16 +273,17 @@ def _delayed_then_on_time(delay_from: int, delay_to: int, delay: int, *, jump: i
 
 
 def test_feedback_that_was_late_and_comes_on_time_again_is_taken_back():
-    """ENCODERS 150 ms late for 4 s (a forwarder that fell behind), then on time: the on-time samples
-    are judged against references stamped 150 ms after they were measured, the wheels seem to outrun
+    """ENCODERS 200 ms late for 4 s (a forwarder that fell behind), then on time: the on-time samples
+    are judged against references stamped 200 ms after they were measured, the wheels seem to outrun
     their commands, and they are rejected; without taking a stream back (feedback_delay_max_s = 0,
     what the controller did before) every later one was too and the robot never drove again. The
-    stream follows the commands and its jump is what 150 ms of delay explains: taken back, the robot
-    drives on to the goal."""
-    ctrl, modes = _delayed_then_on_time(300, 700, 15)
+    stream follows the commands and its jump is what 200 ms of delay explains: taken back, the robot
+    drives on to the goal. (At 150 ms the one period of jitter the check allows either way covers
+    the jump without a take-back.)"""
+    ctrl, modes = _delayed_then_on_time(300, 700, 20)
     assert 0 < ctrl.implausible < 100 and ctrl.recovered >= 1, ctrl.last_fault_text
     assert modes[-1] == Mode.GOAL_REACHED
-    never, modes = _delayed_then_on_time(300, 700, 15, delay_max_s=0.0)
+    never, modes = _delayed_then_on_time(300, 700, 20, delay_max_s=0.0)
     assert never.recovered == 0 and never.implausible > 1000 and modes[-1] == Mode.SAFE_STOP
 
 
@@ -318,3 +319,36 @@ def test_odometry_starts_at_the_first_sample_not_at_placeholder_ticks(base):
         plant.advance()
     p, true = ctrl.state.pose, plant.plant.state     # odometry follows the robot from where it stood
     assert abs(p.x - true.x) < 0.02 and abs(p.y - true.y) < 0.02 and abs(p.theta - true.theta) < 0.05, (p, true)
+
+
+@pytest.mark.parametrize("base", ["lcnav", "odrive", "agilex"])
+def test_two_samples_that_arrive_in_one_period_are_not_implausible(base):
+    """The base's sample of period k is held up (jitter on the base's side or in the kernel) and
+    arrives in period k + 1 beside the sample of k + 1: both are stamped k + 1, zero time apart, while
+    the wheels turn at speed. One period of arrival jitter is allowed either way, so the commands of
+    the period before count (before, with both stamps in the latest period the allowance was the
+    tolerance alone: 21 good samples rejected in an idle realtime run of 20 hard worlds)."""
+    params = Params()
+    if base != "lcnav":
+        from firmware_py.params import params_from_tables
+        params = params_from_tables(base=params, base_table={"profile": base})
+    ctrl = ControllerNode(params, T, start=Pose(*SC.start), target=Target(*SC.target))
+    plant = PlantNode(SC, T, base=params.base)
+    held: list = []
+    for k in range(1500):
+        frames = plant.frames()
+        ctrl.begin(k)
+        for f in held:
+            ctrl.receive(f, k)
+        held = []
+        for f in frames:
+            if k % 37 == 0 and k > 200 and f.arbitration_id in ctrl.base.feedback_ids:
+                held.append(f)            # arrives with the next period's frames
+            else:
+                ctrl.receive(f, k)
+        for f in ctrl.tick():
+            plant.receive(f)
+        if ctrl.records[-1].mode == Mode.GOAL_REACHED or plant.advance():
+            break
+    assert ctrl.implausible == 0, ctrl.rejection_texts
+    assert not any(r.mode == Mode.SAFE_STOP for r in ctrl.records[200:])

@@ -14,7 +14,8 @@ from hil.worlds import load_source
 
 ROUTE = PARTS.index("route")
 #: a tick's total over every part, on the hard worlds below (the worst seen at 213ab32: 13,656 on
-#: hard 10011 at 20 Hz, a plan's tick; 6,963 on hard 10009 at 100 Hz): a regression guard, not a goal
+#: hard 10011 at 20 Hz, a plan's tick; 6,963 on hard 10009 at 100 Hz; over the 10,000-world
+#: campaign at 20 Hz the worst was 19,732, seed 10067): a regression guard, not a goal
 TOTAL_BOUND = 20_000
 
 
