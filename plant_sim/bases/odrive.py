@@ -3,8 +3,8 @@
 Per axis: IDLE after power-up; Set_Axis_State(CLOSED_LOOP_CONTROL) enters closed loop after a
 short delay, only without an active error (with one it stays IDLE); Clear_Errors clears them;
 Set_Controller_Mode sets the modes; in closed-loop velocity control the velocity set-point follows
-Set_Input_Vel directly (PASSTHROUGH) or at ``vel_ramp_rate_rev_s2`` (VEL_RAMP). The watchdog (any
-frame addressed to the axis feeds it) expires after ``watchdog_timeout_s``: error
+Set_Input_Vel directly (PASSTHROUGH) or at ``vel_ramp_rate_rev_s2`` (VEL_RAMP). The watchdog (fed
+by the commands it implements; a real axis's by any frame addressed to it) expires after ``watchdog_timeout_s``: error
 WATCHDOG_TIMER_EXPIRED and IDLE. Heartbeat every 100 ms and Get_Encoder_Estimates every 10 ms on
 the device's own cycle. Pos_Estimate is a float32 of the axis's position (motor turns), so with
 ``pos_offset_rev`` far from zero it is as coarse as a real one there.
@@ -76,7 +76,7 @@ class ODriveEmulation(BaseEmulation):
         ax = self.axes.get(getattr(frame, "axis", ""))
         if ax is None:
             return
-        ax.fed_at = t            # any frame addressed to the axis feeds its watchdog
+        ax.fed_at = t            # every command it takes feeds its watchdog (a real axis: any frame to it)
         if isinstance(frame, od.OdSetAxisState):
             ax.requests += 1
             if frame.requested_state == od.AXIS_STATE_CLOSED_LOOP:
