@@ -1,4 +1,5 @@
-"""python -m can_db: tools for the CAN database (``busload``, ``path``)."""
+"""python -m can_db: tools for the CAN database (``busload``, ``path``) and the key material
+(``keygen``, ``resync``, ``freshness``)."""
 
 from __future__ import annotations
 
@@ -29,7 +30,24 @@ def main(argv: list[str] | None = None) -> int:
                         "frames are counted")
     pp = sub.add_parser("path", help="print the path of an installed DBC file (for cantools dump/plot, candump tools)")
     pp.add_argument("--base", choices=BASES, help="the base protocol's DBC instead of lcnav's own frames (robot.dbc)")
+    k = sub.add_parser("keygen", help="make a 128-bit key (mode 600) and the fresh freshness state of each role")
+    k.add_argument("key_file", help="the key file to create (refused if it exists)")
+    k.add_argument("--roles", default="controller,base", help="comma-separated roles whose state is made beside "
+                                                                "the key (default controller,base)")
+    r = sub.add_parser("resync", help="explicit resynchronisation of one node's freshness state (README: Who may "
+                                      "command the robot): its receiver accepts the first authentic frame of each "
+                                      "ID again; only when no recorded frame can be on the bus")
+    r.add_argument("key_file")
+    r.add_argument("--role", required=True, choices=("controller", "base"), help="the node whose state is reset")
+    r.add_argument("--state", help="the state file (default <key_file>.<role>.fv, as [security] freshness_file)")
+    r.add_argument("--tx-start", type=cliargs.positive_int, metavar="N",
+                   help="the sending counter's next value when the old state is lost: above every value this node "
+                        "ever sent (its peers' state files show the last they accepted: 'freshness' prints them)")
+    f = sub.add_parser("freshness", help="print a node's freshness state (no secret in it)")
+    f.add_argument("state_file")
     a = p.parse_args(argv)
+    if a.cmd in ("keygen", "resync", "freshness"):
+        return _keys(a)
     if a.cmd == "path":
         with resources.as_file(dbc_path(a.base)) as f:
             print(f)
@@ -56,6 +74,66 @@ def main(argv: list[str] | None = None) -> int:
         print(f"over budget: {100 * total:.2f} % > {100 * a.budget:.2f} %", file=sys.stderr)
         return 1
     return 0
+
+
+def _keys(a: argparse.Namespace) -> int:
+    import os
+    import secrets
+    from pathlib import Path
+
+    from can_db import secoc
+    try:
+        if a.cmd == "keygen":
+            roles = [x.strip() for x in a.roles.split(",") if x.strip()]
+            if not roles or any(not x.isidentifier() for x in roles):
+                print(f"error: --roles: expected names such as controller,base, got {a.roles!r}", file=sys.stderr)
+                return 2
+            kp = Path(a.key_file)
+            states = [Path(f"{kp}.{role}.fv") for role in roles]
+            for q in (kp, *states):
+                if q.exists() or q.is_symlink():
+                    print(f"error: {q}: exists; keygen never replaces a key or a state", file=sys.stderr)
+                    return 2
+            try:
+                fd = os.open(kp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+                with os.fdopen(fd, "w") as out:
+                    out.write(secrets.token_hex(16) + "\n")
+            except OSError as e:
+                print(f"error: {kp}: cannot write the key: {e.strerror or e}", file=sys.stderr)
+                return 2
+            key = secoc.load_key(kp)
+            for q in states:
+                secoc.new_state(q, key)
+            print(f"{kp} (key id {secoc.key_id(key)}), " + ", ".join(map(str, states)))
+            return 0
+        if a.cmd == "resync":
+            key = secoc.load_key(a.key_file)
+            path = Path(a.state or f"{a.key_file}.{a.role}.fv")
+            tx = a.tx_start
+            if tx is None:
+                try:
+                    tx = secoc.read_state(path, key).tx_next
+                except secoc.FreshnessError as e:
+                    try:   # an earlier version's file: its sending counter is still good
+                        tx = int(path.read_text().strip())
+                        if tx < 1:
+                            raise ValueError
+                    except (OSError, ValueError):
+                        print(f"error: the sending counter cannot be kept ({e}); give --tx-start N above every "
+                              "value this node sent, or make a new key", file=sys.stderr)
+                        return 2
+            secoc.new_state(path, key, tx_next=tx, replace=True)
+            print(f"{path}: resynchronised: sending from {tx}; the first authentic frame of each ID is the reference")
+            return 0
+        st = secoc.parse_state(secoc.files.read_regular(a.state_file, secoc.FreshnessError, "freshness state file",
+                                                        limit=64 * 1024).decode("utf-8", "replace"), a.state_file)
+        print(f"key id {st.key_id}\nnext block {st.tx_next}\n" + ("clean stop" if st.clean else "not stopped cleanly (references may lag)"))
+        for fid, v in sorted(st.rx.items()):
+            print(f"accepted 0x{fid:03X} up to {v}")
+        return 0
+    except secoc.SecurityError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
 
 
 def _base_config(path: str | None) -> BaseConfig:

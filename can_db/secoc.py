@@ -8,13 +8,19 @@ AES-128-CMAC (``cryptography``; never a hand-written cipher) over the frame's 11
 payload and the full freshness value, truncated to 32 bits (SecOC's usual truncation for classic
 CAN is 24 to 32 bits).
 
-Freshness: a per-frame-ID counter that only grows, so a frame recorded earlier and replayed later
-is stale. The sender starts it from a value the shell gives it: a block reserved in
-``freshness_file`` (persisted, as SecOC's freshness manager keeps it in non-volatile memory), so
-it also grows across restarts. The receiver accepts a freshness value only above the last one it
-accepted for that ID, reconstructing the high 32 bits from it; its own state starts empty, so
-after the *receiver* restarts, the first authentic frame re-establishes the reference (until then
-a frame recorded before the restart would pass: documented in the README).
+Freshness: a per-node counter that only grows, so a frame recorded earlier and replayed later is
+stale. Each node keeps a freshness state file per key (``<key_file>.<role>.fv``, as SecOC's
+freshness manager keeps it in non-volatile memory): the sender's next reserved block (values are
+reserved in blocks before use, so a restart never reuses one) and, per authenticated frame ID it
+receives, the last value it accepted. The receiver accepts a freshness value only above that
+reference, reconstructing the high 32 bits from it, and the reference outlives restarts: the shell
+writes it after a tick once it has moved ``RX_MARGIN // 2`` values (and exactly at a clean stop);
+after an unclean stop the restarted receiver accepts only values above the stored reference plus
+``RX_MARGIN``, which the lost updates cannot have passed. A lost, empty, corrupt or foreign state
+file refuses to start (exit 2): starting from nothing would accept a recorded frame and reuse
+values the peers reject. ``python -m can_db.secoc`` makes a key with fresh state (``keygen``) or
+resynchronises a node explicitly (``resync``): then the first authentic frame of each ID is the
+reference, as it is for a new key.
 
 Pairing: the receiver keeps the last few unauthenticated frames of each ID and accepts the one the
 authenticator verifies, so a forged frame slipped between a frame and its authenticator costs
@@ -23,6 +29,7 @@ that command, never lets the forged one through.
 
 from __future__ import annotations
 
+import logging
 import os
 import struct
 from dataclasses import dataclass, field
@@ -35,9 +42,14 @@ from cryptography.hazmat.primitives.cmac import CMAC
 from can_db import files
 from can_db.files import CutMessage
 
+log = logging.getLogger("lcnav.secoc")
+
 MAC_BITS = 32
 PENDING = 4            #: unauthenticated frames kept per ID, waiting for their authenticator
 FV_BLOCK = 1 << 20     #: freshness values reserved per write of the freshness file
+RX_MARGIN = 64         #: a receiver's stored reference lags its last accepted value by less than this
+TX_LIMIT = (1 << 32) - 2 * FV_BLOCK   #: a key's usable freshness: a receiver without a reference assumes high bits 0
+STATE_MAGIC = "lcnav-freshness 2"
 
 
 class SecurityError(CutMessage, ValueError):
@@ -75,22 +87,180 @@ def mac(key: bytes, frame_id: int, payload: bytes | bytearray, freshness: int) -
     return int.from_bytes(c.finalize()[:MAC_BITS // 8], "big")
 
 
-def reserve_freshness(path: str | Path | None, block: int = FV_BLOCK) -> int:
-    """The first freshness value this process may use: the block reserved in ``path`` (persisted
-    before use, written atomically), or 1 without a file (tests, the in-process loop)."""
-    if path is None:
-        return 1
+class FreshnessError(SecurityError):
+    """A freshness state file that is lost, corrupt, of another key, used up or cannot be written."""
+
+
+RECOVER = ("restore the file from a backup of this node, or make a new key for all nodes "
+           "(python -m can_db.secoc keygen KEY), or resynchronise this node explicitly "
+           "(python -m can_db.secoc resync KEY --role ROLE; README: Who may command the robot). "
+           "Never delete or edit it to get going")
+
+
+def key_id(key: bytes) -> str:
+    """A fingerprint of the key (8 hex digits of a CMAC): names the key a state file belongs to
+    without revealing it."""
+    c = CMAC(algorithms.AES(key))
+    c.update(b"lcnav freshness state")
+    return c.finalize()[:4].hex()
+
+
+@dataclass
+class FreshnessState:
+    """One node's freshness under one key: what it may send next and what it last accepted."""
+
+    key_id: str
+    tx_next: int = 1                                       #: the first value of the next block to reserve
+    rx: dict[int, int] = field(default_factory=dict)       #: frame ID -> reference (accept only above)
+    clean: bool = True                                     #: rx exact (written at a clean stop), else it may lag
+
+    def text(self) -> str:
+        lines = [STATE_MAGIC, f"key {self.key_id}", f"tx {self.tx_next}", f"clean {int(self.clean)}"]
+        lines += [f"rx 0x{i:03X} {v}" for i, v in sorted(self.rx.items())]
+        return "\n".join(lines) + "\n"
+
+
+def parse_state(text: str, where: str) -> FreshnessState:
+    lines = [ln.split() for ln in text.splitlines() if ln.strip()]
+    if not lines:
+        raise FreshnessError(f"{where}: the freshness state is empty (cut off or truncated); {RECOVER}")
+    if len(lines) == 1 and len(lines[0]) == 1 and lines[0][0].lstrip("-").isdigit():
+        raise FreshnessError(f"{where}: a freshness file of an earlier version (the sending counter only, "
+                             f"no receiver references); resynchronise this node once: "
+                             f"python -m can_db.secoc resync KEY --role ROLE")
+    if " ".join(lines[0]) != STATE_MAGIC:
+        raise FreshnessError(f"{where}: not a freshness state file (first line {' '.join(lines[0])[:40]!r}, "
+                             f"expected {STATE_MAGIC!r}); {RECOVER}")
+    st = FreshnessState(key_id="")
+    seen = set()
+    for n, ln in enumerate(lines[1:], 2):
+        try:
+            if ln[0] == "key" and len(ln) == 2:
+                st.key_id = ln[1]
+            elif ln[0] == "tx" and len(ln) == 2:
+                st.tx_next = int(ln[1])
+            elif ln[0] == "clean" and len(ln) == 2 and ln[1] in ("0", "1"):
+                st.clean = ln[1] == "1"
+            elif ln[0] == "rx" and len(ln) == 3:
+                fid, v = int(ln[1], 16), int(ln[2])
+                if not 0 <= fid <= 0x7FF or v < 0 or v >= 1 << 64:
+                    raise ValueError
+                st.rx[fid] = v
+            else:
+                raise ValueError
+        except ValueError:
+            raise FreshnessError(f"{where}: line {n}: {' '.join(ln)[:60]!r} is not a freshness entry; {RECOVER}") from None
+        seen.add(ln[0])
+    if not {"key", "tx", "clean"} <= seen:
+        raise FreshnessError(f"{where}: incomplete (missing {', '.join(sorted({'key', 'tx', 'clean'} - seen))}); {RECOVER}")
+    if not 1 <= st.tx_next < 1 << 64:
+        raise FreshnessError(f"{where}: tx {st.tx_next} is outside [1, 2^64); {RECOVER}")
+    return st
+
+
+def read_state(path: str | Path, key: bytes) -> FreshnessState:
+    """The node's state for ``key``; refuses (FreshnessError, naming the file and the remedy) a
+    missing, unreadable, corrupt, foreign or used-up one."""
     p = Path(path)
+    if not p.exists() and not p.is_symlink():
+        raise FreshnessError(f"{p}: the freshness state of this key is missing (deleted, or never made: "
+                             f"keygen makes it with the key); {RECOVER}")
     try:
-        start = int(p.read_text().strip() or "0") if p.exists() else 0
-    except (OSError, ValueError):
-        raise KeyError_(f"{p}: the freshness file is unreadable; remove it only if no frame signed "
-                        "before can be replayed") from None
-    start = max(start, 1)
+        raw = files.read_regular(p, FreshnessError, "freshness state file", limit=64 * 1024)
+    except FreshnessError as e:
+        raise FreshnessError(f"{e}; {RECOVER}") from None
+    st = parse_state(raw.decode("utf-8", "replace"), str(p))
+    if st.key_id != key_id(key):
+        raise FreshnessError(f"{p}: the state of another key (key id {st.key_id[:16]}, this key's is {key_id(key)}); "
+                             f"use the file that was made with this key, or resync this node")
+    if st.tx_next + FV_BLOCK > TX_LIMIT:
+        raise FreshnessError(f"{p}: the freshness of this key is used up (tx {st.tx_next}: a receiver that "
+                             f"resynchronises assumes values below 2^32); make a new key for all nodes: "
+                             f"python -m can_db.secoc keygen KEY")
+    return st
+
+
+def write_state(path: str | Path, st: FreshnessState) -> None:
+    """Atomically (a temporary file beside it, then a rename; removed if the write fails)."""
+    p = Path(path)
     tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(str(start + block))
-    os.replace(tmp, p)
-    return start
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        try:
+            data = st.text().encode()
+            if os.write(fd, data) != len(data):
+                raise OSError(28, "short write")
+        finally:
+            os.close(fd)
+        os.replace(tmp, p)
+    except OSError as e:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise FreshnessError(f"{p}: cannot write the freshness state: {e.strerror or e} "
+                             f"(a writable directory with free space is needed; the node must not run "
+                             f"without it)") from None
+
+
+class FreshnessStore:
+    """The shell's side of a node's freshness state: reserves blocks for the signer, persists the
+    verifier's references (after a tick, never inside it) and writes them exactly at a clean stop."""
+
+    def __init__(self, path: str | Path, state: FreshnessState):
+        self.path, self.state = Path(path), state
+        pad = 0 if state.clean else RX_MARGIN
+        #: the verifier's references at start: exact after a clean stop, else above what may be lost
+        self.references = {i: v + pad for i, v in state.rx.items()}
+        self.written: dict[int, int] = dict(state.rx)
+        self.writes = 0
+        self.error = ""        #: the last write failure (the node reports it), empty when fine
+
+    def reserve(self) -> int:
+        """The first value of a newly reserved block (written before it is used)."""
+        start = self.state.tx_next
+        if start + FV_BLOCK > TX_LIMIT:
+            raise FreshnessError(f"{self.path}: the freshness of this key is used up; make a new key "
+                                 f"(python -m can_db.secoc keygen KEY)")
+        self.state.tx_next = start + FV_BLOCK
+        self._write(clean=False)
+        return start
+
+    def checkpoint(self, last_fv: Mapping[int, int]) -> bool:
+        """Write when a reference moved by RX_MARGIN // 2 or a new ID was accepted; True when written."""
+        if all(i in self.written and v - self.written[i] < RX_MARGIN // 2 for i, v in last_fv.items()):
+            return False
+        self.state.rx.update(last_fv)
+        try:
+            self._write(clean=False)
+        except FreshnessError as e:
+            if not self.error:
+                log.error("%s; the references are kept in memory and written again after the next tick", e)
+            self.error = str(e)
+            return False
+        return True
+
+    def close(self, last_fv: Mapping[int, int]) -> None:
+        """At a clean stop: the exact references."""
+        self.state.rx.update(last_fv)
+        self._write(clean=True)
+
+    def _write(self, clean: bool) -> None:
+        self.state.clean = clean
+        write_state(self.path, self.state)
+        self.written = dict(self.state.rx)
+        self.writes += 1
+        self.error = ""
+
+
+def new_state(path: str | Path, key: bytes, tx_next: int = 1, replace: bool = False) -> FreshnessState:
+    """A fresh state for ``key`` (no references: the first authentic frame of each ID is accepted)."""
+    p = Path(path)
+    if p.exists() and not replace:
+        raise FreshnessError(f"{p}: exists; a node's state is never overwritten by accident (resync replaces it)")
+    st = FreshnessState(key_id(key), tx_next)
+    write_state(p, st)
+    return st
 
 
 @dataclass
@@ -99,19 +269,30 @@ class Signer:
 
     key: bytes
     freshness: int = 1
-    path: str | Path | None = None     #: the freshness file: another block is reserved when one runs out
+    store: FreshnessStore | None = None   #: the persisted state: another block is reserved when one runs out
+    failed: str = ""                      #: why the last block could not be reserved (empty: fine)
     _limit: int = 0
 
     def __post_init__(self) -> None:
         self._limit = self.freshness + FV_BLOCK
 
     def sign(self, frame_id: int, payload: bytes | bytearray) -> tuple[int, int]:
-        """(freshness low 32 bits, MAC) for this frame; the freshness value then grows."""
+        """(freshness low 32 bits, MAC) for this frame; the freshness value then grows. A new block is
+        reserved (written) before its first value is used; when that fails, no value is used: the
+        frame goes out with no valid MAC (its receiver rejects it and stops) until a block is had."""
+        if self.store is not None and self.freshness >= self._limit:
+            try:
+                self.freshness = self.store.reserve()
+                self._limit = self.freshness + FV_BLOCK
+                self.failed = ""
+            except FreshnessError as e:
+                if not self.failed:
+                    log.error("%s: authenticated frames go out unsigned (their receiver stops) until a block "
+                              "can be reserved", e)
+                self.failed = str(e)
+                return self.freshness & 0xFFFFFFFF, 0
         fv = self.freshness
         self.freshness += 1
-        if self.path is not None and self.freshness >= self._limit:
-            self.freshness = reserve_freshness(self.path)
-            self._limit = self.freshness + FV_BLOCK
         return fv & 0xFFFFFFFF, mac(self.key, frame_id, payload, fv)
 
 
@@ -172,11 +353,28 @@ class Authenticator:
     frames: frozenset[str]
     signer: Signer
     verifier: Verifier
+    store: FreshnessStore | None = None
 
     @classmethod
-    def from_key(cls, key: bytes, frames, freshness: int = 1, freshness_file: str | Path | None = None
+    def from_key(cls, key: bytes, frames, freshness: int = 1, store: FreshnessStore | None = None
                  ) -> "Authenticator":
-        return cls(frozenset(frames), Signer(key, freshness, freshness_file), Verifier(key))
+        v = Verifier(key, last_fv=dict(store.references) if store else {})
+        return cls(frozenset(frames), Signer(key, freshness, store), v, store)
+
+    def checkpoint(self) -> None:
+        """The shell, after a tick: persist the verifier's references when they moved enough."""
+        if self.store is not None:
+            self.store.checkpoint(self.verifier.last_fv)
+
+    def close(self) -> str:
+        """The shell, at a clean stop: the exact references; the error text if they could not be written."""
+        if self.store is None:
+            return ""
+        try:
+            self.store.close(self.verifier.last_fv)
+        except FreshnessError as e:
+            return str(e)
+        return ""
 
 
 AUTHENTICABLE = ("WHEEL_CMD", "GOAL", "ENCODERS")
@@ -229,10 +427,17 @@ def security_from_table(table: Mapping[str, Any] | None, where: str = "security"
 def make_authenticator(cfg: SecurityConfig | None, role: str, persist: bool = True) -> Authenticator | None:
     """The node's Authenticator for ``cfg`` (None without a key). ``role`` ("controller", "base")
     names its freshness file beside the key unless ``freshness_file`` says otherwise; ``persist=False``
-    starts the freshness at 1 (the in-process loop, tests)."""
+    starts the freshness at 1 with no references (the in-process loop, tests). Raises
+    FreshnessError when the state file is lost, corrupt, foreign, used up or not writable."""
     if cfg is None or not cfg.key_file:
         return None
     key = load_key(cfg.key_file)
-    path = cfg.freshness_file or f"{cfg.key_file}.{role}.fv"
-    start = reserve_freshness(path) if persist else 1
-    return Authenticator.from_key(key, cfg.authenticate, start, path if persist else None)
+    if not persist:
+        return Authenticator.from_key(key, cfg.authenticate)
+    store = FreshnessStore(state_path(cfg, role), read_state(state_path(cfg, role), key))
+    start = store.reserve()
+    return Authenticator.from_key(key, cfg.authenticate, start, store)
+
+
+def state_path(cfg: SecurityConfig, role: str) -> str:
+    return cfg.freshness_file or f"{cfg.key_file}.{role}.fv"

@@ -108,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
         if rec_file:
             rec_file.close()
         link.shutdown()
+        if auth is not None and (err := auth.close()):
+            print(f"error: {err}", file=sys.stderr)
     if stats is not None and a.stats:
         import json
         d = stats.as_dict()

@@ -353,6 +353,8 @@ def _realtime_loop(link: BusLink, node: ControllerNode, stop: threading.Event, r
         send_h.add(t3 - t2)
         stats.add_exec(t3 - t0)
         rec.write(node)
+        if node.auth is not None:
+            node.auth.checkpoint()   # the freshness references, outside the step
         if on_tick:
             on_tick()
         overrun = sched.wait()
@@ -401,4 +403,6 @@ def run_lockstep(link: BusLink, node: ControllerNode, stop: threading.Event, rec
         stats.add_exec(perf() - t0)
         last_sync = k
         rec.write(node)
+        if node.auth is not None:
+            node.auth.checkpoint()
     return stats

@@ -27,7 +27,7 @@ from can_db.link import BusLink
 from can_db.process import request_realtime
 from can_db.report import BusRecord, switch_table
 from can_db.config import BusConfigError, base_table, load_bus_config
-from can_db.secoc import KeyError_, make_authenticator
+from can_db.secoc import SecurityError, make_authenticator
 from plant_sim.bases import EmulationError, emulation_from_table, emulation_table, parse_assignments
 from plant_sim.node import PlantNode
 from plant_sim.runtime import run_lockstep, run_realtime
@@ -50,6 +50,8 @@ def summary(node: PlantNode, outcome: str, v_min: float) -> dict:
         "final_distance_m": round(math.hypot(x - sc.target[0], y - sc.target[1]), 6),
         "rate_hz": 1.0 / node.period_s, "cmd_timeouts": node.cmd_timeouts, "cmd_e2e_errors": node.cmd_e2e_errors,
         "malformed_frames": node.malformed, "switches_source": "bus (CTRL_STATUS/CTRL_TELEM)",
+        "goal_frames_seen": len(node.goals_seen),
+        "last_goal_seen": list(node.goals_seen[-1]) if node.goals_seen else None,
         "switches": switch_table(recs, v_min, node.period_s),
     }
 
@@ -92,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         if a.emulation:
             emu = emulation_from_table({**emulation_table(emu), **parse_assignments(a.emulation)}, "--emulation")
         auth = make_authenticator(security, "base")
-    except (ScenarioError, BusConfigError, ProfileError, EmulationError, KeyError_) as e:
+    except (ScenarioError, BusConfigError, ProfileError, EmulationError, SecurityError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     period = 1.0 / a.rate
@@ -122,6 +124,8 @@ def main(argv: list[str] | None = None) -> int:
             outcome = run_lockstep(link, node, int(round(limit * a.rate)), stop, a.partner_timeout)
     finally:
         link.shutdown()
+        if auth is not None and (err := auth.close()):
+            print(f"error: {err}", file=sys.stderr)
         a.out.mkdir(parents=True, exist_ok=True)
         with (a.out / "truth.csv").open("w", encoding="utf-8") as f:
             f.write(",".join(TRUTH_COLUMNS) + "\n")

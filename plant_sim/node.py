@@ -52,6 +52,7 @@ class PlantNode:
         self.plant = Plant(scenario.robot, scenario.world, *scenario.start)
         self.base = make_emulation(self.base_cfg, emulation if emulation is not None else scenario.emulation,
                                    scenario.robot, self.codec, period_s, auth)
+        self.auth = auth   #: the key material (the shell persists its freshness state), or None
         if hasattr(self.base, "cmd_timeout_periods"):
             self.base.cmd_timeout_periods = cmd_timeout_periods
         cycle_ms = self.codec.message("RANGES_0").cycle_time or 0

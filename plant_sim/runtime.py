@@ -58,6 +58,8 @@ class LoopWatchdog:
 def _publish(link: BusLink, node: PlantNode) -> None:
     for f in node.frames():
         link.send(f)
+    if node.auth is not None:
+        node.auth.checkpoint()   # the freshness references, outside the step
 
 
 def _end(link: BusLink, node: PlantNode, lockstep: bool) -> None:

@@ -6,8 +6,8 @@ import pytest
 from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
 
-from can_db.secoc import (Authenticator, KeyError_, SecurityConfig, SecurityError, Signer, Verifier, load_key,
-                          mac, make_authenticator, reserve_freshness, security_from_table)
+from can_db.secoc import (Authenticator, FreshnessStore, KeyError_, SecurityConfig, SecurityError, Signer, Verifier,
+                          load_key, mac, make_authenticator, new_state, read_state, security_from_table)
 
 KEY = bytes.fromhex("2b7e151628aed2a6abf7158809cf4f3c")   # RFC 4493's example key
 
@@ -65,12 +65,15 @@ def test_freshness_beyond_32_bits_is_reconstructed_from_the_last_accepted():
 
 
 def test_freshness_is_reserved_in_blocks_and_grows_across_restarts(tmp_path):
+    from can_db.secoc import FV_BLOCK
     f = tmp_path / "c.fv"
-    a = reserve_freshness(f, block=100)
-    b = reserve_freshness(f, block=100)   # a restart: never reuses a value of the first run
-    assert a == 1 and b == 101 and f.read_text() == "201"
-    s = Signer(KEY, reserve_freshness(f, block=100), f)
-    assert s.sign(0x100, b"")[0] == 201
+    new_state(f, KEY)
+    a = FreshnessStore(f, read_state(f, KEY)).reserve()
+    b = FreshnessStore(f, read_state(f, KEY)).reserve()   # a restart: never reuses a value of the first run
+    assert a == 1 and b == 1 + FV_BLOCK and read_state(f, KEY).tx_next == 1 + 2 * FV_BLOCK
+    store = FreshnessStore(f, read_state(f, KEY))
+    s = Signer(KEY, store.reserve(), store)
+    assert s.sign(0x100, b"")[0] == 1 + 2 * FV_BLOCK
 
 
 def test_keys_and_the_security_table_are_validated(tmp_path):
@@ -91,8 +94,9 @@ def test_keys_and_the_security_table_are_validated(tmp_path):
     cfg = security_from_table({"key_file": "k"}, relative_to=tmp_path)
     assert cfg.key_file == str(k.resolve())
     assert make_authenticator(SecurityConfig(), "controller") is None   # no key: no authenticator
+    new_state(tmp_path / "k.controller.fv", KEY)
     auth = make_authenticator(cfg, "controller")
-    assert isinstance(auth, Authenticator) and (tmp_path / "k.controller.fv").exists()
+    assert isinstance(auth, Authenticator) and read_state(tmp_path / "k.controller.fv", KEY).tx_next > 1
 
 
 def _key(tmp_path, name, data, mode=0o600):
