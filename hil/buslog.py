@@ -232,6 +232,8 @@ def check_log(log: Path, expected: Mapping[int, int], expected_source: Mapping[s
         "missing_by_id": {_id_key(k): v for k, v in missing.items() if v},
         "unclaimed_by_id": {_id_key(k): v for k, v in extra.items()},
         "expected_source": dict(expected_source or {}),
+        #: a sender's own count is lost (killed): what is expected is what its peer received, a lower bound
+        "expected_is_lower_bound": any(v.startswith("no counters") for v in (expected_source or {}).values()),
         "missing_controller_ticks": gaps,
         "sync_ticks_logged": len(sync_ticks),
         "recorder": dict(recorder or {}),
@@ -241,6 +243,10 @@ def check_log(log: Path, expected: Mapping[int, int], expected_source: Mapping[s
 
 def describe(check: Mapping[str, Any]) -> str:
     """One line for stdout."""
+    if check["complete"] and check.get("expected_is_lower_bound"):
+        return (f"bus log: {check['frames']} frames logged, none missing of the {check['log_frames_expected']} "
+                "counted (the controller did not exit normally: its own count is lost, so the frames it sent that "
+                "the base does not read are not checked)")
     if check["complete"]:
         return f"bus log complete: {check['frames']} of {check['log_frames_expected']} frames"
     ids = ", ".join(f"{k} {v}" for k, v in check["missing_by_id"].items())

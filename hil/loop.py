@@ -172,7 +172,7 @@ def run_closed_loop(scenario: Scenario, params: Params, rate_hz: float = 100.0,
             observe(ctrl)
         run.rows.append(trace_row(plant.truth[-1], rec))
         if rec.mode == Mode.GOAL_REACHED:
-            run.outcome, run.time_s = "reached", k * period
+            run.outcome, run.time_s = plant.outcome_at_goal(), k * period   # at the scenario's target?
             break
         if k == n_max:
             run.outcome, run.time_s = "timeout", k * period

@@ -28,6 +28,11 @@ SYNC_END = 0xFFFFFFFF
 from can_db.bases.lcnav import STATE_CMD_TIMEOUT, STATE_COLLISION, STATE_ENDED, STATE_RUNNING  # noqa: E402,F401
 
 
+#: how far beyond R_T the true pose may be when the controller says reached: its odometry's error
+#: at the end of a run (the in-process fault campaign judges at R_T + 2 cm; real time adds timing)
+REACH_TOL_M = 0.05
+
+
 @dataclass
 class BusView:
     """What the controller reported on the bus at one tick (quantised by the frames)."""
@@ -72,8 +77,12 @@ class PlantNode:
         self.collided = False
         self._status_id = self.codec.frame_id("CTRL_STATUS")
         self._telem_id = self.codec.frame_id("CTRL_TELEM")
+        self._goal_id = self.codec.frame_id("GOAL")
         self._base_ids = self.base.listen_ids
-        self._wanted = frozenset(self._base_ids | {self._status_id} | ({self._telem_id} if keep_views else set()))
+        self._wanted = frozenset(self._base_ids | {self._status_id, self._goal_id}
+                                 | ({self._telem_id} if keep_views else set()))
+        #: GOAL frames seen on the bus (t_s, x_m, y_m, R_T m): another goal than the scenario's was sent
+        self.goals_seen: list[tuple[float, float, float, float]] = []
         self._known = {m.frame_id for m in self.codec.db.messages}
         #: the frames the base process consumes: its bus filter
         self.listen_ids = self._wanted
@@ -132,6 +141,9 @@ class PlantNode:
             self.last_status, self.status_k = frame, self.k
             if self.keep_views:
                 self._view(frame.tick).status = frame
+        elif fid == self._goal_id:
+            g = frame
+            self.goals_seen.append((self.t, g.x_m, g.y_m, g.radius_m))  # type: ignore[attr-defined]
         elif isinstance(frame, CtrlTelem):
             # CTRL_TELEM follows CTRL_STATUS of the same tick
             if self.last_status is not None:
@@ -150,7 +162,16 @@ class PlantNode:
                 and self.base.reply_seen(k))
 
     def goal_reached(self) -> bool:
+        """The controller says it reached its goal (the run ends): ``outcome_at_goal`` judges where."""
         return self.last_status is not None and self.last_status.mode == GOAL_REACHED_MODE
+
+    def outcome_at_goal(self) -> str:
+        """"reached" when the true pose is at the scenario's target (within R_T + REACH_TOL_M), else
+        "off_target": the controller stopped at a goal that is not the scenario's (a GOAL from
+        another sender, a forged one) or believes it is somewhere it is not."""
+        s = self.plant.state
+        tx, ty, tr = self.scenario.target
+        return "reached" if math.hypot(s.x - tx, s.y - ty) <= tr + REACH_TOL_M else "off_target"
 
     # -- physics --------------------------------------------------------------------------------
     def advance(self) -> bool:

@@ -88,7 +88,7 @@ def run_realtime(link: BusLink, node: PlantNode, n_max: int, stop: threading.Eve
         while not stop.is_set():
             link.drain(receive)
             if node.goal_reached():
-                outcome = "reached"
+                outcome = node.outcome_at_goal()
                 break
             # the wheels of a real base keep turning while this process waits for a CPU: the physics
             # catches up with every period that passed (at most ``catch_up`` at once; beyond that the
@@ -152,7 +152,7 @@ def run_lockstep(link: BusLink, node: PlantNode, n_max: int, stop: threading.Eve
                 outcome = "controller_lost"
                 break
             if node.goal_reached():
-                outcome = "reached"
+                outcome = node.outcome_at_goal()
                 break
             if k >= n_max:
                 break

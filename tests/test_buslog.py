@@ -102,3 +102,21 @@ def test_expected_counts_come_from_the_senders_or_say_where_from():
     assert exp == {0x200: 10, 0x080: 10, 0x100: 11, 0x110: 10} and "transmit counters" in src["controller"]
     exp, src = expected_frames(None, plant, ctrl_ids)   # the controller was killed: what the plant received
     assert exp == {0x200: 10, 0x080: 10, 0x100: 9, 0x110: 9} and "did not exit normally" in src["controller"]
+
+
+def test_a_killed_controller_makes_the_count_a_lower_bound_and_the_line_says_so(tmp_path):
+    """Issue 25 #7: after a SIGKILL the count is what the plant received of the controller's frames, so
+    a log with more frames than that is not 'complete: 6075 of 4911'."""
+    frames = frames_of_a_run(20)
+    write_log(tmp_path / "bus.log", frames)
+    codec = Codec()
+    ctrl_ids = {codec.frame_id(n) for n in ("WHEEL_CMD", "CTRL_STATUS", "CTRL_TELEM", "CTRL_POSE", "CTRL_FAULT")}
+    c = counts(frames)
+    plant = {"link": {"tx_by_id": {f"0x{i:03X}": n for i, n in c.items() if i not in ctrl_ids},
+                      "rx_by_id": {f"0x{codec.frame_id('WHEEL_CMD'):03X}": c[codec.frame_id("WHEEL_CMD")]}}}
+    exp, src = expected_frames(None, plant, ctrl_ids)
+    chk = check_log(tmp_path / "bus.log", exp, src, last_tick=19)
+    assert chk["complete"] and chk["expected_is_lower_bound"] and chk["frames"] > chk["log_frames_expected"]
+    line = describe(chk)
+    assert "complete:" not in line and "own count is lost" in line
+    assert f"{chk['frames']} frames logged, none missing of the {chk['log_frames_expected']}" in line
