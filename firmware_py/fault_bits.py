@@ -19,8 +19,11 @@ FAULT_LOST = 1 << 10          #: frames lost (an accepted E2E counter jump), or 
 #: the controller is missing most of its deadlines (``runtime.overload_missed_ratio``): beyond CTRL_STATUS's
 #: 11 bits (its CTRL_STATUS shows bit 6, overrun); CTRL_FAULT names it (source 14, overload)
 FAULT_OVERLOAD = 1 << 11
+#: another node sends on the controller's command IDs (beyond CTRL_STATUS's 11 bits, as overload;
+#: CTRL_FAULT names it: source 15, the ID in Code, the count in State)
+FAULT_FOREIGN = 1 << 12
 
-STOPPING = FAULT_ENC_STALE | FAULT_RANGE_STALE | FAULT_BASE | FAULT_NONFINITE | FAULT_OVERLOAD
+STOPPING = FAULT_ENC_STALE | FAULT_RANGE_STALE | FAULT_BASE | FAULT_NONFINITE | FAULT_OVERLOAD | FAULT_FOREIGN
 
 # the names that older code used for bits 2 and 3
 FAULT_ENC_E2E = FAULT_ENC_REJECTED

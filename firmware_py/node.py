@@ -44,9 +44,11 @@ from can_db.codec import (MAX_BEAMS, NO_ECHO_RAW_M, RANGE_FRAMES, Auth, Codec, C
 from can_db.e2e import ACCEPTED, E2EStatus
 from can_db.secoc import Authenticator
 from firmware_py.bases import (AXIS_BASE, AXIS_NONE, SRC_AUTH_FAILED, SRC_BUS_ERROR, SRC_FEEDBACK_IMPLAUSIBLE,
+                               SRC_FOREIGN_SENDER,
                                SRC_FEEDBACK_LOST, SRC_GOAL_REJECTED, SRC_NONE, SRC_OVERLOAD, SRC_RANGES_LOST,
                                BaseFault, Feedback, make_adapter)
 from firmware_py.fault_bits import (FAULT_BASE, FAULT_BUS, FAULT_ENC_E2E, FAULT_ENC_REJECTED, FAULT_ENC_STALE,
+                                    FAULT_FOREIGN,
                                     FAULT_GOAL, FAULT_LOST, FAULT_MALFORMED, FAULT_NONFINITE, FAULT_OVERLOAD, FAULT_OVERRUN,
                                     FAULT_RANGE_E2E, FAULT_RANGE_REJECTED, FAULT_RANGE_STALE, STOPPING)
 from firmware_py.core.frozen import frozen
@@ -70,6 +72,9 @@ GOAL_NOT_FINITE, GOAL_RADIUS, GOAL_OUTSIDE, GOAL_TOO_FAR, GOAL_NOT_AUTHENTIC = r
 FAULT_HOLD_S = 1.0          #: a transient fault (a rejected frame) stays in CTRL_FAULT this long
 FAULT_EVERY_S = 0.1         #: CTRL_FAULT cycle
 _RING = 1 << 16             #: ticks of command history kept for the plausibility check
+FOREIGN_HOLD_S = 1.0        #: the foreign-sender stop holds this long after the last foreign frame
+ECHO_WINDOW_S = 1.0         #: a frame of ours that comes back (udp_multicast) within this is our own
+REPORT_FRAMES = ("CTRL_STATUS", "CTRL_POSE", "CTRL_FAULT", "CTRL_TELEM")   #: the controller's own reports
 
 
 @frozen
@@ -199,6 +204,7 @@ class ControllerNode:
         self.overruns = 0
         self.missed = 0                  #: deadlines that got no tick (``begin``)
         self.overload_ticks = 0          #: ticks in SAFE_STOP for overload
+        self.foreign_ticks = 0           #: ticks in SAFE_STOP for a foreign sender
         self._tick_ks: collections.deque[int] = collections.deque()
         self._overload_window = max(1, round(self.params.runtime.overload_window_s / period_s))
         self._overload = False
@@ -221,8 +227,29 @@ class ControllerNode:
         self._input_ids = self._range_ids | {self._goal_id} | ({self._goal_auth_id} if self.auth_goal else set())
         self._base_ids = adapter.listen_ids
         self._known_ids = {m.frame_id for m in c.db.messages}
-        #: every frame the controller process needs (inputs, the base's, SYNC): its bus filter
-        self.listen_ids = frozenset(self._input_ids | self._base_ids | {c.frame_id("SYNC")})
+        # a second sender: frames on the IDs this controller sends that it did not send (a bus that
+        # echoes ours, udp_multicast, gives them back: matched against what it sent in the last
+        # ECHO_WINDOW_S). On a command ID the base is told to stop, unless a key authenticates it
+        self._own_tx_ids = frozenset(m.frame_id for m in c.db.messages if "Controller" in m.senders)
+        reports = {c.frame_id(n) for n in REPORT_FRAMES}
+        authed = {c.frame_id(n) for n in (auth.frames if auth else ()) if n in ("WHEEL_CMD",)}
+        authed |= {c.frame_id("WHEEL_CMD_AUTH")} if authed else set()
+        self._stop_on_foreign = frozenset(self._own_tx_ids - reports - authed)
+        self._sent_recent: dict[tuple[int, bytes], int] = {}
+        self._sent_log: collections.deque[tuple[int, tuple[int, bytes]]] = collections.deque()
+        self._echo_window = max(20, math.ceil(ECHO_WINDOW_S / period_s))
+        self._foreign_hold = max(1, round(FOREIGN_HOLD_S / period_s))
+        self.foreign_frames = 0          #: frames on our IDs we did not send
+        self.foreign_by_id: dict[int, int] = {}
+        self._foreign_k = -(1 << 62)     #: the period the last foreign frame on a command ID arrived in
+        self._foreign_report_k = -(1 << 62)
+        self._foreign_id = 0
+        self._foreign_active = False
+        #: lines for the shell's log (the node does no I/O): what it found that an operator must know
+        self.notices: collections.deque[str] = collections.deque(maxlen=64)
+        #: every frame the controller process needs (inputs, the base's, SYNC, and its own IDs to see a
+        #: second sender on them): its bus filter
+        self.listen_ids = frozenset(self._input_ids | self._base_ids | {c.frame_id("SYNC")} | self._own_tx_ids)
         #: frames whose arrival completes a base feedback sample (the feedback-triggered tick)
         self.feedback_ids = adapter.feedback_ids
         # plausibility: command history as cumulative per-tick envelopes (rad of wheel travel)
@@ -326,11 +353,14 @@ class ControllerNode:
         default the coming tick's."""
         k = self.k if k is None else k
         fid = msg.arbitration_id
+        if fid in self._own_tx_ids and not msg.is_extended_id:
+            self._own_id_frame(fid, msg, k)
+            return
         if msg.is_extended_id or (fid not in self._input_ids and fid not in self._base_ids):
             if msg.is_extended_id or fid not in self._known_ids:
                 self.malformed += 1
                 self._pending_faults |= FAULT_MALFORMED
-            return   # our own frames (udp_multicast delivers them back), SYNC (the loop's): no decoding
+            return   # SYNC (the loop's): no decoding
         try:
             frame = self.codec.decode(msg)
         except FrameError:
@@ -613,6 +643,64 @@ class ControllerNode:
                 self.audit.extend(s.sources)
         return faults
 
+    # -- a second sender -------------------------------------------------------------------------
+    def _own_id_frame(self, fid: int, msg: can.Message, k: int) -> None:
+        key = (fid, bytes(msg.data))
+        n = self._sent_recent.get(key, 0)
+        if n:                                # ours, echoed back by the bus
+            if n == 1:
+                del self._sent_recent[key]
+            else:
+                self._sent_recent[key] = n - 1
+            return
+        self.foreign_frames += 1
+        self.foreign_by_id[fid] = self.foreign_by_id.get(fid, 0) + 1
+        self._foreign_id = fid
+        if fid in self._stop_on_foreign:
+            self._foreign_k = max(self._foreign_k, k)
+        else:
+            self._foreign_report_k = max(self._foreign_report_k, k)
+
+    def note_sent(self, msgs: list[can.Message]) -> None:
+        """Frames this node put on the bus (the tick's, and any the shell sends again): their echo
+        is not a second sender."""
+        own, recent, log, k = self._own_tx_ids, self._sent_recent, self._sent_log, self.k
+        for m in msgs:
+            if m.arbitration_id in own:
+                key = (m.arbitration_id, bytes(m.data))
+                recent[key] = recent.get(key, 0) + 1
+                log.append((k, key))
+
+    def _expire_sent(self, k: int) -> None:
+        log, recent, old = self._sent_log, self._sent_recent, k - self._echo_window
+        while log and log[0][0] <= old:
+            _, key = log.popleft()
+            n = recent.get(key, 0)
+            if n > 1:
+                recent[key] = n - 1
+            elif n == 1:
+                del recent[key]
+
+    def _foreign_fault(self, k: int) -> BaseFault | None:
+        """The foreign-sender fault of this tick: blocking while frames on a command ID keep coming
+        (and FOREIGN_HOLD_S after), a report only on the report IDs or an authenticated command."""
+        active = k - self._foreign_k <= self._foreign_hold
+        if active != self._foreign_active:
+            self._foreign_active = active
+            self.notices.append(
+                f"period {k}: another node is sending on the controller's command ID 0x{self._foreign_id:03X} "
+                f"({self.foreign_frames} foreign frames so far): stopping the base and sending no motion"
+                if active else f"period {k}: no foreign frame for {FOREIGN_HOLD_S:g} s: driving again")
+        fid, n = self._foreign_id, min(255, self.foreign_frames)
+        if active:
+            return BaseFault(SRC_FOREIGN_SENDER, AXIS_NONE, fid, n,
+                             f"foreign sender on 0x{fid:03X}: {self.foreign_frames} frames this controller did not send")
+        if k - self._foreign_report_k <= self._foreign_hold:
+            return BaseFault(SRC_FOREIGN_SENDER, AXIS_NONE, fid, n, blocking=False,
+                             text=f"foreign sender on 0x{fid:03X} (a report ID or an authenticated command): "
+                                  f"{self.foreign_frames} frames this controller did not send")
+        return None
+
     def _expire_unauthenticated(self, k: int) -> None:
         """A GOAL whose authenticator did not follow by the next tick is rejected (its sender had no key)."""
         for payload, k0 in list(self._pending_goal_k.items()):
@@ -660,6 +748,16 @@ class ControllerNode:
             n = self._overload_window - len(self._tick_ks)
             stale = BaseFault(SRC_OVERLOAD, AXIS_NONE, code=min(255, n),
                               text=f"overload: {n} of the last {self._overload_window} deadlines got no tick")
+        if self._sent_log:
+            self._expire_sent(k)
+        foreign = self._foreign_fault(k) if self.foreign_frames else None
+        if foreign is not None:
+            if foreign.blocking:
+                faults |= FAULT_FOREIGN
+                self.foreign_ticks += 1
+                stale = foreign          # it is the cause of the stop: CTRL_FAULT names it
+            elif k > self._fault_until or self._fault is None or self._fault.source == SRC_FOREIGN_SENDER:
+                self._raise(foreign)
         stop = bool(faults & STOPPING)
         ranges = self._scan if self._scan_new else None
         if ranges is not None and self.audit is not None and not stop:
@@ -683,17 +781,23 @@ class ControllerNode:
         cmd = res.command
         # the command first (and out at once with ``emit``): it is what the base waits for; the
         # bookkeeping and the report frames after it do not delay it
-        out = self.base.command(cmd.left_rad_s, cmd.right_rad_s, k, fb.seq if fb is not None else 0)
+        if faults & FAULT_FOREIGN:
+            out = self.base.lockout_frames(k)
+            cmd = ZERO
+        else:
+            out = self.base.command(cmd.left_rad_s, cmd.right_rad_s, k, fb.seq if fb is not None else 0)
+        self.note_sent(out)
         if emit is not None:
             emit(out)
             out = []
+        n_noted = len(out)
         self._record_command(cmd.left_rad_s, cmd.right_rad_s)
         t = res.telemetry
         if overrun:
             self.overruns += 1
-        # the fault CTRL_FAULT reports: an overload (it is the cause of what else goes wrong), the
-        # base's own (while it lasts), why the inputs are stale, else the latest transient one
-        if faults & FAULT_OVERLOAD or health is None:
+        # the fault CTRL_FAULT reports: a foreign sender or an overload (the cause of what else goes
+        # wrong), the base's own (while it lasts), why the inputs are stale, else the latest transient one
+        if faults & (FAULT_OVERLOAD | FAULT_FOREIGN) or health is None:
             shown = stale if stale is not None else (self._fault if k <= self._fault_until else None)
         else:
             shown = health
@@ -729,6 +833,7 @@ class ControllerNode:
             out.append(self.codec.encode(CtrlPose(_clamp(t.x_m, -524.287, 524.287), _clamp(t.y_m, -524.287, 524.287),
                                                   _clamp(t.theta_rad, -3.1416, 3.1416), min(t.n_obstacles, 255)),
                                          strict=False))
+        self.note_sent(out[n_noted:])
         self.k += 1
         return out
 
@@ -746,4 +851,6 @@ class ControllerNode:
                 + (self.auth.verifier.rejected_mac + self.auth.verifier.rejected_stale if self.auth else 0),
                 "faults_raised": self._fault_count, "last_fault": self.last_fault_text, "base": self.base.summary(),
                 "stale_samples": self.stale_samples, "missed_deadlines": self.missed,
-                "overload_ticks": self.overload_ticks, "core": _core_build()}
+                "overload_ticks": self.overload_ticks, "foreign_frames": self.foreign_frames,
+                "foreign_by_id": {f"0x{i:03X}": n for i, n in sorted(self.foreign_by_id.items())},
+                "foreign_ticks": self.foreign_ticks, "core": _core_build()}

@@ -10,6 +10,7 @@ lockstep: one step per SYNC(k) from the base, on the inputs the base sent before
 from __future__ import annotations
 
 import gc
+import logging
 import math
 import threading
 import time
@@ -22,6 +23,8 @@ from can_db.codec import FrameError
 from can_db.link import BusLink
 from can_db.process import request_realtime  # noqa: F401  (the controller's --rt; shared with the plant)
 from firmware_py.node import ControllerNode
+
+log = logging.getLogger("lcnav.controller")   #: the node's notices (a second sender, ...)
 
 #: SYNC.Tick that ends a lockstep run (the simulated base sends it when its run is over)
 SYNC_END = 0xFFFFFFFF
@@ -355,6 +358,8 @@ def _realtime_loop(link: BusLink, node: ControllerNode, stop: threading.Event, r
         rec.write(node)
         if node.auth is not None:
             node.auth.checkpoint()   # the freshness references, outside the step
+        while node.notices:
+            log.warning(node.notices.popleft())
         if on_tick:
             on_tick()
         overrun = sched.wait()
@@ -395,6 +400,7 @@ def run_lockstep(link: BusLink, node: ControllerNode, stop: threading.Event, rec
             stats.end_reason = "run over (SYNC end)"
             break
         if k == last_sync:      # the base did not get our reply: send it again
+            node.note_sent(last_out)   # (their echo is ours, not a second sender's)
             _send(link, last_out, stats)
             continue
         t0 = perf()
@@ -405,4 +411,6 @@ def run_lockstep(link: BusLink, node: ControllerNode, stop: threading.Event, rec
         rec.write(node)
         if node.auth is not None:
             node.auth.checkpoint()
+        while node.notices:
+            log.warning(node.notices.popleft())
     return stats

@@ -25,9 +25,12 @@ simulated time; default 0), ``for`` (duration, s; default forever).
                                 genuine ones meanwhile (the base looks frozen)
   forge:msg=NAME,at=S[,for=S][,rate_hz=R|after=1][,FIELD=VALUE...]
                                 an attacker who knows the DBC and the (public) E2E data IDs sends
-                                NAME (GOAL x,y,r / WHEEL_CMD left,right / ENCODERS left,right ticks)
-                                with a valid CRC: at ``rate_hz``, once (no rate), or right after
-                                each genuine frame with the next counter (after=1)
+                                NAME (GOAL x,y,r / WHEEL_CMD left,right / ENCODERS left,right ticks
+                                / Set_Input_Vel left,right rev/s to both ODrive axes /
+                                MOTION_COMMAND v,w for AgileX) with a valid CRC where it has one:
+                                at ``rate_hz``, once (no rate), or right after each genuine frame
+                                with the next counter (after=1, lcnav frames). The bus is shared:
+                                a forged frame on a controller's ID reaches the controller too
   babble:id=HEX,share=F[,bitrate=B] a flood on ID taking share F of the bus (default 500 kbit/s)
   down:at=S,for=S               the interface is down: nothing passes either way
 
@@ -56,6 +59,9 @@ from can_db.e2e import protect
 from can_db.files import CutMessage
 
 UP, DOWN = "up", "down"
+#: what ``forge`` can send: lcnav's GOAL / WHEEL_CMD / ENCODERS, an ODrive pair's Set_Input_Vel (left,
+#: right in rev/s), an AgileX MOTION_COMMAND (v m/s, w rad/s)
+FORGEABLE = ("GOAL", "WHEEL_CMD", "ENCODERS", "Set_Input_Vel", "MOTION_COMMAND")
 KINDS = ("drop", "delay", "dup", "reorder", "corrupt", "replay", "forge", "babble", "down")
 
 
@@ -119,7 +125,8 @@ NEEDS = {"drop": {"p"}, "delay": {"ms"}, "dup": {"p"}, "reorder": {"p"}, "corrup
          "down": {"at", "for"}}
 ALLOWED = {"drop": {"p", "burst"}, "delay": {"ms", "jitter_ms"}, "dup": {"p"}, "reorder": {"p"},
            "corrupt": {"p", "bits"}, "replay": {"capture", "freeze"},
-           "forge": {"msg", "rate_hz", "after", "x", "y", "r", "left", "right"}, "babble": {"id", "share", "bitrate"},
+           "forge": {"msg", "rate_hz", "after", "x", "y", "r", "left", "right", "v", "w"},
+           "babble": {"id", "share", "bitrate"},
            "down": set()}
 COMMON = {"ids", "dir", "at", "for"}
 
@@ -180,15 +187,21 @@ def parse_spec(spec: str, codec: Codec) -> tuple[list[Fault], int]:
                 raise SpecError(f"{where}: the capture (capture + for) must end before the replay starts (at)")
         if kind == "forge":
             name = o["msg"]
-            if name not in ("GOAL", "WHEEL_CMD", "ENCODERS") or not codec.has(name):
-                raise SpecError(f"{where} msg: forge knows GOAL, WHEEL_CMD, ENCODERS (on this bus); got {name!r}")
+            present = codec.has("Left_Set_Input_Vel") if name == "Set_Input_Vel" else codec.has(name)
+            if name not in FORGEABLE or not present:
+                have = [n for n in FORGEABLE if (codec.has("Left_Set_Input_Vel") if n == "Set_Input_Vel" else codec.has(n))]
+                raise SpecError(f"{where} msg: forge knows {', '.join(FORGEABLE)}; on this bus {', '.join(have)}; "
+                                f"got {name!r}")
             f.opts["msg"] = name
-            f.ids = frozenset({codec.frame_id(name)})
+            f.ids = frozenset({codec.frame_id(f"{a}_Set_Input_Vel") for a in ("Left", "Right")}) \
+                if name == "Set_Input_Vel" else frozenset({codec.frame_id(name)})
             f.dirs = frozenset({UP}) if name in ("GOAL", "ENCODERS") else frozenset({DOWN})
             f.opts["after"] = o.get("after", "0") not in ("0", "false", "")
+            if f.opts["after"] and name not in ("WHEEL_CMD", "GOAL", "ENCODERS"):
+                raise SpecError(f"{where} after: only for the E2E-protected lcnav frames (GOAL, WHEEL_CMD, ENCODERS)")
             if "rate_hz" in o:
                 f.opts["rate_hz"] = _num(f"{where} rate_hz", o["rate_hz"], 0.0, 10000.0)
-            for k in ("x", "y", "r", "left", "right"):
+            for k in ("x", "y", "r", "left", "right", "v", "w"):
                 if k in o:
                     f.opts[k] = _num(f"{where} {k}", o[k])
         if kind == "babble":
@@ -221,6 +234,9 @@ class FaultLayer:
         self.counts = {k: 0 for k in ("dropped", "delayed", "duplicated", "reordered", "corrupted", "replayed",
                                       "forged", "babbled", "down")}
         self.onset = min((f.at for f in self.faults), default=math.inf)
+        #: the IDs a controller sends (its DBC's Controller frames): an attacker's frame on one of them
+        #: reaches the controller too
+        self._controller_ids = frozenset(m.frame_id for m in self.codec.db.messages if "Controller" in m.senders)
 
     def _push(self, t: float, direction: str, msg: can.Message) -> None:
         heapq.heappush(self._heap, (t, self._n, direction, msg))
@@ -253,7 +269,10 @@ class FaultLayer:
                 continue
             if f.kind == "forge":
                 if f.opts["after"] and f.applies(msg, t, direction):
-                    out.append(self._taint(self._forge(f, after=msg)))
+                    for m in self._forge(f, after=msg):
+                        out.append(self._taint(m))
+                        if direction == DOWN and m.arbitration_id in self._controller_ids:
+                            self._push(deliver, UP, m)   # the shared bus: the controller sees it too
                     self.counts["forged"] += 1
                 continue
             if f.kind == "babble" or not f.applies(msg, t, direction):
@@ -301,8 +320,14 @@ class FaultLayer:
         for m in out:
             self._push(deliver, direction, m)
 
-    def _forge(self, f: Fault, after: can.Message | None = None) -> can.Message:
+    def _forge(self, f: Fault, after: can.Message | None = None) -> list[can.Message]:
         name, o, c = f.opts["msg"], f.opts, self.codec
+        if name == "Set_Input_Vel":
+            from can_db.bases.odrive import OdSetInputVel
+            return [c.encode(OdSetInputVel(a, o.get(k, 2.0)), strict=False) for a, k in (("Left", "left"), ("Right", "right"))]
+        if name == "MOTION_COMMAND":
+            from can_db.bases.agilex import AgxMotionCommand
+            return [c.encode(AgxMotionCommand(o.get("v", 1.0), o.get("w", 0.0)), strict=False)]
         if name == "GOAL":
             m = c.encode(Goal(o.get("x", 10.0), o.get("y", -10.0), o.get("r", 0.1)), strict=False)
         elif name == "WHEEL_CMD":
@@ -317,7 +342,14 @@ class FaultLayer:
                 data[6:8] = after.data[6:8]   # the same Tick, so a lockstep base takes it for this tick's
             m = can.Message(arbitration_id=m.arbitration_id, is_extended_id=False,
                             data=protect(data, c._data_ids[m.arbitration_id], counter))
-        return m
+        return [m]
+
+    def _attack(self, t: float, direction: str, msg: can.Message) -> None:
+        """An attacker's frame. The bus is shared: one on a controller's command ID (sent towards the
+        base) reaches the controller too, as on a real bus, where every node sees every frame."""
+        self._push(t, direction, self._taint(msg))
+        if direction == DOWN and msg.arbitration_id in self._controller_ids:
+            self._push(t, UP, msg)
 
     def inject(self, t: float, period_s: float) -> None:
         """The attackers' own frames up to time t (called once per step of ``period_s``)."""
@@ -326,7 +358,7 @@ class FaultLayer:
                 while f.replay_i < len(f.captured) and f.at + f.captured[f.replay_i][0] <= t + 1e-9:
                     dt, m = f.captured[f.replay_i]
                     for d in f.dirs:
-                        self._push(f.at + dt, d, self._taint(self._copy(m)))
+                        self._attack(f.at + dt, d, self._copy(m))
                     f.replay_i += 1
                     self.counts["replayed"] += 1
             elif f.kind == "forge" and f.active(t) and not f.opts["after"]:
@@ -334,13 +366,15 @@ class FaultLayer:
                 if rate is None:
                     if not f.injected_once:
                         f.injected_once = True
-                        self._push(t, next(iter(f.dirs)), self._taint(self._forge(f)))
+                        for m in self._forge(f):
+                            self._attack(t, next(iter(f.dirs)), m)
                         self.counts["forged"] += 1
                     continue
                 if f.next_inject == 0.0:
                     f.next_inject = f.at
                 while f.next_inject <= t + 1e-9:
-                    self._push(f.next_inject, next(iter(f.dirs)), self._taint(self._forge(f)))
+                    for m in self._forge(f):
+                        self._attack(f.next_inject, next(iter(f.dirs)), m)
                     self.counts["forged"] += 1
                     f.next_inject += 1.0 / rate
             elif f.kind == "babble" and f.active(t):
@@ -376,9 +410,10 @@ class FaultLayer:
 
 # -- the reliability campaign ---------------------------------------------------------------------
 
-#: (class name, SPEC, authenticated frames or None for no key). The "no key" forge classes show
-#: what an unauthenticated bus allows; the goals apply to the others.
-CLASSES: tuple[tuple[str, str, tuple[str, ...] | None], ...] = (
+#: (class name, SPEC, authenticated frames or None for no key[, base profile: default the scenario's]).
+#: The "no key" / "no authenticator" forge classes show what an unauthenticated bus allows; the
+#: goals apply to the others, and the foreign-sender classes have their own.
+CLASSES: tuple[tuple, ...] = (
     ("none", "", None),
     ("drop 5 %", "drop:p=0.05", None),
     ("drop 20 %", "drop:p=0.2", None),
@@ -398,6 +433,13 @@ CLASSES: tuple[tuple[str, str, tuple[str, ...] | None], ...] = (
     ("forge WHEEL_CMD after each (key)", "forge:msg=WHEEL_CMD,at=3,for=5,after=1,left=12,right=12",
      ("WHEEL_CMD", "GOAL")),
     ("forge ENCODERS 100 Hz (key)", "forge:msg=ENCODERS,at=3,for=3,rate_hz=100", ("WHEEL_CMD", "GOAL", "ENCODERS")),
+    ("foreign sender on WHEEL_CMD 100 Hz (no key)", "forge:msg=WHEEL_CMD,at=3,for=2,rate_hz=100,left=12,right=12", ()),
+    ("foreign sender on ODrive Set_Input_Vel 100 Hz (no authenticator)",
+     "forge:msg=Set_Input_Vel,at=3,for=2,rate_hz=100,left=2,right=-2", None, "odrive"),
+    ("foreign sender on AgileX MOTION_COMMAND 100 Hz (no authenticator)",
+     "forge:msg=MOTION_COMMAND,at=3,for=2,rate_hz=100,v=1,w=0", None, "agilex"),
+    ("forged WHEEL_CMD flood 1000 Hz (key)", "forge:msg=WHEEL_CMD,at=3,for=3,rate_hz=1000,left=12,right=12",
+     ("WHEEL_CMD", "GOAL")),
     ("babble on 0x000 (30 % of the bus)", "babble:id=0x000,share=0.3,at=2,for=5", None),
     ("interface down 1 s", "down:at=5,for=1", None),
 )
@@ -415,9 +457,14 @@ def _key_file() -> str:
     return str(p)
 
 
-def run_one(args: tuple[str, str, tuple[str, ...] | None, str, int]) -> dict[str, Any]:
+def _class(c: tuple) -> tuple[str, str, tuple[str, ...] | None, str | None]:
+    return (c[0], c[1], c[2], c[3] if len(c) > 3 else None)
+
+
+def run_one(args: tuple) -> dict[str, Any]:
     """One in-process run of a class on a scenario with a seed; never raises (a crash is a result)."""
-    name, spec, auth, scenario, seed = args
+    name, spec, auth, scenario, seed = args[:5]
+    profile = args[5] if len(args) > 5 else None
     import dataclasses
     import traceback
 
@@ -426,9 +473,13 @@ def run_one(args: tuple[str, str, tuple[str, ...] | None, str, int]) -> dict[str
     from plant_sim import load_scenario
     sc = load_scenario(Path(__file__).with_name("scenarios") / f"{scenario}.toml")
     params = controller_params(sc)
+    if profile:
+        from firmware_py.params import params_from_tables
+        params = params_from_tables(base=params, base_table={"profile": profile})
     if auth:
         params = dataclasses.replace(params, security=SecurityConfig(key_file=_key_file(), authenticate=auth))
-    row: dict[str, Any] = {"class": name, "spec": spec, "scenario": scenario, "seed": seed, "key": bool(auth)}
+    row: dict[str, Any] = {"class": name, "spec": spec, "scenario": scenario, "seed": seed, "key": bool(auth),
+                           "profile": params.base.profile}
     try:
         run = run_closed_loop(sc, params, faults=f"{spec};seed={seed}" if spec else "seed=0", fault_seed=seed)
     except Exception as e:  # noqa: BLE001 - the campaign counts crashes instead of stopping
@@ -447,6 +498,7 @@ def run_one(args: tuple[str, str, tuple[str, ...] | None, str, int]) -> dict[str
         zero_after_onset_s=run.zero_after_onset_s, acted_on_bad_ticks=run.acted_on_bad_ticks,
         base_obeyed_bad_ticks=run.base_obeyed_bad_ticks, tainted=f.get("tainted", 0),
         counts={k: v for k, v in (f.get("counts") or {}).items() if v},
+        foreign_frames=(f.get("controller") or {}).get("foreign_frames", 0),
         controller={k: v for k, v in (f.get("controller") or {}).items() if k != "base"})
     return row
 
@@ -475,6 +527,9 @@ def aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "time_vs_fault_free_mean": round(sum(ratios) / len(ratios), 3) if ratios else None,
             "time_vs_fault_free_max": round(max(ratios), 3) if ratios else None,
             "key": rs[0]["key"],
+            "profile": rs[0].get("profile", "lcnav"),
+            "foreign_frames_seen": sum(r.get("foreign_frames", 0) for r in ok),
+            "worst_base_periods_on_bad_commands": max((r["base_obeyed_bad_ticks"] for r in ok), default=0),
         }
     return out
 
@@ -482,13 +537,21 @@ def aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
 def goals(agg: dict[str, Any]) -> list[tuple[str, bool, str]]:
     """The issue's goals, each with whether it was met and the figure."""
     out = []
-    judged = {n: a for n, a in agg.items() if not n.endswith("(no key)")}
+    judged = {n: a for n, a in agg.items() if not n.endswith(("(no key)", "(no authenticator)"))}
     crashes = sum(a["crashes"] for a in agg.values())
     out.append(("0 crashes in every class", crashes == 0, f"{crashes} crashes"))
     bad = {n: a["controller_ticks_on_bad_data"] + a["base_periods_on_bad_commands"] for n, a in judged.items()}
     worst = [f"{n}: {v}" for n, v in bad.items() if v]
     out.append(("0 ticks acting on bad data in every class (the 'no key' forge classes excepted)", not worst,
                 "; ".join(worst) or "0 in every class"))
+    foreign = {n: a for n, a in agg.items() if n.startswith("foreign sender")}
+    if foreign:
+        bad_f = [f"{n}: reached {a['reached_pct']} %, base obeyed the forger up to {a['worst_base_periods_on_bad_commands']} "
+                 f"periods" for n, a in foreign.items()
+                 if a["reached_pct"] < 100.0 or a["worst_base_periods_on_bad_commands"] > 3 or not a["foreign_frames_seen"]]
+        out.append(("a foreign sender on a command ID, every profile: seen, the base stopped within 3 periods, the goal "
+                    "reached after it", not bad_f, "; ".join(bad_f) or
+                    ", ".join(f"{a['profile']}: worst {a['worst_base_periods_on_bad_commands']}" for a in foreign.values())))
     d20 = agg.get("drop 20 %")
     if d20:
         out.append(("20 % random loss reaches the goal with 0 collisions",
@@ -506,7 +569,7 @@ def markdown(agg: dict[str, Any], gl: list[tuple[str, bool, str]], meta: dict[st
         return "—" if v is None else str(v)
     lines = [f"# Reliability campaign\n\n{meta['runs']} in-process runs: {len(agg)} fault classes x "
              f"{len(meta['scenarios'])} scenarios ({', '.join(meta['scenarios'])}) x {meta['seeds']} seeds; "
-             f"profile lcnav, 100 Hz; `{meta['command']}` ({meta['wall_s']:.0f} s on {meta['machine']}).\n",
+             f"profile lcnav unless the class names one, 100 Hz; `{meta['command']}` ({meta['wall_s']:.0f} s on {meta['machine']}).\n",
              "| class | runs | reached % | collisions | SAFE_STOP share | worst onset -> zero command [s] | "
              "tainted frames | controller ticks on bad data | base periods on bad commands | time vs fault-free "
              "(mean / worst) | crashes |", "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -529,8 +592,9 @@ def run_campaign(out: Path, seeds: int, scenarios: tuple[str, ...], jobs: int, c
     import os
     import platform
     from concurrent.futures import ProcessPoolExecutor
-    classes = [c for c in CLASSES if classes is None or c[0] in classes]
-    tasks = [(n, spec, auth, sc, seed) for n, spec, auth in classes for sc in scenarios for seed in range(seeds)]
+    classes = [_class(c) for c in CLASSES if classes is None or c[0] in classes]
+    tasks = [(n, spec, auth, sc, seed, prof) for n, spec, auth, prof in classes for sc in scenarios
+             for seed in range(seeds)]
     t0 = time.monotonic()
     if jobs > 1:
         with ProcessPoolExecutor(jobs) as ex:
@@ -639,7 +703,7 @@ def main(argv: list[str] | None = None) -> int:
         for s in scen:
             if not (Path(__file__).with_name("scenarios") / f"{s}.toml").exists():
                 p.error(f"--scenarios: no shipped scenario {s!r}")
-        names = {n for n, _, _ in CLASSES}
+        names = {c[0] for c in CLASSES}
         classes = None
         if a.classes:
             classes = [x.strip() for x in a.classes.split(",")]

@@ -25,11 +25,11 @@ from can_db.codec import Codec, Frame
 # CTRL_FAULT.Source
 (SRC_NONE, SRC_BASE_LOST, SRC_AXIS_ERROR, SRC_AXIS_STATE, SRC_BASE_ERROR, SRC_MODE_REFUSED, SRC_BASE_STOPPED,
  SRC_FEEDBACK_IMPLAUSIBLE, SRC_AUTH_FAILED, SRC_GOAL_REJECTED, SRC_BUS_ERROR, SRC_WAITING, SRC_FEEDBACK_LOST,
- SRC_RANGES_LOST, SRC_OVERLOAD) = range(15)
+ SRC_RANGES_LOST, SRC_OVERLOAD, SRC_FOREIGN_SENDER) = range(16)
 AXIS_LEFT, AXIS_RIGHT, AXIS_BASE, AXIS_NONE = 0, 1, 254, 255
 SOURCE_NAMES = ("none", "base lost", "axis error", "axis not in closed loop", "base error", "command mode refused",
                 "base stopped", "feedback implausible", "authentication failed", "goal rejected", "bus error",
-                "waiting for the base", "feedback lost", "range scans lost", "overload")
+                "waiting for the base", "feedback lost", "range scans lost", "overload", "foreign sender")
 
 
 @dataclass(frozen=True)
@@ -99,6 +99,12 @@ class BaseAdapter:
     def stop_frames(self, k: int) -> list[can.Message]:
         """What to send on exit: zero speed, then whatever leaves the base safe (ODrive: IDLE)."""
         raise NotImplementedError
+
+    def lockout_frames(self, k: int) -> list[can.Message]:
+        """While another node sends on the controller's command IDs: the base's own stop, the strongest
+        its protocol has (one a forger's speed frames alone cannot undo where the protocol allows it:
+        ODrive IDLE, AgileX standby); the bring-up after it is the adapter's usual one."""
+        return self.stop_frames(k)
 
     def summary(self) -> dict:
         return {"profile": self.profile, "malformed": self.malformed, "rejected": self.rejected}

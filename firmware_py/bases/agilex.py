@@ -99,6 +99,10 @@ class AgilexAdapter(BaseAdapter):
     def stop_frames(self, k):
         return [self.codec.encode(agx.AgxMotionCommand(0.0, 0.0))]
 
+    def lockout_frames(self, k):
+        # standby: the base ignores MOTION_COMMAND until CTRL_MODE_CONFIG asks for CAN command mode again
+        return self.stop_frames(k) + [self.codec.encode(agx.AgxCtrlModeConfig(agx.MODE_STANDBY))]
+
     def summary(self):
         d = super().summary()
         st = self.state

@@ -1,0 +1,114 @@
+"""A second sender on the controller's own IDs (issue 25 #4): detected on every profile within a few
+periods, reported (CTRL_FAULT source 15, the ID, a count, a notice line), no motion sent, and the
+base told its own stop (lcnav zero WHEEL_CMD, ODrive IDLE, AgileX standby); our own frames echoed
+back by the bus (udp_multicast) are not foreign; a key that authenticates the command makes it a
+report only (the base rejects the forged frames itself)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from can_db.bases.agilex import MODE_STANDBY, AgxCtrlModeConfig
+from can_db.bases.odrive import AXIS_STATE_IDLE, OdSetAxisState
+from can_db.codec import Codec
+from can_db.secoc import SecurityConfig
+from firmware_py.bases import SRC_FOREIGN_SENDER
+from firmware_py.core.geometry import Pose
+from firmware_py.core.step import Target
+from firmware_py.node import ControllerNode
+from firmware_py.params import params_from_tables
+from hil.loop import controller_params, run_closed_loop
+from plant_sim import load_scenario
+from plant_sim.node import PlantNode
+
+ROOT = Path(__file__).resolve().parents[1]
+SC = load_scenario(ROOT / "hil" / "scenarios" / "paper.toml")
+FORGE = {"lcnav": "forge:msg=WHEEL_CMD,at=3,for=2,rate_hz=100,left=12,right=12",
+         "odrive": "forge:msg=Set_Input_Vel,at=3,for=2,rate_hz=100,left=2,right=-2",
+         "agilex": "forge:msg=MOTION_COMMAND,at=3,for=2,rate_hz=100,v=1.0,w=0"}
+
+
+def params_for(profile: str, key=None):
+    p = params_from_tables(base=controller_params(SC), base_table={"profile": profile})
+    return dataclasses.replace(p, security=key) if key is not None else p
+
+
+@pytest.mark.parametrize("profile", ["lcnav", "odrive", "agilex"])
+def test_a_forged_command_stream_is_detected_the_base_is_stopped_and_the_run_goes_on_after_it(profile):
+    run = run_closed_loop(SC, params_for(profile), faults=FORGE[profile] + ";seed=1")
+    fc = run.faults["controller"]
+    assert fc["foreign_frames"] >= 150                          # 2 s at 100 Hz, every one seen
+    recs = run.records
+    first = next(r.tick for r in recs if r.fault_source == SRC_FOREIGN_SENDER)
+    assert 300 <= first <= 302                                  # within a period or two of the onset (3 s)
+    stopped = [r for r in recs if r.fault_source == SRC_FOREIGN_SENDER]
+    assert all(r.mode.name == "SAFE_STOP" and r.w_left_rad_s == 0.0 == r.w_right_rad_s for r in stopped)
+    assert stopped[-1].tick >= 500 + 99                         # held 1 s after the last foreign frame
+    # the base obeyed the forger for at most a few periods (before our stop reached it)
+    assert run.base_obeyed_bad_ticks <= 3, run.base_obeyed_bad_ticks
+    assert run.outcome == "reached"                             # and drove on once it was quiet
+    assert run.acted_on_bad_ticks == 0
+
+
+def _tick_to(node, plant, n, echo=False):
+    frames = []
+    for _ in range(n):
+        for f in plant.frames():
+            node.receive(f)
+        out = node.tick()
+        for f in out:
+            plant.receive(f)
+            if echo:
+                node.receive(f)                 # the bus gives our own frames back (udp_multicast)
+        frames.append(out)
+        plant.advance()
+    return frames
+
+
+@pytest.mark.parametrize("profile", ["lcnav", "odrive", "agilex"])
+def test_our_own_frames_echoed_back_are_not_a_second_sender(profile):
+    params = params_for(profile)
+    node = ControllerNode(params, 0.01, start=Pose(*SC.start), target=Target(*SC.target))
+    plant = PlantNode(SC, 0.01, Codec(node.codec.db), base=params.base)
+    _tick_to(node, plant, 600, echo=True)
+    assert node.foreign_frames == 0 and node.foreign_ticks == 0
+    assert node.records[-1].mode.name != "SAFE_STOP"
+
+
+@pytest.mark.parametrize("profile", ["lcnav", "odrive", "agilex"])
+def test_the_lockout_is_the_bases_own_stop(profile):
+    params = params_for(profile)
+    node = ControllerNode(params, 0.01, start=Pose(*SC.start), target=Target(*SC.target))
+    plant = PlantNode(SC, 0.01, Codec(node.codec.db), base=params.base)
+    _tick_to(node, plant, 300)
+    old = _tick_to(node, plant, 1)[0]
+    cmd = next(f for f in old if f.arbitration_id in node._stop_on_foreign)
+    # our own frame from long ago, sent again by someone else (beyond the echo window): foreign
+    _tick_to(node, plant, 150)
+    node.receive(cmd)
+    out = _tick_to(node, plant, 1)[0]
+    assert node.foreign_frames == 1 and node.records[-1].fault_source == SRC_FOREIGN_SENDER
+    c = node.codec
+    decoded = [c.decode(f) for f in out]
+    if profile == "odrive":
+        assert all(OdSetAxisState(a, AXIS_STATE_IDLE) in decoded for a in ("Left", "Right"))
+    elif profile == "agilex":
+        assert AgxCtrlModeConfig(MODE_STANDBY) in decoded
+    fault = next(f for f in decoded if type(f).__name__ == "CtrlFault")
+    assert fault.source == SRC_FOREIGN_SENDER and fault.code == cmd.arbitration_id and fault.state == 1
+    assert any("another node is sending" in n and f"0x{cmd.arbitration_id:03X}" in n for n in node.notices)
+
+
+def test_with_a_key_a_forged_command_is_reported_but_does_not_stop_the_robot(tmp_path):
+    key = tmp_path / "k.key"
+    key.write_text("2b7e151628aed2a6abf7158809cf4f3c\n")
+    key.chmod(0o600)
+    run = run_closed_loop(SC, params_for("lcnav", SecurityConfig(key_file=str(key), authenticate=("WHEEL_CMD", "GOAL"))),
+                          faults=FORGE["lcnav"] + ";seed=1")
+    assert run.faults["controller"]["foreign_frames"] >= 150
+    assert run.faults["controller"]["foreign_ticks"] == 0 and run.base_obeyed_bad_ticks == 0
+    assert any(r.fault_source == SRC_FOREIGN_SENDER for r in run.records)    # reported
+    assert run.outcome == "reached"
