@@ -235,8 +235,12 @@ class ControllerNode:
         authed = {c.frame_id(n) for n in (auth.frames if auth else ()) if n in ("WHEEL_CMD",)}
         authed |= {c.frame_id("WHEEL_CMD_AUTH")} if authed else set()
         self._stop_on_foreign = frozenset(self._own_tx_ids - reports - authed)
-        self._sent_recent: dict[tuple[int, bytes], int] = {}
-        self._sent_log: collections.deque[tuple[int, tuple[int, bytes]]] = collections.deque()
+        #: per frame (ID, bytes) sent and not seen back: the sequence numbers of its sends, oldest first;
+        #: and every send in order (period, seq, frame) to forget those no echo came for. Expired by
+        #: sequence number, so an old send that was echoed never takes a newer identical one's place
+        self._sent_recent: dict[tuple[int, bytes], collections.deque[int]] = {}
+        self._sent_log: collections.deque[tuple[int, int, tuple[int, bytes]]] = collections.deque()
+        self._sent_seq = 0
         self._echo_window = max(20, math.ceil(ECHO_WINDOW_S / period_s))
         self._foreign_hold = max(1, round(FOREIGN_HOLD_S / period_s))
         self.foreign_frames = 0          #: frames on our IDs we did not send
@@ -646,12 +650,11 @@ class ControllerNode:
     # -- a second sender -------------------------------------------------------------------------
     def _own_id_frame(self, fid: int, msg: can.Message, k: int) -> None:
         key = (fid, bytes(msg.data))
-        n = self._sent_recent.get(key, 0)
-        if n:                                # ours, echoed back by the bus
-            if n == 1:
+        q = self._sent_recent.get(key)
+        if q:                                # ours, echoed back by the bus: its oldest send
+            q.popleft()
+            if not q:
                 del self._sent_recent[key]
-            else:
-                self._sent_recent[key] = n - 1
             return
         self.foreign_frames += 1
         self.foreign_by_id[fid] = self.foreign_by_id.get(fid, 0) + 1
@@ -668,18 +671,22 @@ class ControllerNode:
         for m in msgs:
             if m.arbitration_id in own:
                 key = (m.arbitration_id, bytes(m.data))
-                recent[key] = recent.get(key, 0) + 1
-                log.append((k, key))
+                self._sent_seq += 1
+                q = recent.get(key)
+                if q is None:
+                    q = recent[key] = collections.deque()
+                q.append(self._sent_seq)
+                log.append((k, self._sent_seq, key))
 
     def _expire_sent(self, k: int) -> None:
         log, recent, old = self._sent_log, self._sent_recent, k - self._echo_window
         while log and log[0][0] <= old:
-            _, key = log.popleft()
-            n = recent.get(key, 0)
-            if n > 1:
-                recent[key] = n - 1
-            elif n == 1:
-                del recent[key]
+            _, seq, key = log.popleft()
+            q = recent.get(key)
+            if q and q[0] == seq:            # no echo came for it
+                q.popleft()
+                if not q:
+                    del recent[key]
 
     def _foreign_fault(self, k: int) -> BaseFault | None:
         """The foreign-sender fault of this tick: blocking while frames on a command ID keep coming

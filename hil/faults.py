@@ -630,19 +630,30 @@ def _bus_spec(text: str) -> dict[str, Any]:
     return kw
 
 
+ECHO_S = 2.0   #: the forwarder: a frame it sent comes back from an echoing bus within this, or never
+
+
 def forward(a_kw: dict, b_kw: dict, spec: str, db, stop, ready=lambda: None, seed: int | None = None) -> dict:
     """Copy frames controller side (A) <-> base side (B) through a FaultLayer, on wall time since start.
 
     A frame a bus hands back to its own sender (udp_multicast does) is recognised by its bytes and
-    not forwarded again."""
+    not forwarded again (an echo is expected within ECHO_S; SocketCAN sends none, so what was sent
+    is forgotten after that, never all at once: a cleared record let echoes in flight through,
+    which the controller then saw as a second sender on its own IDs)."""
     import select
-    from collections import Counter
+    from collections import deque
 
     from can_db.link import BusLink
     layer = FaultLayer(spec, lambda: Codec(db), seed)
     buses = {"A": can.Bus(receive_own_messages=False, **a_kw), "B": can.Bus(receive_own_messages=False, **b_kw)}
     links = {k: BusLink(b) for k, b in buses.items()}
-    own: dict[str, Counter] = {"A": Counter(), "B": Counter()}   # what we sent to each side, not yet seen back
+    # what we sent to each side and have not seen back: per frame (ID, bytes) the sequence numbers of
+    # its sends, oldest first (an echo takes the oldest); and every send in order, to expire those
+    # that got no echo. Expiring by sequence number, never by count, so an old send that was echoed
+    # cannot take the place of a newer identical one (CTRL_FAULT repeats its bytes)
+    own: dict[str, dict] = {"A": {}, "B": {}}
+    sent: dict[str, deque] = {"A": deque(), "B": deque()}          # (t, seq, key)
+    seq = 0
     t0 = time.monotonic()
     ready()
     try:
@@ -655,17 +666,29 @@ def forward(a_kw: dict, b_kw: dict, spec: str, db, stop, ready=lambda: None, see
                     if m is None:
                         break
                     key = (m.arbitration_id, bytes(m.data))
-                    if own[side][key]:
-                        own[side][key] -= 1
+                    q = own[side].get(key)
+                    if q:
+                        q.popleft()
+                        if not q:
+                            del own[side][key]
                         continue
                     layer.send([m], t, direction)
             for side, direction in (("B", DOWN), ("A", UP)):
                 for m in layer.due(t, direction):
                     if links[side].send(m, timeout=0.01):
-                        own[side][(m.arbitration_id, bytes(m.data))] += 1
-            for c in own.values():   # forget echoes that never came (SocketCAN sends none)
-                if len(c) > 4096:
-                    c.clear()
+                        key = (m.arbitration_id, bytes(m.data))
+                        seq += 1
+                        own[side].setdefault(key, deque()).append(seq)
+                        sent[side].append((t, seq, key))
+            for side, log in sent.items():   # forget echoes that never came (SocketCAN sends none)
+                c = own[side]
+                while log and log[0][0] < t - ECHO_S:
+                    _, s_old, key = log.popleft()
+                    q = c.get(key)
+                    if q and q[0] == s_old:
+                        q.popleft()
+                        if not q:
+                            del c[key]
             wait = min(0.001, max(0.0, layer.next_due() - (time.monotonic() - t0)))
             fds = [b.fileno() for b in buses.values() if hasattr(b, "fileno") and b.fileno() >= 0]
             if fds and wait > 0:

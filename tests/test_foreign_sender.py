@@ -112,3 +112,25 @@ def test_with_a_key_a_forged_command_is_reported_but_does_not_stop_the_robot(tmp
     assert run.faults["controller"]["foreign_ticks"] == 0 and run.base_obeyed_bad_ticks == 0
     assert any(r.fault_source == SRC_FOREIGN_SENDER for r in run.records)    # reported
     assert run.outcome == "reached"
+
+
+def test_in_sil_through_the_forwarder_on_udp_multicast_no_frame_of_ours_comes_back_as_foreign(tmp_path):
+    """udp_multicast echoes every frame to its sender; the fault forwarder and the controller each
+    match echoes against what they sent. Before: the forwarder cleared its record (or expired it by
+    count), let a few echoes through to the controller's side, which then saw them as foreign."""
+    import json
+    import subprocess
+    import sys
+
+    from tests.test_sil import _netns_ok
+    if not _netns_ok():
+        pytest.skip("cannot create a private network namespace (unshare -n)")
+    out = tmp_path / "sil"
+    r = subprocess.run([sys.executable, "-m", "hil.sil", str(ROOT / "hil" / "scenarios" / "paper.toml"), "--bus",
+                        "udp_multicast", "--mode", "realtime", "--faults", "drop:p=0.02;seed=4", "--out", str(out)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    st = json.loads((out / "controller_stats.json").read_text())
+    assert st["foreign_frames"] == 0, st["foreign_by_id"]
+    fwd = json.loads((out / "summary.json").read_text())["sil"]["faults"]["links"]["A"]["tx_by_id"]
+    assert not {k for k in fwd if int(k, 16) in (0x100, 0x101, 0x110, 0x112, 0x113, 0x114)}, fwd

@@ -142,6 +142,7 @@ def test_sil_through_the_fault_forwarder_vcan0_to_vcan1(tmp_path):
     assert s["outcome"] == "reached"
     assert s["sil"]["faults"]["counts"]["dropped"] > 300
     assert s["sil"]["controller_stats"]["lost_frames"] > 0
+    assert s["sil"]["controller_stats"]["foreign_frames"] == 0   # the forwarder never echoes ours back
 
 
 def test_a_flood_on_id_0x000_does_not_starve_either_loop(tmp_path):
