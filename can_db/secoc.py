@@ -45,7 +45,8 @@ from can_db.files import CutMessage
 log = logging.getLogger("lcnav.secoc")
 
 MAC_BITS = 32
-PENDING = 4            #: unauthenticated frames kept per ID, waiting for their authenticator
+PENDING = 8            #: unauthenticated frames kept per ID, waiting for their authenticator
+MAC_BUDGET = 64        #: MACs a verifier computes per period at most (a flood of authenticators cannot starve the loop)
 FV_BLOCK = 1 << 20     #: freshness values reserved per write of the freshness file
 RX_MARGIN = 64         #: a receiver's stored reference lags its last accepted value by less than this
 TX_LIMIT = (1 << 32) - 2 * FV_BLOCK   #: a key's usable freshness: a receiver without a reference assumes high bits 0
@@ -306,6 +307,18 @@ class Verifier:
     rejected_mac: int = 0
     rejected_stale: int = 0
     unpaired: int = 0          #: frames dropped from the pending list without an authenticator
+    over_budget: int = 0       #: authenticators not checked: the period's MAC_BUDGET was spent (a flood)
+    budget: int = MAC_BUDGET   #: MACs left in this period (``new_period`` refills it)
+
+    def new_period(self) -> None:
+        """The node's period began: a fresh MAC budget (a flood costs at most MAC_BUDGET MACs a period)."""
+        self.budget = MAC_BUDGET
+
+    def _mac(self, frame_id: int, payload: bytes, fv: int) -> int | None:
+        if self.budget <= 0:
+            return None
+        self.budget -= 1
+        return mac(self.key, frame_id, payload, fv)
 
     def hold(self, frame_id: int, payload: bytes | bytearray) -> None:
         q = self.pending.setdefault(frame_id, [])
@@ -325,8 +338,11 @@ class Verifier:
             if fv <= last:
                 fv += 1 << 32
         q = self.pending.get(frame_id, [])
+        if self.budget <= 0:
+            self.over_budget += 1
+            return None
         for i in range(len(q) - 1, -1, -1):
-            if mac(self.key, frame_id, q[i], fv) == tag:
+            if self._mac(frame_id, q[i], fv) == tag:
                 if last is not None and fv <= last:
                     self.rejected_stale += 1
                     return None
@@ -339,7 +355,7 @@ class Verifier:
                 del q[:i]
                 self.last_fv[frame_id] = fv
                 return payload
-        if last is not None and any(mac(self.key, frame_id, p, fv - (1 << 32)) == tag for p in q if fv >= 1 << 32):
+        if last is not None and any(self._mac(frame_id, p, fv - (1 << 32)) == tag for p in q if fv >= 1 << 32):
             self.rejected_stale += 1   # a replay of an authentic frame from before the last accepted one
             return None
         self.rejected_mac += 1

@@ -723,6 +723,8 @@ class ControllerNode:
         they are encoded and the rest is returned)."""
         rt = self.params.runtime
         k = self.k
+        if self.auth is not None:
+            self.auth.verifier.new_period()
         if self._pending_goal_k:
             self._expire_unauthenticated(k)
         faults = self._pending_faults | (FAULT_OVERRUN if overrun else 0) | (FAULT_BUS if bus_error else 0)
@@ -856,6 +858,8 @@ class ControllerNode:
                 "feedback_rejections": [t for t in self.rejection_texts if t],
                 "auth_failures": self.auth_failures
                 + (self.auth.verifier.rejected_mac + self.auth.verifier.rejected_stale if self.auth else 0),
+                "auth_unpaired": self.auth.verifier.unpaired if self.auth else 0,
+                "auth_over_budget": self.auth.verifier.over_budget if self.auth else 0,
                 "faults_raised": self._fault_count, "last_fault": self.last_fault_text, "base": self.base.summary(),
                 "stale_samples": self.stale_samples, "missed_deadlines": self.missed,
                 "overload_ticks": self.overload_ticks, "foreign_frames": self.foreign_frames,

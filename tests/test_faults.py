@@ -181,3 +181,14 @@ def test_the_goal_limits_reject_a_far_goal_even_as_the_first_goal():
         ControllerNode(dataclasses.replace(PARAMS, runtime=dataclasses.replace(
             PARAMS.runtime, goal_workspace_m=(0.0, 0.0, 5.0, 5.0))), 0.01, target=(6.0, 1.0, 0.1))
     assert GOAL_NOT_AUTHENTIC == 5
+
+
+def test_a_keyed_base_under_a_forged_command_flood_is_never_stopped_by_it(tmp_path):
+    """Issue 25 #5: a 1000 Hz flood of forged WHEEL_CMD frames (no authenticator) stopped a keyed
+    base again and again (each unauthenticated frame counted towards its three-in-a-row stop)."""
+    r = run("forge:msg=WHEEL_CMD,at=3,for=4,rate_hz=1000,left=12,right=12", keyed(["WHEEL_CMD", "GOAL"], tmp_path))
+    base = r.faults["base"]
+    assert base["rejected_stops"] == 0 and base["auth_unpaired"] >= 3500
+    assert r.base_obeyed_bad_ticks == 0 and at_target(r)
+    clean = run("", keyed(["WHEEL_CMD", "GOAL"], tmp_path))
+    assert r.time_s == pytest.approx(clean.time_s, abs=0.02)     # it cost no time

@@ -37,6 +37,7 @@ def _send(sender, payload: bytes) -> tuple[bytes, int, int]:
 
 def _accepts(receiver, frame) -> bool:
     payload, fv, tag = frame
+    receiver.verifier.new_period()        # one frame per period, as the node's tick does
     receiver.verifier.hold(ENC, payload)
     return receiver.verifier.verify(ENC, fv, tag) == payload
 

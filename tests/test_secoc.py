@@ -138,3 +138,23 @@ def test_an_all_zero_or_repeated_key_is_refused(tmp_path, key):
 def test_a_key_of_the_wrong_size_is_refused(tmp_path, data):
     with pytest.raises(KeyError_, match="128-bit"):
         load_key(_key(tmp_path, "k", data))
+
+
+def test_a_flood_of_authenticators_costs_at_most_the_mac_budget_a_period():
+    """Issue 25 #5: rejecting must cost little. Forged authenticators beyond the period's budget are
+    not checked (counted), and the next period's genuine frame is accepted again."""
+    from can_db.secoc import MAC_BUDGET, PENDING
+    s, v = Signer(KEY, 1), Verifier(KEY)
+    for _ in range(PENDING):
+        v.hold(0x100, b"\x66" * 8)            # forged frames waiting for an authenticator
+    v.new_period()
+    for i in range(1000):                       # a flood of forged authenticators in one period
+        v.verify(0x100, i, 0xDEADBEEF)
+    assert v.budget == 0 and v.over_budget >= 1000 - MAC_BUDGET // PENDING - 1
+    genuine = b"\x11" * 8
+    fv, tag = s.sign(0x100, genuine)
+    v.hold(0x100, genuine)
+    assert v.verify(0x100, fv, tag) is None     # this period's budget is gone: not checked
+    v.new_period()
+    v.hold(0x100, genuine)
+    assert v.verify(0x100, fv, tag) == genuine  # the next period: checked, accepted

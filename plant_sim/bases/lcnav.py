@@ -49,8 +49,14 @@ class LcnavEmulation(BaseEmulation):
         return round(t / self.period_s)
 
     # -- commands -------------------------------------------------------------------------------
-    def _reject(self) -> None:
+    def _reject(self, counts_to_stop: bool = True) -> None:
+        """A rejected WHEEL_CMD. With a key, a frame no authenticator verified is only counted
+        (``counts_to_stop=False``): anyone can send those, so letting them stop the base would hand a
+        forger a stop button (a 1000 Hz flood stopped it again and again); the command timeout still
+        stops it when no authentic command comes."""
         self.rejected += 1
+        if not counts_to_stop:
+            return
         self.reject_run += 1
         if self.reject_run >= self.emu.reject_limit and self.cmd is not None:
             self.cmd = None          # stop following: the wheels stop at the next period
@@ -86,8 +92,10 @@ class LcnavEmulation(BaseEmulation):
             held = self._pending.pop(payload, None) if payload is not None else None
             if payload is not None:
                 self._pending_k.pop(payload, None)
-            if held is None or self.codec.check_counter(self.cmd_id, payload) not in ACCEPTED:
-                self._reject()
+            if held is None:
+                self._reject(counts_to_stop=False)      # not authentic: anyone's
+            elif self.codec.check_counter(self.cmd_id, payload) not in ACCEPTED:
+                self._reject()                          # authentic, but a repeated or skipped counter
             else:
                 self._apply(held[0], t, held[1])
 
@@ -109,7 +117,7 @@ class LcnavEmulation(BaseEmulation):
                 del self._pending_k[payload]
                 if self._pending.pop(payload, None) is not None:
                     self.unauthenticated += 1
-                    self._reject()
+                    self._reject(counts_to_stop=False)
         if self.cmd is None or k - self.cmd_k > self.cmd_timeout_periods:
             if not self._timed_out and self.cmd is not None:
                 self.cmd_timeouts += 1
@@ -133,6 +141,8 @@ class LcnavEmulation(BaseEmulation):
 
     def publish(self, t, wheel_angles_rad, wheel_speeds_rad_s):
         self.loop_tick = self._k(t)
+        if self.auth is not None:
+            self.auth.verifier.new_period()
         out = []
         if self.emu.feedback_lost_at_s < 0 or t < self.emu.feedback_lost_at_s - 1e-9:
             p = self.robot
@@ -160,5 +170,9 @@ class LcnavEmulation(BaseEmulation):
         d.update(rejected_stops=self.rejected_stops, watchdog_trips=self.watchdog_trips,
                  unauthenticated=self.unauthenticated,
                  auth_rejected=(self.auth.verifier.rejected_mac + self.auth.verifier.rejected_stale)
-                 if self.verify_cmd else None)
+                 if self.verify_cmd else None,
+                 # a flood of forged commands: frames that never got an authenticator, and
+                 # authenticators not checked because the period's MAC budget was spent
+                 auth_unpaired=self.auth.verifier.unpaired if self.verify_cmd else None,
+                 auth_over_budget=self.auth.verifier.over_budget if self.verify_cmd else None)
         return d
