@@ -248,7 +248,10 @@ def describe(check: Mapping[str, Any]) -> str:
                 "counted (the controller did not exit normally: its own count is lost, so the frames it sent that "
                 "the base does not read are not checked)")
     if check["complete"]:
-        return f"bus log complete: {check['frames']} of {check['log_frames_expected']} frames"
+        extra = sum(check.get("unclaimed_by_id", {}).values())
+        return (f"bus log complete: {check['frames']} of {check['log_frames_expected']} frames"
+                + (f" (and {extra} more that no process of the run claims sending: "
+                   + ", ".join(f"{k} {v}" for k, v in check["unclaimed_by_id"].items()) + ")" if extra else ""))
     ids = ", ".join(f"{k} {v}" for k, v in check["missing_by_id"].items())
     gaps = check["missing_controller_ticks"]
     where = "; controller ticks missing " + ", ".join(f"{a}-{b}" if a != b else f"{a}" for a, b in gaps[:6]) + \

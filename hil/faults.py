@@ -30,7 +30,7 @@ simulated time; default 0), ``for`` (duration, s; default forever).
                                 MOTION_COMMAND v,w for AgileX) with a valid CRC where it has one:
                                 at ``rate_hz``, once (no rate), or right after each genuine frame
                                 with the next counter (after=1, lcnav frames). The bus is shared:
-                                a forged frame on a controller's ID reaches the controller too
+                                a forged or replayed frame reaches both sides
   babble:id=HEX,share=F[,bitrate=B] a flood on ID taking share F of the bus (default 500 kbit/s)
   down:at=S,for=S               the interface is down: nothing passes either way
 
@@ -234,9 +234,6 @@ class FaultLayer:
         self.counts = {k: 0 for k in ("dropped", "delayed", "duplicated", "reordered", "corrupted", "replayed",
                                       "forged", "babbled", "down")}
         self.onset = min((f.at for f in self.faults), default=math.inf)
-        #: the IDs a controller sends (its DBC's Controller frames): an attacker's frame on one of them
-        #: reaches the controller too
-        self._controller_ids = frozenset(m.frame_id for m in self.codec.db.messages if "Controller" in m.senders)
 
     def _push(self, t: float, direction: str, msg: can.Message) -> None:
         heapq.heappush(self._heap, (t, self._n, direction, msg))
@@ -271,8 +268,7 @@ class FaultLayer:
                 if f.opts["after"] and f.applies(msg, t, direction):
                     for m in self._forge(f, after=msg):
                         out.append(self._taint(m))
-                        if direction == DOWN and m.arbitration_id in self._controller_ids:
-                            self._push(deliver, UP, m)   # the shared bus: the controller sees it too
+                        self._push(deliver, UP if direction == DOWN else DOWN, m)   # the shared bus: both sides
                     self.counts["forged"] += 1
                 continue
             if f.kind == "babble" or not f.applies(msg, t, direction):
@@ -344,12 +340,11 @@ class FaultLayer:
                             data=protect(data, c._data_ids[m.arbitration_id], counter))
         return [m]
 
-    def _attack(self, t: float, direction: str, msg: can.Message) -> None:
-        """An attacker's frame. The bus is shared: one on a controller's command ID (sent towards the
-        base) reaches the controller too, as on a real bus, where every node sees every frame."""
-        self._push(t, direction, self._taint(msg))
-        if direction == DOWN and msg.arbitration_id in self._controller_ids:
-            self._push(t, UP, msg)
+    def _attack(self, t: float, msg: can.Message) -> None:
+        """An attacker's frame. The bus is shared: it reaches both sides, as on a real bus, where every
+        node sees every frame (the controller sees a forged command, the plant a forged goal)."""
+        self._push(t, DOWN, self._taint(msg))
+        self._push(t, UP, msg)
 
     def inject(self, t: float, period_s: float) -> None:
         """The attackers' own frames up to time t (called once per step of ``period_s``)."""
@@ -357,8 +352,7 @@ class FaultLayer:
             if f.kind == "replay" and f.active(t):
                 while f.replay_i < len(f.captured) and f.at + f.captured[f.replay_i][0] <= t + 1e-9:
                     dt, m = f.captured[f.replay_i]
-                    for d in f.dirs:
-                        self._attack(f.at + dt, d, self._copy(m))
+                    self._attack(f.at + dt, self._copy(m))
                     f.replay_i += 1
                     self.counts["replayed"] += 1
             elif f.kind == "forge" and f.active(t) and not f.opts["after"]:
@@ -367,14 +361,14 @@ class FaultLayer:
                     if not f.injected_once:
                         f.injected_once = True
                         for m in self._forge(f):
-                            self._attack(t, next(iter(f.dirs)), m)
+                            self._attack(t, m)
                         self.counts["forged"] += 1
                     continue
                 if f.next_inject == 0.0:
                     f.next_inject = f.at
                 while f.next_inject <= t + 1e-9:
                     for m in self._forge(f):
-                        self._attack(f.next_inject, next(iter(f.dirs)), m)
+                        self._attack(f.next_inject, m)
                     self.counts["forged"] += 1
                     f.next_inject += 1.0 / rate
             elif f.kind == "babble" and f.active(t):

@@ -317,6 +317,15 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
                       db=db)
     bus_info = plot_bus_figures(out, out / "bus.log", sc, params, rate_hz, check)
     echo(describe(check))
+    if plant_summary.get("goal_frames_seen"):
+        g = plant_summary.get("last_goal_seen") or [0.0, 0.0, 0.0, 0.0]
+        echo(f"the goal was changed on the bus: {plant_summary['goal_frames_seen']} GOAL frame(s), the last at "
+             f"{g[0]:.2f} s to ({g[1]:.3f}, {g[2]:.3f}, R_T {g[3]:.3f}); the outcome is judged at the scenario's "
+             f"target {tuple(sc.target)}")
+    if cstats and cstats.get("foreign_frames"):
+        echo(f"a second sender on the controller's IDs: {cstats['foreign_frames']} frames "
+             f"({', '.join(f'{k}: {v}' for k, v in cstats['foreign_by_id'].items())}), "
+             f"{cstats.get('foreign_ticks', 0)} ticks stopped for it")
     summary["sil"] = {"bus": f"{iface}:{channel}", "mode": mode, "rt": rt, "wall_s": round(wall, 3),
                       "real_time_factor": round(plant_summary["time_s"] / wall, 2) if wall > 0 and
                       plant_summary["time_s"] else None,

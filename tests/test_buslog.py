@@ -91,6 +91,7 @@ def test_frames_no_sender_claimed_are_listed(tmp_path):
     write_log(tmp_path / "bus.log", frames + [(9, foreign)])
     chk = check_log(tmp_path / "bus.log", counts(frames), last_tick=9)
     assert chk["complete"] and chk["unclaimed_by_id"] == {"0x7AB": 1}
+    assert describe(chk).endswith("(and 1 more that no process of the run claims sending: 0x7AB 1)")
 
 
 def test_expected_counts_come_from_the_senders_or_say_where_from():

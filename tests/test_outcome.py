@@ -41,3 +41,26 @@ def test_a_forged_goal_driven_to_is_off_target_not_reached():
 
 def test_an_unforged_run_is_still_reached():
     assert run_closed_loop(SC, controller_params(SC)).outcome == "reached"
+
+
+def test_sil_says_off_target_and_that_the_goal_was_changed_on_the_bus(tmp_path):
+    """Before: the plant and hil.sil printed 'reached' at a forged goal, 9.77 m from the target."""
+    import json
+    import subprocess
+    import sys
+
+    import pytest
+
+    from tests.test_sil import _netns_ok
+    if not _netns_ok():
+        pytest.skip("cannot create a private network namespace (unshare -n)")
+    out = tmp_path / "sil"
+    r = subprocess.run([sys.executable, "-m", "hil.sil", str(ROOT / "hil" / "scenarios" / "paper.toml"), "--bus",
+                        "udp_multicast", "--faults", "forge:msg=GOAL,at=1,x=4,y=-2,r=0.1", "--out", str(out)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    plant = json.loads((out / "plant" / "summary.json").read_text())
+    assert s["outcome"] == "off_target" and plant["goal_frames_seen"] == 1
+    assert plant["last_goal_seen"][1:] == [4.0, -2.0, 0.1]
+    assert "the goal was changed on the bus: 1 GOAL frame" in r.stdout and "off_target" in r.stdout

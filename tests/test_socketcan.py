@@ -25,17 +25,19 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_controller_filters_drop_frames_it_does_not_consume_in_the_kernel():
     node = ControllerNode(Params(), 0.01)
     codec = Codec()
-    with can.Bus(interface="socketcan", channel="vcan0") as tx, can.Bus(interface="socketcan", channel="vcan0") as rx:
+    with can.Bus(interface="socketcan", channel="vcan0") as tx, \
+            can.Bus(interface="socketcan", channel="vcan0", receive_own_messages=False) as rx:
         assert BusLink(rx).use_kernel_filters(node.listen_ids)   # SocketCAN filters in the kernel
-        tx.send(codec.encode(WheelCmd(1.0, 1.0)))
+        rx.send(codec.encode(WheelCmd(0.5, 0.5)))                 # its own: never given back to it
         tx.send(can.Message(arbitration_id=0x555, data=b"\x00", is_extended_id=False))
+        tx.send(codec.encode(WheelCmd(1.0, 1.0)))                 # another node on its command ID: seen
         t0 = time.time()
         tx.send(codec.encode(Encoders(1, 2)))
         got = [m for m in iter(lambda: rx.recv(0.2), None)]
         t1 = time.time()
-    assert [m.arbitration_id for m in got] == [0x200]
+    assert [m.arbitration_id for m in got] == [0x100, 0x200]
     # kernel receive timestamps (SO_TIMESTAMP): after the send, before we read it
-    assert t0 <= got[0].timestamp <= t1
+    assert t0 <= got[1].timestamp <= t1
 
 
 def test_bus_recorder_stopped_during_a_burst_still_logs_every_frame(tmp_path):
@@ -173,3 +175,42 @@ def test_a_flood_on_id_0x000_does_not_starve_either_loop(tmp_path):
     ctrl = s["sil"]["controller_stats"]["link"]
     assert "0x000" not in plant["rx_by_id"] and "0x000" not in ctrl["rx_by_id"]   # filtered in the kernel
     assert plant["tx_by_id"]["0x200"] > 0 and s["sil"]["bus_log"]["by_id"].get("0x000", 0) > 1000   # it flooded
+
+
+def test_a_foreign_sender_on_vcan0_is_seen_and_the_odrive_base_is_stopped_then_brought_up_again(tmp_path):
+    """Issue 25 #4 on a real bus: a second process sends Set_Input_Vel to both axes at 100 Hz for 2 s
+    during a realtime ODrive run at 20 Hz; the controller sees every one, stops (IDLE) for the 2 s
+    and the 1 s hold, then brings the axes up again and reaches the goal."""
+    out = tmp_path / "foreign"
+    forger = subprocess.Popen([sys.executable, "-c", FORGER, "8", "2"], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    r = subprocess.run([sys.executable, "-m", "hil.sil", str(ROOT / "hil" / "scenarios" / "paper.toml"), "--bus", "vcan0",
+                        "--mode", "realtime", "--rate", "20", "--base", "odrive", "--out", str(out)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    sent = int(forger.communicate(timeout=60)[0].split()[-1])
+    assert r.returncode == 0, r.stdout + r.stderr
+    st = json.loads((out / "controller_stats.json").read_text())
+    assert st["foreign_frames"] == 2 * sent and set(st["foreign_by_id"]) == {"0x00D", "0x02D"}
+    assert 55 <= st["foreign_ticks"] <= 70                       # 3 s at 20 Hz
+    assert json.loads((out / "summary.json").read_text())["outcome"] == "reached"
+    assert "a second sender on the controller's IDs" in r.stdout
+
+
+FORGER = """
+import sys, time
+import can
+from can_db.bases import BaseConfig, build_database
+from can_db.bases.odrive import OdSetInputVel
+from can_db.codec import Codec
+c = Codec(build_database(BaseConfig(profile="odrive")))
+frames = [c.encode(OdSetInputVel("Left", 2.0)), c.encode(OdSetInputVel("Right", -2.0))]
+bus = can.Bus(interface="socketcan", channel="vcan0")
+time.sleep(float(sys.argv[1]))
+t0, n = time.monotonic(), 0
+while time.monotonic() - t0 < float(sys.argv[2]):
+    for f in frames:
+        bus.send(f)
+    n += 1
+    time.sleep(0.01)
+bus.shutdown()
+print(n)
+"""
