@@ -26,6 +26,10 @@ TOOLS = {
     "sil scenario": ["hil.sil", "FILE"],
     "replay source": ["hil.replay", "FILE", "--out", "OUT/r.html"],
     "bench worlds": ["hil.bench", "step", "--worlds", "FILE", "--out", "OUT/b"],
+    "plant config": ["plant_sim", str(PAPER), "--config", "FILE", "-i", "virtual", "-c", "badfiles"],
+    "sil config": ["hil.sil", str(PAPER), "--config", "FILE", "--out", "OUT/s"],
+    "busload config": ["can_db", "busload", "--config", "FILE"],
+    "freshness state": ["can_db", "freshness", "FILE"],
 }
 
 
