@@ -72,6 +72,7 @@ GOAL_NOT_FINITE, GOAL_RADIUS, GOAL_OUTSIDE, GOAL_TOO_FAR, GOAL_NOT_AUTHENTIC = r
 FAULT_HOLD_S = 1.0          #: a transient fault (a rejected frame) stays in CTRL_FAULT this long
 FAULT_EVERY_S = 0.1         #: CTRL_FAULT cycle
 _RING = 1 << 16             #: ticks of command history kept for the plausibility check
+WAITING_NOTICE_S = (5.0, 60.0)   #: "no feedback from the base": first after 5 s without any, then every 60 s
 FOREIGN_HOLD_S = 1.0        #: the foreign-sender stop holds this long after the last foreign frame
 ECHO_WINDOW_S = 1.0         #: a frame of ours that comes back (udp_multicast) within this is our own
 REPORT_FRAMES = ("CTRL_STATUS", "CTRL_POSE", "CTRL_FAULT", "CTRL_TELEM")   #: the controller's own reports
@@ -251,6 +252,8 @@ class ControllerNode:
         self._foreign_active = False
         #: lines for the shell's log (the node does no I/O): what it found that an operator must know
         self.notices: collections.deque[str] = collections.deque(maxlen=64)
+        self._waiting_first_k = self._waiting_next_k = max(1, round(WAITING_NOTICE_S[0] / period_s))
+        self._waiting_said_ok = False
         #: every frame the controller process needs (inputs, the base's, SYNC, and its own IDs to see a
         #: second sender on them): its bus filter
         self.listen_ids = frozenset(self._input_ids | self._base_ids | {c.frame_id("SYNC")} | self._own_tx_ids)
@@ -737,6 +740,16 @@ class ControllerNode:
         if health is not None:
             faults |= FAULT_BASE if health.blocking else 0
         fb = self._fb
+        if fb is None and k >= self._waiting_next_k:
+            first, every = WAITING_NOTICE_S
+            self.notices.append(f"period {k}: no feedback from the base for {k * self.period_s:.0f} s (profile "
+                                f"{self.params.base.profile}, frames 0x"
+                                + ", 0x".join(f"{i:03X}" for i in sorted(self.base.feedback_ids or self._base_ids))
+                                + "): is the base (or plant_sim) running on this bus, at this bitrate?")
+            self._waiting_next_k = k + max(1, round(every / self.period_s))
+        elif fb is not None and self._waiting_next_k != self._waiting_first_k and not self._waiting_said_ok:
+            self._waiting_said_ok = True
+            self.notices.append(f"period {k}: feedback from the base arrived")
         stale: BaseFault | None = None     #: why the inputs are too old (CTRL_FAULT, when the base is fine)
         if fb is None or k - fb.k > self.stale_enc_ticks:
             faults |= FAULT_ENC_STALE

@@ -109,15 +109,23 @@ def resolve_bus(choice: str) -> tuple[str, str] | None:
     return "socketcan", choice
 
 
-def _wait_ready(proc: subprocess.Popen, what: str, timeout_s: float = 60.0) -> str:
-    """Wait for the child's READY line (which may carry a JSON object after the word); returns it."""
+def _wait_ready(proc: subprocess.Popen, what: str, timeout_s: float = 60.0, stderr: Path | None = None) -> str:
+    """Wait for the child's READY line (which may carry a JSON object after the word); returns it.
+    A child that exits first: its own last error lines (from ``stderr``, its log file) are the message."""
     t0 = time.monotonic()
     assert proc.stdout is not None
     while time.monotonic() - t0 < timeout_s:
         line = proc.stdout.readline()
         if not line:
             if proc.poll() is not None:
-                raise RuntimeError(f"{what} exited with code {proc.returncode} before it was ready")
+                said = ""
+                if stderr is not None:
+                    try:
+                        tail = [ln for ln in stderr.read_text(errors="replace").splitlines() if ln.strip()][-3:]
+                        said = (": " + " / ".join(tail)) if tail else ""
+                    except OSError:
+                        pass
+                raise RuntimeError(f"{what} exited with code {proc.returncode} before it was ready{said}")
             continue
         if line.strip() == "READY" or line.startswith("READY "):
             return line.strip()
@@ -226,7 +234,7 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
     rec_info: dict = {}
     stalled = False
     try:
-        ready = _wait_ready(recorder, "the bus recorder")
+        ready = _wait_ready(recorder, "the bus recorder", stderr=out / "recorder.stderr")
         rec_info = json.loads(ready[len("READY"):] or "{}")
         if faults:
             b_channel, b_port = second_bus(iface, channel)
@@ -236,14 +244,14 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
                 (["--rt"] if rt else [])
             forwarder = subprocess.Popen(fwd_cmd, stdout=subprocess.PIPE, stderr=open(out / "forwarder.stderr", "w"),
                                          text=True, env=env)
-            _wait_ready(forwarder, "the fault forwarder")
+            _wait_ready(forwarder, "the fault forwarder", stderr=out / "forwarder.stderr")
         t0 = time.monotonic()   # the real-time factor includes the processes' start-up
         ctrl = subprocess.Popen(ctrl_cmd, stdout=subprocess.PIPE, stderr=open(out / "controller.stderr", "w"),
                                 text=True, env=env)
-        _wait_ready(ctrl, "the controller")
+        _wait_ready(ctrl, "the controller", stderr=out / "controller.stderr")
         plant = subprocess.Popen(plant_cmd, stdout=subprocess.PIPE, stderr=open(out / "plant.stderr", "w"),
                                  text=True, env=env)
-        _wait_ready(plant, "the plant")
+        _wait_ready(plant, "the plant", stderr=out / "plant.stderr")
         t_plant = time.monotonic()
         if stall_logger_s is not None:   # fault injection: the recorder is not scheduled for a while
             recorder.send_signal(signal.SIGSTOP)

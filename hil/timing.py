@@ -487,6 +487,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.trigger == "both":
         (a.out / "report.md").write_text(compare_triggers(reps))
     print((a.out / "report.md").read_text())
+    print(f"-> {a.out / 'report.md'}", file=sys.stderr)
     return 0
 
 

@@ -134,3 +134,17 @@ def test_in_sil_through_the_forwarder_on_udp_multicast_no_frame_of_ours_comes_ba
     assert st["foreign_frames"] == 0, st["foreign_by_id"]
     fwd = json.loads((out / "summary.json").read_text())["sil"]["faults"]["links"]["A"]["tx_by_id"]
     assert not {k for k in fwd if int(k, 16) in (0x100, 0x101, 0x110, 0x112, 0x113, 0x114)}, fwd
+
+
+def test_a_controller_with_no_base_says_so_after_5_s_and_when_the_base_comes():
+    """Issue 26 #4: a controller with no base printed READY and then nothing."""
+    node = ControllerNode(params_for("lcnav"), 0.01, start=Pose(*SC.start), target=Target(*SC.target))
+    for _ in range(500):       # periods 0..499: 4.99 s
+        node.tick()
+    assert not node.notices
+    node.tick()
+    assert len(node.notices) == 1 and "no feedback from the base for 5 s" in node.notices[0] and "0x200" in node.notices[0]
+    node.notices.clear()
+    plant = PlantNode(SC, 0.01, Codec(node.codec.db))
+    _tick_to(node, plant, 3)
+    assert any("feedback from the base arrived" in n for n in node.notices)
