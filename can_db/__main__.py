@@ -30,6 +30,11 @@ def main(argv: list[str] | None = None) -> int:
                         "frames are counted")
     pp = sub.add_parser("path", help="print the path of an installed DBC file (for cantools dump/plot, candump tools)")
     pp.add_argument("--base", choices=BASES, help="the base protocol's DBC instead of lcnav's own frames (robot.dbc)")
+    wb = sub.add_parser("dbc", help="write the whole bus as one DBC (lcnav's frames and the base protocol's, with "
+                                    "the config's node IDs): what cantools decode/plot and SavvyCAN need for a bus.log")
+    wb.add_argument("--base", choices=BASES, default=None, help="base profile (default: the config's, else lcnav)")
+    wb.add_argument("--config", help="params TOML whose [base] table (profile, node IDs, [base.ids]) describes the bus")
+    wb.add_argument("--out", help="file to write (default: stdout)")
     k = sub.add_parser("keygen", help="make a 128-bit key (mode 600) and the fresh freshness state of each role")
     k.add_argument("key_file", help="the key file to create (refused if it exists)")
     k.add_argument("--roles", default="controller,base", help="comma-separated roles whose state is made beside "
@@ -51,6 +56,25 @@ def main(argv: list[str] | None = None) -> int:
     if a.cmd == "path":
         with resources.as_file(dbc_path(a.base)) as f:
             print(f)
+        return 0
+    if a.cmd == "dbc":
+        try:
+            cfg = _base_config(a.config)
+            if a.base:
+                cfg = base_from_table({**base_table(cfg), "profile": a.base})
+            text = build_database(cfg).as_dbc_string()
+        except (ProfileError, BusConfigError, OSError, ValueError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        if a.out:
+            try:
+                with open(a.out, "w", encoding="utf-8") as f:
+                    f.write(text)
+            except OSError as e:
+                print(f"error: {a.out}: cannot write: {e.strerror or e}", file=sys.stderr)
+                return 2
+        else:
+            sys.stdout.write(text)
         return 0
     if not (a.bitrate > 0) or (a.rate is not None and not (0 < a.rate <= 10000)) or a.telemetry_every < 1 \
             or a.status_every < 1 or (a.budget is not None and not (0 < a.budget <= 1)):

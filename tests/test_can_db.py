@@ -235,3 +235,50 @@ def test_lcnav_ids_are_configurable():
     c = Codec(build_database(cfg))
     assert c.frame_id("CTRL_STATUS") == 0x190 and c.frame_id("RANGES_0") == 0x220
     assert c.decode(c.encode(CtrlStatus(1, tick=3))).tick == 3
+
+
+@pytest.mark.parametrize("profile", ["lcnav", "odrive", "agilex"])
+def test_the_whole_bus_dbc_decodes_every_frame_of_a_run_with_cantools_decode(tmp_path, profile):
+    """Issue 26 #2: `cantools decode $(python -m can_db path) < bus.log` left WHEEL_CMD, ENCODERS and
+    BASE_STATUS unknown (4,427 lines). `python -m can_db dbc` writes the whole bus."""
+    import subprocess
+    import sys
+
+    import can
+
+    from can_db.__main__ import main
+    from firmware_py.core.geometry import Pose
+    from firmware_py.core.step import Target
+    from firmware_py.node import ControllerNode
+    from firmware_py.params import params_from_tables
+    from hil.loop import controller_params
+    from plant_sim import load_scenario
+    from plant_sim.node import PlantNode
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    sc = load_scenario(root / "hil" / "scenarios" / "paper.toml")
+    params = params_from_tables(base=controller_params(sc), base_table={"profile": profile})
+    ctrl = ControllerNode(params, 0.01, start=Pose(*sc.start), target=Target(*sc.target))
+    plant = PlantNode(sc, 0.01, base=params.base)
+    log = can.Logger(str(tmp_path / "bus.log"), channel="vcan0")
+    for i in range(120):
+        base_frames = plant.frames()
+        for f in base_frames:
+            ctrl.receive(f)
+        out = ctrl.tick()
+        for f in out:
+            plant.receive(f)
+        for f in base_frames + out:
+            f.timestamp = 1000.0 + i * 0.01
+            log.on_message_received(f)
+        plant.advance()
+    log.stop()
+    assert main(["dbc", "--base", profile, "--out", str(tmp_path / "bus.dbc")]) == 0
+    with open(tmp_path / "bus.log") as fin:
+        r = subprocess.run([sys.executable, "-m", "cantools", "decode", str(tmp_path / "bus.dbc")], stdin=fin,
+                           capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert len(lines) > 500 and not any("Unknown frame id" in ln for ln in lines)
+    names = {"lcnav": "ENCODERS", "odrive": "Left_Get_Encoder_Estimates", "agilex": "ODOMETRY"}
+    assert any(names[profile] in ln for ln in lines) and any("CTRL_STATUS" in ln for ln in lines)
