@@ -117,3 +117,28 @@ def test_software_filtered_buses_get_no_filters():
         link = BusLink(bus)
         assert link.use_kernel_filters({0x200}) is False
         assert not bus.filters and link.filters is None
+
+
+def test_every_console_script_resolves_and_answers_help():
+    """Issue 26 #7: console scripts for every tool (pyproject [project.scripts]); each entry point is a
+    main(argv) whose --help exits 0, and each package ships py.typed."""
+    import importlib
+    try:
+        import tomllib
+    except ModuleNotFoundError:   # Python 3.10
+        import tomli as tomllib
+    from pathlib import Path
+
+    import pytest
+    root = Path(__file__).resolve().parents[1]
+    scripts = tomllib.loads((root / "pyproject.toml").read_text())["project"]["scripts"]
+    assert {"lcnav-controller", "lcnav-commission", "lcnav-campaign", "lcnav-faults", "lcnav-buslog",
+            "lcnav-replay", "lcnav-timing", "lcnav-bench", "lcnav-candb"} <= set(scripts)
+    for name, target in scripts.items():
+        mod, fn = target.split(":")
+        main = getattr(importlib.import_module(mod), fn)
+        with pytest.raises(SystemExit) as e:
+            main(["--help"])
+        assert e.value.code == 0, name
+    for pkg in ("firmware_py", "plant_sim", "can_db", "hil"):
+        assert (root / pkg / "py.typed").exists()
