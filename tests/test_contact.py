@@ -41,7 +41,12 @@ def test_sil_collision_trace_ends_at_the_contact_pose(tmp_path):
     if not _netns_ok():
         pytest.skip("cannot create a private network namespace (unshare -n)")
     out = tmp_path / "sil"
-    r = subprocess.run([sys.executable, "-m", "hil.sil", str(GAP), "--bus", "udp_multicast", "--mode", "realtime", "--faults", FORGE,
+    # the forwarder's fault times are wall seconds since it started, while the robot's progress
+    # depends on the CPU the processes get: a 5 s forgery on a loaded machine can end before the robot
+    # reaches the obstacle (the probable cause of a timeout seen once under load, issue 26 #5; not
+    # reproduced here). Forged until the contact, the outcome no longer depends on how far it got.
+    r = subprocess.run([sys.executable, "-m", "hil.sil", str(GAP), "--bus", "udp_multicast", "--mode", "realtime",
+                        "--faults", FORGE.replace("for=5", "for=60"),
                         "--out", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     s = json.loads((out / "summary.json").read_text())
