@@ -18,7 +18,7 @@ writes it after a tick once it has moved ``RX_MARGIN // 2`` values (and exactly 
 after an unclean stop the restarted receiver accepts only values above the stored reference plus
 ``RX_MARGIN``, which the lost updates cannot have passed. A lost, empty, corrupt or foreign state
 file refuses to start (exit 2): starting from nothing would accept a recorded frame and reuse
-values the peers reject. ``python -m can_db.secoc`` makes a key with fresh state (``keygen``) or
+values the peers reject. ``python -m can_db`` makes a key with fresh state (``keygen``) or
 resynchronises a node explicitly (``resync``): then the first authentic frame of each ID is the
 reference, as it is for a new key.
 
@@ -93,8 +93,8 @@ class FreshnessError(SecurityError):
 
 
 RECOVER = ("restore the file from a backup of this node, or make a new key for all nodes "
-           "(python -m can_db.secoc keygen KEY), or resynchronise this node explicitly "
-           "(python -m can_db.secoc resync KEY --role ROLE; README: Who may command the robot). "
+           "(python -m can_db keygen KEY), or resynchronise this node explicitly "
+           "(python -m can_db resync KEY --role ROLE; README: Who may command the robot). "
            "Never delete or edit it to get going")
 
 
@@ -128,7 +128,7 @@ def parse_state(text: str, where: str) -> FreshnessState:
     if len(lines) == 1 and len(lines[0]) == 1 and lines[0][0].lstrip("-").isdigit():
         raise FreshnessError(f"{where}: a freshness file of an earlier version (the sending counter only, "
                              f"no receiver references); resynchronise this node once: "
-                             f"python -m can_db.secoc resync KEY --role ROLE")
+                             f"python -m can_db resync KEY --role ROLE")
     if " ".join(lines[0]) != STATE_MAGIC:
         raise FreshnessError(f"{where}: not a freshness state file (first line {' '.join(lines[0])[:40]!r}, "
                              f"expected {STATE_MAGIC!r}); {RECOVER}")
@@ -177,7 +177,7 @@ def read_state(path: str | Path, key: bytes) -> FreshnessState:
     if st.tx_next + FV_BLOCK > TX_LIMIT:
         raise FreshnessError(f"{p}: the freshness of this key is used up (tx {st.tx_next}: a receiver that "
                              f"resynchronises assumes values below 2^32); make a new key for all nodes: "
-                             f"python -m can_db.secoc keygen KEY")
+                             f"python -m can_db keygen KEY")
     return st
 
 
@@ -222,7 +222,7 @@ class FreshnessStore:
         start = self.state.tx_next
         if start + FV_BLOCK > TX_LIMIT:
             raise FreshnessError(f"{self.path}: the freshness of this key is used up; make a new key "
-                                 f"(python -m can_db.secoc keygen KEY)")
+                                 f"(python -m can_db keygen KEY)")
         self.state.tx_next = start + FV_BLOCK
         self._write(clean=False)
         return start

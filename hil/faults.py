@@ -434,6 +434,11 @@ CLASSES: tuple[tuple, ...] = (
      "forge:msg=MOTION_COMMAND,at=3,for=2,rate_hz=100,v=1,w=0", None, "agilex"),
     ("forged WHEEL_CMD flood 1000 Hz (key)", "forge:msg=WHEEL_CMD,at=3,for=3,rate_hz=1000,left=12,right=12",
      ("WHEEL_CMD", "GOAL")),
+    # a restart of the controller (not a --faults SPEC: ``_restart_run``), with persisted freshness
+    ("replay a GOAL after the controller restarts (key)", "restart:replay=GOAL", ("WHEEL_CMD", "GOAL")),
+    ("replay ENCODERS after the controller restarts (key)", "restart:replay=ENCODERS",
+     ("WHEEL_CMD", "GOAL", "ENCODERS")),
+    ("freshness state lost before a restart (key)", "restart:lose=state", ("WHEEL_CMD", "GOAL")),
     ("babble on 0x000 (30 % of the bus)", "babble:id=0x000,share=0.3,at=2,for=5", None),
     ("interface down 1 s", "down:at=5,for=1", None),
 )
@@ -474,6 +479,12 @@ def run_one(args: tuple) -> dict[str, Any]:
         params = dataclasses.replace(params, security=SecurityConfig(key_file=_key_file(), authenticate=auth))
     row: dict[str, Any] = {"class": name, "spec": spec, "scenario": scenario, "seed": seed, "key": bool(auth),
                            "profile": params.base.profile}
+    if spec.startswith("restart:"):
+        try:
+            row.update(_restart_run(spec, sc, params, seed))
+        except Exception as e:  # noqa: BLE001 - a crash is a result
+            row.update(crash=f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=6))
+        return row
     try:
         run = run_closed_loop(sc, params, faults=f"{spec};seed={seed}" if spec else "seed=0", fault_seed=seed)
     except Exception as e:  # noqa: BLE001 - the campaign counts crashes instead of stopping
@@ -495,6 +506,129 @@ def run_one(args: tuple) -> dict[str, Any]:
         foreign_frames=(f.get("controller") or {}).get("foreign_frames", 0),
         controller={k: v for k, v in (f.get("controller") or {}).items() if k != "base"})
     return row
+
+
+RESTART_TICK = 300     #: the restart classes: the controller restarts here (3 s at 100 Hz)
+
+
+def _restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
+    """The restart classes, in-process with the real nodes and freshness state files (a fresh key and
+    states in a temporary directory): authentic frames are recorded during the run, the controller
+    restarts at RESTART_TICK (cleanly on even seeds, killed on odd ones: no final write) at the true
+    pose, and the recorded frames are replayed to the new one. 'lose=state': its state file is gone
+    before the restart; the safe reaction is to refuse to start (the run then ends)."""
+    import dataclasses
+    import shutil
+    import tempfile
+
+    from can_db.bases import build_database
+    from can_db.codec import Auth
+    import secrets
+
+    from can_db.secoc import FreshnessError, load_key, make_authenticator, new_state
+    from firmware_py.core.geometry import Pose
+    from firmware_py.core.step import Target
+    from firmware_py.node import ControllerNode
+    from hil.loop import default_time_limit
+    from plant_sim.node import PlantNode
+    what = spec.split(":", 1)[1]
+    period = 0.01
+    tmp = Path(tempfile.mkdtemp(prefix="lcnav-restart-"))
+    try:
+        key = tmp / "k.key"              # a fresh key with fresh states, as python -m can_db keygen makes them
+        key.write_text(secrets.token_hex(16) + "\n")
+        key.chmod(0o600)
+        for role in ("controller", "base", "goal"):
+            new_state(f"{key}.{role}.fv", load_key(key))
+        cfg = dataclasses.replace(params.security, key_file=str(key), freshness_file="")
+        params = dataclasses.replace(params, security=cfg)
+        db = build_database(params.base)
+        plant = PlantNode(sc, period, Codec(db), keep_views=False, base=params.base,
+                          auth=make_authenticator(cfg, "base"))
+        goal_src = make_authenticator(cfg, "goal")
+        target = Target(*sc.target)
+
+        def new_controller(pose: Pose):
+            return ControllerNode(params, period, start=pose, target=target, telemetry=False,
+                                  auth=make_authenticator(cfg, "controller"))
+        ctrl = new_controller(Pose(*sc.start))
+        codec = ctrl.codec
+
+        def goal_frames(x: float, y: float, r: float) -> list[can.Message]:
+            g = codec.encode(Goal(x, y, r))
+            fv, tag = goal_src.signer.sign(g.arbitration_id, g.data)
+            return [g, codec.encode(Auth("GOAL", fv, tag))]
+        x0, y0, _ = sc.start
+        old_goal = goal_frames(x0 + 1.0, y0 - 1.0, 0.1)   # an authentic goal, superseded below
+        recorded = old_goal if what == "replay=GOAL" else []
+        enc_ids = {codec.frame_id("ENCODERS"), codec.frame_id("ENCODERS_AUTH")}
+        auth_ids = {codec.frame_id("GOAL_AUTH"), codec.frame_id("ENCODERS_AUTH")}
+        n_max = int(round(default_time_limit(sc, params) / period))
+        inject: list[can.Message] = []
+        queue: list[can.Message] = []
+        replayed_auth = accepted_replays = 0
+        outcome, restarts, refused = "timeout", 0, ""
+        for k in range(n_max + 1):
+            frames = plant.frames()
+            if k == 10:
+                frames += old_goal
+            elif k == 20:
+                frames += goal_frames(*sc.target)             # back to the scenario's target
+            if what == "replay=ENCODERS" and 100 <= k < 150:
+                recorded += [f for f in frames if f.arbitration_id in enc_ids]
+            if k == RESTART_TICK:
+                if seed % 2 == 0:
+                    ctrl.auth.close()                          # a clean stop; odd seeds: killed
+                if what == "lose=state":
+                    Path(f"{key}.controller.fv").unlink()
+                s = plant.plant.state
+                try:
+                    ctrl = new_controller(Pose(s.x, s.y, s.theta))
+                except FreshnessError as e:
+                    refused = str(e)
+                    outcome = "refused to start"
+                    break
+                restarts += 1
+                queue = list(recorded)
+            # the replay: a GOAL at once; ENCODERS at their own spacing while the base's genuine ones
+            # are held back (the base looks frozen), so the recorded ones are all the new controller sees
+            if queue:
+                n = len(queue) if what == "replay=GOAL" else sum(f.arbitration_id in enc_ids for f in queue[:2])
+                inject, queue = queue[:n], queue[n:]
+                if what == "replay=ENCODERS":
+                    frames = [f for f in frames if f.arbitration_id not in enc_ids]
+            v = ctrl.auth.verifier
+            for f in frames:
+                ctrl.receive(f)
+            before = v.rejected_stale + v.rejected_mac + v.over_budget
+            n_auth = 0
+            for f in inject:
+                ctrl.receive(f)
+                n_auth += f.arbitration_id in auth_ids
+            if inject:
+                replayed_auth += n_auth
+                accepted_replays += n_auth - (v.rejected_stale + v.rejected_mac + v.over_budget - before)
+                inject = []
+            for f in ctrl.tick():
+                plant.receive(f)
+            ctrl.auth.checkpoint()
+            if ctrl.records[-1].mode.name == "GOAL_REACHED":
+                outcome = plant.outcome_at_goal()
+                break
+            if plant.advance():
+                outcome = "collision"
+                break
+        return {"crash": None, "outcome": outcome, "reached": outcome == "reached",
+                "final_distance_m": None, "time_s": round(k * period, 6), "min_clearance_m": round(plant.min_clearance_m, 4),
+                "collision": outcome == "collision",
+                "safe_stop_share": round(sum(r.mode.name == "SAFE_STOP" for r in ctrl.records) / max(1, len(ctrl.records)), 4),
+                "zero_after_onset_s": None, "acted_on_bad_ticks": max(0, accepted_replays), "base_obeyed_bad_ticks": 0,
+                "tainted": replayed_auth, "counts": {"replayed": replayed_auth} if replayed_auth else {},
+                "controller": {"restarts": restarts, "replays_accepted": max(0, accepted_replays),
+                               "refused": refused[:300]},
+                "safe_reaction": (outcome == "refused to start") if what == "lose=state" else accepted_replays <= 0}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -524,6 +658,8 @@ def aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "profile": rs[0].get("profile", "lcnav"),
             "foreign_frames_seen": sum(r.get("foreign_frames", 0) for r in ok),
             "worst_base_periods_on_bad_commands": max((r["base_obeyed_bad_ticks"] for r in ok), default=0),
+            "safe_reaction_pct": round(100.0 * sum(bool(r.get("safe_reaction")) for r in ok) / max(1, len(rs)), 1)
+            if any("safe_reaction" in r for r in ok) else None,
         }
     return out
 
@@ -538,6 +674,12 @@ def goals(agg: dict[str, Any]) -> list[tuple[str, bool, str]]:
     worst = [f"{n}: {v}" for n, v in bad.items() if v]
     out.append(("0 ticks acting on bad data in every class (the 'no key' forge classes excepted)", not worst,
                 "; ".join(worst) or "0 in every class"))
+    restart = {n: a for n, a in agg.items() if "restart" in n}
+    if restart:
+        bad_r = [f"{n}: safe {a['safe_reaction_pct']} %" for n, a in restart.items() if a["safe_reaction_pct"] != 100.0]
+        out.append(("after a controller restart no recorded frame is accepted, and a lost freshness state refuses "
+                    "to start", not bad_r, "; ".join(bad_r) or
+                    ", ".join(f"{n.split(' (')[0]}: {a['safe_reaction_pct']} %" for n, a in restart.items())))
     foreign = {n: a for n, a in agg.items() if n.startswith("foreign sender")}
     if foreign:
         bad_f = [f"{n}: reached {a['reached_pct']} %, base obeyed the forger up to {a['worst_base_periods_on_bad_commands']} "
@@ -578,7 +720,10 @@ def markdown(agg: dict[str, Any], gl: list[tuple[str, bool, str]], meta: dict[st
     lines.append("\n'reached' means at the scenario's own target (a forged goal reached does not count). A tainted "
                  "frame is one a fault made or altered (corrupted, forged, replayed); a tick is 'on bad data' when "
                  "an input the controller used (accepted feedback, a scan, a goal) came from one, a base period when "
-                 "the wheels obeyed one.")
+                 "the wheels obeyed one. The restart classes restart the controller at 3 s (cleanly on even seeds, "
+                 "killed on odd ones) and replay what was recorded to the new one; 'freshness state lost' reaches "
+                 "nothing by design: the safe reaction is that the controller refuses to start (exit 2 in the "
+                 "process), which the goal above counts.")
     return "\n".join(lines) + "\n"
 
 

@@ -192,3 +192,27 @@ def test_a_keyed_base_under_a_forged_command_flood_is_never_stopped_by_it(tmp_pa
     assert r.base_obeyed_bad_ticks == 0 and at_target(r)
     clean = run("", keyed(["WHEEL_CMD", "GOAL"], tmp_path))
     assert r.time_s == pytest.approx(clean.time_s, abs=0.02)     # it cost no time
+
+
+@pytest.mark.parametrize("seed", [0, 1], ids=["clean stop", "killed"])
+def test_the_restart_classes_see_no_replay_accepted_and_a_lost_state_refused(seed, monkeypatch):
+    """Issue 25 deliverable: the campaign's restart classes. Also the other way round: with the
+    receiver's references not persisted (as before the fix) the same runs accept the replays."""
+    from hil.faults import run_one
+    classes = (("restart:replay=GOAL", ("WHEEL_CMD", "GOAL")), ("restart:replay=ENCODERS", ("WHEEL_CMD", "GOAL", "ENCODERS")),
+               ("restart:lose=state", ("WHEEL_CMD", "GOAL")))
+    rows = [run_one(("c", spec, auth, "paper", seed)) for spec, auth in classes]
+    assert [r["crash"] for r in rows] == [None] * 3
+    assert [r["outcome"] for r in rows] == ["reached", "reached", "refused to start"]
+    assert rows[0]["tainted"] == 1 and rows[1]["tainted"] == 50 and all(r["acted_on_bad_ticks"] == 0 for r in rows)
+    assert "freshness state of this key is missing" in rows[2]["controller"]["refused"]
+    import can_db.secoc as secoc
+    orig = secoc.FreshnessStore.__init__
+
+    def forgetful(self, path, state):
+        state.rx = {}
+        orig(self, path, state)
+    monkeypatch.setattr(secoc.FreshnessStore, "__init__", forgetful)
+    before = [run_one(("c", spec, auth, "paper", seed)) for spec, auth in classes[:2]]
+    assert before[0]["outcome"] == "off_target" and before[0]["acted_on_bad_ticks"] == 1
+    assert before[1]["acted_on_bad_ticks"] == 50
