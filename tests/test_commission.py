@@ -39,11 +39,27 @@ def base_in_a_thread(profile, channel, **emu):
     return stop, th, node
 
 
-def commission(capsys, profile, channel, answers="", extra=(), **emu):
+#: AgileX: the tool calls a configured heartbeat timeout a problem when the measured SYSTEM_STATE gaps
+#: need a longer one; the emulation here runs on the wall clock in a thread, so on a loaded machine
+#: its gaps are the machine's (155 ms measured under stress-ng: 0.36 s needed, 0.35 s the default) and
+#: the tool rightly refused to spin. The tests give it a timeout no load reaches; the check itself is
+#: tested with a short one (test_a_too_short_heartbeat_timeout_is_a_problem).
+AGX_CONFIG = '[base]\nprofile = "agilex"\nheartbeat_timeout_s = 1.0\n'
+
+
+def commission(capsys, profile, channel, answers="", extra=(), config=None, **emu):
+    import tempfile
     stop, th, node = base_in_a_thread(profile, channel, **emu)
+    cfg_args: list[str] = []
+    text = config if config is not None else (AGX_CONFIG if profile == "agilex" else None)
+    if text:
+        f = tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False)
+        f.write(text)
+        f.close()
+        cfg_args = ["--config", f.name]
     try:
-        rc = main(["-i", "virtual", "-c", channel, "--base", profile, "--listen", "0.6", "--spin-s", "0.5", *extra],
-                  stdin=io.StringIO(answers))
+        rc = main(["-i", "virtual", "-c", channel, "--base", profile, "--listen", "0.6", "--spin-s", "0.5",
+                   *cfg_args, *extra], stdin=io.StringIO(answers))
         time.sleep(0.3)   # the emulated base's loop takes the tool's last frames
     finally:
         stop.set()
@@ -132,8 +148,9 @@ def test_an_odrive_fault_during_the_spin_stops_it_and_is_named(capsys, emu, word
     ({"heartbeat_lost_at_s": 1.6}, ["base lost", "no SYSTEM_STATE"]),
 ])
 def test_an_agilex_fault_or_silence_during_the_spin_stops_it_and_is_named(capsys, emu, words):
+    # 2 s spins: silence from 1.6 s is "base lost" after the 1 s timeout, still within the spin
     rc, out, node = commission(capsys, "agilex", f"agxfault-{sorted(emu)[0]}-{emu.get('error_code_at_s')}",
-                               CONFIRM + "\n", ["--spin"], **emu)
+                               CONFIRM + "\n", ["--spin", "--spin-s", "2.0"], **emu)
     assert rc == 1, out
     problems = out.split("PROBLEMS:", 1)[1]
     assert all(w in problems for w in words), out
@@ -167,3 +184,14 @@ def test_an_unknown_agilex_model_is_exit_2_with_the_list(capsys):
               stdin=io.StringIO(""))
     err = capsys.readouterr().err
     assert rc == 2 and "scout9" in err and all(n in err for n in ("scout2", "tracer", "generic"))
+
+
+def test_a_too_short_heartbeat_timeout_is_a_problem(capsys):
+    """A timeout the measured cycle does not allow is a problem (load can only lengthen the gaps, so a
+    Scout's 100 ms cycle against 0.1 s, valid for a Tracer's 20 ms, is one on any machine)."""
+    rc, out, _ = commission(capsys, "agilex", "agx-short",
+                            config='[base]\nprofile = "agilex"\nmodel = "tracer"\nheartbeat_timeout_s = 0.1\n')
+    assert rc == 1, out
+    problems = out.split("PROBLEMS:", 1)[1]
+    assert "heartbeat_timeout_s = 0.1 s is shorter than this base's measured SYSTEM_STATE cycle allows" in problems
+    assert "it fits: scout2" in out

@@ -55,9 +55,12 @@ def test_sil_says_off_target_and_that_the_goal_was_changed_on_the_bus(tmp_path):
     if not _netns_ok():
         pytest.skip("cannot create a private network namespace (unshare -n)")
     out = tmp_path / "sil"
+    # the forwarder's fault times are wall seconds since it started, before the other processes:
+    # realtime, and late enough (8 s) that on a loaded machine the plant is up to see it too (at 1 s
+    # in lockstep, under stress-ng, the plant did not see it: probably not up yet)
     r = subprocess.run([sys.executable, "-m", "hil.sil", str(ROOT / "hil" / "scenarios" / "paper.toml"), "--bus",
-                        "udp_multicast", "--faults", "forge:msg=GOAL,at=1,x=4,y=-2,r=0.1", "--out", str(out)],
-                       capture_output=True, text=True, cwd=ROOT, timeout=600)
+                        "udp_multicast", "--mode", "realtime", "--faults", "forge:msg=GOAL,at=8,x=4,y=-2,r=0.1",
+                        "--out", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     s = json.loads((out / "summary.json").read_text())
     plant = json.loads((out / "plant" / "summary.json").read_text())
