@@ -852,8 +852,11 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--classes", help="comma-separated subset of the classes (default all; see reliability.md)")
     c.add_argument("--jobs", type=cliargs.positive_int, default=2)
     f = sub.add_parser("forward", help="copy frames between two buses through the fault layer (SIL)")
-    f.add_argument("-a", "--controller-side", required=True, metavar="IFACE:CHANNEL[:PORT]")
-    f.add_argument("-b", "--base-side", required=True, metavar="IFACE:CHANNEL[:PORT]")
+    # Long options only: every other tool's -b is the bitrate.
+    f.add_argument("--controller-side", required=True, metavar="IFACE:CHANNEL[:PORT]",
+                   help="the bus the controller is on")
+    f.add_argument("--base-side", required=True, metavar="IFACE:CHANNEL[:PORT]",
+                   help="the bus the base (the plant) is on")
     f.add_argument("--faults", required=True, metavar="SPEC")
     f.add_argument("--config", type=Path, help="params TOML whose [base] describes the bus (frame names in SPEC)")
     f.add_argument("--stats", type=Path, help="write the layer's counts and the links' counters here at exit")

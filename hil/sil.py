@@ -238,7 +238,7 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
         rec_info = json.loads(ready[len("READY"):] or "{}")
         if faults:
             b_channel, b_port = second_bus(iface, channel)
-            fwd_cmd = [sys.executable, "-m", "hil.faults", "forward", "-a", f"{iface}:{channel}", "-b",
+            fwd_cmd = [sys.executable, "-m", "hil.faults", "forward", "--controller-side", f"{iface}:{channel}", "--base-side",
                        f"{iface}:{b_channel}" + (f":{b_port}" if b_port else ""), "--faults", faults,
                        "--config", str(out / "params.toml"), "--stats", str(out / "forwarder.json")] + \
                 (["--rt"] if rt else [])

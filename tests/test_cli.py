@@ -142,3 +142,22 @@ def test_every_console_script_resolves_and_answers_help():
         assert e.value.code == 0, name
     for pkg in ("firmware_py", "plant_sim", "can_db", "hil"):
         assert (root / pkg / "py.typed").exists()
+
+
+def test_the_controller_plant_and_codec_do_not_need_numpy():
+    """Issue 26 #8: numpy is the world generator's (the `hil` extra), not a core dependency: the
+    processes a base runs import no numpy."""
+    code = ("import sys, firmware_py.__main__, firmware_py.runtime, firmware_py.commission, plant_sim.__main__, "
+            "plant_sim.runtime, can_db.__main__, can_db.codec, can_db.secoc; "
+            "print('numpy' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"
+
+
+def test_fault_forwarder_has_no_short_b():
+    """Issue 26 #7: every tool's -b is the bitrate; the forwarder's sides are long options only."""
+    r = run("hil.faults", "forward", "--help")
+    assert r.returncode == 0 and "--base-side" in r.stdout and "--controller-side" in r.stdout
+    r = run("hil.faults", "forward", "-a", "udp_multicast:x", "-b", "udp_multicast:y", "--faults", "drop:p=0.1")
+    assert r.returncode == 2
