@@ -17,6 +17,27 @@ from can_db.bases import BaseConfig, ProfileError, base_from_table
 from can_db.secoc import SecurityConfig, SecurityError, security_from_table
 
 
+#: ros2_control's diff_drive_controller names for a [robot] key (metres, as there), accepted for ours
+#: in a params file and a scenario so an existing robot description can be copied in. Its
+#: ``cmd_vel_timeout`` has no controller-side key: it is the base's command watchdog (README,
+#: "Scenario format").
+ROS2_CONTROL_NAMES: dict[str, str] = {"wheel_separation": "track_width_m", "wheel_radius": "wheel_radius_m"}
+
+
+def ros2_control_names(table: Any, where: str) -> Any:
+    """``table`` with ros2_control's names replaced by ours; a key given under both names is an
+    error (``ValueError``, naming both). A non-table is returned as it is, for the caller to refuse."""
+    if not isinstance(table, dict) or not any(k in table for k in ROS2_CONTROL_NAMES):
+        return table
+    out: dict[str, Any] = {}
+    for k, v in table.items():
+        ours = ROS2_CONTROL_NAMES.get(k)
+        if ours is not None and ours in table:
+            raise ValueError(f"{where}.{k}: ros2_control's name for {where}.{ours}, which is also given: give one")
+        out[ours or k] = v
+    return out
+
+
 class BusConfigError(CutMessage, ValueError):
     """The file cannot be read, or its [base] / [security] table is bad; names the file and key."""
 

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from can_db.bases import BaseConfig, ProfileError, base_from_table
-from can_db.config import base_table, read_toml
+from can_db.config import base_table, read_toml, ros2_control_names
 from can_db.files import CutMessage
 from can_db.secoc import SecurityConfig, SecurityError, security_from_table
 
@@ -283,6 +283,11 @@ def dataclass_from_table(cls: type, table: Mapping[str, Any], where: str, base: 
         raise ConfigError(f"{where}: expected a table")
     fields = {f.name: f for f in dataclasses.fields(cls)}
     values: dict[str, Any] = {}
+    if cls is RobotGeometry:
+        try:
+            table = ros2_control_names(dict(table), where)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
     for key, value in table.items():
         if key not in fields:
             raise ConfigError(f"{where}.{key}: unknown key (known: {', '.join(sorted(fields))})")

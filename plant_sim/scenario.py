@@ -35,6 +35,7 @@ from typing import Any, Mapping
 
 from can_db import files
 from can_db.bases import BaseConfig, ProfileError, base_from_table
+from can_db.config import ros2_control_names
 from can_db.files import CutMessage
 from plant_sim.bases import EmulationConfig, EmulationError, emulation_from_table
 from plant_sim.physics import PlantParams
@@ -150,7 +151,10 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
         if math.hypot(wall.x2 - wall.x1, wall.y2 - wall.y1) < 1e-3:
             raise ScenarioError(f"{ww}: a wall of zero length (x1, y1 and x2, y2 less than 1 mm apart)")
         walls.append(wall)
-    robot_table = data.get("robot", {})
+    try:
+        robot_table = ros2_control_names(data.get("robot", {}), f"{w}: robot")
+    except ValueError as e:
+        raise ScenarioError(str(e)) from None
     robot = _robot(f"{w}: robot", robot_table)
     ctl = data.get("controller", {})
     if not isinstance(ctl, Mapping):

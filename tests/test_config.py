@@ -112,3 +112,24 @@ def test_gain_paper_means_eq16_as_printed_unless_dynamic_gain_is_asked_for():
     assert on({"gain": "discrete", "dynamic_gain": False}) is False
     with pytest.raises(ConfigError, match="controller.dynamic_gain"):
         params_from_tables(None, {"dynamic_gain": "sometimes"}, where="p.toml")
+
+
+def test_ros2_control_names_are_accepted_for_the_robot_geometry(tmp_path):
+    """Issue 26 #7: diff_drive_controller's wheel_separation / wheel_radius (metres) are our
+    track_width_m / wheel_radius_m, in a params file and in a scenario; both names at once is exit 2."""
+    from firmware_py.params import ConfigError, load_params
+    from plant_sim.scenario import ScenarioError, load_scenario
+    f = tmp_path / "p.toml"
+    f.write_text("[robot]\nwheel_separation = 0.42\nwheel_radius = 0.08\n")
+    p = load_params(f)
+    assert (p.robot.track_width_m, p.robot.wheel_radius_m) == (0.42, 0.08)
+    f.write_text("[robot]\nwheel_separation = 0.42\ntrack_width_m = 0.40\n")
+    with pytest.raises(ConfigError, match="wheel_separation.*track_width_m.*give one"):
+        load_params(f)
+    s = tmp_path / "s.toml"
+    s.write_text('name = "x"\n[target]\nx = 3.0\ny = 0.0\n[robot]\nwheel_separation = 0.42\n')
+    assert load_scenario(s).robot.track_width_m == 0.42
+    assert load_scenario(s).robot_table == {"track_width_m": 0.42}
+    s.write_text('name = "x"\n[target]\nx = 3.0\ny = 0.0\n[robot]\nwheel_radius = 0.1\nwheel_radius_m = 0.1\n')
+    with pytest.raises(ScenarioError, match="give one"):
+        load_scenario(s)
