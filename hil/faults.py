@@ -727,19 +727,42 @@ def markdown(agg: dict[str, Any], gl: list[tuple[str, bool, str]], meta: dict[st
     return "\n".join(lines) + "\n"
 
 
-def run_campaign(out: Path, seeds: int, scenarios: tuple[str, ...], jobs: int, classes=None, echo=print) -> dict:
+class _InProcess:
+    """``--jobs 1``: the executor's ``map`` in this process (results as they come, like the pool's)."""
+
+    def __enter__(self) -> "_InProcess":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def map(self, fn, items, chunksize: int = 1):
+        return map(fn, items)
+
+
+def run_campaign(out: Path, seeds: int, scenarios: tuple[str, ...], jobs: int, classes=None, echo=print,
+                 progress: str = "auto") -> dict:
+    """Every class x scenario x seed; progress on stderr (a bar on a terminal, a line every 10 s
+    otherwise, ``progress="none"`` for nothing)."""
     import os
     import platform
     from concurrent.futures import ProcessPoolExecutor
     classes = [_class(c) for c in CLASSES if classes is None or c[0] in classes]
     tasks = [(n, spec, auth, sc, seed, prof) for n, spec, auth, prof in classes for sc in scenarios
              for seed in range(seeds)]
+    from hil.campaign.progress import Progress
     t0 = time.monotonic()
-    if jobs > 1:
-        with ProcessPoolExecutor(jobs) as ex:
-            rows = list(ex.map(run_one, tasks, chunksize=2))
-    else:
-        rows = [run_one(t) for t in tasks]
+    prog = Progress(len(tasks), mode=progress)
+    rows = []
+    try:
+        with ProcessPoolExecutor(jobs) if jobs > 1 else _InProcess() as ex:
+            for row in ex.map(run_one, tasks, chunksize=2):
+                rows.append(row)
+                # a crash or a restart run has no outcome or time of its own: counted as such
+                prog.update({"outcome": "error" if row.get("crash") else row.get("outcome") or "restart",
+                             "time_s": row.get("time_s") or 0.0})
+    finally:
+        prog.close()
     wall = time.monotonic() - t0
     agg = aggregate(rows)
     gl = goals(agg)
@@ -851,6 +874,8 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma-separated shipped scenarios")
     c.add_argument("--classes", help="comma-separated subset of the classes (default all; see reliability.md)")
     c.add_argument("--jobs", type=cliargs.positive_int, default=2)
+    c.add_argument("--progress", choices=("auto", "bar", "lines", "none"), default="auto",
+                   help="on stderr: a bar on a terminal, a line every 10 s otherwise (auto), or none")
     f = sub.add_parser("forward", help="copy frames between two buses through the fault layer (SIL)")
     # Long options only: every other tool's -b is the bitrate.
     f.add_argument("--controller-side", required=True, metavar="IFACE:CHANNEL[:PORT]",
@@ -875,7 +900,7 @@ def main(argv: list[str] | None = None) -> int:
             bad = [x for x in classes if x not in names]
             if bad:
                 p.error(f"--classes: unknown class {bad[0]!r}")
-        rep = run_campaign(a.out, a.seeds, scen, a.jobs, classes)
+        rep = run_campaign(a.out, a.seeds, scen, a.jobs, classes, progress=a.progress)
         print(f"-> {a.out / 'reliability.md'}")
         return 0 if all(g["met"] for g in rep["goals"]) else 1
     import signal

@@ -194,10 +194,12 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
             kill_signal: str = "KILL", log_rcvbuf: int = DEFAULT_RCVBUF, stall_logger_s: float | None = None,
             kill_plant_after_s: float | None = None,
             echo=lambda line: None, emulation: list[str] | None = None, trigger: str = "period",
-            faults: str | None = None, rt: bool = False) -> dict:
+            faults: str | None = None, rt: bool = False, progress=None, progress_every_s: float = 10.0) -> dict:
     """With ``faults``: the controller on ``channel``, the plant on a second bus (vcan0 -> vcan1; a
     second multicast group and port), ``python -m hil.faults forward`` between them; the recorder
-    logs the controller's side."""
+    logs the controller's side. ``progress(wall_s, frames)`` is called every ``progress_every_s`` of
+    wall time while the run goes on (frames: what the recorder has written so far), so a long run is
+    never silent."""
     sc = load_source(str(scenario_path))
     out.mkdir(parents=True, exist_ok=True)
     # the plant process reads the world from a file: this run's copy (a generated world has no other)
@@ -259,8 +261,20 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
         deadline_kill = t_plant + kill_after_s if kill_after_s is not None else math.inf
         deadline_plant = t_plant + kill_plant_after_s if kill_plant_after_s is not None else math.inf
         deadline_cont = t_plant + stall_logger_s if stall_logger_s is not None else math.inf
+        next_progress, log_pos, log_frames = t_plant + progress_every_s, 0, 0
         while plant.poll() is None:
             now = time.monotonic()
+            if progress is not None and now >= next_progress:
+                next_progress = now + progress_every_s
+                try:
+                    with open(out / "bus.log", "rb") as f:
+                        f.seek(log_pos)
+                        chunk = f.read()
+                    log_pos += len(chunk)
+                    log_frames += chunk.count(b"\n")
+                except OSError:
+                    pass
+                progress(now - t_plant, log_frames)
             if now >= deadline_kill:
                 ctrl.send_signal(getattr(signal, f"SIG{kill_signal}"))   # fault injection: the controller dies
                 deadline_kill = math.inf
@@ -347,6 +361,13 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
     return summary
 
 
+def _progress_line(time_limit_s: float):
+    def say(wall_s: float, frames: int) -> None:
+        lim = f" (the plant's time limit: {time_limit_s:.0f} s simulated)" if time_limit_s > 0 else ""
+        print(f"sil: running, {wall_s:.0f} s wall, {frames} frames on the bus so far{lim}", file=sys.stderr, flush=True)
+    return say
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(prog="python -m hil.sil", description=__doc__.splitlines()[0])
@@ -370,6 +391,8 @@ def main(argv: list[str] | None = None) -> int:
                         "start; what it loses is reported, the run does not depend on it")
     p.add_argument("--trigger", choices=("period", "feedback"), default="period",
                    help="the controller's --trigger (realtime): fixed deadlines, or on the base's feedback")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="no progress line (every 10 s of wall time on stderr while the run goes on)")
     p.add_argument("--rt", choices=("auto", "on", "off"), default="auto",
                    help="realtime: run the controller, the plant and the fault forwarder at SCHED_FIFO (their "
                         "--rt), so other work on the machine cannot delay their periods; auto (default): when "
@@ -401,6 +424,7 @@ def main(argv: list[str] | None = None) -> int:
         s = run_sil(Path(a.scenario), params, bus[0], bus[1], a.mode, a.rate, out, a.time_limit, a.bitrate,
                     a.kill_controller_after, a.kill_signal, a.log_rcvbuf, a.stall_logger, a.kill_plant_after, echo=print,
                     emulation=a.emulation, trigger=a.trigger, faults=a.faults,
+                    progress=None if a.quiet else _progress_line(a.time_limit or sc.time_limit_s),
                     rt=a.mode == "realtime" and (a.rt == "on" or (a.rt == "auto" and realtime_helps())))
     except (RuntimeError, OSError, can.CanError) as e:
         print(f"error: {e}", file=sys.stderr)

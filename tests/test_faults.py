@@ -216,3 +216,16 @@ def test_the_restart_classes_see_no_replay_accepted_and_a_lost_state_refused(see
     before = [run_one(("c", spec, auth, "paper", seed)) for spec, auth in classes[:2]]
     assert before[0]["outcome"] == "off_target" and before[0]["acted_on_bad_ticks"] == 1
     assert before[1]["acted_on_bad_ticks"] == 50
+
+
+def test_the_campaign_says_how_far_it_is(tmp_path):
+    """Issue 26 #4: a campaign is never silent: progress on stderr (lines when not on a terminal),
+    the report where it says."""
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "hil.faults", "campaign", "--out", str(tmp_path / "rel"), "--seeds", "1",
+                        "--scenarios", "paper", "--classes", "none,drop 5 %", "--jobs", "1", "--progress", "lines"],
+                       capture_output=True, text=True, timeout=300, cwd=Path(__file__).resolve().parents[1])
+    assert r.returncode == 0, r.stderr
+    assert "progress: 2/2 (100 %), reached 2" in r.stderr
+    assert (tmp_path / "rel" / "reliability.md").exists()

@@ -44,6 +44,7 @@ def sil(tmp_path: Path, scenario: str, bus: str, *extra: str) -> tuple[dict, Pat
                         "--out", str(out), *extra], capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     print(r.stdout.strip())
+    (out / "hil_sil.stderr").write_text(r.stderr)
     return json.loads((out / "summary.json").read_text()), out
 
 
@@ -144,6 +145,9 @@ def test_a_recorder_that_cannot_keep_up_is_reported_and_the_run_does_not_depend_
 def test_realtime_sil_reaches_the_target(tmp_path, bus):
     s, out = sil(tmp_path, "paper", bus, "--mode", "realtime")
     assert s["outcome"] == "reached"
+    # issue 26 #4: a run of 21 s simulated (>= 21 s wall in real time) says how far it is every 10 s
+    lines = [ln for ln in (out / "hil_sil.stderr").read_text().splitlines() if ln.startswith("sil: running, ")]
+    assert len(lines) >= 2 and int(lines[-1].split(", ")[2].split()[0]) > 0, lines
     print(f"realtime SIL: controller says {s['sil']['controller_stderr']}")
 
 
