@@ -1,8 +1,14 @@
-"""200 seeded random worlds in-process with the default parameters (perception from range beams)."""
+"""200 seeded random worlds in-process with the default parameters (perception from range beams).
+
+The two campaigns are marked ``slow`` (about 1 and 2/3 min on 2 idle cores): not in the README's test command; ``.ci/run``
+runs them after it (``pytest -m slow``)."""
+
+import pytest
 
 from hil.campaign import format_report, run_campaign
 
 
+@pytest.mark.slow
 def test_200_random_worlds_no_collision_and_at_least_97_percent_reached(capsys):
     rep = run_campaign(first=0, count=200, jobs=2)
     with capsys.disabled():
@@ -17,6 +23,7 @@ def test_200_random_worlds_no_collision_and_at_least_97_percent_reached(capsys):
     assert rep["unsaturated_jumps_recovered_within_t_min"] >= 0.9 * rep["unsaturated_jumps"]
 
 
+@pytest.mark.slow
 def test_hard_worlds_subset_no_collision(capsys):
     """The first 200 hard worlds (rooms, gaps, pockets, targets near obstacles; solvable with 2 cm)
     at 20 Hz, where a period is 5x longer than at the default rate and a collision was found (hard
