@@ -157,6 +157,19 @@ def merge_trace(truth_csv: Path, record_csv: Path, contact: bool = False) -> tup
     return rows, recs[:n]
 
 
+def switch_points_from_bus(bt) -> list[tuple[float, float]]:
+    """Where the controller switched (CTRL_STATUS events, bits 0-2, as in Fig. 5): the last CTRL_POSE
+    at or before each such tick."""
+    import bisect
+    out = []
+    for tick, ev in zip(bt.tick, bt.events):
+        if ev & 7:
+            i = bisect.bisect_right(bt.pose_tick, tick) - 1
+            if i >= 0:
+                out.append((bt.x[i], bt.y[i]))
+    return out
+
+
 def plot_bus_figures(out: Path, log: Path, scenario, params, rate_hz: float, check: dict | None = None) -> dict:
     """Figs. 4-6 and 5 from the bus log alone; time is the controller's tick (CTRL_STATUS.Tick) / rate,
     i.e. simulated time, also in lockstep where the bus runs faster than real time. Where the log
@@ -177,7 +190,8 @@ def plot_bus_figures(out: Path, log: Path, scenario, params, rate_hz: float, che
                       "from the bus log: V, controller, k1", gaps=gaps_s, note=note)
     if bt.x:
         _, xs, ys = with_breaks(bt.pose_tick, bt.x, bt.y)
-        plot_trajectory(out / "bus_trajectory.png", scenario, [("odometry (CTRL_POSE)", xs, ys)], (),
+        plot_trajectory(out / "bus_trajectory.png", scenario, [("odometry (CTRL_POSE)", xs, ys)],
+                        switch_points_from_bus(bt),
                         params.robot.robot_radius_m, params.controller.epsilon_m,
                         "from the bus log: CTRL_POSE" + (f"\n{note}" if note else ""))
     span = (bt.last_ts - bt.first_ts) if bt.first_ts is not None and bt.last_ts is not None else 0.0

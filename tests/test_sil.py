@@ -96,6 +96,9 @@ def test_lockstep_over_the_bus_equals_the_in_process_loop(tmp_path, bus, scenari
     bt = read_bus_log(out / "bus.log")
     if s["sil"]["bus_log"]["complete"]:
         assert bt.tick == list(range(len(ref.records)))
+        # issue 26 #6: the bus trajectory marks the switches as Fig. 5 does, one per switch
+        from hil.sil import switch_points_from_bus
+        assert len(switch_points_from_bus(bt)) == len(ref.summary()["switches"]) > 0
     else:
         print(f"bus log incomplete on this run: {s['sil']['bus_log']['missing_by_id']}")
         assert set(bt.tick) <= present
