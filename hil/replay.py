@@ -70,6 +70,56 @@ def _hull(pts: list[tuple[float, float]]) -> list[tuple[float, float]]:
     return lo[:-1] + hi[:-1]
 
 
+def command_timing(log: Path, db=None) -> dict[str, Any] | None:
+    """The controller's command stream as the bus saw it: the gap before each command frame (ms, by
+    the frames' receive timestamps: wall time, also in lockstep) on the command ID with the most
+    frames (lcnav WHEEL_CMD, ODrive Set_Input_Vel of one axis, AgileX MOTION_COMMAND); None when the
+    log has none. At most ``MAX_SAMPLES`` points, each bucket keeping its longest gap."""
+    import can
+
+    from can_db.bases.agilex import AgxMotionCommand
+    from can_db.bases.lcnav import WheelCmd
+    from can_db.bases.odrive import OdSetInputVel
+    from can_db.codec import Codec
+    from can_db.frame import FrameError
+    codec = Codec(db, strict=False)
+    stamps: dict[int, list[float]] = {}
+    names: dict[int, str] = {}
+    try:
+        for msg in can.LogReader(str(log)):
+            try:
+                f = codec.decode(msg)
+            except FrameError:
+                continue
+            if isinstance(f, (WheelCmd, OdSetInputVel, AgxMotionCommand)):
+                stamps.setdefault(msg.arbitration_id, []).append(msg.timestamp)
+                names[msg.arbitration_id] = f.MESSAGE
+    except (OSError, ValueError):
+        return None
+    if not stamps:
+        return None
+    fid = max(stamps, key=lambda k: len(stamps[k]))
+    ts = stamps[fid]
+    t = [round(b - ts[0], 5) for b in ts[1:]]
+    gap = [round(1e3 * (b - a), 3) for a, b in zip(ts, ts[1:])]
+    step = max(1, math.ceil(len(gap) / MAX_SAMPLES))
+    if step > 1:
+        idx = [max(range(i, min(i + step, len(gap))), key=gap.__getitem__) for i in range(0, len(gap), step)]
+        t, gap = [t[i] for i in idx], [gap[i] for i in idx]
+    return {"name": f"{names[fid]} 0x{fid:03X}", "frames": len(ts), "t": t, "gap_ms": gap,
+            "max_ms": max(gap) if gap else None}
+
+
+def _run_db(run_dir: Path):
+    """The run's bus as its params.toml describes it (hil.sil writes one), else lcnav's."""
+    from can_db.bases import build_database
+    from firmware_py.params import ConfigError, load_params
+    try:
+        return build_database(load_params(run_dir / "params.toml").base)
+    except (ConfigError, OSError):
+        return None
+
+
 def from_trace(run_dir: Path) -> dict[str, Any]:
     trace = run_dir / "trace.csv"
     if not trace.exists():
@@ -85,6 +135,11 @@ def from_trace(run_dir: Path) -> dict[str, Any]:
                          "y": [float(v) for v in cols["y_m"]], "th": [float(v) for v in cols["theta_rad"]],
                          "mode": cols["mode"], "V": [float(v) for v in cols["V"]], "k1": [float(v) for v in cols["k1"]],
                          "events": [int(v) for v in cols["events"]]}
+    if "w_left_rad_s" in cols:
+        d["wl"] = [float(v) for v in cols["w_left_rad_s"]]
+        d["wr"] = [float(v) for v in cols["w_right_rad_s"]]
+    log = run_dir / "bus.log"
+    d["bus"] = command_timing(log, _run_db(run_dir)) if log.is_file() else None
     wj, sj = run_dir / "world.json", run_dir / "summary.json"
     d["world"] = json.loads(wj.read_text()) if wj.exists() else None
     s = json.loads(sj.read_text()) if sj.exists() else {}
@@ -99,7 +154,8 @@ def from_bus_log(log: Path, scenario: Path | None, base: str | None, rate_hz: fl
     from can_db.bases import BaseConfig, build_database
     from hil.buslog import read_bus_log
     try:
-        bt = read_bus_log(log, build_database(BaseConfig(profile=base) if base else BaseConfig()))
+        db = build_database(BaseConfig(profile=base) if base else BaseConfig())
+        bt = read_bus_log(log, db)
     except (OSError, ValueError) as e:
         raise ReplayError(f"{log}: cannot read the bus log ({e})") from None
     if not bt.tick or not bt.pose_tick:
@@ -113,6 +169,11 @@ def from_bus_log(log: Path, scenario: Path | None, base: str | None, rate_hz: fl
         for key, v in (("t", k / rate_hz), ("x", x), ("y", y), ("th", th), ("mode", bt.mode[i]), ("V", bt.V[i]),
                        ("k1", bt.k1[i]), ("events", bt.events[i])):
             d[key].append(v)
+    wheels = _wheel_commands(log, db)
+    if wheels:
+        d["wl"] = [wheels.get(round(t * rate_hz), (None, None))[0] for t in d["t"]]
+        d["wr"] = [wheels.get(round(t * rate_hz), (None, None))[1] for t in d["t"]]
+    d["bus"] = command_timing(log, db)
     d["world"] = None
     if scenario is not None:
         from hil.loop import controller_params
@@ -126,6 +187,30 @@ def from_bus_log(log: Path, scenario: Path | None, base: str | None, rate_hz: fl
     d["title"] = (f"{log.name}: {bt.frames} frames, {len(d['t'])} controller ticks (the controller's own pose "
                   f"estimate, from CTRL_POSE)" + (f"; {sum(b - a + 1 for a, b in gaps)} ticks missing" if gaps else ""))
     return d
+
+
+def _wheel_commands(log: Path, db) -> dict[int, tuple[float, float]]:
+    """lcnav's WHEEL_CMD by the tick it carries (its low 16 bits, unwrapped as CTRL_STATUS's are).
+    ODrive's and AgileX's commands carry no tick: their wheel panel is empty."""
+    import can
+
+    from can_db.bases.lcnav import WheelCmd
+    from can_db.codec import Codec
+    from can_db.frame import FrameError
+    codec = Codec(db, strict=False)
+    out: dict[int, tuple[float, float]] = {}
+    wraps, last = 0, -1
+    for msg in can.LogReader(str(log)):
+        try:
+            f = codec.decode(msg)
+        except FrameError:
+            continue
+        if isinstance(f, WheelCmd):
+            if f.tick < last - 32768:
+                wraps += 1
+            last = f.tick
+            out[wraps * 65536 + f.tick] = (f.left_rad_s, f.right_rad_s)
+    return out
 
 
 def from_world(source: str, rate_hz: float, gain: str | None) -> dict[str, Any]:
@@ -161,7 +246,8 @@ def from_world(source: str, rate_hz: float, gain: str | None) -> dict[str, Any]:
     active = (active + active[-1:])[:n]     # a collision run's contact row repeats the last record
     d = {"t": [r[0] for r in rows], "x": [r[1] for r in rows], "y": [r[2] for r in rows], "th": [r[3] for r in rows],
          "mode": [r[4] for r in rows], "V": [r[5] for r in rows], "k1": [r[6] for r in rows],
-         "events": [r[13] for r in rows], "active": active, "shapes": shapes, "world": world_doc(sc, params)}
+         "events": [r[13] for r in rows], "active": active, "shapes": shapes, "world": world_doc(sc, params),
+         "wl": [r[9] for r in rows], "wr": [r[10] for r in rows], "bus": None}
     d["title"] = f"{sc.name} ({', '.join(sc.tags) or 'scenario'}): {run.outcome} in {run.time_s:.2f} s at " \
                  f"{rate_hz:g} Hz, gain {params.controller.gain}, min clearance {run.min_clearance_m:.3f} m"
     return d
@@ -174,8 +260,9 @@ def decimate(d: dict[str, Any], max_samples: int = MAX_SAMPLES) -> dict[str, Any
     step = max(1, math.ceil(n / max_samples))
     keep = [i for i in range(n) if i % step == 0 or i == n - 1 or d["events"][i] & SWITCH_BITS]
     out = {k: ([v[i] for i in keep] if isinstance(v, list) and len(v) == n else v) for k, v in d.items()}
-    for k in ("x", "y", "th", "V", "k1", "t"):
-        out[k] = [round(v, 5) if math.isfinite(v) else None for v in out[k]]
+    for k in ("x", "y", "th", "V", "k1", "t", "wl", "wr"):
+        if k in out:
+            out[k] = [round(v, 5) if v is not None and math.isfinite(v) else None for v in out[k]]
     return out
 
 
@@ -191,12 +278,14 @@ def _esc(s: str) -> str:
 PAGE = r"""<!doctype html><html><head><meta charset="utf-8"><title>lcnav replay</title>
 <style>body{font-family:sans-serif;margin:12px;color:#222}#wrap{display:flex;gap:12px;flex-wrap:wrap}
 canvas{border:1px solid #ccc;background:#fff}#bar{margin:8px 0;display:flex;gap:10px;align-items:center}
-#slider{width:520px}#info{font-family:monospace;white-space:pre}</style></head><body>
+#slider{width:520px}#info{font-family:monospace;white-space:pre}
+#legend{font-size:12px;max-width:660px}#legend span{margin-right:12px;white-space:nowrap}</style></head><body>
 <h3>{{TITLE}}</h3>
 <div id="bar"><button id="play">pause</button><input id="slider" type="range" min="0" value="0">
 <label>speed <select id="speed"><option>0.5</option><option selected>1</option><option>2</option><option>5</option>
 <option>10</option></select>x</label><span id="info"></span></div>
-<div id="wrap"><canvas id="map" width="620" height="620"></canvas><canvas id="plots" width="560" height="620"></canvas></div>
+<div id="wrap"><div><canvas id="map" width="660" height="660"></canvas><div id="legend"></div></div>
+<canvas id="plots" width="560" height="900"></canvas></div>
 <script>
 const D=/*DATA*/null;
 const N=D.t.length, map=document.getElementById('map'), mc=map.getContext('2d');
@@ -207,11 +296,19 @@ if(W){for(const o of W.obstacles){xs.push(o[0]-o[3],o[0]+o[3]);ys.push(o[1]-o[3]
  for(const w of W.walls){xs.push(w[0],w[2]);ys.push(w[1],w[3]);} xs.push(W.target[0]);ys.push(W.target[1]);}
 const x0=Math.min(...xs)-0.3,x1=Math.max(...xs)+0.3,y0=Math.min(...ys)-0.3,y1=Math.max(...ys)+0.3;
 const sc=Math.min(600/(x1-x0),600/(y1-y0));
-const X=x=>10+(x-x0)*sc, Y=y=>610-(y-y0)*sc;
+const X=x=>50+(x-x0)*sc, Y=y=>610-(y-y0)*sc;
+function niceStep(span){const raw=span/8,p=Math.pow(10,Math.floor(Math.log10(raw)));for(const m of [1,2,5,10])if(m*p>=raw)return m*p;return 10*p;}
+function drawAxes(){const st=niceStep(Math.max(x1-x0,y1-y0));mc.font='11px sans-serif';mc.fillStyle='#444';mc.strokeStyle='#eee';mc.lineWidth=1;
+ for(let v=Math.ceil(x0/st)*st;v<=x1;v+=st){mc.beginPath();mc.moveTo(X(v),Y(y0));mc.lineTo(X(v),Y(y1));mc.stroke();mc.fillText(+v.toFixed(3)+'',X(v)-8,Y(y0)+14);}
+ for(let v=Math.ceil(y0/st)*st;v<=y1;v+=st){mc.beginPath();mc.moveTo(X(x0),Y(v));mc.lineTo(X(x1),Y(v));mc.stroke();mc.fillText(+v.toFixed(3)+'',X(x0)-40,Y(v)+4);}
+ mc.strokeStyle='#999';mc.strokeRect(X(x0),Y(y1),(x1-x0)*sc,(y1-y0)*sc);mc.fillStyle='#222';mc.fillText('x [m]',X(x1)-30,Y(y0)+30);
+ mc.save();mc.translate(12,Y(y1)+40);mc.rotate(-Math.PI/2);mc.fillText('y [m]',-20,0);mc.restore();
+ const bar=st;mc.lineWidth=3;mc.strokeStyle='#000';mc.beginPath();mc.moveTo(X(x0)+10,Y(y0)+28);mc.lineTo(X(x0)+10+bar*sc,Y(y0)+28);mc.stroke();
+ mc.lineWidth=1;mc.fillText(bar+' m',X(x0)+16+bar*sc,Y(y0)+32);}
 const MODECOL={ATTRACTION:'#1f77b4',AVOIDANCE_ATTRACTIVE:'#2ca02c',AVOIDANCE_REPULSIVE:'#d62728',GOAL_REACHED:'#9467bd',SAFE_STOP:'#000',IDLE:'#888'};
 function circle(ctx,x,y,r,fill,stroke,dash){ctx.beginPath();ctx.arc(X(x),Y(y),r*sc,0,2*Math.PI);
  if(fill){ctx.fillStyle=fill;ctx.fill();} if(stroke){ctx.setLineDash(dash||[]);ctx.strokeStyle=stroke;ctx.stroke();ctx.setLineDash([]);}}
-function drawMap(i){mc.clearRect(0,0,620,620);mc.lineWidth=1;
+function drawMap(i){mc.clearRect(0,0,660,660);drawAxes();mc.lineWidth=1;
  if(W){for(const o of W.obstacles){circle(mc,o[0],o[1],o[2],'#555');circle(mc,o[0],o[1],o[3],null,'#999',[5,4]);}
   mc.lineWidth=3;mc.strokeStyle='#000';for(const w of W.walls){mc.beginPath();mc.moveTo(X(w[0]),Y(w[1]));mc.lineTo(X(w[2]),Y(w[3]));mc.stroke();}
   mc.lineWidth=1;circle(mc,W.target[0],W.target[1],W.target[2],'rgba(44,160,44,0.6)');
@@ -223,22 +320,35 @@ function drawMap(i){mc.clearRect(0,0,620,620);mc.lineWidth=1;
  mc.lineWidth=1;const rr=W?W.robot_radius_m:0.2;
  if(D.x[i]!==null){circle(mc,D.x[i],D.y[i],rr,'rgba(31,119,180,0.25)','#1f77b4');mc.beginPath();
   mc.moveTo(X(D.x[i]),Y(D.y[i]));mc.lineTo(X(D.x[i]+rr*Math.cos(D.th[i])),Y(D.y[i]+rr*Math.sin(D.th[i])));mc.strokeStyle='#000';mc.stroke();}
- let yy=16;mc.font='12px sans-serif';for(const [m,c] of Object.entries(MODECOL)){mc.fillStyle=c;mc.fillText(m.toLowerCase(),12,yy);yy+=14;}
- if(D.active){mc.fillStyle='#ff7f0e';mc.fillText('active obstacle: R_cl boundary as perceived',12,yy);}
- if(!W){mc.fillStyle='#a00';mc.fillText('world unknown (bus log without --scenario): path only',12,606);}}
+ }
+(function(){const lg=document.getElementById('legend');let h='path by mode: ';
+ for(const [m,c] of Object.entries(MODECOL))h+='<span style="color:'+c+'">&#9632; '+m.toLowerCase()+'</span>';
+ if(D.active)h+='<span style="color:#ff7f0e">&#9632; active obstacle: R_cl boundary as perceived</span>';
+ h+='<span>grey dashed: R_cl of the true obstacles</span>';
+ if(!W)h+='<br><b style="color:#a00">world unknown (a bus log without --scenario): the path only, no obstacles or walls</b>';
+ lg.innerHTML=h;})();
 const T0=D.t[0],T1=D.t[N-1];
-function series(ctx,top,h,vals,label,log,color){const v=vals.map(a=>a===null?null:(log?Math.log10(Math.max(a,1e-6)):a));
- const f=v.filter(a=>a!==null);let lo=Math.min(...f),hi=Math.max(...f);if(hi-lo<1e-9){hi=lo+1;}
- const PX=t=>50+(t-T0)/(T1-T0||1)*495,PY=a=>top+h-(a-lo)/(hi-lo)*h;
- ctx.strokeStyle='#ccc';ctx.strokeRect(50,top,495,h);ctx.fillStyle='#222';ctx.font='12px sans-serif';
- ctx.fillText(label,52,top-4);ctx.fillText((log?'1e'+hi.toFixed(1):hi.toPrecision(3)),2,top+10);ctx.fillText((log?'1e'+lo.toFixed(1):lo.toPrecision(3)),2,top+h);
- ctx.strokeStyle='rgba(214,39,40,0.35)';for(const s of D.switches){ctx.beginPath();ctx.moveTo(PX(s),top);ctx.lineTo(PX(s),top+h);ctx.stroke();}
- ctx.strokeStyle=color;ctx.beginPath();let pen=false;for(let j=0;j<N;j++){if(v[j]===null){pen=false;continue;}
-  if(pen)ctx.lineTo(PX(D.t[j]),PY(v[j]));else ctx.moveTo(PX(D.t[j]),PY(v[j]));pen=true;}ctx.stroke();return PX;}
-const bg=document.createElement('canvas');bg.width=560;bg.height=620;const bc=bg.getContext('2d');
-const PX=series(bc,30,250,D.V,'V = theta_tilde^2/2 (log), switches in red',true,'#1f77b4');
-series(bc,330,250,D.k1,'k1 [1/s]',false,'#d62728');bc.fillStyle='#222';bc.fillText('t [s]: '+T0.toFixed(2)+' .. '+T1.toFixed(2),50,605);
-function drawPlots(i){pc.clearRect(0,0,560,620);pc.drawImage(bg,0,0);const x=PX(D.t[i]);pc.strokeStyle='#000';pc.beginPath();pc.moveTo(x,20);pc.lineTo(x,585);pc.stroke();}
+// one panel: several series [values, colour] over times ts (default D.t), a shared y range
+function series(ctx,top,h,list,label,log,ts,switches){ts=ts||D.t;const tl=ts.length?ts[0]:0,th=ts.length?ts[ts.length-1]:1;
+ const a0=ts===D.t?T0:tl,a1=ts===D.t?T1:th,PX=t=>50+(t-a0)/((a1-a0)||1)*495;
+ ctx.strokeStyle='#ccc';ctx.strokeRect(50,top,495,h);ctx.fillStyle='#222';ctx.font='12px sans-serif';ctx.fillText(label,52,top-4);
+ const vs=list.map(([vals,c])=>(vals||[]).map(a=>a===null?null:(log?Math.log10(Math.max(a,1e-6)):a)));
+ const f=[].concat(...vs).filter(a=>a!==null);
+ if(!f.length){ctx.fillStyle='#a00';ctx.fillText('no data in this source',60,top+h/2);return PX;}
+ let lo=Math.min(...f),hi=Math.max(...f);if(hi-lo<1e-9){hi=lo+1;}const PY=a=>top+h-(a-lo)/(hi-lo)*h;
+ ctx.fillText((log?'1e'+hi.toFixed(1):hi.toPrecision(3)),2,top+10);ctx.fillText((log?'1e'+lo.toFixed(1):lo.toPrecision(3)),2,top+h);
+ if(!log&&lo<0&&hi>0){ctx.strokeStyle='#ddd';ctx.beginPath();ctx.moveTo(50,PY(0));ctx.lineTo(545,PY(0));ctx.stroke();}
+ if(switches){ctx.strokeStyle='rgba(214,39,40,0.35)';for(const s of D.switches){ctx.beginPath();ctx.moveTo(PX(s),top);ctx.lineTo(PX(s),top+h);ctx.stroke();}}
+ vs.forEach((v,k)=>{ctx.strokeStyle=list[k][1];ctx.beginPath();let pen=false;for(let j=0;j<v.length;j++){if(v[j]===null){pen=false;continue;}
+  if(pen)ctx.lineTo(PX(ts[j]),PY(v[j]));else ctx.moveTo(PX(ts[j]),PY(v[j]));pen=true;}ctx.stroke();});
+ ctx.fillStyle='#222';ctx.fillText(a0.toFixed(2)+' s',50,top+h+13);ctx.fillText(a1.toFixed(2)+' s',505,top+h+13);return PX;}
+const bg=document.createElement('canvas');bg.width=560;bg.height=900;const bc=bg.getContext('2d');
+const PX=series(bc,30,170,[[D.V,'#1f77b4']],'V = theta_tilde^2/2 (log), switches in red',true,null,true);
+series(bc,250,170,[[D.k1,'#d62728']],'k1 [1/s]',false,null,true);
+series(bc,470,170,[[D.wl,'#1f77b4'],[D.wr,'#ff7f0e']],'wheel commands [rad/s]: left (blue), right (orange)'+(D.wl?'':' (not in this source)'),false,null,true);
+const B=D.bus;
+series(bc,700,170,B?[[B.gap_ms,'#555']]:[],B?('bus: gap before each '+B.name+' [ms] ('+B.frames+' frames, longest '+B.max_ms+' ms; receive time)'):'bus: none (an in-process run has no bus)',false,B?B.t:[],false);
+function drawPlots(i){pc.clearRect(0,0,560,900);pc.drawImage(bg,0,0);const x=PX(D.t[i]);pc.strokeStyle='#000';pc.beginPath();pc.moveTo(x,20);pc.lineTo(x,640);pc.stroke();}
 const info=document.getElementById('info');let i=0,playing=true,last=null;
 function show(j){i=j;slider.value=j;drawMap(j);drawPlots(j);
  info.textContent='t '+D.t[j].toFixed(2)+' s  '+D.mode[j]+'  V '+(D.V[j]===null?'-':D.V[j].toExponential(2))+'  k1 '+(D.k1[j]===null?'-':D.k1[j].toFixed(2));}
