@@ -379,3 +379,22 @@ def test_the_feature_chart_draws_when_every_world_has_the_same_outcome(tmp_path,
     rows = [_row(s, outcome, tags=("hard", "gap", "wall")) for s in range(7)]
     _features_png(tmp_path / "f.png", rows)
     assert (tmp_path / "f.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("tags", [["walls"], ["walls", "gap", "pocket", "corridor"]])
+def test_the_feature_chart_legend_does_not_cover_its_title(tags):
+    """Issue 26 #6: the legend (one row above the axes) and the title do not overlap."""
+    import matplotlib.pyplot as plt
+
+    from hil.campaign.figures import _features_fig
+    rows = [{"tags": tags[: 1 + i % len(tags)], "outcome": o} for i, o in enumerate(["reached"] * 9 + ["timeout"])]
+    fig = _features_fig(rows)
+    try:
+        fig.canvas.draw()
+        r = fig.canvas.get_renderer()
+        ax = fig.axes[0]
+        legend, title = ax.get_legend().get_window_extent(r), ax.title.get_window_extent(r)
+        assert not legend.overlaps(title), (legend, title)
+        assert legend.y1 <= title.y0 + 0.5
+    finally:
+        plt.close(fig)

@@ -44,6 +44,13 @@ def plot_failure(path: Path, family: str, seed: int, point: Mapping[str, Any]) -
 
 def _features_png(path: Path, rows: list[dict[str, Any]]) -> None:
     plt = _plt()
+    fig = _features_fig(rows)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _features_fig(rows: list[dict[str, Any]]):
+    plt = _plt()
     tags = sorted({t for r in rows for t in r["tags"]})
     fig, ax = plt.subplots(figsize=(7.5, 0.45 * len(tags) + 1.4))
     for i, t in enumerate(tags):
@@ -61,11 +68,12 @@ def _features_png(path: Path, rows: list[dict[str, Any]]) -> None:
     ax.set_yticks(range(len(tags)), tags)
     ax.set_xlim(0, 118)
     ax.set_xlabel("share of worlds [%] (bar: 95 % interval of the reached rate)")
-    ax.set_title("outcome by world feature", pad=22)
-    ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=3, fontsize=8, frameon=False)
+    # the legend in one row between the axes and the title (two rows ran into the title)
+    ax.set_title("outcome by world feature", pad=24)
+    ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=len(OUTCOMES), fontsize=8, frameon=False,
+              borderaxespad=0.2)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    return fig
 
 
 def _clearance_png(path: Path, rows: list[dict[str, Any]]) -> None:
