@@ -180,7 +180,7 @@ def _open_round_start(closed: set[Cell], seen: frozenset[Cell], start: tuple[flo
     hit as the robot itself: it stands there (orbiting at R_cl it is nearer the hits than the
     inflation's reach), and it may back out the way clearance grows, but not on into a gap
     narrower than where it stopped (the whole disc also opened the cells of a closed gap in front of
-    a robot wedged at its mouth; measured only together with the third search, see README)."""
+    a robot wedged at its mouth; measured only together with the third search, see docs/hard_worlds.md)."""
     closed.discard(cell_of(*start, cell_m))
     cand, near, d_robot = _start_disc(closed, seen, start, radius_m, cell_m)
     for c in cand:
