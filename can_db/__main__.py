@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from importlib import resources
 
@@ -11,6 +12,9 @@ from can_db import cliargs
 from can_db.bases import BASES, BaseConfig, ProfileError, base_from_table, build_database, dbc_path
 from can_db.busload import report
 from can_db.config import BusConfigError, base_table, load_bus_config
+
+
+log = logging.getLogger("lcnav.candb")   #: what the tool says on stderr (-v/-q)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,7 +54,10 @@ def main(argv: list[str] | None = None) -> int:
                         "ever sent (its peers' state files show the last they accepted: 'freshness' prints them)")
     f = sub.add_parser("freshness", help="print a node's freshness state (no secret in it)")
     f.add_argument("state_file")
+    for _sp in sub.choices.values():
+        cliargs.add_verbosity(_sp)
     a = p.parse_args(argv)
+    cliargs.setup_logging(a)
     if a.cmd in ("keygen", "resync", "freshness"):
         return _keys(a)
     if a.cmd == "path":
@@ -64,14 +71,14 @@ def main(argv: list[str] | None = None) -> int:
                 cfg = base_from_table({**base_table(cfg), "profile": a.base})
             text = build_database(cfg).as_dbc_string()
         except (ProfileError, BusConfigError, OSError, ValueError) as e:
-            print(f"error: {e}", file=sys.stderr)
+            log.error(f"error: {e}")
             return 2
         if a.out:
             try:
                 with open(a.out, "w", encoding="utf-8") as f:
                     f.write(text)
             except OSError as e:
-                print(f"error: {a.out}: cannot write: {e.strerror or e}", file=sys.stderr)
+                log.error(f"error: {a.out}: cannot write: {e.strerror or e}")
                 return 2
         else:
             sys.stdout.write(text)
@@ -86,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
             cfg = base_from_table({**base_table(cfg), "profile": a.base})
         db = build_database(cfg)
     except (ProfileError, BusConfigError, OSError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        log.error(f"error: {e}")
         return 2
     auth = {x.strip() for x in a.auth.split(",") if x.strip()}
     unknown = sorted(x for x in auth if f"{x}_AUTH" not in {m.name for m in db.messages})
@@ -95,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     text, total = report(db, a.bitrate, a.rate, a.telemetry_every, a.status_every, frozenset(auth), a.lockstep)
     print(text)
     if a.budget is not None and total > a.budget:
-        print(f"over budget: {100 * total:.2f} % > {100 * a.budget:.2f} %", file=sys.stderr)
+        log.error(f"over budget: {100 * total:.2f} % > {100 * a.budget:.2f} %")
         return 1
     return 0
 
@@ -110,20 +117,20 @@ def _keys(a: argparse.Namespace) -> int:
         if a.cmd == "keygen":
             roles = [x.strip() for x in a.roles.split(",") if x.strip()]
             if not roles or any(not x.isidentifier() for x in roles):
-                print(f"error: --roles: expected names such as controller,base, got {a.roles!r}", file=sys.stderr)
+                log.error(f"error: --roles: expected names such as controller,base, got {a.roles!r}")
                 return 2
             kp = Path(a.key_file)
             states = [Path(f"{kp}.{role}.fv") for role in roles]
             for q in (kp, *states):
                 if q.exists() or q.is_symlink():
-                    print(f"error: {q}: exists; keygen never replaces a key or a state", file=sys.stderr)
+                    log.error(f"error: {q}: exists; keygen never replaces a key or a state")
                     return 2
             try:
                 fd = os.open(kp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
                 with os.fdopen(fd, "w") as out:
                     out.write(secrets.token_hex(16) + "\n")
             except OSError as e:
-                print(f"error: {kp}: cannot write the key: {e.strerror or e}", file=sys.stderr)
+                log.error(f"error: {kp}: cannot write the key: {e.strerror or e}")
                 return 2
             key = secoc.load_key(kp)
             for q in states:
@@ -143,8 +150,8 @@ def _keys(a: argparse.Namespace) -> int:
                         if tx < 1:
                             raise ValueError
                     except (OSError, ValueError):
-                        print(f"error: the sending counter cannot be kept ({e}); give --tx-start N above every "
-                              "value this node sent, or make a new key", file=sys.stderr)
+                        log.error(f"error: the sending counter cannot be kept ({e}); give --tx-start N above every "
+                                  "value this node sent, or make a new key")
                         return 2
             secoc.new_state(path, key, tx_next=tx, replace=True)
             print(f"{path}: resynchronised: sending from {tx}; the first authentic frame of each ID is the reference")
@@ -156,7 +163,7 @@ def _keys(a: argparse.Namespace) -> int:
             print(f"accepted 0x{fid:03X} up to {v}")
         return 0
     except secoc.SecurityError as e:
-        print(f"error: {e}", file=sys.stderr)
+        log.error(f"error: {e}")
         return 2
 
 

@@ -9,8 +9,10 @@ use them and neither may import the other.
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import os
+import sys
 from pathlib import Path
 from typing import Callable
 
@@ -79,3 +81,46 @@ def check_out_file(parser: argparse.ArgumentParser, path: Path | None, option: s
         parser.error(f"{option}: directory {parent} does not exist")
     if not os.access(parent, os.W_OK):
         parser.error(f"{option}: cannot write to {parent}")
+
+
+# -- what a tool says on stderr -------------------------------------------------------------------
+
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is at the time (a test's capture, a redirected stream)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+
+    @property  # type: ignore[override]
+    def stream(self):  # noqa: D401 - the property argparse-style tools need
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value) -> None:
+        pass
+
+
+def add_verbosity(parser: argparse.ArgumentParser) -> None:
+    """-v / -q for every tool: what it says on stderr (progress, notices, warnings, errors) goes
+    through ``logging`` at INFO by default; a tool's result and its READY line stay on stdout."""
+    g = parser.add_argument_group("what the tool says on stderr")
+    g.add_argument("-v", "--verbose", action="count", default=0, help="more: -v adds what the tool does step by step (debug)")
+    g.add_argument("-q", "--quiet", action="count", default=0,
+                   help="less: -q no progress or information (warnings and errors only), -qq errors only")
+
+
+def setup_logging(args: argparse.Namespace | None = None, verbose: int = 0, quiet: int = 0) -> logging.Logger:
+    """The ``lcnav`` loggers' level from -v/-q (INFO by default), one handler on stderr, message
+    only (the tools' lines read as before). Idempotent: a tool's ``main`` may run many times in a
+    process (the tests)."""
+    if args is not None:
+        verbose, quiet = getattr(args, "verbose", 0) or 0, getattr(args, "quiet", 0) or 0
+    level = min(max(logging.INFO - 10 * verbose + 10 * quiet, logging.DEBUG), logging.CRITICAL)
+    root = logging.getLogger("lcnav")
+    root.setLevel(level)
+    if not any(isinstance(h, _StderrHandler) for h in root.handlers):
+        h = _StderrHandler()
+        h.setFormatter(logging.Formatter("%(message)s"))
+        root.addHandler(h)
+    root.propagate = False
+    return root

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import signal
 import sys
 import threading
@@ -20,6 +21,9 @@ from firmware_py.node import ControllerNode
 from firmware_py.params import ConfigError, Params, load_params, params_from_tables
 from firmware_py.runtime import RecordWriter, Scheduler, request_realtime, run_lockstep, run_realtime
 from firmware_py.core.step import Target
+
+
+log = logging.getLogger("lcnav.controller")   #: what the tool says on stderr (-v/-q)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -55,7 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     p = build_parser()
+    cliargs.add_verbosity(p)
     a = p.parse_args(argv)
+    cliargs.setup_logging(a)
     if not a.spin_us < 1e6 / a.rate:
         p.error(f"--spin-us: must be in [0, period) = [0, {1e6 / a.rate:g}) µs, got {a.spin_us:g}")
     if abs(a.start[2]) > 100.0:
@@ -72,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         node = ControllerNode(params, 1.0 / a.rate, start=Pose(*a.start),
                               target=Target(*a.goal) if a.goal else None, keep_record=a.record is not None, auth=auth)
     except (ConfigError, SecurityError) as e:
-        print(f"error: {'--' if str(e).startswith('goal (') else ''}{e}", file=sys.stderr)
+        log.error(f"error: {'--' if str(e).startswith('goal (') else ''}{e}")
         return 2
 
     def open_bus() -> can.BusABC:
@@ -81,8 +87,10 @@ def main(argv: list[str] | None = None) -> int:
         bus = open_bus()
     except (argparse.ArgumentError, can.CanError, OSError, ValueError) as e:
         cause = e.__cause__ or e
-        print(f"error: cannot open the CAN bus: {cause}", file=sys.stderr)
+        log.error(f"error: cannot open the CAN bus: {cause}")
         return 3
+    log.debug(f"bus {bus.channel_info}; profile {params.base.profile}, {a.rate:g} Hz, {a.mode}, trigger {a.trigger}, "
+              f"authenticator {'on' if auth else 'off'}; listening to {len(node.listen_ids)} IDs")
     link = BusLink(bus, open_bus)
     link.use_kernel_filters(node.listen_ids)
     stop = threading.Event()
@@ -109,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
             rec_file.close()
         link.shutdown()
         if auth is not None and (err := auth.close()):
-            print(f"error: {err}", file=sys.stderr)
+            log.error(f"error: {err}")
     if stats is not None and a.stats:
         import json
         d = stats.as_dict()
@@ -119,10 +127,10 @@ def main(argv: list[str] | None = None) -> int:
     if stats is not None:
         mean_us = 1e6 * stats.exec_s_sum / max(1, stats.ticks)
         end = f", ended: {stats.end_reason}" if stats.end_reason else ""
-        print(f"ticks {stats.ticks}, overruns {stats.overruns}, skipped {stats.skipped}, send errors "
-              f"{stats.send_errors}, malformed {node.malformed}, e2e errors {node.e2e_errors}, "
-              f"exec mean {mean_us:.0f} us max {1e6 * stats.exec_s_max:.0f} us{end}"
-              + (f"; last fault: {node.last_fault_text}" if node.last_fault_text else ""), file=sys.stderr)
+        log.info(f"ticks {stats.ticks}, overruns {stats.overruns}, skipped {stats.skipped}, send errors "
+                 f"{stats.send_errors}, malformed {node.malformed}, e2e errors {node.e2e_errors}, "
+                 f"exec mean {mean_us:.0f} us max {1e6 * stats.exec_s_max:.0f} us{end}"
+                 + (f"; last fault: {node.last_fault_text}" if node.last_fault_text else ""))
     return 0
 
 

@@ -22,6 +22,7 @@ bus cannot be used.
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import sys
 import time
@@ -42,6 +43,9 @@ from firmware_py.bases import AXIS_BASE, AXIS_LEFT, AXIS_RIGHT, SOURCE_NAMES, ma
 from firmware_py.params import ConfigError, Params, load_params, params_from_tables
 
 CONFIRM = "wheels off the ground"
+
+
+log = logging.getLogger("lcnav.commission")   #: what the tool says on stderr (-v/-q)
 
 
 @dataclass
@@ -323,21 +327,23 @@ def main(argv: list[str] | None = None, stdin: TextIO | None = None) -> int:
                    help="wheel speed of the spin test (default 1 rad/s)")
     p.add_argument("--spin-s", type=cliargs.number(0.2, 10.0), default=1.5, metavar="S", help="how long each wheel turns")
     p.add_argument("--ask", action="store_true", help="with --spin: ask after each wheel whether it turned forward")
+    cliargs.add_verbosity(p)
     a = p.parse_args(argv)
+    cliargs.setup_logging(a)
     stdin = stdin or sys.stdin
     try:
         params = load_params(a.config) if a.config else Params().check()
         table = {"profile": a.base} if a.model is None else {"profile": a.base, "model": a.model}
         params = params_from_tables(base=params, base_table=table)
     except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
+        log.error(f"error: {e}")
         return 2
     cfg = params.base
     codec = Codec(build_database(cfg))
     try:
         bus = create_bus_from_namespace(a, receive_own_messages=False)
     except (argparse.ArgumentError, can.CanError, OSError, ValueError) as e:
-        print(f"error: cannot open the CAN bus: {e.__cause__ or e}", file=sys.stderr)
+        log.error(f"error: cannot open the CAN bus: {e.__cause__ or e}")
         return 3
     link = BusLink(bus)
     say = print

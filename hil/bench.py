@@ -22,6 +22,7 @@ can be had (realtime).
 from __future__ import annotations
 
 import argparse
+import logging
 import gc
 import json
 import multiprocessing
@@ -40,6 +41,9 @@ DEFAULT_WORLDS = "hard:10000-10019"
 STEP_GOALS = {100.0: {"max_us": 2000.0, "p99_us": 1000.0}, 20.0: {"max_us": 5000.0}}
 PAPER_GOALS = {"p50_us": 10.0, "p99_us": 50.0}
 MOVING = ("ATTRACTION", "AVOIDANCE_ATTRACTIVE", "AVOIDANCE_REPULSIVE")
+
+
+log = logging.getLogger("lcnav.bench")   #: what the tool says on stderr (-v/-q)
 
 
 class BenchError(CutMessage, ValueError):
@@ -383,7 +387,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--check", action="store_true", help="realtime: exit 1 on a SAFE_STOP with no explanation, or a "
                                                         "world lockstep reaches and real time does not")
     p.add_argument("--out", type=Path, default=None, help="report directory (default out/bench/WHAT)")
+    cliargs.add_verbosity(p)
     a = p.parse_args(argv)
+    cliargs.setup_logging(a)
     cliargs.check_out_dir(p, a.out)
     try:
         sources = parse_worlds(a.worlds)
@@ -392,7 +398,7 @@ def main(argv: list[str] | None = None) -> int:
         for s in dict.fromkeys(sources):
             load_source(s)
     except (BenchError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        log.error(f"error: {e}")
         return 2
     out = a.out or Path("out") / "bench" / a.what
     if a.what == "step":
@@ -403,11 +409,11 @@ def main(argv: list[str] | None = None) -> int:
         bus = resolve_bus(a.bus)
         if bus is None:
             if in_private_netns():
-                print(f"error: {VCAN_HELP}", file=sys.stderr)
+                log.error(f"error: {VCAN_HELP}")
                 return 3
             rc = reexec_in_netns(argv, module="hil.bench")
             if rc is None:
-                print(f"error: {VCAN_HELP}", file=sys.stderr)
+                log.error(f"error: {VCAN_HELP}")
                 return 3
             return rc
         rt = a.rt == "on" or (a.rt == "auto" and realtime_helps())
@@ -419,7 +425,7 @@ def main(argv: list[str] | None = None) -> int:
     print(md)
     print(f"-> {out / 'report.md'}")
     if a.check and a.what == "realtime" and rep["totals"]["failed"]:
-        print(f"check FAILED: {', '.join(rep['totals']['failed'])}", file=sys.stderr)
+        log.error(f"check FAILED: {', '.join(rep['totals']['failed'])}")
         return 1
     return 0
 

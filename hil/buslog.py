@@ -19,6 +19,7 @@ editing its ``bus.log``).
 from __future__ import annotations
 
 import argparse
+import logging
 import json
 import math
 import os
@@ -32,6 +33,7 @@ from typing import Any, Mapping
 
 import can
 
+from can_db import cliargs
 from can_db.bases import build_database
 from can_db.codec import Codec, CtrlPose, CtrlStatus, CtrlTelem, FrameError, Sync
 from can_db.config import BusConfigError, load_bus_config
@@ -42,6 +44,9 @@ SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 
 
 # -- the recorder ---------------------------------------------------------------------------------
+
+log = logging.getLogger("lcnav.buslog")   #: what the tool says on stderr (-v/-q)
+
 
 def bus_socket(bus: can.BusABC) -> socket.socket | None:
     """The OS socket under a python-can bus, where the interface has one we know how to reach."""
@@ -350,7 +355,7 @@ def _cmd_record(a: argparse.Namespace) -> int:
     try:
         info = record(a.interface, a.channel, a.out, a.rcvbuf, stop, ready, a.port)
     except (can.CanError, OSError, ValueError) as e:
-        print(f"error: cannot record: {e}", file=sys.stderr)
+        log.error(f"error: cannot record: {e}")
         return 3
     print(json.dumps(info), flush=True)
     return 0
@@ -362,7 +367,7 @@ def _cmd_check(a: argparse.Namespace) -> int:
         summary = json.loads((run / "summary.json").read_text())
         plant = json.loads((run / "plant" / "summary.json").read_text())
     except (OSError, ValueError) as e:
-        print(f"error: {run}: not a SIL run directory ({e})", file=sys.stderr)
+        log.error(f"error: {run}: not a SIL run directory ({e})")
         return 2
     stats_p = run / "controller_stats.json"
     stats = json.loads(stats_p.read_text()) if stats_p.exists() else None
@@ -394,7 +399,10 @@ def main(argv: list[str] | None = None) -> int:
     c = sub.add_parser("check", help="compare a SIL run's bus.log with what the processes sent; exit 1 if incomplete")
     c.add_argument("run_dir", type=Path)
     c.add_argument("--json", action="store_true", help="the whole check as JSON")
+    for _sp in sub.choices.values():
+        cliargs.add_verbosity(_sp)
     a = p.parse_args(argv)
+    cliargs.setup_logging(a)
     if a.cmd == "record":
         if a.rcvbuf < 0:
             p.error(f"--rcvbuf: must be >= 0, got {a.rcvbuf}")

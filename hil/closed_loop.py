@@ -7,6 +7,7 @@ completed, whatever its outcome; 2 on bad input (scenario, parameters, options).
 from __future__ import annotations
 
 import argparse
+import logging
 import json
 import sys
 from pathlib import Path
@@ -21,6 +22,9 @@ from hil.loop import controller_params, run_closed_loop, trace_csv
 from hil.worlds import load_source
 from plant_sim import ScenarioError
 from plant_sim.bases import EmulationError, emulation_from_table, emulation_table, parse_assignments
+
+
+log = logging.getLogger("lcnav.closed_loop")   #: what the tool says on stderr (-v/-q)
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
@@ -92,12 +96,14 @@ def main(argv: list[str] | None = None) -> int:
     add_run_arguments(p)
     p.add_argument("--out", type=Path, default=None, help="output directory (default: out/closed_loop/NAME)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    cliargs.add_verbosity(p)
     args = p.parse_args(argv)
+    cliargs.setup_logging(args)
     cliargs.check_out_dir(p, args.out)
     try:
         scenario, params = run_setup(args)
     except (ScenarioError, ConfigError, EmulationError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        log.error(f"error: {e}")
         return 2
     out = args.out or Path("out") / "closed_loop" / safe_name(scenario.name)
     cliargs.check_out_dir(p, out)
@@ -108,12 +114,12 @@ def main(argv: list[str] | None = None) -> int:
         try:
             parse_spec(args.faults, Codec(build_database(params.base)))
         except SpecError as e:
-            print(f"error: {e}", file=sys.stderr)
+            log.error(f"error: {e}")
             return 2
     try:
         run = run_closed_loop(scenario, params, args.rate, args.time_limit, faults=args.faults)
     except ConfigError as e:   # e.g. the scenario's target outside the configured goal limits
-        print(f"error: {e}", file=sys.stderr)
+        log.error(f"error: {e}")
         return 2
     s = write_outputs(out, run, plots=not args.no_plots)
     print(f"{scenario.name}: {s['outcome']} in {s['time_s']:.2f} s, min clearance {s['min_clearance_m']:.3f} m, "

@@ -41,6 +41,7 @@ the controller ticks whose inputs came from a tainted frame (``ControllerNode.au
 from __future__ import annotations
 
 import argparse
+import logging
 import heapq
 import json
 import math
@@ -53,6 +54,7 @@ from typing import Any
 
 import can
 
+from can_db import cliargs
 from can_db.busload import frame_bits
 from can_db.codec import Codec, Encoders, Goal, WheelCmd
 from can_db.e2e import protect
@@ -63,6 +65,9 @@ UP, DOWN = "up", "down"
 #: right in rev/s), an AgileX MOTION_COMMAND (v m/s, w rad/s)
 FORGEABLE = ("GOAL", "WHEEL_CMD", "ENCODERS", "Set_Input_Vel", "MOTION_COMMAND")
 KINDS = ("drop", "delay", "dup", "reorder", "corrupt", "replay", "forge", "babble", "down")
+
+
+log = logging.getLogger("lcnav.faults")   #: what the tool says on stderr (-v/-q)
 
 
 class SpecError(CutMessage, ValueError):
@@ -886,7 +891,10 @@ def main(argv: list[str] | None = None) -> int:
     f.add_argument("--config", type=Path, help="params TOML whose [base] describes the bus (frame names in SPEC)")
     f.add_argument("--stats", type=Path, help="write the layer's counts and the links' counters here at exit")
     f.add_argument("--rt", action="store_true", help="SCHED_FIFO (the simulated bus keeps up with the nodes at theirs)")
+    for _sp in sub.choices.values():
+        cliargs.add_verbosity(_sp)
     a = p.parse_args(argv)
+    cliargs.setup_logging(a)
     if a.cmd == "campaign":
         cliargs.check_out_dir(p, a.out)
         scen = tuple(s.strip() for s in a.scenarios.split(",") if s.strip())
@@ -900,7 +908,7 @@ def main(argv: list[str] | None = None) -> int:
             bad = [x for x in classes if x not in names]
             if bad:
                 p.error(f"--classes: unknown class {bad[0]!r}")
-        rep = run_campaign(a.out, a.seeds, scen, a.jobs, classes, progress=a.progress)
+        rep = run_campaign(a.out, a.seeds, scen, a.jobs, classes, progress="none" if a.quiet else a.progress)
         print(f"-> {a.out / 'reliability.md'}")
         return 0 if all(g["met"] for g in rep["goals"]) else 1
     import signal
@@ -914,7 +922,7 @@ def main(argv: list[str] | None = None) -> int:
         parse_spec(a.faults, Codec(db))
         akw, bkw = _bus_spec(a.controller_side), _bus_spec(a.base_side)
     except (SpecError, BusConfigError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        log.error(f"error: {e}")
         return 2
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -925,7 +933,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         stats = forward(akw, bkw, a.faults, db, stop, ready=lambda: print("READY", flush=True))
     except (can.CanError, OSError) as e:
-        print(f"error: cannot open the buses: {e}", file=sys.stderr)
+        log.error(f"error: cannot open the buses: {e}")
         return 3
     if a.stats:
         a.stats.write_text(json.dumps(stats, indent=1, default=str) + "\n")

@@ -9,6 +9,7 @@ constant vs adaptive gain, with the paper's claim T_max2 < T_max1 checked, not a
 from __future__ import annotations
 
 import argparse
+import logging
 import json
 import sys
 from pathlib import Path
@@ -24,6 +25,9 @@ CASES = (
     ("paper", {"gain": "paper", "dynamic_gain": False}),
     ("discrete", {"gain": "discrete"}),
 )
+
+
+log = logging.getLogger("lcnav.paper_figures")   #: what the tool says on stderr (-v/-q)
 
 
 def t_max(run: Run) -> tuple[float | None, int, int]:
@@ -81,14 +85,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=cliargs.rate_hz, default=100.0, metavar="HZ")
     p.add_argument("--perception", choices=("ranges", "oracle"), default="ranges")
     p.add_argument("--out", type=Path, default=Path("out") / "paper_figures")
+    cliargs.add_verbosity(p)
     a = p.parse_args(argv)
+    cliargs.setup_logging(a)
     cliargs.check_out_dir(p, a.out)
     try:
         sc = load_scenario(a.scenario)
         runs = {name: run_closed_loop(sc, controller_params(sc, dict(ov, perception=a.perception)), a.rate)
                 for name, ov in CASES}
     except ScenarioError as e:
-        print(f"error: {e}", file=sys.stderr)
+        log.error(f"error: {e}")
         return 2
     from hil.plots import plot_lyapunov, plot_trajectory
     a.out.mkdir(parents=True, exist_ok=True)

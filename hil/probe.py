@@ -10,6 +10,7 @@ controller's, not the simulator's.
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import signal
 import sys
@@ -24,6 +25,9 @@ from can_db.codec import BaseStatus, Codec, Encoders, FrameError, split_scan
 from firmware_py.runtime import request_realtime
 
 
+log = logging.getLogger("lcnav.probe")   #: what the tool says on stderr (-v/-q)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m hil.probe", description=__doc__.splitlines()[0])
     add_bus_arguments(p)
@@ -33,14 +37,16 @@ def main(argv: list[str] | None = None) -> int:
                    help="encoder ticks per wheel turn of the ideal base it plays (default 4096, the controller's)")
     p.add_argument("--rt", action="store_true", help="SCHED_FIFO and gc.freeze()")
     p.add_argument("--priority", type=cliargs.priority, default=50, help="SCHED_FIFO priority with --rt")
+    cliargs.add_verbosity(p)
     a = p.parse_args(argv)
+    cliargs.setup_logging(a)
     if not 1 <= a.priority <= 99:
         p.error(f"--priority: must be in 1..99, got {a.priority}")
     codec = Codec()
     try:
         bus = create_bus_from_namespace(a, receive_own_messages=False)
     except (argparse.ArgumentError, can.CanError, OSError) as e:
-        print(f"error: cannot open the CAN bus: {e.__cause__ or e}", file=sys.stderr)
+        log.error(f"error: cannot open the CAN bus: {e.__cause__ or e}")
         return 3
     if a.rt:
         request_realtime(priority=a.priority)

@@ -13,6 +13,7 @@ Wall-clock figures on a shared machine: read them as the machine's, noted in the
 from __future__ import annotations
 
 import argparse
+import logging
 import cProfile
 import io
 import json
@@ -34,6 +35,9 @@ from plant_sim import Plant, load_scenario
 from plant_sim.node import PlantNode
 
 DEFAULT_SCENARIO = Path(__file__).with_name("scenarios") / "paper.toml"
+
+
+log = logging.getLogger("lcnav.profile")   #: what the tool says on stderr (-v/-q)
 
 
 def machine() -> str:
@@ -178,7 +182,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--first", type=cliargs.non_negative_int, default=0, metavar="SEED", help="loop: first world seed")
     p.add_argument("--count", type=cliargs.positive_int, default=10, metavar="N", help="loop: number of worlds")
     p.add_argument("--rate", type=cliargs.rate_hz, metavar="HZ", help="loop: control rate (default: 100)")
+    cliargs.add_verbosity(p)
     a = p.parse_args(argv)
+    cliargs.setup_logging(a)
     if a.repeat < 1:
         p.error("--repeat must be >= 1")
     if a.what != "loop" and (a.family or a.rate is not None):
@@ -187,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         load_scenario(a.scenario)
     except Exception as e:  # noqa: BLE001 - scenario errors name the file and key
-        print(f"error: {e}", file=sys.stderr)
+        log.error(f"error: {e}")
         return 2
     ov = {"perception": a.perception} if a.perception else None
     worlds = [world(a.family, s) for s in range(a.first, a.first + a.count)] if a.family else None

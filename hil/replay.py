@@ -11,6 +11,7 @@ self-contained HTML file (data and player inline, no network).
 from __future__ import annotations
 
 import argparse
+import logging
 import csv
 import json
 import math
@@ -24,6 +25,9 @@ from can_db.files import CutMessage
 #: the CONTROLLER_SWITCH | OBSTACLE_SWITCH | PHASE_SWITCH event bits
 SWITCH_BITS = 7
 MAX_SAMPLES = 6000
+
+
+log = logging.getLogger("lcnav.replay")   #: what the tool says on stderr (-v/-q)
 
 
 class ReplayError(CutMessage, ValueError):
@@ -372,7 +376,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--base", help="with a bus.log: the base profile its frames use (default lcnav)")
     p.add_argument("--rate", type=cliargs.rate_hz, default=100.0, metavar="HZ", help="for a world run here, and a bus.log's tick period (default 100)")
     p.add_argument("--gain", choices=("constant", "paper", "discrete"), help="for a world run here")
+    cliargs.add_verbosity(p)
     a = p.parse_args(argv)
+    cliargs.setup_logging(a)
     if a.out.exists() and a.out.is_dir():
         p.error(f"--out: {a.out} is a directory; give the HTML file's name")
     cliargs.check_out_dir(p, a.out.parent if str(a.out.parent) else Path("."))
@@ -385,10 +391,10 @@ def main(argv: list[str] | None = None) -> int:
         else:
             d = from_world(a.source, a.rate, a.gain)
     except ReplayError as e:
-        print(f"error: {e}", file=sys.stderr)
+        log.error(f"error: {e}")
         return 2
     if not d["t"]:
-        print(f"error: {a.source}: nothing to replay (no ticks)", file=sys.stderr)
+        log.error(f"error: {a.source}: nothing to replay (no ticks)")
         return 2
     page = render(decimate(d))
     a.out.parent.mkdir(parents=True, exist_ok=True)

@@ -14,6 +14,7 @@ Exit 0 when the run completed (any outcome), 2 on bad input, 3 when no bus can b
 from __future__ import annotations
 
 import argparse
+import logging
 import json
 import math
 import os
@@ -48,6 +49,9 @@ VCAN_HELP = ("no usable CAN bus: SocketCAN vcan0 does not exist and a private ne
              "udp_multicast could not be created. Create vcan0 with:\n"
              "  sudo modprobe vcan && sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0\n"
              "or pass --bus with a python-can interface:channel (e.g. --bus socketcan:can0).")
+
+
+log = logging.getLogger("lcnav.sil")   #: what the tool says on stderr (-v/-q)
 
 
 def second_bus(iface: str, channel: str) -> tuple[str, int | None]:
@@ -244,6 +248,7 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
     # The observer: its own process with a large kernel buffer, started first, drained last.
     rec_cmd = [sys.executable, "-m", "hil.buslog", "record", "-i", iface, "-c", channel, "--out",
                str(out / "bus.log"), "--rcvbuf", str(log_rcvbuf)]
+    log.debug("sil: starting " + " ".join(rec_cmd))
     recorder = subprocess.Popen(rec_cmd, stdout=subprocess.PIPE, stderr=open(out / "recorder.stderr", "w"),
                                 text=True, env=env)
     ctrl = plant = forwarder = None
@@ -258,13 +263,16 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
                        f"{iface}:{b_channel}" + (f":{b_port}" if b_port else ""), "--faults", faults,
                        "--config", str(out / "params.toml"), "--stats", str(out / "forwarder.json")] + \
                 (["--rt"] if rt else [])
+            log.debug("sil: starting " + " ".join(fwd_cmd))
             forwarder = subprocess.Popen(fwd_cmd, stdout=subprocess.PIPE, stderr=open(out / "forwarder.stderr", "w"),
                                          text=True, env=env)
             _wait_ready(forwarder, "the fault forwarder", stderr=out / "forwarder.stderr")
         t0 = time.monotonic()   # the real-time factor includes the processes' start-up
+        log.debug("sil: starting " + " ".join(ctrl_cmd))
         ctrl = subprocess.Popen(ctrl_cmd, stdout=subprocess.PIPE, stderr=open(out / "controller.stderr", "w"),
                                 text=True, env=env)
         _wait_ready(ctrl, "the controller", stderr=out / "controller.stderr")
+        log.debug("sil: starting " + " ".join(plant_cmd))
         plant = subprocess.Popen(plant_cmd, stdout=subprocess.PIPE, stderr=open(out / "plant.stderr", "w"),
                                  text=True, env=env)
         _wait_ready(plant, "the plant", stderr=out / "plant.stderr")
@@ -378,7 +386,7 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
 def _progress_line(time_limit_s: float):
     def say(wall_s: float, frames: int) -> None:
         lim = f" (the plant's time limit: {time_limit_s:.0f} s simulated)" if time_limit_s > 0 else ""
-        print(f"sil: running, {wall_s:.0f} s wall, {frames} frames on the bus so far{lim}", file=sys.stderr, flush=True)
+        log.info(f"sil: running, {wall_s:.0f} s wall, {frames} frames on the bus so far{lim}")
     return say
 
 
@@ -405,13 +413,13 @@ def main(argv: list[str] | None = None) -> int:
                         "start; what it loses is reported, the run does not depend on it")
     p.add_argument("--trigger", choices=("period", "feedback"), default="period",
                    help="the controller's --trigger (realtime): fixed deadlines, or on the base's feedback")
-    p.add_argument("-q", "--quiet", action="store_true",
-                   help="no progress line (every 10 s of wall time on stderr while the run goes on)")
     p.add_argument("--rt", choices=("auto", "on", "off"), default="auto",
                    help="realtime: run the controller, the plant and the fault forwarder at SCHED_FIFO (their "
                         "--rt), so other work on the machine cannot delay their periods; auto (default): when "
                         "permitted and there are at least two CPUs (on one they starve the run's other processes)")
+    cliargs.add_verbosity(p)
     a = p.parse_args(argv)
+    cliargs.setup_logging(a)
     cliargs.check_out_dir(p, a.out)
     try:
         sc, params = run_setup(a)
@@ -421,16 +429,16 @@ def main(argv: list[str] | None = None) -> int:
             from hil.faults import parse_spec
             parse_spec(a.faults, Codec(build_database(params.base)))
     except (ScenarioError, ConfigError, EmulationError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        log.error(f"error: {e}")
         return 2
     bus = resolve_bus(a.bus)
     if bus is None:
         if in_private_netns():
-            print(f"error: {VCAN_HELP}", file=sys.stderr)
+            log.error(f"error: {VCAN_HELP}")
             return 3
         rc = reexec_in_netns(argv)
         if rc is None:
-            print(f"error: {VCAN_HELP}", file=sys.stderr)
+            log.error(f"error: {VCAN_HELP}")
             return 3
         return rc
     out = a.out or Path("out") / "sil" / sc.name
@@ -441,7 +449,7 @@ def main(argv: list[str] | None = None) -> int:
                     progress=None if a.quiet else _progress_line(a.time_limit or sc.time_limit_s),
                     rt=a.mode == "realtime" and (a.rt == "on" or (a.rt == "auto" and realtime_helps())))
     except (RuntimeError, OSError, can.CanError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        log.error(f"error: {e}")
         return 3
     si = s["sil"]
     print(f"{sc.name}: {s['outcome']} in {s['time_s']:.2f} s over {si['bus']} ({si['mode']}), min clearance "

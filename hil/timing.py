@@ -22,6 +22,7 @@ Exit 0 when the run completed, 2 on bad options, 3 when no bus can be had.
 from __future__ import annotations
 
 import argparse
+import logging
 import json
 import os
 import platform
@@ -44,6 +45,9 @@ from firmware_py.params import Params, RuntimeParams, params_to_toml
 from hil.sil import VCAN_HELP, _stop, _wait_ready, in_private_netns, reexec_in_netns, resolve_bus
 
 CMD_ID, ENC_ID, STATUS_ID = 0x100, 0x200, 0x110
+
+
+log = logging.getLogger("lcnav.timing")   #: what the tool says on stderr (-v/-q)
 
 
 def read_frames(log: Path) -> list[tuple[float, int, bytes]]:
@@ -445,7 +449,9 @@ def main(argv: list[str] | None = None) -> int:
                                                        "100 Hz, rate/100 above)")
     p.add_argument("--no-cyclictest", action="store_true")
     p.add_argument("--out", type=Path, default=Path("out") / "timing")
+    cliargs.add_verbosity(p)
     a = p.parse_args(argv)
+    cliargs.setup_logging(a)
     cliargs.check_out_dir(p, a.out)
     if not (0 < a.rate <= 10000) or a.duration <= 0:
         p.error("--rate must be in (0, 10000], --duration > 0")
@@ -456,11 +462,11 @@ def main(argv: list[str] | None = None) -> int:
         bus = resolve_bus("auto")
         if bus is None:
             if in_private_netns():
-                print(f"error: {VCAN_HELP}", file=sys.stderr)
+                log.error(f"error: {VCAN_HELP}")
                 return 3
             rc = reexec_in_netns(argv, "hil.timing")
             if rc is None:
-                print(f"error: {VCAN_HELP}", file=sys.stderr)
+                log.error(f"error: {VCAN_HELP}")
                 return 3
             return rc
         iface, channel = bus
@@ -470,7 +476,7 @@ def main(argv: list[str] | None = None) -> int:
         # multicast traffic stays on a private loopback: run again inside a new network namespace
         rc = reexec_in_netns(argv, "hil.timing")
         if rc is None:
-            print(f"error: {VCAN_HELP}", file=sys.stderr)
+            log.error(f"error: {VCAN_HELP}")
             return 3
         return rc
     triggers = ("period", "feedback") if a.trigger == "both" else (a.trigger,)
@@ -482,12 +488,12 @@ def main(argv: list[str] | None = None) -> int:
                                     out, tel, not a.no_cyclictest, cpu=a.cpu, priority=a.priority, spin_us=a.spin_us,
                                     trigger=trig)
     except (RuntimeError, OSError, ValueError, can.CanError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        log.error(f"error: {e}")
         return 3
     if a.trigger == "both":
         (a.out / "report.md").write_text(compare_triggers(reps))
     print((a.out / "report.md").read_text())
-    print(f"-> {a.out / 'report.md'}", file=sys.stderr)
+    log.info(f"-> {a.out / 'report.md'}")
     return 0
 
 

@@ -9,6 +9,7 @@ Exit 0 when the run completed (any outcome), 2 on bad input, 3 when the bus cann
 from __future__ import annotations
 
 import argparse
+import logging
 import json
 import math
 import signal
@@ -34,6 +35,9 @@ from plant_sim.runtime import run_lockstep, run_realtime
 from plant_sim.scenario import ScenarioError, default_time_limit_s, load_scenario
 
 TRUTH_COLUMNS = ("t_s", "x_m", "y_m", "theta_rad")
+
+
+log = logging.getLogger("lcnav.plant")   #: what the tool says on stderr (-v/-q)
 
 
 def summary(node: PlantNode, outcome: str, v_min: float) -> dict:
@@ -81,7 +85,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="SCHED_FIFO priority with --rt (default 50, the controller's: a slow controller tick "
                         "must not hold the simulated base's period)")
     p.add_argument("--out", type=Path, default=Path("out") / "plant", help="output directory")
+    cliargs.add_verbosity(p)
     a = p.parse_args(argv)
+    cliargs.setup_logging(a)
     cliargs.check_out_dir(p, a.out)
     try:
         sc = load_scenario(a.scenario)
@@ -95,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
             emu = emulation_from_table({**emulation_table(emu), **parse_assignments(a.emulation)}, "--emulation")
         auth = make_authenticator(security, "base")
     except (ScenarioError, BusConfigError, ProfileError, EmulationError, SecurityError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        log.error(f"error: {e}")
         return 2
     period = 1.0 / a.rate
     limit = a.time_limit if a.time_limit is not None else default_time_limit_s(sc, a.v_max)
@@ -106,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         bus = open_bus()
     except (argparse.ArgumentError, can.CanError, OSError, ValueError) as e:
-        print(f"error: cannot open the CAN bus: {e.__cause__ or e}", file=sys.stderr)
+        log.error(f"error: cannot open the CAN bus: {e.__cause__ or e}")
         return 3
     link = BusLink(bus, open_bus)
     link.use_kernel_filters(node.listen_ids)
@@ -125,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         link.shutdown()
         if auth is not None and (err := auth.close()):
-            print(f"error: {err}", file=sys.stderr)
+            log.error(f"error: {err}")
         a.out.mkdir(parents=True, exist_ok=True)
         with (a.out / "truth.csv").open("w", encoding="utf-8") as f:
             f.write(",".join(TRUTH_COLUMNS) + "\n")
@@ -137,8 +143,8 @@ def main(argv: list[str] | None = None) -> int:
         s["watchdog_fired"] = getattr(node, "watchdog_fired", 0)
         s["late_periods"], s["stalled_periods"] = node.late_periods, node.stalled_periods
         (a.out / "summary.json").write_text(json.dumps(s, indent=2) + "\n", encoding="utf-8")
-    print(f"{sc.name}: {outcome} in {s['time_s']:.2f} s, min clearance {s['min_clearance_m']:.3f} m, "
-          f"cmd timeouts {node.cmd_timeouts}, base {node.base.state_name() or node.base_cfg.profile}", file=sys.stderr)
+    log.info(f"{sc.name}: {outcome} in {s['time_s']:.2f} s, min clearance {s['min_clearance_m']:.3f} m, "
+             f"cmd timeouts {node.cmd_timeouts}, base {node.base.state_name() or node.base_cfg.profile}")
     return 0
 
 

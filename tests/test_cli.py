@@ -77,6 +77,11 @@ def test_controller_on_a_silent_bus_stays_in_safe_stop_and_writes_its_record(tmp
     lines = rec.read_text().splitlines()
     assert len(lines) == 21 and all(",SAFE_STOP," in line for line in lines[1:])
     assert "ticks 20" in r.stderr
+    assert "profile lcnav" not in r.stderr                     # debug only with -v
+    r = run("firmware_py", "-i", "virtual", "-c", "silent", "--rate", "200", "--max-ticks", "5", "-v")
+    assert r.returncode == 0 and "profile lcnav, 200 Hz" in r.stderr and "ticks 5" in r.stderr
+    r = run("firmware_py", "-i", "virtual", "-c", "silent", "--rate", "200", "--max-ticks", "5", "-q")
+    assert r.returncode == 0 and "ticks 5" not in r.stderr     # the closing figures are information
 
 
 def test_plant_bad_scenario_exits_2(tmp_path):
@@ -161,3 +166,25 @@ def test_fault_forwarder_has_no_short_b():
     assert r.returncode == 0 and "--base-side" in r.stdout and "--controller-side" in r.stdout
     r = run("hil.faults", "forward", "-a", "udp_multicast:x", "-b", "udp_multicast:y", "--faults", "drop:p=0.1")
     assert r.returncode == 2
+
+
+def test_every_tool_takes_v_and_q_and_an_error_survives_q(tmp_path):
+    """Issue 26 #4: what a tool says on stderr goes through logging, -v more, -q less; an error is
+    said even with -qq (and exits 2 as before); -q hides progress."""
+    for module, args in (("hil.replay", ["nofamily:3", "--out", str(tmp_path / "r.html")]),
+                         ("hil.closed_loop", [str(tmp_path / "missing.toml")]),
+                         ("firmware_py", ["--config", str(tmp_path / "missing.toml")])):
+        for q in ([], ["-q"], ["-qq"]):
+            r = run(module, *args, *q)
+            assert r.returncode == 2 and "error:" in r.stderr, (module, q, r.stderr)
+    for module in ("hil.sil", "plant_sim", "hil.timing", "hil.bench", "firmware_py.commission", "hil.campaign"):
+        r = run(module, "--help")
+        assert "-v, --verbose" in r.stdout and "-q, --quiet" in r.stdout, module
+    r = run("hil.faults", "campaign", "--help")
+    assert "-q, --quiet" in r.stdout
+    common = ["campaign", "--out", str(tmp_path / "rel"), "--seeds", "1", "--scenarios", "paper", "--classes", "none",
+              "--jobs", "1", "--progress", "lines"]
+    r = run("hil.faults", *common, timeout=300)
+    assert r.returncode == 0 and "progress: 1/1" in r.stderr
+    r = run("hil.faults", *common[:2], str(tmp_path / "rel2"), *common[3:], "-q", timeout=300)
+    assert r.returncode == 0 and "progress:" not in r.stderr

@@ -9,6 +9,7 @@ on its own with ``--first SEED --count 1``. Each run's row goes to OUT/results.s
 from __future__ import annotations
 
 import argparse
+import logging
 import json
 import os
 import shlex
@@ -40,6 +41,9 @@ exit status: 0 done; 1 the engine failed mid-campaign (a worker or the scheduler
 (Ctrl-C); 143 terminated (SIGTERM, as a batch scheduler or systemd stops a job).
 After 1, 130 or 143 every finished run is kept and the command that resumes is printed. A run that
 raises is not an engine failure: it is a row with outcome "error", counted in the report."""
+
+
+log = logging.getLogger("lcnav.campaign")   #: what the tool says on stderr (-v/-q)
 
 
 def _cpus() -> int:
@@ -105,7 +109,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] == ["compare"]:
         return compare_main(argv[1:])
     p = parser()
+    cliargs.add_verbosity(p)
     a = p.parse_args(argv)
+    cliargs.setup_logging(a)
     cliargs.check_out_dir(p, a.out)
     if a.report is not None:
         cliargs.check_out_dir(p, a.report, "--report")
@@ -156,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"campaign: {spec.total} runs ({len(points)} grid point(s) x {a.count} {a.family} worlds), "
               f"{spec.total - len(tasks)} already stored, {len(tasks)} to run on {executor.describe()} -> {path}",
               flush=True)
-        if a.progress != "none":
+        if a.progress != "none" and not a.quiet:   # -q: no progress
             prog = Progress(spec.total, spec.total - len(tasks), a.progress, a.progress_every)
         execute(tasks, executor, on_row)
     except (KeyboardInterrupt, Terminated, Exception) as e:   # Ctrl-C, SIGTERM, or the engine failed
@@ -171,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
                         *([] if a.out else ["--out", shlex.quote(str(out))]), "--resume"])
         why = ("interrupted" if isinstance(e, KeyboardInterrupt) else "terminated (SIGTERM)" if isinstance(e, Terminated)
                else f"stopped: the engine failed ({type(e).__name__}: {e})")
-        print(f"\n{why}: {n} of {spec.total} runs are kept in {path}; resume with:\n  {cmd}", file=sys.stderr)
+        log.warning(f"\n{why}: {n} of {spec.total} runs are kept in {path}; resume with:\n  {cmd}")
         return 130 if isinstance(e, KeyboardInterrupt) else 143 if isinstance(e, Terminated) else 1
     finally:
         if main_thread:
@@ -220,7 +226,9 @@ def compare_main(argv: list[str]) -> int:
     p.add_argument("a", type=Path, help="campaign directory (or its results.sqlite)")
     p.add_argument("b", type=Path, help="campaign directory (or its results.sqlite)")
     p.add_argument("--json", type=Path, help="also write the comparison here")
+    cliargs.add_verbosity(p)
     a = p.parse_args(argv)
+    cliargs.setup_logging(a)
     try:
         with ResultStore(a.a) as sa, ResultStore(a.b) as sb:
             ra, rb = list(sa.rows()), list(sb.rows())
