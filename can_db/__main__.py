@@ -125,6 +125,10 @@ def _keys(a: argparse.Namespace) -> int:
                 if q.exists() or q.is_symlink():
                     log.error(f"error: {q}: exists; keygen never replaces a key or a state")
                     return 2
+            if not kp.parent.is_dir():
+                log.error(f"error: {kp.parent}: no such directory (make it first: mkdir -p {kp.parent}); "
+                          f"keygen writes the key and its state files there")
+                return 2
             try:
                 fd = os.open(kp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
                 with os.fdopen(fd, "w") as out:

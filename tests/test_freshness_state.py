@@ -50,6 +50,9 @@ def test_keygen_makes_a_private_key_and_a_fresh_state_for_each_role(keyed, tmp_p
         assert st.tx_next == 1 and st.rx == {} and st.clean
     assert can_db_main(["keygen", str(k)]) == 2          # never replaces a key
     assert "exists" in capsys.readouterr().err
+    missing = tmp_path / "no" / "such" / "robot.key"      # a newcomer's first try: says what to do
+    assert can_db_main(["keygen", str(missing)]) == 2
+    assert "no such directory (make it first: mkdir -p" in capsys.readouterr().err and not missing.parent.exists()
 
 
 @pytest.mark.parametrize("clean", [True, False], ids=["clean stop", "killed"])
