@@ -80,6 +80,7 @@ def main(argv: list[str] | None = None) -> int:
             except OSError as e:
                 log.error(f"error: {a.out}: cannot write: {e.strerror or e}")
                 return 2
+            log.info(f"{cfg.profile} bus, {text.count(chr(10) + 'BO_ ')} messages -> {a.out}")
         else:
             sys.stdout.write(text)
         return 0
