@@ -15,7 +15,7 @@ PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 #: `docs/x.md` / `x.md` (in backticks) or README, then optionally ', "Section"'
 REF = re.compile(r'(?:`((?:docs/)?[\w.-]+\.md)`|\b(README))(?:,? "([^"]{3,60})")?')
 #: see "Section" with no page: a section of the page itself
-SELF = re.compile(r'\(see "([^"]{3,60})"\)')
+SELF = re.compile(r'\(see "([^"]{3,60})"\)|"([^"]{3,60})" (?:above|below)\b')
 #: files the tools write (hil.timing's report.md), named in the text, not pages of the docs
 OUTPUTS = {"report.md"}
 
@@ -41,7 +41,7 @@ def refs(page: Path):
         if (m.group(1) or m.group(2)) not in OUTPUTS:
             yield m.group(1) or m.group(2), m.group(3)
     for m in SELF.finditer(text):
-        yield page.name if page.name != "README.md" else "README", m.group(1)
+        yield page.name if page.name != "README.md" else "README", m.group(1) or m.group(2)
 
 
 @pytest.mark.parametrize("page", PAGES, ids=[p.name for p in PAGES])
