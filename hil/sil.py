@@ -386,7 +386,7 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
 def _progress_line(time_limit_s: float):
     def say(wall_s: float, frames: int) -> None:
         lim = f" (the plant's time limit: {time_limit_s:.0f} s simulated)" if time_limit_s > 0 else ""
-        log.info(f"sil: running, {wall_s:.0f} s wall, {frames} frames on the bus so far{lim}")
+        log.info(f"sil: running, {wall_s:.0f} s wall, {frames} frames logged so far{lim}")
     return say
 
 
