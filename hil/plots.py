@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Sequence
 
 MODE_LEVEL = {"IDLE": 0, "ATTRACTION": 1, "AVOIDANCE_ATTRACTIVE": 2, "AVOIDANCE_REPULSIVE": 3,
-              "GOAL_REACHED": 4, "SAFE_STOP": 5}
+              "GOAL_REACHED": 4, "SAFE_STOP": 5, "EVADE": 6}
 
 
 def _plt():
@@ -21,8 +21,9 @@ def _plt():
 
 def plot_trajectory(path: Path, scenario, series: Sequence[tuple[str, list[float], list[float]]],
                     switch_points: Sequence[tuple[float, float]] = (), robot_radius_m: float = 0.2,
-                    epsilon_m: float = 0.15, title: str = "") -> None:
-    """Fig. 5: trajectories, obstacles (filled), R_cl circles (dashed), start, target, switch points."""
+                    epsilon_m: float = 0.15, title: str = "", t_end_s: float | None = None) -> None:
+    """Fig. 5: trajectories, obstacles (filled), R_cl circles (dashed), start, target, switch points,
+    and each mover's walk up to ``t_end_s`` (dotted, its disc where it was at the end)."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.5, 6.5))
     for o in scenario.world.obstacles:
@@ -33,6 +34,14 @@ def plot_trajectory(path: Path, scenario, series: Sequence[tuple[str, list[float
     tx, ty, tr = scenario.target
     ax.add_patch(plt.Circle((tx, ty), tr, color="tab:green", alpha=0.6))
     ax.plot(*scenario.start[:2], "ko")
+    movers = getattr(scenario.world, "movers", ())
+    if movers and t_end_s is not None:
+        n = max(2, int(t_end_s / 0.05) + 1)
+        for i, m in enumerate(movers):
+            pts = [m.at(t_end_s * j / (n - 1)) for j in range(n)]
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], ":", color="tab:purple", lw=1.0,
+                    label="movers' walks" if i == 0 else None)
+            ax.add_patch(plt.Circle((pts[-1][0], pts[-1][1]), m.radius, color="tab:purple", alpha=0.45))
     for label, xs, ys in series:
         ax.plot(xs, ys, label=label, lw=1.4)
     if switch_points:
@@ -63,7 +72,7 @@ def plot_lyapunov(path: Path, t: list[float], V: list[float], modes: list[str], 
     axes[0].set_yscale("symlog", linthresh=1e-4)
     axes[0].grid(alpha=0.3)
     axes[1].step(t, [MODE_LEVEL.get(m, -1) if m else float("nan") for m in modes], where="post", lw=1.2, color="tab:orange")
-    axes[1].set_yticks([1, 2, 3, 4], ["attraction", "avoid (attr.)", "avoid (rep.)", "goal"])
+    axes[1].set_yticks([1, 2, 3, 4, 6], ["attraction", "avoid (attr.)", "avoid (rep.)", "goal", "evade"])
     axes[1].set_ylabel("controller")
     axes[1].grid(alpha=0.3)
     if k1 is not None:
@@ -88,7 +97,7 @@ def plot_run(out_dir: Path, run) -> list[Path]:
     c = run.params.controller
     plot_trajectory(p1, run.scenario, [("robot", [r[1] for r in rows], [r[2] for r in rows])], sw,
                     run.params.robot.robot_radius_m, c.epsilon_m,
-                    f"{run.scenario.name}: {run.outcome} in {run.time_s:.2f} s (gain={c.gain})")
+                    f"{run.scenario.name}: {run.outcome} in {run.time_s:.2f} s (gain={c.gain})", run.time_s)
     plot_lyapunov(p2, t, [r[5] for r in rows], [r[4] for r in rows], [r[6] for r in rows],
                   f"{run.scenario.name}: V, controller and k1")
     return [p1, p2]

@@ -35,12 +35,24 @@ class ReplayError(CutMessage, ValueError):
 
 
 def world_doc(scenario, params) -> dict[str, Any]:
-    """The world as a replay draws it: obstacles with R_cl = radius + R_r + epsilon, walls, start, target."""
+    """The world as a replay draws it: obstacles with R_cl = radius + R_r + epsilon, walls, start,
+    target, and each mover's definition (radius; a constant velocity or a walk), from which its
+    place at any time follows (``plant_sim.world.Mover.at``)."""
     rr, eps = params.robot.robot_radius_m, params.controller.epsilon_m
+    movers = []
+    for m in scenario.world.movers:
+        movers.append({"radius": m.radius, "waypoints": [list(p) for p in m.waypoints], "speed": m.speed,
+                       "loop": m.loop} if m.waypoints else {"radius": m.radius, "x": m.x, "y": m.y, "vx": m.vx,
+                                                            "vy": m.vy})
     return {"name": scenario.name,
             "obstacles": [[o.x, o.y, o.radius, o.radius + rr + eps] for o in scenario.world.obstacles],
             "walls": [[w.x1, w.y1, w.x2, w.y2] for w in scenario.world.walls],
-            "start": list(scenario.start), "target": list(scenario.target), "robot_radius_m": rr}
+            "movers": movers, "start": list(scenario.start), "target": list(scenario.target), "robot_radius_m": rr}
+
+
+def _mover_tracks(movers, times: list[float]) -> list[list[list[float]]]:
+    """Each mover's [xs, ys] at ``times`` (from its definition)."""
+    return [[[m.at(t)[0] for t in times], [m.at(t)[1] for t in times]] for m in movers]
 
 
 def _offset_outline(ob, n: int = 20) -> list[list[float]]:
@@ -74,11 +86,14 @@ def _hull(pts: list[tuple[float, float]]) -> list[tuple[float, float]]:
     return lo[:-1] + hi[:-1]
 
 
-def command_timing(log: Path, db=None) -> dict[str, Any] | None:
+def command_timing(log: Path, db=None, rate_hz: float | None = None) -> dict[str, Any] | None:
     """The controller's command stream as the bus saw it: the gap before each command frame (ms, by
     the frames' receive timestamps: wall time, also in lockstep) on the command ID with the most
     frames (lcnav WHEEL_CMD, ODrive Set_Input_Vel of one axis, AgileX MOTION_COMMAND); None when the
-    log has none. At most ``MAX_SAMPLES`` points, each bucket keeping its longest gap."""
+    log has none. At most ``MAX_SAMPLES`` points, each bucket keeping its longest gap. Each gap is
+    placed on the run's time (its tick / ``rate_hz``) where the command carries its tick (lcnav's
+    WHEEL_CMD), so the panel's cursor follows the others; otherwise on the log's receive time
+    (``axis`` says which: a lockstep run's log is shorter than the run)."""
     import can
 
     from can_db.bases.agilex import AgxMotionCommand
@@ -88,6 +103,7 @@ def command_timing(log: Path, db=None) -> dict[str, Any] | None:
     from can_db.frame import FrameError
     codec = Codec(db, strict=False)
     stamps: dict[int, list[float]] = {}
+    ticks: dict[int, list[int]] = {}
     names: dict[int, str] = {}
     try:
         for msg in can.LogReader(str(log)):
@@ -98,20 +114,34 @@ def command_timing(log: Path, db=None) -> dict[str, Any] | None:
             if isinstance(f, (WheelCmd, OdSetInputVel, AgxMotionCommand)):
                 stamps.setdefault(msg.arbitration_id, []).append(msg.timestamp)
                 names[msg.arbitration_id] = f.MESSAGE
+                if isinstance(f, WheelCmd):
+                    ticks.setdefault(msg.arbitration_id, []).append(f.tick)
     except (OSError, ValueError):
         return None
     if not stamps:
         return None
     fid = max(stamps, key=lambda k: len(stamps[k]))
     ts = stamps[fid]
-    t = [round(b - ts[0], 5) for b in ts[1:]]
     gap = [round(1e3 * (b - a), 3) for a, b in zip(ts, ts[1:])]
+    tk = ticks.get(fid)
+    if tk is not None and len(tk) == len(ts) and rate_hz:
+        unwrapped, wraps, last = [], 0, -1
+        for k in tk:                      # the tick's low 16 bits, unwrapped
+            if k < last - 32768:
+                wraps += 1
+            last = k
+            unwrapped.append(wraps * 65536 + k)
+        t = [round(k / rate_hz, 5) for k in unwrapped[1:]]
+        axis = "the run's time (the command's tick)"
+    else:
+        t = [round(b - ts[0], 5) for b in ts[1:]]
+        axis = "the bus log's receive time (wall clock, s from its first command: not the run's time in lockstep)"
     step = max(1, math.ceil(len(gap) / MAX_SAMPLES))
     if step > 1:
         idx = [max(range(i, min(i + step, len(gap))), key=gap.__getitem__) for i in range(0, len(gap), step)]
         t, gap = [t[i] for i in idx], [gap[i] for i in idx]
     return {"name": f"{names[fid]} 0x{fid:03X}", "frames": len(ts), "t": t, "gap_ms": gap,
-            "max_ms": max(gap) if gap else None}
+            "max_ms": max(gap) if gap else None, "axis": axis}
 
 
 def _run_db(run_dir: Path):
@@ -142,11 +172,13 @@ def from_trace(run_dir: Path) -> dict[str, Any]:
     if "w_left_rad_s" in cols:
         d["wl"] = [float(v) for v in cols["w_left_rad_s"]]
         d["wr"] = [float(v) for v in cols["w_right_rad_s"]]
-    log = run_dir / "bus.log"
-    d["bus"] = command_timing(log, _run_db(run_dir)) if log.is_file() else None
+    d["mv"] = [[[float(v) for v in cols[f"mover{i}_x_m"]], [float(v) for v in cols[f"mover{i}_y_m"]]]
+               for i in range(len(cols)) if f"mover{i}_x_m" in cols and f"mover{i}_y_m" in cols]
     wj, sj = run_dir / "world.json", run_dir / "summary.json"
     d["world"] = json.loads(wj.read_text()) if wj.exists() else None
     s = json.loads(sj.read_text()) if sj.exists() else {}
+    log = run_dir / "bus.log"
+    d["bus"] = command_timing(log, _run_db(run_dir), s.get("rate_hz")) if log.is_file() else None
     d["title"] = f"{s.get('scenario', run_dir.name)}: {s.get('outcome', '?')} in {s.get('time_s', d['t'][-1]):.2f} s " \
                  f"(trace.csv: plant ground truth)"
     return d
@@ -177,7 +209,7 @@ def from_bus_log(log: Path, scenario: Path | None, base: str | None, rate_hz: fl
     if wheels:
         d["wl"] = [wheels.get(round(t * rate_hz), (None, None))[0] for t in d["t"]]
         d["wr"] = [wheels.get(round(t * rate_hz), (None, None))[1] for t in d["t"]]
-    d["bus"] = command_timing(log, db)
+    d["bus"] = command_timing(log, db, rate_hz)
     d["world"] = None
     if scenario is not None:
         from hil.loop import controller_params
@@ -187,6 +219,7 @@ def from_bus_log(log: Path, scenario: Path | None, base: str | None, rate_hz: fl
         except ScenarioError as e:
             raise ReplayError(str(e)) from None
         d["world"] = world_doc(sc, controller_params(sc))
+        d["mv"] = _mover_tracks(sc.world.movers, d["t"])
     gaps = bt.gaps()
     d["title"] = (f"{log.name}: {bt.frames} frames, {len(d['t'])} controller ticks (the controller's own pose "
                   f"estimate, from CTRL_POSE)" + (f"; {sum(b - a + 1 for a, b in gaps)} ticks missing" if gaps else ""))
@@ -251,6 +284,7 @@ def from_world(source: str, rate_hz: float, gain: str | None) -> dict[str, Any]:
     d = {"t": [r[0] for r in rows], "x": [r[1] for r in rows], "y": [r[2] for r in rows], "th": [r[3] for r in rows],
          "mode": [r[4] for r in rows], "V": [r[5] for r in rows], "k1": [r[6] for r in rows],
          "events": [r[13] for r in rows], "active": active, "shapes": shapes, "world": world_doc(sc, params),
+         "mv": [[[r[17 + 2 * j] for r in rows], [r[18 + 2 * j] for r in rows]] for j in range(len(sc.world.movers))],
          "wl": [r[9] for r in rows], "wr": [r[10] for r in rows], "bus": None}
     d["title"] = f"{sc.name} ({', '.join(sc.tags) or 'scenario'}): {run.outcome} in {run.time_s:.2f} s at " \
                  f"{rate_hz:g} Hz, gain {params.controller.gain}, min clearance {run.min_clearance_m:.3f} m"
@@ -264,6 +298,8 @@ def decimate(d: dict[str, Any], max_samples: int = MAX_SAMPLES) -> dict[str, Any
     step = max(1, math.ceil(n / max_samples))
     keep = [i for i in range(n) if i % step == 0 or i == n - 1 or d["events"][i] & SWITCH_BITS]
     out = {k: ([v[i] for i in keep] if isinstance(v, list) and len(v) == n else v) for k, v in d.items()}
+    if d.get("mv"):
+        out["mv"] = [[[round(xs[i], 4) for i in keep], [round(ys[i], 4) for i in keep]] for xs, ys in d["mv"]]
     for k in ("x", "y", "th", "V", "k1", "t", "wl", "wr"):
         if k in out:
             out[k] = [round(v, 5) if v is not None and math.isfinite(v) else None for v in out[k]]
@@ -283,7 +319,7 @@ PAGE = r"""<!doctype html><html><head><meta charset="utf-8"><title>lcnav replay<
 <style>body{font-family:sans-serif;margin:12px;color:#222}#wrap{display:flex;gap:12px;flex-wrap:wrap}
 canvas{border:1px solid #ccc;background:#fff}#bar{margin:8px 0;display:flex;gap:10px;align-items:center}
 #slider{width:520px}#info{font-family:monospace;white-space:pre}
-#legend{font-size:12px;max-width:660px}#legend span{margin-right:12px;white-space:nowrap}</style></head><body>
+#legend{font-size:12px;max-width:660px;display:flex;flex-wrap:wrap;gap:2px 12px}#legend span{white-space:nowrap}</style></head><body>
 <h3>{{TITLE}}</h3>
 <div id="bar"><button id="play">pause</button><input id="slider" type="range" min="0" value="0">
 <label>speed <select id="speed"><option>0.5</option><option selected>1</option><option>2</option><option>5</option>
@@ -309,7 +345,7 @@ function drawAxes(){const st=niceStep(Math.max(x1-x0,y1-y0));mc.font='11px sans-
  mc.save();mc.translate(12,Y(y1)+40);mc.rotate(-Math.PI/2);mc.fillText('y [m]',-20,0);mc.restore();
  const bar=st;mc.lineWidth=3;mc.strokeStyle='#000';mc.beginPath();mc.moveTo(X(x0)+10,Y(y0)+28);mc.lineTo(X(x0)+10+bar*sc,Y(y0)+28);mc.stroke();
  mc.lineWidth=1;mc.fillText(bar+' m',X(x0)+16+bar*sc,Y(y0)+32);}
-const MODECOL={ATTRACTION:'#1f77b4',AVOIDANCE_ATTRACTIVE:'#2ca02c',AVOIDANCE_REPULSIVE:'#d62728',GOAL_REACHED:'#9467bd',SAFE_STOP:'#000',IDLE:'#888'};
+const MODECOL={ATTRACTION:'#1f77b4',AVOIDANCE_ATTRACTIVE:'#2ca02c',AVOIDANCE_REPULSIVE:'#d62728',EVADE:'#ff7f0e',GOAL_REACHED:'#9467bd',SAFE_STOP:'#000',IDLE:'#888'};
 function circle(ctx,x,y,r,fill,stroke,dash){ctx.beginPath();ctx.arc(X(x),Y(y),r*sc,0,2*Math.PI);
  if(fill){ctx.fillStyle=fill;ctx.fill();} if(stroke){ctx.setLineDash(dash||[]);ctx.strokeStyle=stroke;ctx.stroke();ctx.setLineDash([]);}}
 function drawMap(i){mc.clearRect(0,0,660,660);drawAxes();mc.lineWidth=1;
@@ -317,6 +353,10 @@ function drawMap(i){mc.clearRect(0,0,660,660);drawAxes();mc.lineWidth=1;
   mc.lineWidth=3;mc.strokeStyle='#000';for(const w of W.walls){mc.beginPath();mc.moveTo(X(w[0]),Y(w[1]));mc.lineTo(X(w[2]),Y(w[3]));mc.stroke();}
   mc.lineWidth=1;circle(mc,W.target[0],W.target[1],W.target[2],'rgba(44,160,44,0.6)');
   circle(mc,W.start[0],W.start[1],0.04,'#000');}
+ if(D.mv&&W&&W.movers){D.mv.forEach((m,j)=>{const r=W.movers[j]?W.movers[j].radius:0.25;mc.lineWidth=1;
+  mc.strokeStyle='rgba(148,103,189,0.45)';mc.beginPath();const j0=Math.max(0,i-Math.round(3/Math.max(1e-3,(D.t[1]-D.t[0])||0.01)));
+  for(let q=j0;q<=i;q++){if(q===j0)mc.moveTo(X(m[0][q]),Y(m[1][q]));else mc.lineTo(X(m[0][q]),Y(m[1][q]));}mc.stroke();
+  circle(mc,m[0][i],m[1][i],r,'rgba(148,103,189,0.55)','#6a3d9a');});}
  if(D.active&&D.active[i]>=0){const s=D.shapes[D.active[i]];mc.beginPath();
   s.forEach((p,j)=>j?mc.lineTo(X(p[0]),Y(p[1])):mc.moveTo(X(p[0]),Y(p[1])));mc.lineWidth=2.5;mc.strokeStyle='#ff7f0e';mc.stroke();mc.lineWidth=1;}
  mc.lineWidth=1.6;for(let j=1;j<=i;j++){if(D.x[j]===null||D.x[j-1]===null)continue;mc.beginPath();
@@ -329,12 +369,13 @@ function drawMap(i){mc.clearRect(0,0,660,660);drawAxes();mc.lineWidth=1;
  for(const [m,c] of Object.entries(MODECOL))h+='<span style="color:'+c+'">&#9632; '+m.toLowerCase()+'</span>';
  if(D.active)h+='<span style="color:#ff7f0e">&#9632; active obstacle: R_cl boundary as perceived</span>';
  h+='<span>grey dashed: R_cl of the true obstacles</span>';
+ if(D.mv&&D.mv.length)h+='<span style="color:#6a3d9a">&#9679; movers where they were, with their last 3 s</span>';
  if(!W)h+='<br><b style="color:#a00">world unknown (a bus log without --scenario): the path only, no obstacles or walls</b>';
  lg.innerHTML=h;})();
 const T0=D.t[0],T1=D.t[N-1];
 // one panel: several series [values, colour] over times ts (default D.t), a shared y range
-function series(ctx,top,h,list,label,log,ts,switches){ts=ts||D.t;const tl=ts.length?ts[0]:0,th=ts.length?ts[ts.length-1]:1;
- const a0=ts===D.t?T0:tl,a1=ts===D.t?T1:th,PX=t=>50+(t-a0)/((a1-a0)||1)*495;
+function series(ctx,top,h,list,label,log,ts,switches,runAxis){ts=ts||D.t;const tl=ts.length?ts[0]:0,th=ts.length?ts[ts.length-1]:1;
+ const own=ts===D.t||runAxis,a0=own?T0:tl,a1=own?T1:th,PX=t=>50+(t-a0)/((a1-a0)||1)*495;
  ctx.strokeStyle='#ccc';ctx.strokeRect(50,top,495,h);ctx.fillStyle='#222';ctx.font='12px sans-serif';ctx.fillText(label,52,top-4);
  const vs=list.map(([vals,c])=>(vals||[]).map(a=>a===null?null:(log?Math.log10(Math.max(a,1e-6)):a)));
  const f=[].concat(...vs).filter(a=>a!==null);
@@ -351,8 +392,8 @@ const PX=series(bc,30,170,[[D.V,'#1f77b4']],'V = theta_tilde^2/2 (log), switches
 series(bc,250,170,[[D.k1,'#d62728']],'k1 [1/s]',false,null,true);
 series(bc,470,170,[[D.wl,'#1f77b4'],[D.wr,'#ff7f0e']],'wheel commands [rad/s]: left (blue), right (orange)'+(D.wl?'':' (not in this source)'),false,null,true);
 const B=D.bus;
-series(bc,700,170,B?[[B.gap_ms,'#555']]:[],B?('bus: gap before each '+B.name+' [ms] ('+B.frames+' frames, longest '+B.max_ms+' ms; receive time)'):'bus: none (an in-process run has no bus)',false,B?B.t:[],false);
-function drawPlots(i){pc.clearRect(0,0,560,900);pc.drawImage(bg,0,0);const x=PX(D.t[i]);pc.strokeStyle='#000';pc.beginPath();pc.moveTo(x,20);pc.lineTo(x,640);pc.stroke();}
+series(bc,700,170,B?[[B.gap_ms,'#555']]:[],B?('bus: gap before each '+B.name+' [ms] ('+B.frames+' frames, longest '+B.max_ms+' ms), at '+(B.axis||'receive time')):'bus: none (an in-process run has no bus)',false,B?B.t:[],false,!!(B&&B.axis&&B.axis.indexOf("run's time")>=0));
+function drawPlots(i){pc.clearRect(0,0,560,900);pc.drawImage(bg,0,0);const x=PX(D.t[i]);pc.strokeStyle='#000';pc.beginPath();pc.moveTo(x,20);pc.lineTo(x,(B&&B.axis&&B.axis.indexOf("run's time")>=0)?870:640);pc.stroke();}
 const info=document.getElementById('info');let i=0,playing=true,last=null;
 function show(j){i=j;slider.value=j;drawMap(j);drawPlots(j);
  info.textContent='t '+D.t[j].toFixed(2)+' s  '+D.mode[j]+'  V '+(D.V[j]===null?'-':D.V[j].toExponential(2))+'  k1 '+(D.k1[j]===null?'-':D.k1[j].toFixed(2));}

@@ -197,7 +197,8 @@ def plot_bus_figures(out: Path, log: Path, scenario, params, rate_hz: float, che
         plot_trajectory(out / "bus_trajectory.png", scenario, [("odometry (CTRL_POSE)", xs, ys)],
                         switch_points_from_bus(bt),
                         params.robot.robot_radius_m, params.controller.epsilon_m,
-                        "from the bus log: CTRL_POSE" + (f"\n{note}" if note else ""))
+                        "from the bus log: CTRL_POSE" + (f"\n{note}" if note else ""),
+                        bt.pose_tick[-1] / rate_hz if bt.pose_tick else None)
     span = (bt.last_ts - bt.first_ts) if bt.first_ts is not None and bt.last_ts is not None else 0.0
     info = {"frames": bt.frames, "undecodable": bt.undecodable, "span_s": round(span, 6),
             "frames_per_s": round(bt.frames / span, 1) if span > 0 else None,
@@ -345,7 +346,8 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
     (out / "trace.csv").write_text(trace_csv(rows), encoding="utf-8")
     summary = make_summary(sc, params, rate_hz, plant_summary["outcome"], plant_summary["time_s"],
                            plant_summary["min_clearance_m"], plant_summary["path_length_m"], rows,
-                           switch_table(recs, params.controller.V_min, 1.0 / rate_hz), recs)
+                           switch_table(recs, params.controller.V_min, 1.0 / rate_hz), recs,
+                           plant_summary.get("collision"), plant_summary.get("mover_gaps"))
     stats_path = out / "controller_stats.json"
     cstats = json.loads(stats_path.read_text()) if stats_path.exists() else None
     n_ctrl_ticks = cstats["ticks"] if cstats else sum(1 for _ in (out / "controller.csv").open()) - 1

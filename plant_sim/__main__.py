@@ -54,6 +54,8 @@ def summary(node: PlantNode, outcome: str, v_min: float) -> dict:
         "final_distance_m": round(math.hypot(x - sc.target[0], y - sc.target[1]), 6),
         "rate_hz": 1.0 / node.period_s, "cmd_timeouts": node.cmd_timeouts, "cmd_e2e_errors": node.cmd_e2e_errors,
         "malformed_frames": node.malformed, "switches_source": "bus (CTRL_STATUS/CTRL_TELEM)",
+        "collision": node.contact.as_dict() if outcome == "collision" and node.contact is not None else None,
+        "mover_gaps": node.mover_gaps(),
         "goal_frames_seen": len(node.goals_seen),
         "last_goal_seen": list(node.goals_seen[-1]) if node.goals_seen else None,
         "switches": switch_table(recs, v_min, node.period_s),
@@ -134,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
             log.error(f"error: {err}")
         a.out.mkdir(parents=True, exist_ok=True)
         with (a.out / "truth.csv").open("w", encoding="utf-8") as f:
-            f.write(",".join(TRUTH_COLUMNS) + "\n")
+            f.write(",".join(TRUTH_COLUMNS + tuple(f"mover{i}_{c}_m" for i in range(len(sc.world.movers))
+                                                   for c in ("x", "y"))) + "\n")
             for row in node.truth:
                 f.write(",".join(repr(v) for v in row) + "\n")
         s = summary(node, outcome, a.v_min)

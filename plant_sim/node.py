@@ -75,6 +75,8 @@ class PlantNode:
         self.path_length_m = 0.0
         self.min_clearance_m = self.plant.clearance()
         self.collided = False
+        #: what the robot touched, when, and who was moving (``physics.Contact``), or None
+        self.contact = None
         self._status_id = self.codec.frame_id("CTRL_STATUS")
         self._telem_id = self.codec.frame_id("CTRL_TELEM")
         self._goal_id = self.codec.frame_id("GOAL")
@@ -95,14 +97,22 @@ class PlantNode:
     def frames(self) -> list[can.Message]:
         """The frames of tick k: the base's (on its own cycles) and a RANGES scan on the sensor's cycle.
         Records the ground truth."""
+        self.truth.append(self._truth_row())
         s = self.plant.state
-        self.truth.append((self.k * self.period_s, s.x, s.y, s.theta))
         out = self.base.publish(self.t, (s.angle_left, s.angle_right), (s.w_left, s.w_right))
         slot = self.k // self.range_every
         if slot > self._scan_slot:   # a scan per sensor cycle (also when a late loop skipped its tick)
             self._scan_slot = slot   # encode_range maps every value into the signal's span
             out += [self.codec.encode(p, strict=False) for p in split_scan(self.plant.ranges(), slot)]
         return out
+
+    def _truth_row(self) -> tuple[float, ...]:
+        """(t, x, y, theta) of the robot, then (x, y) of each mover at the same instant."""
+        s = self.plant.state
+        row: tuple[float, ...] = (self.k * self.period_s, s.x, s.y, s.theta)
+        for mx, my, _ in self.plant.world.movers_at(s.t):
+            row += (mx, my)
+        return row
 
     def sync(self) -> can.Message:
         return self.codec.encode(Sync(self.k))
@@ -182,16 +192,25 @@ class PlantNode:
         self.plant.advance(self.period_s)
         self.path_length_m += math.hypot(self.plant.state.x - px, self.plant.state.y - py)
         clr = self.plant.clearance()
-        self.min_clearance_m = min(self.min_clearance_m, clr)
+        self.min_clearance_m = min(self.min_clearance_m, clr, self.plant.min_mover_clearance_m)
         self.k += 1
-        if clr < 0.0:
+        if clr < 0.0 or self.plant.mover_contact is not None:
             self.collided = True
-            s = self.plant.state   # the contact pose ends the truth, so a trace alone shows the contact
-            self.truth.append((self.k * self.period_s, s.x, s.y, s.theta))
+            self.contact = self.plant.contact()
+            # the contact pose ends the truth, so a trace alone shows the contact
+            self.truth.append(self._truth_row())
             return True
         return False
 
     # -- what the summary reports ---------------------------------------------------------------
+    def mover_gaps(self) -> list[dict]:
+        """Each mover's nominal speed (its walk's, or |v|), radius, and the closest it came to the robot (m)."""
+        out = []
+        for m, g in zip(self.scenario.world.movers, self.plant.mover_min_gaps):
+            out.append({"speed_m_s": round(m.speed if m.waypoints else math.hypot(m.vx, m.vy), 6),
+                        "radius_m": m.radius, "closest_gap_m": round(g, 6) if math.isfinite(g) else None})
+        return out
+
     @property
     def cmd_timeouts(self) -> int:
         return self.base.cmd_timeouts

@@ -43,6 +43,32 @@ class PlantParams:
     noise_seed: int = 0
 
 
+#: a robot slower than this (|v|, m/s) is at rest when something touches it: the contact was the
+#: mover's doing (passive motion safety), not the robot's
+AT_REST_M_S = 0.02
+
+
+@dataclass(frozen=True)
+class Contact:
+    """The first touch between the robot and a surface: when, with what, and who was moving."""
+
+    t_s: float
+    mover: int | None            #: the mover's index in the scenario, None for a static obstacle or wall
+    robot_speed_m_s: float       #: |v| of the robot's true motion at that instant
+    mover_speed_m_s: float       #: the mover's speed then (0 for a static surface)
+    x_m: float
+    y_m: float
+
+    @property
+    def robot_at_rest(self) -> bool:
+        return abs(self.robot_speed_m_s) <= AT_REST_M_S
+
+    def as_dict(self) -> dict:
+        return {"t_s": round(self.t_s, 6), "mover": self.mover, "robot_speed_m_s": round(self.robot_speed_m_s, 6),
+                "mover_speed_m_s": round(self.mover_speed_m_s, 6), "robot_at_rest": self.robot_at_rest,
+                "x_m": round(self.x_m, 6), "y_m": round(self.y_m, 6)}
+
+
 @dataclass
 class PlantState:
     x: float
@@ -64,6 +90,12 @@ class Plant:
         self.state = PlantState(x, y, theta)
         self._rng = random.Random(params.noise_seed)
         self._cmd = (0.0, 0.0)
+        #: the first contact with a mover (checked at every sub-step: a person at 1.5 m/s moves 7.5 cm
+        #: in a 20 Hz period) and the smallest gap to any mover so far
+        self.mover_contact: Contact | None = None
+        self.min_mover_clearance_m = math.inf
+        #: the closest each mover came (gap between the discs, m), checked at every sub-step
+        self.mover_min_gaps = [math.inf] * len(world.movers)
 
     def command(self, w_left_rad_s: float, w_right_rad_s: float) -> None:
         """Set the wheel-speed set-points; the base clamps them to its limits."""
@@ -86,7 +118,9 @@ class Plant:
         # period / substep_s times a tick), and each trigonometric value computed once
         wl, wr, al, ar, x, y, th = s.w_left, s.w_right, s.angle_left, s.angle_right, s.x, s.y, s.theta
         sin, cos = math.sin, math.cos
-        for _ in range(n):
+        movers = self.world.movers
+        t0 = s.t
+        for i in range(n):
             ml = ul + (wl - ul) * avg
             mr = ur + (wr - ur) * avg
             wl = ul + (wl - ul) * e
@@ -106,8 +140,30 @@ class Plant:
                 x += rad * (s1 - sin(th))
                 y -= rad * (c1 - cos(th))
             th = math.atan2(s1, c1)
+            if movers:
+                self._check_movers(x, y, v, t0 + (i + 1) * h)
         s.w_left, s.w_right, s.angle_left, s.angle_right, s.x, s.y, s.theta = wl, wr, al, ar, x, y, th
         s.t += duration_s
+
+    def _check_movers(self, x: float, y: float, v: float, t_s: float) -> None:
+        rr = self.params.robot_radius_m
+        gap, which = math.inf, -1
+        gaps = self.mover_min_gaps
+        for i, m in enumerate(self.world.movers):
+            mx, my, _, _ = m.at(t_s)
+            g = math.hypot(x - mx, y - my) - m.radius - rr
+            if g < gaps[i]:
+                gaps[i] = g
+            if g < gap:
+                gap, which = g, i
+        self.min_mover_clearance_m = min(self.min_mover_clearance_m, gap)
+        if gap < 0.0 and self.mover_contact is None:
+            self.mover_contact = Contact(t_s, which, abs(v), self.world.movers[which].speed_at(t_s), x, y)
+
+    def speed(self) -> float:
+        """|v| of the robot's true motion now (from the wheels' actual speeds)."""
+        s = self.state
+        return abs(0.5 * self.params.wheel_radius_m * (s.w_left + s.w_right))
 
     def encoders(self) -> tuple[int, int]:
         """Cumulative ticks of each wheel as uint32 counters (quantised, wrapping)."""
@@ -121,12 +177,13 @@ class Plant:
         p, s = self.params, self.state
         c, sn = math.cos(s.theta), math.sin(s.theta)
         res, rmax = p.range_resolution_m, p.beam_max_range_m
+        movers = self.world.movers_at(s.t) if self.world.movers else ()
         out = []
         for mx, my, yaw in p.sensor_poses:
             ox = s.x + c * mx - sn * my
             oy = s.y + sn * mx + c * my
             a = s.theta + yaw
-            r = self.world.ray(ox, oy, math.cos(a), math.sin(a), rmax)
+            r = self.world.ray(ox, oy, math.cos(a), math.sin(a), rmax, movers)
             if r < rmax and p.range_dropout_p > 0.0 and self._rng.random() < p.range_dropout_p:
                 r = rmax
             if r < rmax:
@@ -139,7 +196,22 @@ class Plant:
         return tuple(out)
 
     def clearance(self) -> float:
-        return self.world.clearance(self.state.x, self.state.y, self.params.robot_radius_m)
+        """The smallest gap to any surface now: static ones, and the movers where they are now."""
+        s = self.state
+        c = self.world.clearance(s.x, s.y, self.params.robot_radius_m)
+        if self.world.movers:
+            c = min(c, self.world.mover_clearance(s.x, s.y, self.params.robot_radius_m, s.t)[0])
+        return c
 
     def collided(self) -> bool:
-        return self.clearance() < 0.0
+        return self.clearance() < 0.0 or self.mover_contact is not None
+
+    def contact(self) -> Contact | None:
+        """What the robot touched: the first mover contact (at its sub-step), else the static surface
+        it overlaps now (checked at the period's end, as every static contact always was)."""
+        if self.mover_contact is not None:
+            return self.mover_contact
+        s = self.state
+        if self.world.clearance(s.x, s.y, self.params.robot_radius_m) < 0.0:
+            return Contact(s.t, None, self.speed(), 0.0, s.x, s.y)
+        return None

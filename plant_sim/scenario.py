@@ -18,6 +18,13 @@
     y1 = -1.0
     x2 = 7.0
     y2 = -1.0
+    [[mover]]          # optional moving discs: a constant velocity ...
+    x = 3.0
+    y = 1.0
+    radius = 0.25
+    vx = -0.3
+    vy = 0.0
+    #                    ... or a walk: waypoints = [[3.0, 1.0], [3.0, 4.0]], speed = 0.8, loop = false
     [robot]            # optional PlantParams overrides (also the controller's robot geometry)
     [controller]       # optional controller overrides (validated by the controller)
     [base]             # optional: the base profile (can_db.bases.BaseConfig), shared with the controller
@@ -39,7 +46,7 @@ from can_db.config import ros2_control_names
 from can_db.files import CutMessage
 from plant_sim.bases import EmulationConfig, EmulationError, emulation_from_table
 from plant_sim.physics import PlantParams
-from plant_sim.world import Obstacle, Wall, World
+from plant_sim.world import Mover, Obstacle, Wall, World
 
 
 class ScenarioError(CutMessage, ValueError):
@@ -121,7 +128,8 @@ def _robot(where: str, table: Mapping[str, Any]) -> PlantParams:
 def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     """Validate an already-parsed TOML document."""
     w = source
-    _table(w, data, {"name", "start", "target", "obstacle", "wall", "robot", "controller", "base", "emulation", "sim"})
+    _table(w, data, {"name", "start", "target", "obstacle", "wall", "mover", "robot", "controller", "base", "emulation",
+                     "sim"})
     name = data.get("name")
     if not isinstance(name, str) or not name:
         raise ScenarioError(f"{w}: name: missing or not a non-empty string")
@@ -151,6 +159,10 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
         if math.hypot(wall.x2 - wall.x1, wall.y2 - wall.y1) < 1e-3:
             raise ScenarioError(f"{ww}: a wall of zero length (x1, y1 and x2, y2 less than 1 mm apart)")
         walls.append(wall)
+    mv = data.get("mover", [])
+    if not isinstance(mv, list):
+        raise ScenarioError(f"{w}: mover: expected an array of tables ([[mover]])")
+    movers = [_mover(f"{w}: mover[{i}]", o) for i, o in enumerate(mv)]
     try:
         robot_table = ros2_control_names(data.get("robot", {}), f"{w}: robot")
     except ValueError as e:
@@ -170,13 +182,60 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<scenario>") -> Scena
         raise ScenarioError(f"{w}: {e}") from None
     sim = _table(f"{w}: sim", data.get("sim", {}), {"time_limit_s"})
     time_limit = _num(f"{w}: sim", sim, "time_limit_s", 0.0, nonneg=True)
-    world = World(tuple(obstacles), tuple(walls))
+    world = World(tuple(obstacles), tuple(walls), tuple(movers))
     if world.clearance(start[0], start[1], robot.robot_radius_m) < 0.0:
         raise ScenarioError(f"{w}: start: the robot's footprint overlaps an obstacle or wall at the start")
     if world.clearance(target[0], target[1], robot.robot_radius_m) < 0.0:
         raise ScenarioError(f"{w}: target: not free (the robot's footprint at the target overlaps an obstacle or wall)")
+    for i, m in enumerate(movers):
+        mx, my, _, _ = m.at(0.0)
+        for what, (px, py) in (("the robot's footprint at the start", start[:2]),
+                               ("the robot's footprint at the target", target[:2])):
+            if math.hypot(mx - px, my - py) < m.radius + robot.robot_radius_m:
+                raise ScenarioError(f"{w}: mover[{i}]: at t = 0 it overlaps {what} (centre ({mx:g}, {my:g}), "
+                                    f"radius {m.radius:g} m)")
     return Scenario(name, start, target, world, robot, dict(robot_table), dict(ctl), time_limit, base,
                     dict(base_table) if isinstance(base_table, Mapping) else None, emulation)
+
+
+_MOVER_KEYS = {"x", "y", "radius", "vx", "vy", "waypoints", "speed", "loop"}
+
+
+def _mover(where: str, o: Any) -> Mover:
+    """One [[mover]] table: a constant velocity (x, y, vx, vy) or a walk (waypoints, speed, loop)."""
+    o = _table(where, o, _MOVER_KEYS)
+    radius = _num(where, o, "radius", positive=True)
+    if "waypoints" not in o:
+        for k in ("speed", "loop"):
+            if k in o:
+                raise ScenarioError(f"{where}.{k}: only with waypoints (a walk); a constant velocity is vx, vy")
+        return Mover(radius, _num(where, o, "x"), _num(where, o, "y"), _num(where, o, "vx", 0.0),
+                     _num(where, o, "vy", 0.0))
+    wp = o["waypoints"]
+    if not isinstance(wp, list) or len(wp) < 2:
+        raise ScenarioError(f"{where}.waypoints: expected at least two [x, y] points, got {wp!r}")
+    pts = []
+    for j, p in enumerate(wp):
+        if not (isinstance(p, list) and len(p) == 2 and all(
+                isinstance(q, (int, float)) and not isinstance(q, bool) and math.isfinite(q) for q in p)):
+            raise ScenarioError(f"{where}.waypoints[{j}]: expected [x, y] as two finite numbers, got {p!r}")
+        pts.append((float(p[0]), float(p[1])))
+    if all(math.hypot(p[0] - pts[0][0], p[1] - pts[0][1]) < 1e-9 for p in pts):
+        raise ScenarioError(f"{where}.waypoints: all at one point (a walk needs somewhere to go)")
+    for k in ("vx", "vy"):
+        if k in o:
+            raise ScenarioError(f"{where}.{k}: not with waypoints (a walk's velocity comes from its speed)")
+    if "speed" not in o:
+        raise ScenarioError(f"{where}.speed: missing (a walk through waypoints needs a speed > 0, m/s)")
+    speed = _num(where, o, "speed", positive=True)
+    loop = o.get("loop", False)
+    if not isinstance(loop, bool):
+        raise ScenarioError(f"{where}.loop: expected true or false, got {loop!r}")
+    for k, i in (("x", 0), ("y", 1)):
+        if k in o and abs(_num(where, o, k) - pts[0][i]) > 1e-6:
+            raise ScenarioError(f"{where}.{k}: a walk starts at waypoints[0] ({pts[0][0]:g}, {pts[0][1]:g}); "
+                                f"give x and y equal to it, or leave them out")
+    return Mover(radius, pts[0][0], pts[0][1], waypoints=tuple(pts), speed=speed, loop=loop)
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -217,6 +276,13 @@ def scenario_toml(sc: Scenario) -> str:
         lines += ["", "[[obstacle]]", f"x = {o.x!r}", f"y = {o.y!r}", f"radius = {o.radius!r}"]
     for w in sc.world.walls:
         lines += ["", "[[wall]]", f"x1 = {w.x1!r}", f"y1 = {w.y1!r}", f"x2 = {w.x2!r}", f"y2 = {w.y2!r}"]
+    for m in sc.world.movers:
+        lines += ["", "[[mover]]", f"radius = {m.radius!r}"]
+        if m.waypoints:
+            lines += [f"waypoints = {_toml_value([list(p) for p in m.waypoints])}", f"speed = {m.speed!r}",
+                      f"loop = {_toml_value(m.loop)}"]
+        else:
+            lines += [f"x = {m.x!r}", f"y = {m.y!r}", f"vx = {m.vx!r}", f"vy = {m.vy!r}"]
     for name, table in (("robot", sc.robot_table), ("controller", sc.controller_table), ("base", sc.base_table)):
         if table:
             lines += ["", f"[{name}]"] + [f"{k} = {_toml_value(v)}" for k, v in table.items()]

@@ -46,7 +46,7 @@ def test_solvable_sees_a_closed_wall_and_a_too_narrow_gap():
 
 
 def test_world_names_its_families_and_refuses_others():
-    assert FAMILIES == ("easy", "hard")
+    assert FAMILIES == ("easy", "hard", "crowd", "crossing")
     assert world("easy", 5) == random_world(5) and world("hard", 5) == hard_world(5)
     with pytest.raises(ValueError, match="unknown world family 'rooms'"):
         world("rooms", 1)
