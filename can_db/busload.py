@@ -13,9 +13,10 @@ from dataclasses import dataclass
 import cantools
 
 #: frames sent once per control tick (their DBC cycle is the 100 Hz design rate): they follow --rate
-TICK_FRAMES = ("SYNC", "WHEEL_CMD", "WHEEL_CMD_AUTH", "CTRL_STATUS", "CTRL_TELEM", "CTRL_POSE", "ENCODERS",
+TICK_FRAMES = ("SYNC", "WHEEL_CMD", "WHEEL_CMD_AUTH", "CTRL_STATUS", "CTRL_TELEM", "CTRL_POSE", "CTRL_MOVERS",
+               "ENCODERS",
                "ENCODERS_AUTH", "Left_Set_Input_Vel", "Right_Set_Input_Vel", "MOTION_COMMAND")
-TELEMETRY_FRAMES = ("CTRL_TELEM", "CTRL_POSE")
+TELEMETRY_FRAMES = ("CTRL_TELEM", "CTRL_POSE", "CTRL_MOVERS")
 AUTH_SUFFIX = "_AUTH"
 
 

@@ -18,7 +18,8 @@ import operator
 from dataclasses import dataclass, fields
 from typing import Any, Callable, ClassVar
 
-__all__ = ["Codec", "Frame", "FrameError", "Sync", "CtrlStatus", "CtrlTelem", "CtrlPose", "CtrlFault", "RangePart",
+__all__ = ["Codec", "Frame", "FrameError", "Sync", "CtrlStatus", "CtrlTelem", "CtrlPose", "CtrlFault", "CtrlMovers",
+           "RangePart",
            "Goal", "Auth", "WheelCmd", "Encoders", "BaseStatus", "ENCODER_BITS", "ENCODER_MASK", "FRAMES",
            "split_scan", "encode_range", "decode_range", "e2e_data_ids"]
 
@@ -72,6 +73,24 @@ class CtrlTelem(Frame):
     V_bs: float
     MESSAGE: ClassVar[str] = "CTRL_TELEM"
     SIGNALS: ClassVar[dict[str, str]] = {"theta_tilde": "ThetaTilde", "k1": "K1", "V_bs": "V_bs"}
+
+
+@dataclass(frozen=True)
+class CtrlMovers(Frame):
+    """The supervisor for movers: its decision (firmware_py.core.supervisor), the movers followed,
+    the predicted time to contact, the mover that decided it, its closing speed, and the counts."""
+
+    supervisor: int
+    movers: int
+    ttc_s: float
+    mover: int
+    closing_m_s: float
+    cornered: int
+    held_s: float
+    MESSAGE: ClassVar[str] = "CTRL_MOVERS"
+    SIGNALS: ClassVar[dict[str, str]] = {"supervisor": "Supervisor", "movers": "Movers", "ttc_s": "Ttc",
+                                         "mover": "Mover", "closing_m_s": "Closing", "cornered": "Cornered",
+                                         "held_s": "Held"}
 
 
 @dataclass(frozen=True)
@@ -132,7 +151,7 @@ class Auth(Frame):
     SIGNALS: ClassVar[dict[str, str]] = {"freshness": "Freshness", "mac": "MAC"}
 
 
-OWN_FRAMES = (Sync, CtrlStatus, CtrlTelem, CtrlPose, CtrlFault, RangePart, Goal, Auth)
+OWN_FRAMES = (Sync, CtrlStatus, CtrlTelem, CtrlPose, CtrlFault, CtrlMovers, RangePart, Goal, Auth)
 #: every typed frame class a Codec knows, lcnav's and each base protocol's
 FRAMES = OWN_FRAMES + FRAME_CLASSES
 SIMPLE = tuple(c for c in FRAMES if c is not RangePart)   # one signal per field

@@ -39,8 +39,8 @@ from array import array
 import can
 
 from can_db.bases import build_database
-from can_db.codec import (MAX_BEAMS, NO_ECHO_RAW_M, RANGE_FRAMES, Auth, Codec, CtrlFault, CtrlPose, CtrlStatus,
-                          CtrlTelem, FrameError, Goal, RangePart)
+from can_db.codec import (MAX_BEAMS, NO_ECHO_RAW_M, RANGE_FRAMES, Auth, Codec, CtrlFault, CtrlMovers, CtrlPose,
+                          CtrlStatus, CtrlTelem, FrameError, Goal, RangePart)
 from can_db.e2e import ACCEPTED, E2EStatus
 from can_db.secoc import Authenticator
 from firmware_py.bases import (AXIS_BASE, AXIS_NONE, SRC_AUTH_FAILED, SRC_BUS_ERROR, SRC_FEEDBACK_IMPLAUSIBLE,
@@ -65,7 +65,8 @@ __all__ = ["ControllerNode", "Record", "RECORD_COLUMNS", "bus_params", "FAULT_EN
 
 RECORD_COLUMNS = ("tick", "mode", "V", "k1", "v_m_s", "omega_rad_s", "w_left_rad_s", "w_right_rad_s", "theta_tilde",
                   "active", "events", "saturated", "x_odom_m", "y_odom_m", "V_bs", "guarantee_void", "fault_bits",
-                  "fault_source", "setpoint_moved") + tuple(f"work_{p}" for p in WORK_PARTS)
+                  "fault_source", "setpoint_moved") + tuple(f"work_{p}" for p in WORK_PARTS) + (
+                  "supervisor", "ttc_s", "movers")
 
 #: CTRL_FAULT.Code of a rejected goal
 GOAL_NOT_FINITE, GOAL_RADIUS, GOAL_OUTSIDE, GOAL_TOO_FAR, GOAL_NOT_AUTHENTIC = range(1, 6)
@@ -75,7 +76,9 @@ _RING = 1 << 16             #: ticks of command history kept for the plausibilit
 WAITING_NOTICE_S = (5.0, 60.0)   #: "no feedback from the base": first after 5 s without any, then every 60 s
 FOREIGN_HOLD_S = 1.0        #: the foreign-sender stop holds this long after the last foreign frame
 ECHO_WINDOW_S = 1.0         #: a frame of ours that comes back (udp_multicast) within this is our own
-REPORT_FRAMES = ("CTRL_STATUS", "CTRL_POSE", "CTRL_FAULT", "CTRL_TELEM")   #: the controller's own reports
+from firmware_py.core.supervisor import CORNERED as SUP_CORNERED  # noqa: E402
+
+REPORT_FRAMES = ("CTRL_STATUS", "CTRL_POSE", "CTRL_FAULT", "CTRL_TELEM", "CTRL_MOVERS")   #: the controller's own reports
 
 
 @frozen
@@ -102,6 +105,9 @@ class Record:
     fault_source: int = 0
     setpoint_moved: bool = False
     work: tuple[int, ...] = ()    #: the step's work units by part (``firmware_py.core.work.PARTS``)
+    supervisor: int = 0           #: the supervisor's decision (``firmware_py.core.supervisor``: go, yield, evade, cornered)
+    ttc_s: float = math.inf       #: the predicted time to contact with a mover of the command the control law gave
+    n_movers: int = 0             #: the movers the perception follows
 
     def csv(self) -> str:
         return ",".join((str(self.tick), self.mode.name, repr(self.V), repr(self.k1), repr(self.v_m_s),
@@ -109,7 +115,8 @@ class Record:
                          repr(self.theta_tilde), str(self.active_obstacle), str(int(self.events)),
                          str(int(self.saturated)), repr(self.x_m), repr(self.y_m), repr(self.V_bs),
                          str(int(self.guarantee_void)), str(self.fault_bits), str(self.fault_source),
-                         str(int(self.setpoint_moved)), *(str(w) for w in (self.work or (0,) * len(WORK_PARTS)))))
+                         str(int(self.setpoint_moved)), *(str(w) for w in (self.work or (0,) * len(WORK_PARTS))),
+                         str(self.supervisor), repr(self.ttc_s), str(self.n_movers)))
 
     @classmethod
     def parse(cls, line: str) -> "Record":
@@ -117,7 +124,9 @@ class Record:
         return cls(int(f[0]), Mode[f[1]], float(f[2]), float(f[3]), float(f[4]), float(f[5]), float(f[6]),
                    float(f[7]), float(f[8]), int(f[9]), Event(int(f[10])), f[11] == "1", float(f[12]), float(f[13]),
                    float(f[14]), f[15] == "1", int(f[16]), int(f[17]) if len(f) > 17 else 0,
-                   len(f) > 18 and f[18] == "1", tuple(int(v) for v in f[19:19 + len(WORK_PARTS)]))
+                   len(f) > 18 and f[18] == "1", tuple(int(v) for v in f[19:19 + len(WORK_PARTS)]),
+                   *((int(f[n]), float(f[n + 1]), int(f[n + 2])) if len(f) > (n := 19 + len(WORK_PARTS)) + 2
+                     else (0, math.inf, 0)))
 
 
 def _core_build() -> str:
@@ -205,6 +214,12 @@ class ControllerNode:
         self.overruns = 0
         self.missed = 0                  #: deadlines that got no tick (``begin``)
         self.overload_ticks = 0          #: ticks in SAFE_STOP for overload
+        #: the supervisor for movers: ticks it held the robot (yield, evade, cornered), times cornered
+        self.held_ticks = 0
+        self.cornered_events = 0
+        self._sup_prev = 0
+        self._cornered_k = -(1 << 30)
+        self._movers_said = False
         self.foreign_ticks = 0           #: ticks in SAFE_STOP for a foreign sender
         self._tick_ks: collections.deque[int] = collections.deque()
         self._overload_window = max(1, round(self.params.runtime.overload_window_s / period_s))
@@ -827,7 +842,8 @@ class ControllerNode:
             self.records.append(Record(k, t.mode, t.V, t.k1, t.v_m_s, t.omega_rad_s, cmd.left_rad_s,
                                        cmd.right_rad_s, t.theta_tilde, t.active_obstacle, t.events,
                                        t.saturated, t.x_m, t.y_m, t.V_bs, t.guarantee_void, faults,
-                                       shown.source if shown is not None else SRC_NONE, t.setpoint_moved, res.work))
+                                       shown.source if shown is not None else SRC_NONE, t.setpoint_moved, res.work,
+                                       t.supervisor, t.ttc_s, t.n_movers))
         tick16 = k & 0xFFFF
         if k % rt.status_every == 0:
             # events and faults of skipped ticks are OR-ed into the next status sent, never lost
@@ -849,6 +865,23 @@ class ControllerNode:
             self._fault_sent = key
             out.append(self.codec.encode(CtrlFault(*(key or (SRC_NONE, AXIS_NONE, 0, 255)),
                                                    self._fault_count & 0xFF), strict=False))
+        # the supervisor for movers: counted always (the stats), reported while it has something to say
+        if t.supervisor:
+            self.held_ticks += 1
+        if t.supervisor == SUP_CORNERED:
+            if (k - self._cornered_k) * self.period_s > 0.5:
+                self.cornered_events += 1       # an episode: not cornered for half a second before
+            self._cornered_k = k
+        movers_now = bool(t.n_movers or t.supervisor)
+        if self.telemetry and (movers_now or self._movers_said) and k % rt.telemetry_every == 0:
+            self._movers_said = movers_now      # once more when it ends, then quiet
+            ttc = t.ttc_s if t.ttc_s < 40.95 else 40.95
+            closing = self.last.state.sup.closing_m_s
+            out.append(self.codec.encode(CtrlMovers(
+                t.supervisor, min(15, t.n_movers), ttc, 255 if self.last.state.sup.mover < 0 else self.last.state.sup.mover % 255,
+                _clamp(closing, -5.12, 5.11), self.cornered_events & 0xFF,
+                min(6553.5, self.held_ticks * self.period_s)), strict=False))
+        self._sup_prev = t.supervisor
         if self.telemetry and k % rt.telemetry_every == 0:
             out.append(self.codec.encode(CtrlTelem(_clamp(t.theta_tilde, -3.1416, 3.1416), _clamp(t.k1, 0.0, 1310.7),
                                                    _clamp(t.V_bs, 0.0, 5.0)), strict=False))
@@ -877,4 +910,5 @@ class ControllerNode:
                 "stale_samples": self.stale_samples, "missed_deadlines": self.missed,
                 "overload_ticks": self.overload_ticks, "foreign_frames": self.foreign_frames,
                 "foreign_by_id": {f"0x{i:03X}": n for i, n in sorted(self.foreign_by_id.items())},
-                "foreign_ticks": self.foreign_ticks, "core": _core_build()}
+                "foreign_ticks": self.foreign_ticks, "supervisor_held_s": round(self.held_ticks * self.period_s, 6),
+                "cornered_events": self.cornered_events, "core": _core_build()}

@@ -138,6 +138,35 @@ class ControllerParams:
                                                          "next tick while the robot keeps to what it did")
     setpoint_moved_tol_rad: float = _f(0.005, 0.0, 1.0, doc="a pending switch's set-point direction moved by more "
                                                           "(perception revised its obstacle): its record says so")
+    movers: bool = _f(True, doc="perceive motion: free space refutes hits, circle tracks with evidence of motion "
+                                "get a velocity (motion.py); false: every obstacle is taken as static")
+    mover_min_speed_m_s: float = _f(0.12, 0.0, 10.0, lo_open=True, doc="a track with evidence of motion is a mover "
+                                                                       "when its fitted speed is at least this")
+    mover_still_m_s: float = _f(0.05, 0.0, 10.0, doc="a mover slower than this for mover_still_s is static again")
+    mover_still_s: float = _f(1.0, 0.0, 600.0, doc="see mover_still_m_s")
+    mover_accel_m_s2: float = _f(1.5, 0.0, 100.0, lo_open=True, doc="a mover's filter: the accelerations it "
+                                                                      "allows (process noise sigma, m/s^2)")
+    mover_sigma_m: float = _f(0.015, 0.0, 1.0, lo_open=True, doc="a mover's filter: one hit's error on its surface")
+    mover_memory_s: float = _f(1.0, 0.0, 60.0, doc="a mover not seen for this long is forgotten (its prediction "
+                                                   "would no longer say where it is)")
+    mover_window_s: float = _f(0.6, 0.05, 10.0, doc="the history a mover's first velocity is fitted to, and how long "
+                                                    "evidence of motion counts")
+    mover_epsilon_m: float = _f(0.25, 1e-3, 5.0, doc="a mover's margin epsilon (its R_cl = R_o + R_r + this): wider "
+                                                     "than a static obstacle's, a person may change course")
+    mover_horizon_s: float = _f(3.0, 0.0, 60.0, doc="how far ahead a mover's constant velocity is believed when the "
+                                                    "target is seen in its frame (limit_cycle.relative_target)")
+    mover_max_speed_m_s: float = _f(1.5, 0.0, 20.0, doc="the fastest a mover is assumed to be: a young obstacle "
+                                                         "that came into free space, not yet known to move, is "
+                                                         "treated as one this fast near the robot (supervisor)")
+    supervisor: bool = _f(True, doc="the time-to-contact supervisor (supervisor.py): yield, evade or stop for movers, "
+                                    "so the robot is never the one moving when a contact happens")
+    yield_horizon_s: float = _f(2.0, 0.1, 30.0, doc="supervisor: how far ahead contacts with movers are predicted "
+                                                    "(where standing still would not avoid one, the robot evades)")
+    yield_safe_s: float = _f(0.6, 0.05, 30.0, doc="supervisor: a command whose predicted contact with a mover is "
+                                                  "nearer than this is never given (yield, evade or stop)")
+    yield_margin_m: float = _f(0.05, 0.0, 2.0, doc="supervisor: the clearance a predicted path must keep from a mover")
+    yield_accel_m_s2: float = _f(0.3, 0.0, 10.0, doc="supervisor: the margin grows as a t^2 / 2 with the prediction's "
+                                                     "age, up to 0.1 m (what a mover may do unpredicted)")
 
     @property
     def dynamic_gain_on(self) -> bool:

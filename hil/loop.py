@@ -67,6 +67,10 @@ class Run:
     acted_on_bad_ticks: int = 0
     base_obeyed_bad_ticks: int = 0   #: periods the base's wheels followed a tainted command
     zero_after_onset_s: float | None = None
+    #: what the robot touched (``plant_sim.physics.Contact.as_dict``), or None
+    collision: dict[str, Any] | None = None
+    #: each mover's speed and the closest it came to the robot (``mover_gaps``)
+    mover_gaps: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def telemetry(self) -> list[Record]:
@@ -77,7 +81,8 @@ class Run:
 
     def summary(self) -> dict[str, Any]:
         return make_summary(self.scenario, self.params, self.rate_hz, self.outcome, self.time_s, self.min_clearance_m,
-                            self.path_length_m, self.rows, self.switches(), self.records)
+                            self.path_length_m, self.rows, self.switches(), self.records, self.collision,
+                            self.mover_gaps)
 
 
 def work_summary(records: list[Record]) -> dict[str, Any] | None:
@@ -95,9 +100,39 @@ def work_summary(records: list[Record]) -> dict[str, Any] | None:
             "at_max_by_part": dict(zip(WORK_PARTS, worst[2]))}
 
 
+#: cornered ticks this far apart (s) are one episode (the supervisor may let go between them)
+CORNERED_EPISODE_GAP_S = 0.5
+
+
+def mover_summary(records: list[Record], period_s: float) -> dict[str, Any] | None:
+    """What the supervisor did for movers over a run (None when the perception never followed one):
+    the time it held the robot (yield, evade, cornered) and the times it was cornered (stopped with
+    no way out: a contact that comes then finds the robot at rest)."""
+    from firmware_py.core import supervisor as sv
+    if not any(r.n_movers for r in records):
+        return None
+    held = {name: 0 for name in sv.NAMES[1:]}
+    cornered_events = 0
+    last_cornered = -math.inf
+    for r in records:
+        if r.supervisor != sv.GO:
+            held[sv.NAMES[r.supervisor]] += 1
+        if r.supervisor == sv.CORNERED:
+            if (r.tick - last_cornered) * period_s > CORNERED_EPISODE_GAP_S:
+                cornered_events += 1        # a new episode: not cornered for a while before it
+            last_cornered = r.tick
+    return {"followed_max": max(r.n_movers for r in records),
+            "ticks_followed": sum(1 for r in records if r.n_movers),
+            **{f"{k}_s": round(v * period_s, 6) for k, v in held.items()},
+            "held_s": round(sum(held.values()) * period_s, 6),
+            "cornered_events": cornered_events}
+
+
 def make_summary(scenario: Scenario, params: Params, rate_hz: float, outcome: str, time_s: float,
                  min_clearance_m: float, path_length_m: float, rows: list[tuple],
-                 switches: list[dict[str, Any]], records: list[Record] | None = None) -> dict[str, Any]:
+                 switches: list[dict[str, Any]], records: list[Record] | None = None,
+                 collision: dict[str, Any] | None = None,
+                 mover_gaps: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     last = rows[-1] if rows else None
     final_d = math.hypot(last[1] - scenario.target[0], last[2] - scenario.target[1]) if last else None
     return {
@@ -113,14 +148,25 @@ def make_summary(scenario: Scenario, params: Params, rate_hz: float, outcome: st
         "perception": params.controller.perception,
         "t_min_s": params.t_min_s,
         "work_units": work_summary(records) if records else None,
+        "movers": mover_summary(records, 1.0 / rate_hz) if records else None,
+        #: what the robot touched: the mover's index (None: a static obstacle or wall), both speeds,
+        #: and whether the robot was at rest (|v| <= 0.02 m/s: the mover walked into it)
+        "collision": collision if outcome == "collision" else None,
+        "mover_gaps": mover_gaps or [],
         "switches": switches,
     }
 
 
-def trace_row(truth: tuple[float, float, float, float], r: Record) -> tuple:
-    """One trace.csv row: the plant's ground truth at tick k beside the controller's record of tick k."""
+def trace_row(truth: tuple[float, ...], r: Record) -> tuple:
+    """One trace.csv row: the plant's ground truth at tick k beside the controller's record of tick k,
+    then each mover's true position at the same instant (``mover{i}_x_m``, ``mover{i}_y_m``)."""
     return (truth[0], truth[1], truth[2], truth[3], r.mode.name, r.V, r.k1, r.v_m_s, r.omega_rad_s, r.w_left_rad_s,
-            r.w_right_rad_s, r.theta_tilde, r.active_obstacle, int(r.events), int(r.saturated), r.x_m, r.y_m)
+            r.w_right_rad_s, r.theta_tilde, r.active_obstacle, int(r.events), int(r.saturated), r.x_m,
+            r.y_m) + tuple(truth[4:])
+
+
+def trace_columns(n_movers: int) -> tuple[str, ...]:
+    return TRACE_COLUMNS + tuple(f"mover{i}_{c}_m" for i in range(n_movers) for c in ("x", "y"))
 
 
 def run_closed_loop(scenario: Scenario, params: Params, rate_hz: float = 100.0,
@@ -182,10 +228,12 @@ def run_closed_loop(scenario: Scenario, params: Params, rate_hz: float = 100.0,
             _audit_base(layer, plant, k * period, run)
         if collided:
             run.outcome, run.time_s = "collision", (k + 1) * period
+            run.collision = plant.contact.as_dict() if plant.contact is not None else None
             run.rows.append(trace_row(plant.truth[-1], rec))   # the contact pose, beside the last command's record
             break
     run.records = ctrl.records
     run.min_clearance_m, run.path_length_m = plant.min_clearance_m, plant.path_length_m
+    run.mover_gaps = plant.mover_gaps()
     if layer is not None:
         run.faults = {**layer.summary(), "controller": ctrl.summary(), "base": plant.base.summary()}
     return run
@@ -223,6 +271,7 @@ def format_value(v: Any) -> str:
 
 
 def trace_csv(rows: list[tuple]) -> str:
-    lines = [",".join(TRACE_COLUMNS)]
+    n_movers = (len(rows[0]) - len(TRACE_COLUMNS)) // 2 if rows else 0
+    lines = [",".join(trace_columns(n_movers))]
     lines.extend(",".join(format_value(v) for v in r) for r in rows)
     return "\n".join(lines) + "\n"

@@ -102,7 +102,7 @@ def test_incremental_fit_sums_equal_a_fresh_pass_over_the_kept_points():
     pts, cells, sums = (), (), None
     for _ in range(200):
         new = [(1.0 + rng.uniform(-0.5, 0.5), -2.0 + rng.uniform(-0.5, 0.5)) for _ in range(rng.randint(1, 6))]
-        pts, cells, added, evicted = _add_points(pts, cells, new, 48)
+        pts, cells, added, evicted, _, _ = _add_points(pts, cells, new, 48)
         sums = point_sums(pts, pts[0]) if sums is None else add_sums(add_sums(sums, added, 1.0), evicted, -1.0)
     fresh = point_sums(pts, sums[:2])
     assert len(pts) == 48 and sums[2] == 48

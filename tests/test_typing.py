@@ -10,7 +10,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 CORE = [f"core/{m}" for m in ("step.py", "perception.py", "control_law.py", "avoidance", "selection.py", "route.py",
                                "attraction.py", "gain.py", "geometry.py", "kinematics.py", "odometry.py",
-                               "telemetry.py", "frozen.py", "work.py")] + ["params.py"]
+                               "telemetry.py", "frozen.py", "work.py", "motion.py", "supervisor.py")] + ["params.py"]
 
 
 def test_core_type_checks(tmp_path):

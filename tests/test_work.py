@@ -51,7 +51,9 @@ def test_a_plan_larger_than_its_budget_spans_ticks_and_a_tiny_budget_still_ends_
     """hard 10011 at 20 Hz reaches a dead end and plans. With a budget of 500 units a tick, that plan
     needs many ticks, none over budget + one atomic step; the run ends by its own time limit or
     outcome, never hangs, and the robot kept moving under what bounds it (no collision)."""
-    params, run = _run("hard:10011", 20.0, route_work_per_s=10_000.0)
+    # movers off: the static perception this world's dead end was found with (with motion perception
+    # its hits are fitted differently and the robot gets through without one)
+    params, run = _run("hard:10011", 20.0, route_work_per_s=10_000.0, movers=False)
     route_ticks = [r.work[ROUTE] for r in run.records if r.work and r.work[ROUTE] > 0]
     assert len(route_ticks) >= 10                      # the plan ran over many ticks
     assert max(route_ticks) <= 500 + _atomic(params)

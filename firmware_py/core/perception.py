@@ -37,9 +37,11 @@ if cython.compiled:
 else:
     from math import sqrt
 
+from firmware_py.core import motion as motion_mod
 from firmware_py.core.avoidance.shapes import Shape
 from firmware_py.core.frozen import frozen
-from firmware_py.core.geometry import Circle, Pose
+from firmware_py.core.motion import Motion
+from firmware_py.core.geometry import Circle, Pose, wrap_angle
 from firmware_py.params import ControllerParams, RobotGeometry
 
 _PRIOR_WEIGHT = 1e-3   # in units of "one hit point"; regularises only the degenerate short-arc case
@@ -59,6 +61,30 @@ class Track:
     sums: tuple[float, ...] = ()              #: the points' fit statistics (see point_sums)
     #: (x1, y1, x2, y2) when the points lie on a line: a wall (avoided as a segment, not a circle)
     segment: tuple[float, float, float, float] | None = None
+    #: the tick each point was seen at (parallel to ``points``): the history a velocity is fitted to
+    ticks: tuple[int, ...] = ()
+    #: a mover's constant-velocity estimate (``motion.Motion``), None for a static track
+    motion: Motion | None = None
+    #: the last tick its history was tested for motion (``_motion_check``); -1: never
+    checked_tick: int = -1
+    #: the beam that saw each point (parallel to ``points``): one beam's hits on a line along itself
+    #: are something that moved along it, not a wall
+    beams: tuple[int, ...] = ()
+    #: the last tick this young static track's new hits lay where a beam had passed freely before
+    #: (something came in: possibly a mover not yet known as one; the supervisor's brake zone
+    #: treats it as one at ``mover_max_speed_m_s``); -1: never
+    suspect_tick: int = -1
+
+    @property
+    def moving(self) -> bool:
+        """A mover: walls and fitted segments never are."""
+        return self.motion is not None
+
+    @property
+    def velocity(self) -> tuple[float, float]:
+        """(vx, vy) in m/s: (0, 0) for a static track."""
+        m = self.motion
+        return (0.0, 0.0) if m is None else (m.vx, m.vy)
 
     @functools.cached_property
     def shape(self) -> Circle | Shape:
@@ -272,22 +298,30 @@ def _cell(p: tuple[float, float]) -> tuple[int, int]:
 
 
 def _add_points(old: tuple[tuple[float, float], ...], old_cells: tuple[tuple[int, int], ...],
-                new: list[tuple[float, float]], cap: int) -> tuple[tuple, tuple, list, list]:
+                new: list[tuple[float, float]], cap: int, old_ticks: tuple[int, ...] = (),
+                new_ticks: int | tuple[int, ...] = 0, old_beams: tuple[int, ...] = (),
+                new_beams: tuple[int, ...] = ()) -> tuple[tuple, tuple, list, list, tuple, tuple]:
     """Append the hits that fall in a 5 mm grid cell not yet occupied; keep the most recent ``cap``.
-    Returns (points, cells, added, evicted)."""
+    ``old_ticks`` / ``new_ticks``: when each was seen (one tick for all new ones, or one each);
+    ``old_beams`` / ``new_beams``: by which beam (-1: not known). Returns (points, cells, added,
+    evicted, ticks, beams)."""
     seen = set(old_cells)
     pts, cells = list(old), list(old_cells)
+    ticks = list(old_ticks) if len(old_ticks) == len(old) else [0] * len(old)
+    beams = list(old_beams) if len(old_beams) == len(old) else [-1] * len(old)
     added = []
-    for p in new:
+    for i, p in enumerate(new):
         c = _cell(p)
         if c not in seen:
             seen.add(c)
             pts.append(p)
             cells.append(c)
+            ticks.append(new_ticks if isinstance(new_ticks, int) else new_ticks[i])
+            beams.append(new_beams[i] if len(new_beams) == len(new) else -1)
             added.append(p)
     if len(pts) > cap:
-        return tuple(pts[-cap:]), tuple(cells[-cap:]), added, pts[:-cap]
-    return tuple(pts), tuple(cells), added, []
+        return tuple(pts[-cap:]), tuple(cells[-cap:]), added, pts[:-cap], tuple(ticks[-cap:]), tuple(beams[-cap:])
+    return tuple(pts), tuple(cells), added, [], tuple(ticks), tuple(beams)
 
 
 def _clusters(hits: list[tuple[int, float, float]], n_beams: int, gap_m: float) -> list[list[tuple[float, float]]]:
@@ -359,6 +393,36 @@ def near_points(prev: tuple[tuple[float, float], ...], prev_cells: tuple[tuple[i
     return tuple(out), tuple(out_cells)
 
 
+#: a hit this near a mover's trail (beyond its radius) is taken as the mover's
+TRAIL_MARGIN_M = 0.03
+
+
+def outside_trails(points: tuple[tuple[float, float], ...], cells: tuple[tuple[int, int], ...], movers,
+                   robot_radius_m: float = 0.0) -> tuple[tuple[tuple[float, float], ...], tuple[tuple[int, int], ...]]:
+    """The points (and their cells) that lie on no mover's trail: the band its disc swept from where it
+    was first seen to move to where it is now. A static surface cannot be where a mover walked, so
+    what lies there was the mover (hits kept from before it was known to move)."""
+    segs = [(t.motion.x0, t.motion.y0, t.circle.x, t.circle.y, t.circle.radius + TRAIL_MARGIN_M) for t in movers]
+    keep_p, keep_c = [], []
+    for p, cl in zip(points, cells):
+        px, py = p
+        on = False
+        for x0, y0, x1, y1, r in segs:
+            ex, ey = x1 - x0, y1 - y0
+            l2 = ex * ex + ey * ey
+            u = 0.0 if l2 <= 0.0 else max(0.0, min(1.0, ((px - x0) * ex + (py - y0) * ey) / l2))
+            dx, dy = px - (x0 + u * ex), py - (y0 + u * ey)
+            if dx * dx + dy * dy < r * r:
+                on = True
+                break
+        if not on:
+            keep_p.append(p)
+            keep_c.append(cl)
+    if len(keep_p) == len(points):
+        return points, cells
+    return tuple(keep_p), tuple(keep_c)
+
+
 @cython.locals(x=cython.double, y=cython.double, reach=cython.double, px=cython.double, py=cython.double)
 def _is_near(t: Track, x: float, y: float, reach: float) -> bool:
     for px, py in t.points:
@@ -370,12 +434,19 @@ def _is_near(t: Track, x: float, y: float, reach: float) -> bool:
 @cython.locals(hx=cython.double, hy=cython.double, gate=cython.double, extend_m=cython.double,
                best_err=cython.double, cx=cython.double, cy=cython.double, cr=cython.double, dx=cython.double,
                dy=cython.double, err=cython.double)
-def _associate(hx: float, hy: float, circles, walls, gate: float, extend_m: float) -> int:
-    """The track a hit belongs to (the one nearest it, within ``gate``), or -1."""
+def _associate(hx: float, hy: float, circles, walls, gate: float, extend_m: float, movers=()) -> int:
+    """The track a hit belongs to (the one nearest it, within ``gate``), or -1. ``movers``: (id, x, y,
+    radius, slack) of the movers at their predicted places, the slack (m) their estimate's
+    uncertainty: a hit that far off a mover's predicted surface is still as near as one on it."""
     best, best_err = -1, gate
     for tid, cx, cy, cr in circles:
         dx, dy = hx - cx, hy - cy
         err = abs(sqrt(dx * dx + dy * dy) - cr)
+        if err < best_err:
+            best, best_err = tid, err
+    for tid, cx, cy, cr, slack in movers:
+        dx, dy = hx - cx, hy - cy
+        err = max(0.0, abs(sqrt(dx * dx + dy * dy) - cr) - slack)
         if err < best_err:
             best, best_err = tid, err
     for tid, sg in walls:
@@ -388,48 +459,118 @@ def _associate(hx: float, hy: float, circles, walls, gate: float, extend_m: floa
 def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tuple[float, ...],
                   robot: RobotGeometry, c: ControllerParams, tick: int, period_s: float,
                   keep_id: int | tuple[int, ...] = -1, work=None) -> tuple[tuple[Track, ...], int]:
-    """One perception update: associate hits to tracks, start tracks from new clusters, merge, expire.
-    ``keep_id``: the track(s) being orbited (a group's members), never forgotten."""
+    """One perception update (``perceive``) as (tracks, next id)."""
+    p = perceive(tracks, next_id, pose, ranges_m, robot, c, tick, period_s, keep_id, work)
+    return p.tracks, p.next_id
+
+
+@frozen
+class Perceived:
+    """What one scan made of the world: the tracks, the next track id, the hits that belong to no
+    mover (what the route memory may keep: a mover's hits are no lasting obstacle), and the points
+    free space refuted (their cells leave the route memory)."""
+
+    tracks: tuple[Track, ...]
+    next_id: int
+    static_hits: tuple[tuple[float, float], ...]
+    vacated: tuple[tuple[float, float], ...] = ()
+
+
+def perceive(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tuple[float, ...],
+             robot: RobotGeometry, c: ControllerParams, tick: int, period_s: float,
+             keep_id: int | tuple[int, ...] = -1, work=None, history=()) -> Perceived:
+    """One perception update: associate hits to tracks (a mover's at its predicted place, first),
+    follow the movers, start tracks from new clusters, test static circle tracks for motion (a
+    mover found drops the static fragments of its trail), merge, expire. ``keep_id``: the track(s)
+    being orbited (a group's members), never forgotten. ``history``: the recent scans' beams (a
+    motion must agree with them: ``motion.contradictions``). With ``c.movers`` off nothing of the motion
+    runs and the static perception is what it always was."""
     keep = (keep_id,) if isinstance(keep_id, int) else keep_id
     hits = hit_points(pose, ranges_m, robot)
+    movers_on = c.movers
     assigned: dict[int, list[tuple[int, float, float]]] = {}
     free: list[tuple[int, float, float]] = []
-    circles = [(t.id, t.circle.x, t.circle.y, t.circle.radius) for t in tracks if t.segment is None]
+    preds: dict[int, Motion] = {}
+    mcircles = []
+    circles = []
+    for t in tracks:
+        if t.segment is not None:
+            continue
+        if t.motion is not None:
+            m = motion_mod.predict(t.motion, tick, period_s, c.mover_accel_m_s2)
+            preds[t.id] = m
+            mcircles.append((t.id, m.x, m.y, t.circle.radius, min(MOVER_SLACK_MAX_M, 2.0 * motion_mod.position_sigma(m))))
+        else:
+            circles.append((t.id, t.circle.x, t.circle.y, t.circle.radius))
     walls = [(t.id, t.segment) for t in tracks if t.segment is not None]
-    units = len(hits) * (len(circles) + len(walls))        # each hit against each track
+    units = len(hits) * (len(circles) + len(walls) + len(mcircles))        # each hit against each track
     for h in hits:
-        best = _associate(h[1], h[2], circles, walls, c.associate_gate_m, c.wall_extend_m)
+        # a mover at its predicted place with the slack of its uncertainty: the nearest surface wins
+        best = _associate(h[1], h[2], circles, walls, c.associate_gate_m, c.wall_extend_m, mcircles)
         if best >= 0:
             assigned.setdefault(best, []).append(h)
         else:
             free.append(h)
     out: list[Track] = []
     viewer = (pose.x, pose.y)
+    mover_hits: set[int] = set()
+    gone: list[tuple[float, float]] = []
+    started: list[Track] = []
     for t in tracks:
         new_h = assigned.get(t.id)
+        if t.id in preds:
+            if new_h:
+                mover_hits.update(h[0] for h in new_h)
+            nt = _follow(t, preds[t.id], new_h, tick, c, period_s)
+            units += len(new_h) if new_h else 0
+            if nt is not None:
+                out.append(nt)
+            continue
+        if new_h and movers_on and t.segment is None:
+            # an established circle (many hits over a second, fitting it to a centimetre) takes only
+            # hits on its surface: one 3 cm or more off it is another surface (a person brushing past
+            # a pillar), which starts its own track instead of bending the pillar's circle
+            off = [h for h in new_h if _residual(t.circle, h[1], h[2]) > ESTABLISHED_GATE_M]
+            if off and _established(t, tick, period_s):
+                free.extend(off)
+                new_h = [h for h in new_h if h not in off]
         if new_h:
             new = [(hx, hy) for _, hx, hy in new_h]
-            pts, cells, added, evicted = _add_points(t.points, t.cells, new, c.track_points_max)
+            pts, cells, added, evicted, ticks, beams = _add_points(t.points, t.cells, new, c.track_points_max,
+                                                                   t.ticks, tick, t.beams, tuple(h[0] for h in new_h))
             if not added:   # seen again, nothing new: no refit
-                out.append(Track(t.id, t.circle, t.points, tick, t.cells, t.sums, t.segment))
+                out.append(Track(t.id, t.circle, t.points, tick, t.cells, t.sums, t.segment, t.ticks, None,
+                                 t.checked_tick, t.beams, t.suspect_tick))
                 continue
             sums = add_sums(add_sums(t.sums, added, 1.0), evicted, -1.0) if t.sums else point_sums(pts, pts[0])
-            fit = _refit(t.id, pts, cells, sums, t, tick, c, viewer)
+            fit = _refit(t.id, pts, cells, sums, t, tick, c, viewer, ticks, beams=beams)
             units += len(pts) * _GN_ITERATIONS       # a refit: at most a fit's iterations over its points
             if _round(fit, viewer) and not _round(t, viewer):
                 # these hits would bend the track's circle round the robot: they are another
                 # surface (start their own tracks); the track keeps its fit
                 free.extend(new_h)
-                out.append(Track(t.id, t.circle, t.points, tick, t.cells, t.sums, t.segment))
+                out.append(Track(t.id, t.circle, t.points, tick, t.cells, t.sums, t.segment, t.ticks, None,
+                                 t.checked_tick, t.beams, t.suspect_tick))
                 continue
+            young = len(fit.ticks) == len(fit.points) and fit.ticks and (tick - min(fit.ticks)) * period_s < 1.0
+            if movers_on and fit.segment is None and (young or (tick - fit.checked_tick) * period_s >= MOTION_CHECK_S):
+                mv = _motion_check(fit, tick, c, period_s, viewer, history, robot.sensor_frames)
+                units += len(fit.points) * motion_mod.CV_ITERATIONS * 2 + sum(len(r) for _, _, r in history)
+                if mv.motion is not None:
+                    mover_hits.update(h[0] for h in new_h)
+                    gone.extend(p for p in fit.points if p not in mv.points)
+                    started.append(mv)
+                fit = mv
             out.append(fit)
         else:
             out.append(t)
     free.sort()     # beam order, for clustering neighbouring beams
     pending = list(_line_runs(_clusters(free, len(robot.sensor_poses), c.cluster_gap_m), c, viewer))
+    beam_of = {(hx, hy): i for i, hx, hy in free}
     while pending:
         cluster = pending.pop(0)
-        pts, cells, _, _ = _add_points((), (), cluster, c.track_points_max)
+        pts, cells, _, _, ticks, beams = _add_points((), (), cluster, c.track_points_max, (), tick, (),
+                                                     tuple(beam_of.get(p, -1) for p in cluster))
         guess = initial_circle(pts, viewer, c.obstacle_radius_default_m)
         sums = point_sums(pts, pts[0])
         seg = _as_wall(pts, sums, c, viewer)
@@ -440,21 +581,330 @@ def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m:
             # corner, or hits all round the robot joined beam to beam); split it at its farthest hit
             pending[:0] = _split_at_farthest(cluster, viewer)
             continue
-        out.append(Track(next_id, circle, pts, tick, cells, sums, seg))
+        link = _young_suspect_near(out, circle, tick, period_s, c) if movers_on and seg is None else None
+        if link is not None:
+            # the same mover seen by the next beam: it joins the young suspect it came from, so its
+            # history spans two directions (one beam alone cannot tell a crossing motion)
+            i, t = link
+            pts2, cells2, _, _, ticks2, beams2 = _add_points(t.points, t.cells, list(pts), c.track_points_max, t.ticks,
+                                                             ticks, t.beams, beams)
+            fit = _refit(t.id, pts2, cells2, point_sums(pts2, pts2[0]), t, tick, c, viewer, ticks2, beams=beams2)
+            mv = _motion_check(fit, tick, c, period_s, viewer, history, robot.sensor_frames)
+            units += len(pts2) * (motion_mod.CV_ITERATIONS * 2 + _GN_ITERATIONS)
+            if mv.motion is not None:
+                gone.extend(p for p in fit.points if p not in mv.points)
+                started.append(mv)
+            out[i] = mv
+            continue
+        out.append(Track(next_id, circle, pts, tick, cells, sums, seg, ticks, None, tick, beams))
         next_id += 1
+    if movers_on and history:
+        out = [_suspected(t, tick, period_s, history, robot.sensor_frames) for t in out]
+    if started:
+        # the static fragments of a new mover's trail (its hits that started tracks of their own
+        # before it was known to move) go with it
+        out, frag = _drop_fragments(out, started)
+        gone.extend(frag)
+        units += len(out) * len(started)
     units += len(out) * len(out) * 2                    # the merge's pair tests (at least one pass)
     out = _merge(out, c, keep, viewer)
     if work is not None:
         work.perception += units
     memory_ticks = c.obstacle_memory_s / period_s
+    mover_ticks = c.mover_memory_s / period_s
     reach = near_reach_m(robot, c)
-    return tuple(t for t in out if t.id in keep or tick - t.last_seen_tick <= memory_ticks
-                 or _is_near(t, pose.x, pose.y, reach)), next_id
+    kept = tuple(t for t in out if ((tick - t.last_seen_tick <= mover_ticks) if t.motion is not None else (
+        t.id in keep or tick - t.last_seen_tick <= memory_ticks or _is_near(t, pose.x, pose.y, reach))))
+    static_hits = tuple((hx, hy) for i, hx, hy in hits if i not in mover_hits) if mover_hits else \
+        tuple((hx, hy) for _, hx, hy in hits)
+    return Perceived(kept, next_id, static_hits, tuple(gone))
+
+
+#: an established circle track takes hits this near its surface only (m); see ``_established``
+ESTABLISHED_GATE_M = 0.03
+
+
+def _residual(circle: Circle, x: float, y: float) -> float:
+    return abs(math.hypot(x - circle.x, y - circle.y) - circle.radius)
+
+
+def _established(t: Track, tick: int, period_s: float) -> bool:
+    """A static circle track seen for a second or more, with a dozen hits or more that its circle
+    fits to 1 cm RMS: its surface is known, and a hit several centimetres off it is not on it."""
+    n = len(t.points)
+    if t.segment is not None or n < 12 or len(t.ticks) != n or (tick - min(t.ticks)) * period_s < 1.0:
+        return False
+    return _rms(t) <= 0.01
+
+
+def _rms(t: Track) -> float:
+    """The RMS distance of a circle track's points from its circle."""
+    if not t.points:
+        return 0.0
+    return math.sqrt(sum(_residual(t.circle, px, py) ** 2 for px, py in t.points) / len(t.points))
+
+
+#: how long a mover's hits stay its points (s): its recent surface, not its trail
+MOVER_POINTS_S = 0.1
+#: a mover's starting uncertainty: position (m), velocity (m/s), radius (m)
+_P0_POS_M, _P0_VEL_M_S, _P0_R_M = 0.03, 0.15, 0.05
+#: ... and its velocity across the beam when one beam alone saw it (m/s)
+_P0_VEL_ACROSS_M_S = 0.7
+#: a static circle track's history is tested for motion at most this often (s)
+MOTION_CHECK_S = 0.1
+#: a mover takes hits this far (at most) beyond its predicted surface, for its uncertainty (m)
+MOVER_SLACK_MAX_M = 0.4
+#: a manoeuvre widens a mover's estimate by these (position m, velocity m/s)
+MANOEUVRE_POS_M, MANOEUVRE_VEL_M_S = 0.1, 1.0
+#: the motion test: a constant velocity must explain the window's hits to this RMS (m), and the
+#: static circle must explain them markedly worse (twice the RMS, plus this)
+MOVER_FIT_RMS_M = 0.015
+MOVER_STATIC_EXCESS_M = 0.005
+#: ... over at least this many hits spanning at least this long (s)
+MOVER_MIN_POINTS, MOVER_MIN_SPAN_S = 6, 0.12
+#: one beam's hits are evidence of motion only while the robot turned less than this (rad)
+ONE_BEAM_TURN_RAD = 0.15
+#: a mover's radius is kept within these (a person, a trolley, a small robot)
+MOVER_RADIUS_MIN_M, MOVER_RADIUS_MAX_M = 0.2, 0.6
+
+
+def _follow(t: Track, m: Motion, new_h, tick: int, c: ControllerParams, period_s: float) -> Track | None:
+    """A mover's track after this scan: its estimate updated by each hit (the prediction when none
+    fits), static again after ``mover_still_s`` slower than ``mover_still_m_s``."""
+    used: list[tuple[float, float]] = []
+    rejected = []
+    for _, hx, hy in new_h or ():
+        u = motion_mod.update(m, hx, hy, c.mover_sigma_m)
+        if u is not None:
+            m = u
+            used.append((hx, hy))
+        else:
+            rejected.append((hx, hy))
+    if rejected and not used:
+        # its hits are where its surface is, not where the constant velocity put it: a manoeuvre
+        # (a turn, a stop, a step back); the estimate is widened and the hits tried again, so the
+        # track follows the person instead of coasting on and leaving its hits to a new static track
+        m = motion_mod.widened(m, MANOEUVRE_POS_M, MANOEUVRE_VEL_M_S)
+        for hx, hy in rejected:
+            u = motion_mod.update(m, hx, hy, c.mover_sigma_m)
+            if u is not None:
+                m = u
+                used.append((hx, hy))
+    if m.r < MOVER_RADIUS_MIN_M or m.r > MOVER_RADIUS_MAX_M:
+        m = Motion(m.x, m.y, m.vx, m.vy, min(max(m.r, MOVER_RADIUS_MIN_M), MOVER_RADIUS_MAX_M), m.P, m.tick,
+                   m.x0, m.y0, m.since_tick, m.still_tick)
+    r = m.r
+    if not used:
+        return Track(t.id, Circle(m.x, m.y, r), t.points, t.last_seen_tick, t.cells, t.sums, None, t.ticks, m,
+                     t.checked_tick, t.beams)
+    still = m.still_tick
+    if m.speed < c.mover_still_m_s:
+        still = tick if still < 0 else still
+    else:
+        still = -1
+    keep_t = tick - MOVER_POINTS_S / period_s
+    keep_i = [i for i, k in enumerate(t.ticks) if k >= keep_t]
+    pts = tuple(t.points[i] for i in keep_i)
+    tks = tuple(t.ticks[i] for i in keep_i)
+    bms = tuple(t.beams[i] for i in keep_i) if len(t.beams) == len(t.points) else ()
+    pts_t, cells, _, _, ticks, beams = _add_points(pts, tuple(_cell(p) for p in pts), used, c.track_points_max,
+                                                   tks, tick, bms)
+    sums = point_sums(pts_t, pts_t[0])
+    circle = Circle(m.x, m.y, r)
+    if still >= 0 and (tick - still) * period_s >= c.mover_still_s:
+        return Track(t.id, circle, pts_t, tick, cells, sums, None, ticks, None, tick, beams)   # it stopped
+    m = Motion(m.x, m.y, m.vx, m.vy, m.r, m.P, m.tick, m.x0, m.y0, m.since_tick, still)
+    return Track(t.id, circle, pts_t, tick, cells, sums, None, ticks, m, t.checked_tick, beams)
+
+
+def _motion_check(t: Track, tick: int, c: ControllerParams, period_s: float,
+                  viewer: tuple[float, float] = (0.0, 0.0), history=(), sensor_frames=None) -> Track:
+    """A static circle track tested for motion: its hits of the last ``mover_window_s`` fitted by a
+    circle whose centre moves at a constant velocity (``motion.cv_fit``: centre, velocity and radius
+    together, so a radius guessed wrong is not read as motion) and by a static one. A mover when the
+    moving circle explains the hits to ``MOVER_FIT_RMS_M``, the static one markedly worse, and the
+    speed is at least ``mover_min_speed_m_s``: then its Kalman filter starts from that fit and its
+    points are its latest hits. Otherwise the track, with the test's tick noted."""
+    same = Track(t.id, t.circle, t.points, t.last_seen_tick, t.cells, t.sums, None, t.ticks, None, tick, t.beams)
+    if len(t.ticks) != len(t.points):
+        return same
+    idx = [i for i, k in enumerate(t.ticks) if (tick - k) * period_s <= c.mover_window_s]
+    if len(idx) < MOVER_MIN_POINTS:
+        return same
+    taus = [(t.ticks[i] - tick) * period_s for i in idx]
+    tau0 = min(taus)
+    if -tau0 < MOVER_MIN_SPAN_S:
+        return same
+    pts = [t.points[i] for i in idx]
+    if len(t.beams) == len(t.points) and len({t.beams[i] for i in idx}) == 1 and history:
+        # one beam's hits: a motion only if that beam kept its direction (a turning robot sweeps one
+        # beam along standing surfaces, which looks like a surface sliding along the beam)
+        heads = {tk: th for tk, th, _ in history}
+        seen = [heads[t.ticks[i]] for i in idx if t.ticks[i] in heads]
+        if seen and max(abs(wrap_angle(a - seen[0])) for a in seen) > ONE_BEAM_TURN_RAD:
+            return same
+    # the radius's prior: the default obstacle's (a short arc, or one beam's hits, say little of it;
+    # the smeared static fit of a mover's history less)
+    r0 = min(max(c.obstacle_radius_default_m, MOVER_RADIUS_MIN_M), MOVER_RADIUS_MAX_M)
+    # from the centroids' velocity, the centre behind the newest hits (a static fit of a smeared
+    # history is no place to start from): Gauss-Newton from v = 0 stalls on a fast mover
+    v0 = motion_mod.centroid_velocity(pts, taus)
+    newest = [p for p, tau in zip(pts, taus) if tau == 0.0] or pts[-1:]
+    start = initial_circle(tuple(newest), viewer, r0)
+    moving = motion_mod.cv_fit(pts, taus, start.x, start.y, r0, v0=v0, w_r=motion_mod.W_R_MOVER)
+    if moving is None:
+        return same
+    x, y, vx, vy, r, rms = moving
+    if math.hypot(vx, vy) < c.mover_min_speed_m_s or rms > MOVER_FIT_RMS_M or \
+            not MOVER_RADIUS_MIN_M * 0.5 <= r <= MOVER_RADIUS_MAX_M * 1.5:
+        return same
+    static = motion_mod.cv_fit(pts, taus, t.circle.x, t.circle.y, min(max(t.circle.radius, MOVER_RADIUS_MIN_M),
+                                                                     MOVER_RADIUS_MAX_M), w_v=1e9)
+    if static is not None and static[5] < 2.0 * rms + MOVER_STATIC_EXCESS_M:
+        return same
+    if history and motion_mod.contradictions(x, y, vx, vy, r, tick, period_s, history) >= 2:
+        # beams passed freely where that motion puts it: the hits are of surfaces that stand (two
+        # obstacles swept by the beams of a turning robot, one after the other), not one that moves
+        return same
+    if history and sensor_frames is not None:
+        # and free space must say it moved: a beam looking the same way passed freely where one of
+        # its hits is, before it (something came in) or after it (what was hit has gone). Hits of
+        # two standing surfaces that no one circle explains fit a moving circle as well, never this
+        sel, dirs = _hit_dirs(t, idx, history, sensor_frames)
+        if motion_mod.conflicts([t.points[i] for i in sel], [t.ticks[i] for i in sel], dirs, history) < 1:
+            return same
+    # a short arc tells the radius poorly, and too small a radius is the unsafe error: it starts at
+    # no less than the default obstacle's (the filter refines it from hits seen from two sides)
+    r = min(max(r, c.obstacle_radius_default_m, MOVER_RADIUS_MIN_M), MOVER_RADIUS_MAX_M)
+    P0 = motion_mod.initial_P(_P0_POS_M, _P0_VEL_M_S, _P0_R_M)
+    if len(t.beams) == len(t.points) and len({t.beams[i] for i in idx}) == 1:
+        # one beam saw it: where it is across the beam, and how it moves across it, are unknown (a
+        # person crossing the beam and one coming along it give the same ranges for a while). The
+        # centre goes behind the newest hit along the beam (the nearest surface faces the robot), the
+        # motion along the beam stays, the motion across it is zero with the filter told how little
+        # that is known, and the next beam that finds the person corrects it
+        hx, hy = newest[-1]
+        ux, uy = hx - viewer[0], hy - viewer[1]
+        n = math.hypot(ux, uy) or 1.0
+        ux, uy = ux / n, uy / n
+        x, y = hx + r * ux, hy + r * uy
+        along = vx * ux + vy * uy
+        vx, vy = along * ux, along * uy
+        P0 = motion_mod.with_velocity_across(P0, ux, uy, _P0_VEL_ACROSS_M_S)
+    m = Motion(x, y, vx, vy, r, P0, tick, x + vx * tau0, y + vy * tau0, tick)
+    keep_t = tick - MOVER_POINTS_S / period_s
+    keep_i = [i for i, k in enumerate(t.ticks) if k >= keep_t]
+    pts_t = tuple(t.points[i] for i in keep_i)
+    return Track(t.id, Circle(x, y, r), pts_t, tick, tuple(_cell(p) for p in pts_t), point_sums(pts_t, pts_t[0]),
+                 None, tuple(t.ticks[i] for i in keep_i), m, tick,
+                 tuple(t.beams[i] for i in keep_i) if len(t.beams) == len(t.points) else ())
+
+
+#: a static track younger than this (s), with no more hits than this (a long-known obstacle being
+#: orbited keeps renewing its hits, and is no young track), whose new hits came into free space is a
+#: suspect
+SUSPECT_AGE_S = 0.6
+SUSPECT_MAX_POINTS = 16
+
+
+#: a new cluster joins a young suspect it could be (s since the suspect was last seen, at most)
+LINK_S = 0.5
+
+
+def _young_suspect_near(tracks: list[Track], circle: Circle, tick: int, period_s: float,
+                        c: ControllerParams) -> tuple[int, Track] | None:
+    """(index, track) of the young static circle track, marked a suspect of late, that a mover as
+    fast as ``mover_max_speed_m_s`` could have carried to ``circle`` since it was last seen; None."""
+    best = None
+    for i, t in enumerate(tracks):
+        if t.motion is not None or t.segment is not None or t.suspect_tick < 0 or \
+                (tick - t.suspect_tick) * period_s > LINK_S or (tick - t.last_seen_tick) * period_s > LINK_S or \
+                t.last_seen_tick == tick or len(t.ticks) != len(t.points) or not t.ticks or \
+                (tick - min(t.ticks)) * period_s >= SUSPECT_AGE_S:
+            continue
+        d = math.hypot(circle.x - t.circle.x, circle.y - t.circle.y)
+        reach = circle.radius + t.circle.radius + c.mover_max_speed_m_s * (tick - t.last_seen_tick) * period_s
+        if d <= reach and (best is None or d < best[0]):
+            best = (d, i, t)
+    return None if best is None else (best[1], best[2])
+
+
+def _hit_dirs(t: Track, idx, history, sensor_frames) -> tuple[list[int], list[tuple[float, float]]]:
+    """The points of ``idx`` whose beam direction the history knows, and those directions (world)."""
+    heads = {tk: th for tk, th, _ in history}
+    sel, dirs = [], []
+    for i in idx:
+        th = heads.get(t.ticks[i])
+        b = t.beams[i] if len(t.beams) == len(t.points) else -1
+        if th is None or not 0 <= b < len(sensor_frames):
+            continue
+        cy_, sy_ = sensor_frames[b][2], sensor_frames[b][3]
+        ct, st = math.cos(th), math.sin(th)
+        dirs.append((ct * cy_ - st * sy_, st * cy_ + ct * sy_))
+        sel.append(i)
+    return sel, dirs
+
+
+def _suspected(t: Track, tick: int, period_s: float, history, sensor_frames) -> Track:
+    """``t`` marked a suspect (``suspect_tick``) when it is a young static track (a circle, or a wall:
+    a mover swept by a turning robot's beams lines up like one) whose hits of this scan lie where a
+    beam looking the same way passed freely before: something came in."""
+    if t.motion is not None or len(t.ticks) != len(t.points) or not t.ticks or len(t.points) > SUSPECT_MAX_POINTS \
+            or (tick - min(t.ticks)) * period_s >= SUSPECT_AGE_S or t.last_seen_tick != tick:
+        return t
+    idx = [i for i, k in enumerate(t.ticks) if k == tick]
+    sel, dirs = _hit_dirs(t, idx, history, sensor_frames)
+    if not sel or motion_mod.conflicts([t.points[i] for i in sel], [t.ticks[i] for i in sel], dirs, history) < 1:
+        return t
+    return Track(t.id, t.circle, t.points, t.last_seen_tick, t.cells, t.sums, t.segment, t.ticks, None,
+                 t.checked_tick, t.beams, tick)
+
+
+def _on_trail(px: float, py: float, m: Motion, r: float) -> bool:
+    """Is (px, py) within r of the segment from where the mover was first seen to move to where it is?"""
+    ex, ey = m.x - m.x0, m.y - m.y0
+    l2 = ex * ex + ey * ey
+    u = 0.0 if l2 <= 0.0 else max(0.0, min(1.0, ((px - m.x0) * ex + (py - m.y0) * ey) / l2))
+    dx, dy = px - (m.x0 + u * ex), py - (m.y0 + u * ey)
+    return dx * dx + dy * dy < r * r
+
+
+def _drop_fragments(tracks: list[Track], movers: list[Track]) -> tuple[list[Track], list[tuple[float, float]]]:
+    """The tracks without the static circle tracks every point of which lies on a new mover's trail,
+    and those points."""
+    out: list[Track] = []
+    gone: list[tuple[float, float]] = []
+    for t in tracks:
+        if t.motion is None and t.segment is None and t.points and any(
+                all(_on_trail(px, py, mv.motion, mv.circle.radius + TRAIL_MARGIN_M) for px, py in t.points)  # type: ignore[arg-type]
+                for mv in movers):
+            gone.extend(t.points)
+            continue
+        out.append(t)
+    return out, gone
+
+
+def predicted(tracks: tuple[Track, ...], tick: int, period_s: float) -> tuple[Track, ...]:
+    """The tracks with each mover's circle where its estimate puts it at ``tick`` (between scans)."""
+    if not any(t.motion is not None for t in tracks):
+        return tracks
+    out = []
+    for t in tracks:
+        m = t.motion
+        if m is None or m.tick == tick:
+            out.append(t)
+            continue
+        dt = (tick - m.tick) * period_s
+        out.append(Track(t.id, Circle(m.x + m.vx * dt, m.y + m.vy * dt, t.circle.radius), t.points,
+                         t.last_seen_tick, t.cells, t.sums, None, t.ticks, m, t.checked_tick, t.beams))
+    return tuple(out)
 
 
 def _same(a: Track, b: Track, c: ControllerParams) -> bool:
     """Do two tracks describe one obstacle? Circles: a centre inside the other circle. A wall and
     another track: all the other's points on the wall's line, within a closed gap of its extent."""
+    if (a.motion is None) != (b.motion is None):
+        return False     # a mover passing a static obstacle is not part of it
     if a.segment is None and b.segment is None:
         return math.hypot(a.circle.x - b.circle.x, a.circle.y - b.circle.y) < max(a.circle.radius, b.circle.radius)
     w, o = (a, b) if a.segment is not None else (b, a)
@@ -462,6 +912,10 @@ def _same(a: Track, b: Track, c: ControllerParams) -> bool:
         return False
     return all(_wall_error(w.segment, px, py, c.wall_join_m) <= c.wall_tolerance_m * 2.0  # type: ignore[arg-type]
                for px, py in o.points)
+
+
+#: two circle tracks are not merged when the merged circle fits their points this much worse (RMS, m)
+MERGE_RMS_EXCESS_M = 0.02
 
 
 def _merge(tracks: list[Track], c: ControllerParams, keep: tuple[int, ...],
@@ -475,15 +929,28 @@ def _merge(tracks: list[Track], c: ControllerParams, keep: tuple[int, ...],
                 a, b = tracks[i], tracks[j]
                 if _same(a, b, c):
                     kept, drop = (b, a) if b.id in keep else (a, b)
-                    pts, cells, _, _ = _add_points(kept.points, kept.cells, list(drop.points), c.track_points_max)
+                    if a.motion is not None:
+                        # one mover followed twice: the older estimate stays
+                        kept, drop = (a, b) if a.motion.since_tick <= b.motion.since_tick else (b, a)  # type: ignore[union-attr]
+                        tracks[i] = kept
+                        del tracks[j]
+                        merged = True
+                        break
+                    pts, cells, _, _, ticks, beams = _add_points(
+                        kept.points, kept.cells, list(drop.points), c.track_points_max, kept.ticks,
+                        drop.ticks if len(drop.ticks) == len(drop.points) else 0, kept.beams, drop.beams)
                     sums = point_sums(pts, pts[0])
                     prev = kept if kept.segment is not None else drop if drop.segment is not None else kept
-                    t = _refit(kept.id, pts, cells, sums, prev, max(a.last_seen_tick, b.last_seen_tick), c, viewer)
+                    t = _refit(kept.id, pts, cells, sums, prev, max(a.last_seen_tick, b.last_seen_tick), c, viewer,
+                               ticks, max(a.checked_tick, b.checked_tick), beams)
+                    if c.movers and t.segment is None and a.segment is None and b.segment is None and \
+                            _rms(t) > max(_rms(a), _rms(b)) + MERGE_RMS_EXCESS_M:
+                        continue    # one circle fits the two far worse than each its own: two surfaces
                     if _round(t, viewer) and not (_round(a, viewer) or _round(b, viewer)):
                         continue    # one circle round the robot: two surfaces, not one obstacle
                     if t.segment is not None and drop.segment is not None and kept.segment is not None:
                         t = Track(t.id, t.circle, t.points, t.last_seen_tick, t.cells, t.sums,
-                                  _union(t.segment, drop.segment))
+                                  _union(t.segment, drop.segment), t.ticks, None, t.checked_tick, t.beams)
                     tracks[i] = t
                     del tracks[j]
                     merged = True
@@ -581,21 +1048,47 @@ def _mid(seg: tuple[float, float, float, float]) -> Circle:
 
 
 def _refit(tid: int, pts, cells, sums, prev: Track, tick: int, c: ControllerParams,
-           viewer: tuple[float, float]) -> Track:
+           viewer: tuple[float, float], ticks: tuple[int, ...] = (), checked: int | None = None,
+           beams: tuple[int, ...] = ()) -> Track:
     """A track's new fit: a wall when its points line up (keeping the extent seen), else a circle."""
-    seg = _as_wall(pts, sums, c, viewer, prev.segment is not None)
+    cf = prev.checked_tick if checked is None else checked
+    seg = None if (c.movers and _along_one_beam(pts, sums, beams, viewer)) else \
+        _as_wall(pts, sums, c, viewer, prev.segment is not None)
     if seg is not None:
         if prev.segment is not None:
             seg = _union(seg, prev.segment)
-        return Track(tid, _mid(seg), pts, tick, cells, sums, seg)
-    if prev.segment is not None and len(pts) >= 3:
+        return Track(tid, _mid(seg), pts, tick, cells, sums, seg, ticks, None, -1, beams,   # walls never move
+                     prev.suspect_tick)
+    if prev.segment is not None and len(pts) >= 3 and not (c.movers and _along_one_beam(pts, sums, beams, viewer)):
         # it was a wall; its newest points no longer line up (a corner, a post beside it): keep
         # the wall while the old extent explains most of the points, else become a circle
         fit = _line_fit(sums)
         if fit is not None and fit[4] <= 2.0 * c.wall_tolerance_m:
-            return Track(tid, prev.circle, pts, tick, cells, sums, prev.segment)
+            return Track(tid, prev.circle, pts, tick, cells, sums, prev.segment, ticks, None, -1, beams,
+                         prev.suspect_tick)
     guess = prev.circle if prev.segment is None else initial_circle(pts, viewer, c.obstacle_radius_default_m)
-    return Track(tid, fit_circle(pts, guess, c, sums), pts, tick, cells, sums)
+    return Track(tid, fit_circle(pts, guess, c, sums), pts, tick, cells, sums, None, ticks, None, cf, beams,
+                 prev.suspect_tick)
+
+
+#: one beam's hits on a line within this angle of the beam's direction (rad) are not a wall
+ALONG_BEAM_RAD = math.radians(25.0)
+
+
+def _along_one_beam(pts, sums, beams: tuple[int, ...], viewer: tuple[float, float]) -> bool:
+    """Do the points all come from one beam and lie on a line along it? A static surface cannot give
+    that (the nearest of them would hide the others from the beam): it is something that came
+    towards the robot, or went away from it, along the beam, and it is tested for motion as a circle
+    instead of being taken for a wall (a wall never moves)."""
+    if len(beams) != len(pts) or len(pts) < 3 or beams[0] < 0 or any(b != beams[0] for b in beams):
+        return False
+    fit = _line_fit(sums)
+    if fit is None:
+        return False
+    mx, my, ux, uy, _ = fit
+    dx, dy = mx - viewer[0], my - viewer[1]
+    n = math.hypot(dx, dy)
+    return n > 0.0 and abs(ux * dx + uy * dy) / n >= math.cos(ALONG_BEAM_RAD)
 
 
 def _round(t: Track, viewer: tuple[float, float]) -> bool:

@@ -60,6 +60,12 @@ def remember(seen: frozenset[Cell], points: Iterable[tuple[float, float]], cell_
     return seen | new if new else seen
 
 
+def forget(seen: frozenset[Cell], points: Iterable[tuple[float, float]], cell_m: float) -> frozenset[Cell]:
+    """``seen`` without the cells of ``points`` (hits free space refuted); the same object when none was in it."""
+    gone = {cell_of(x, y, cell_m) for x, y in points} & seen
+    return seen - gone if gone else seen
+
+
 def _offsets(inflate_m: float, cell_m: float) -> tuple[Cell, ...]:
     """Cell offsets whose centre lies within ``inflate_m`` + half a cell's diagonal of a hit's cell."""
     n = int(math.ceil(inflate_m / cell_m))

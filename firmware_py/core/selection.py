@@ -67,7 +67,30 @@ def _edge(o: Obstacle, x: float, y: float) -> float:
     return shapes.distance(s.vertices, x, y) - s.radius_m
 
 
-def _avoid(o: Obstacle, a: int, pose: Pose, x_t: float, y_t: float, events: Event) -> Behaviour:
+def frame_target(o: Obstacle, pose: Pose, x_t: float, y_t: float, params: Params) -> tuple[float, float]:
+    """The target as ``o`` sees it: itself for a static obstacle, ``limit_cycle.relative_target`` for
+    a mover (every test of the line robot -> target is then made in the mover's frame)."""
+    if not o.moving:
+        return x_t, y_t
+    c = params.controller
+    return limit_cycle.relative_target(pose.x, pose.y, x_t, y_t, o.vx, o.vy, c.v_max_m_s, c.mover_horizon_s)
+
+
+def _intrudes(o: Obstacle, pose: Pose, r_cl_m: float, v_ref: float) -> bool:
+    """``limit_cycle.intrudes``; for a mover, with the velocity relative to it (at ``v_ref``)."""
+    if not o.moving:
+        return limit_cycle.intrudes(pose, o.shape, r_cl_m)
+    s = o.shape
+    assert isinstance(s, Circle)
+    dx, dy = s.x - pose.x, s.y - pose.y
+    return math.hypot(dx, dy) < r_cl_m and \
+        dx * (v_ref * math.cos(pose.theta) - o.vx) + dy * (v_ref * math.sin(pose.theta) - o.vy) > 0.0
+
+
+def _avoid(o: Obstacle, a: int, pose: Pose, x_t: float, y_t: float, events: Event,
+           params: Params | None = None) -> Behaviour:
+    if params is not None:
+        x_t, y_t = frame_target(o, pose, x_t, y_t, params)
     if limit_cycle.passed_axis(pose, x_t, y_t, o.shape):
         return Behaviour(Mode.AVOIDANCE_REPULSIVE, o.id, a, Phase.REPULSIVE, events)
     return Behaviour(Mode.AVOIDANCE_ATTRACTIVE, o.id, a, Phase.ATTRACTIVE, events)
@@ -95,29 +118,34 @@ def select(pose: Pose, x_t: float, y_t: float, obstacles: tuple[Obstacle, ...], 
             continue
         is_active = avoiding and o.id == prev.active
         margin = 0.0 if is_active else hysteresis
-        intr = limit_cycle.intrudes(pose, o.shape, o.r_cl + c.xi_m)
-        if intr or limit_cycle.hinders(pose, x_t, y_t, o.shape, o.r_cl, margin):
+        intr = _intrudes(o, pose, o.r_cl + c.xi_m, c.v_max_m_s)
+        ox, oy = frame_target(o, pose, x_t, y_t, params)
+        if intr or limit_cycle.hinders(pose, ox, oy, o.shape, o.r_cl, margin):
             key = (not intr, edge, o.id)
             if is_active:
                 active_key = key
             if best is None or key < best:
                 best, best_o = key, o
     if best is None or best_o is None:
-        ev = Event.CONTROLLER_SWITCH if avoiding or prev.mode == Mode.SAFE_STOP else Event.NONE
+        ev = Event.CONTROLLER_SWITCH if avoiding or prev.mode in (Mode.SAFE_STOP, Mode.EVADE) else Event.NONE
         return Behaviour(Mode.ATTRACTION, events=ev)
     o = best_o
     if avoiding:
         if active_key is not None and active_key[0] <= best[0] and active_key[1] <= best[1] + c.hinder_hysteresis_m:
             o = obstacles_mod.find(obstacles, prev.active) or o
+        ox, oy = frame_target(o, pose, x_t, y_t, params)
         if o.id == prev.active:
-            if prev.phase == Phase.ATTRACTIVE and limit_cycle.passed_axis(pose, x_t, y_t, o.shape):
+            # a held for the whole episode (for a mover: the side chosen with the relative velocity
+            # stays latched while it is engaged)
+            if prev.phase == Phase.ATTRACTIVE and limit_cycle.passed_axis(pose, ox, oy, o.shape):
                 return Behaviour(Mode.AVOIDANCE_REPULSIVE, o.id, prev.a, Phase.REPULSIVE, Event.PHASE_SWITCH)
             return Behaviour(prev.mode, o.id, prev.a, prev.phase, Event.NONE)
         old = obstacles_mod.find(obstacles, prev.active)
-        a = -choose_direction(pose, x_t, y_t, o) if reverse else choose_direction(pose, x_t, y_t, o)
+        a = -choose_direction(pose, ox, oy, o) if reverse else choose_direction(pose, ox, oy, o)
         if old is not None and not limit_cycle.can_pass_between(old.shape, old.r_cl, o.shape, o.r_cl):
             a = prev.a
-        return _avoid(o, a, pose, x_t, y_t, Event.OBSTACLE_SWITCH)
-    a = -choose_direction(pose, x_t, y_t, o) if reverse else choose_direction(pose, x_t, y_t, o)
-    ev = Event.CONTROLLER_SWITCH if prev.mode in (Mode.ATTRACTION, Mode.SAFE_STOP) else Event.NONE
-    return _avoid(o, a, pose, x_t, y_t, ev)
+        return _avoid(o, a, pose, x_t, y_t, Event.OBSTACLE_SWITCH, params)
+    ox, oy = frame_target(o, pose, x_t, y_t, params)
+    a = -choose_direction(pose, ox, oy, o) if reverse else choose_direction(pose, ox, oy, o)
+    ev = Event.CONTROLLER_SWITCH if prev.mode in (Mode.ATTRACTION, Mode.SAFE_STOP, Mode.EVADE) else Event.NONE
+    return _avoid(o, a, pose, x_t, y_t, ev, params)

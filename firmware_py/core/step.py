@@ -27,7 +27,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from firmware_py.core import control_law, gain, kinematics, route
+from firmware_py.core import control_law, gain, kinematics, route, supervisor
 from firmware_py.core.attraction import omega_r_attraction, target_distance, theta_tilde_attraction
 from firmware_py.core.avoidance import limit_cycle
 from firmware_py.core.avoidance import obstacles as obstacles_mod
@@ -36,7 +36,8 @@ from firmware_py.core.frozen import frozen
 from firmware_py.core.geometry import Circle, Pose, wrap_angle
 from firmware_py.core.odometry import integrate_arc, update_odometry
 from firmware_py.params import Params
-from firmware_py.core.perception import Track, free_rays, hit_points, near_points, near_reach_m, oracle_tracks, update_tracks
+from firmware_py.core.perception import (Track, free_rays, hit_points, near_points, near_reach_m, oracle_tracks,
+                                        outside_trails, perceive, predicted)
 from firmware_py.core.selection import AVOIDING, Behaviour, select
 from firmware_py.core.telemetry import Event, Mode, Phase, Telemetry
 from firmware_py.core.work import Work
@@ -136,6 +137,12 @@ class ControllerState:
     route_memory: tuple | None = dataclasses.field(default=None, compare=False, repr=False)
     #: the straight-run continuations of ``near`` (``control_law.Continuations``): a cache, not state
     conts: control_law.Continuations | None = dataclasses.field(default=None, compare=False, repr=False)
+    #: the supervisor's last decision (``supervisor.Decision``): go on, yield, evade, cornered
+    sup: supervisor.Decision = supervisor.Decision()
+    #: the beams of the scans of the last ``mover_window_s`` as (tick, heading, free_rays): what a
+    #: motion is checked against (a beam cannot have passed through where a mover is said to have
+    #: been; one beam sweeping with the robot's turn is no evidence of motion)
+    rays_hist: tuple = ()
 
 
 @frozen
@@ -146,6 +153,9 @@ class StepResult:
     #: the step's work units by part (``work.PARTS``): its cost, counted the same on every machine
     work: tuple[int, ...] = (0, 0, 0, 0, 0)
 
+
+#: how long a young track's arrival in free space keeps it a suspect (s)
+SUSPECT_HOLD_S = 0.3
 
 #: what a route plan is for: the way out of a dead end, or the next sub-target after one was reached
 PLAN_NONE, PLAN_DEAD_END, PLAN_NEXT = 0, 1, 2
@@ -191,25 +201,41 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
 
     avoiding = state.mode in AVOIDING
     obstacles = state.obstacles
+    scanned = c.perception == "ranges" and inputs.ranges_m is not None
+    rays = free_rays(pose, inputs.ranges_m, robot) \
+        if scanned and inputs.ranges_m and (c.unseen_end_m > 0.0 or c.movers) else None
+    rays_hist = state.rays_hist
+    if rays is not None and c.movers:
+        keep_after = k - c.mover_window_s / period_s
+        rays_hist = tuple(e for e in rays_hist if e[0] >= keep_after) + ((k, pose.theta, rays),)
+    static_hits: tuple | None = None
+    vacated: tuple = ()
     if c.perception == "oracle":
         tracks, next_id = oracle_tracks(inputs.obstacles, k), state.next_track_id
     elif inputs.ranges_m is None:
-        tracks, next_id = state.tracks, state.next_track_id
+        # between scans: each mover where its estimate puts it now (the static tracks as they were)
+        tracks, next_id = predicted(state.tracks, k, period_s), state.next_track_id
     else:
         active = obstacles_mod.find(obstacles, state.active) if avoiding else None
-        tracks, next_id = update_tracks(state.tracks, state.next_track_id, pose, inputs.ranges_m, robot, c, k,
-                                        period_s, keep_id=active.members if active is not None else -1, work=work)
+        per = perceive(state.tracks, state.next_track_id, pose, inputs.ranges_m, robot, c, k, period_s,
+                       keep_id=active.members if active is not None else -1, work=work, history=rays_hist)
+        tracks, next_id, static_hits, vacated = per.tracks, per.next_id, per.static_hits, per.vacated
     seen = frozenset() if new_goal else state.seen   # the memory is a goal's: bounded by one exploration
     free = state.free
-    if c.unseen_end_m > 0.0 and inputs.ranges_m and c.perception == "ranges":
-        free = free[-1:] + (free_rays(pose, inputs.ranges_m, robot),)
-    if c.route and inputs.ranges_m is not None and c.perception == "ranges":
-        seen = route.remember(seen, [(x, y) for _, x, y in hit_points(pose, inputs.ranges_m, robot)], c.route_cell_m)
+    if rays is not None and c.unseen_end_m > 0.0:
+        free = free[-1:] + (rays,)
+    if c.route and scanned:
+        # what the route remembers: the hits of no mover (a person's are no lasting obstacle), less
+        # the hits free space has refuted since
+        hits = static_hits if static_hits is not None else [(x, y) for _, x, y in hit_points(pose, inputs.ranges_m, robot)]
+        seen = route.remember(seen, hits, c.route_cell_m)
+        if vacated:
+            seen = route.forget(seen, vacated, c.route_cell_m)
     if target is None:
         return _stopped(state, Mode.IDLE, pose, ticks, None, tracks, next_id, 0.0, obstacles, seen, work)
     if tracks is not state.tracks or new_goal or target != state.target or (tracks and not obstacles):
         obstacles = obstacles_mod.build(tracks, robot.robot_radius_m, c.epsilon_m, c.xi_m, c.terminal_clearance_m,
-                                        (target.x_m, target.y_m))
+                                        (target.x_m, target.y_m), c.mover_epsilon_m)
         work.obstacles += len(tracks) * (len(tracks) + 1) // 2
     d = target_distance(pose, target.x_m, target.y_m)
     if d <= target.radius_m or (state.mode == Mode.GOAL_REACHED and not new_goal):
@@ -310,8 +336,20 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     v_cap = control_law.clearance_speed_cap(pose.x, pose.y, pose.theta, [t.shape for t in tracks],
                                             robot.robot_radius_m, c.epsilon_m, c.v_max_m_s)
     near, near_cells = state.near, state.near_cells
-    if tracks is not state.tracks:
-        near, near_cells = near_points(near, near_cells, tracks, pose.x, pose.y, near_reach_m(robot, c), work)
+    movers = [t for t in tracks if t.motion is not None] if c.movers else []
+    # young tracks that came into free space: possibly movers not known as such yet (their brake
+    # zone is a fast mover's); a short memory of it, since a refit drops the mark
+    suspects = [t for t in tracks if t.suspect_tick >= 0 and (k - t.suspect_tick) * period_s <= SUSPECT_HOLD_S] \
+        if c.movers else []
+    if tracks is not state.tracks and (scanned or c.perception == "oracle"):
+        # the speed cap's evidence: static hits only (a mover is the supervisor's), and none of
+        # what a mover left where it has walked since it was first seen to move
+        if movers:
+            near, near_cells = outside_trails(near, near_cells, movers, robot.robot_radius_m)
+            statics = tuple(t for t in tracks if t.motion is None)
+        else:
+            statics = tracks
+        near, near_cells = near_points(near, near_cells, statics, pose.x, pose.y, near_reach_m(robot, c), work)
     point_stop = False
     conts = None
     if near:
@@ -325,6 +363,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         v_cap = min(v_cap, point_cap)
     t_min = params.t_min_s
     turning = False
+    moving_sp = False
     if beh.mode == Mode.ATTRACTION:
         theta_tilde = theta_tilde_attraction(pose, ax, ay)
         if escape and abs(theta_tilde) > c.escape_align_rad:
@@ -332,17 +371,50 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         else:
             v = min(control_law.linear_velocity(theta_tilde, d, c), v_cap)
         omega_r = omega_r_attraction(v, theta_tilde, d_aim)
-        sp = None
+        sp: tuple = ("t", ax, ay)
     else:
         o = obstacles_mod.find(obstacles, beh.active)
         assert o is not None   # select chose it from obstacles
         r_c = o.r_cl - c.xi_m if beh.phase == Phase.ATTRACTIVE else o.r_cl + c.xi_m
-        _, theta_tilde, omega_r_per_v = limit_cycle.setpoint(pose, o.shape, r_c, beh.a)
-        v = min(control_law.linear_velocity(theta_tilde, d, c), v_cap)
-        omega_r = v * omega_r_per_v
-        sp = (o.shape, r_c, beh.a)
+        if o.moving:
+            # the cycle in the mover's frame (limit_cycle.moving_setpoint); its rate over the period
+            # with the mover moved on is taken below
+            _, theta_tilde = limit_cycle.moving_setpoint(pose, o.shape, r_c, beh.a, o.vx, o.vy, c.v_max_m_s)
+            v = min(control_law.linear_velocity(theta_tilde, d, c), v_cap)
+            omega_r = 0.0
+            sp = ("m", o.shape, r_c, beh.a, o.vx, o.vy, k)
+            moving_sp = True
+        else:
+            _, theta_tilde, omega_r_per_v = limit_cycle.setpoint(pose, o.shape, r_c, beh.a)
+            v = min(control_law.linear_velocity(theta_tilde, d, c), v_cap)
+            omega_r = v * omega_r_per_v
+            sp = ("o", o.shape, r_c, beh.a)
         if o.terminal:
             t_min = o.epsilon_m / c.v_max_m_s
+    sup = supervisor.Decision()
+    if (movers or suspects) and c.supervisor:
+        sup = _supervise(pose, theta_tilde, v, state, movers, tracks, near, params, work, period_s, suspects)
+        if sup.state == supervisor.YIELD or sup.state == supervisor.CORNERED:
+            # yield (the way ahead is a mover's) or cornered (none is free): at rest; turning on
+            # the spot towards the set-point sweeps nothing
+            v = 0.0
+            if not moving_sp:
+                omega_r = 0.0 if sp[0] == "o" else omega_r_attraction(0.0, theta_tilde, d_aim)
+        elif sup.state == supervisor.EVADE:
+            heading = wrap_angle(sup.heading + math.pi) if sup.reverse else sup.heading
+            theta_tilde = wrap_angle(heading - pose.theta)
+            cap = _travel_cap(pose, sup.heading, tracks, near, free, conts, params, work)
+            v = min(c.v_max_m_s * max(0.0, math.cos(theta_tilde)), cap)
+            if sup.reverse:
+                v = -v
+            omega_r = 0.0
+            sp, moving_sp = ("e", heading), False
+            fresh = state.mode != Mode.EVADE or state.sup.heading != sup.heading or state.sup.reverse != sup.reverse
+            beh = Behaviour(Mode.EVADE, events=Event.CONTROLLER_SWITCH if fresh else Event.NONE)
+    if beh.mode != Mode.EVADE and prev_mode == Mode.EVADE and not int(beh.events) & _SWITCH_MASK:
+        beh = Behaviour(beh.mode, beh.active, beh.a, beh.phase, beh.events | Event.CONTROLLER_SWITCH)
+    if sup.state != supervisor.GO:
+        prog_best, prog_tick, prog_xy = d_aim, k, (pose.x, pose.y)   # yielding is no dead end
     V = 0.5 * theta_tilde * theta_tilde
 
     events = beh.events
@@ -357,19 +429,13 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         omega_w = kinematics.from_wheels(state.wheels[0], state.wheels[1], robot)[1]
         ad = gain.adapt(c, V_bs, V, t_min, period_s, theta_tilde, omega_w - omega_r)
         k1, V_target, recovering, void = ad.k1, ad.V_target, V > ad.V_target, not ad.feasible
-        sp_ref, moved = (sp if sp is not None else (ax, ay)), False
+        sp_ref, moved = sp, False
     else:
         if recovering and not moved and sp_ref is not None:
             # has the set-point the switch adapted k1 for moved since? compare theta_d at this pose
-            ref_sp = sp if sp is not None else (ax, ay)
-            if ref_sp != sp_ref:
-                if len(sp_ref) == 3 and sp is not None:
-                    old = limit_cycle.setpoint(pose, sp_ref[0], sp_ref[1], sp_ref[2])[1]
-                elif len(sp_ref) == 2 and sp is None:
-                    old = wrap_angle(math.atan2(sp_ref[1] - pose.y, sp_ref[0] - pose.x) - pose.theta)
-                else:
-                    old = math.inf
-                if not abs(wrap_angle(theta_tilde - old)) <= c.setpoint_moved_tol_rad:
+            if sp != sp_ref:
+                old = _sp_tilde(pose, sp_ref, sp, k, period_s, c.v_max_m_s)
+                if old == math.inf or not abs(wrap_angle(theta_tilde - old)) <= c.setpoint_moved_tol_rad:
                     moved = void = True
         if recovering and V <= V_target:
             events |= Event.RECOVERED
@@ -377,20 +443,19 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
             if c.dynamic_gain_on:
                 k1 = gain.nominal_k1(c, period_s)
     omega = control_law.angular_velocity(omega_r, k1, theta_tilde)
-    if c.setpoint_rate == "predicted" and v > 0.0:
+    if (c.setpoint_rate == "predicted" and v > 0.0) or moving_sp:
         # the set-point's rate over the coming period, not at its start: theta_d at the pose this
         # command leads to, minus theta_d now, over T. Then theta_tilde_{k+1} = (1 - k1 T) theta_tilde_k
         # holds for the held command (what the discrete gain designs for), also where the cycle's
-        # curvature changes within the period (a wall's end, a group's vertex).
+        # curvature changes within the period (a wall's end, a group's vertex), and round a mover
+        # that moves on meanwhile.
         nxt = integrate_arc(pose, v * period_s, omega * period_s)
-        if sp is None:
-            th_next = math.atan2(ay - nxt.y, ax - nxt.x)
-        else:
-            th_next = limit_cycle.setpoint(nxt, sp[0], sp[1], sp[2])[0]
+        th_next = _sp_theta(nxt, sp, k + 1, period_s, c.v_max_m_s)
         omega_r = wrap_angle(th_next - (theta_tilde + pose.theta)) / period_s
         omega = control_law.angular_velocity(omega_r, k1, theta_tilde)
 
-    if point_stop and c.stall_turn and not recovering and not turning and control_law.linear_velocity(theta_tilde, d, c) > 0.0:
+    if point_stop and c.stall_turn and not recovering and not turning and sup.state == supervisor.GO and \
+            control_law.linear_velocity(theta_tilde, d, c) > 0.0:
         # held at v = 0 by hits the model misses while the control law would drive on: turn on the
         # spot until they are behind abeam (control_law.stall_turn). Not eq. 8b, so never while a
         # switch recovers (held at v = 0, omega = k1 theta_tilde still recovers it within t_min;
@@ -412,9 +477,11 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     new = ControllerState(k + 1, pose, target, k1, ticks, beh.mode, beh.active, beh.a, beh.phase, V, V_bs, V_target,
                           recovering, void, tracks, next_id, (wl, wr), obstacles, sp_ref, moved, near,
                           prog_best, prog_tick, reverse, seen, aim, near_cells, free, prog_xy, escape,
-                          plan, plan_for, plan_held, plan.units if plan is not None else 0, memory, conts)
+                          plan, plan_for, plan_held, plan.units if plan is not None else 0, memory, conts, sup,
+                          rays_hist)
     tel = Telemetry(k, beh.mode, beh.active, beh.a, beh.phase, theta_tilde, V, k1, V_bs, events, saturated, void, d,
-                    v_out, omega_out, pose.x, pose.y, pose.theta, len(tracks), moved)
+                    v_out, omega_out, pose.x, pose.y, pose.theta, len(tracks), moved, sup.state, sup.ttc_s,
+                    len(movers))
     return StepResult(new, WheelCommand(wl, wr), tel, work.parts())
 
 
@@ -467,3 +534,94 @@ def _route_aim(seen: frozenset, pose: Pose, target: Target, params: Params) -> t
     plan = _new_plan(seen, pose, target, params, None)
     plan.run()
     return _answer(plan, params)
+
+
+def _sp_theta(pose: Pose, sp: tuple, k: int, period_s: float, v_ref: float) -> float:
+    """theta_d of a set-point at ``pose`` and tick ``k``: ("t", x, y) a point to attract to, ("o",
+    shape, R_c, a) a static obstacle's cycle, ("m", shape, R_c, a, vx, vy, tick) a mover's (moved on
+    from where it was at ``tick``), ("e", heading) an escape heading."""
+    kind = sp[0]
+    if kind == "t":
+        return math.atan2(sp[2] - pose.y, sp[1] - pose.x)
+    if kind == "o":
+        return limit_cycle.setpoint(pose, sp[1], sp[2], sp[3])[0]
+    if kind == "m":
+        dt = (k - sp[6]) * period_s
+        shape = limit_cycle.shifted(sp[1], sp[4] * dt, sp[5] * dt) if dt != 0.0 else sp[1]
+        return limit_cycle.moving_setpoint(pose, shape, sp[2], sp[3], sp[4], sp[5], v_ref)[0]
+    return sp[1]
+
+
+def _sp_tilde(pose: Pose, sp_ref: tuple, sp: tuple, k: int, period_s: float, v_ref: float) -> float:
+    """theta_tilde at ``pose`` of the switch's set-point ``sp_ref``, to compare with the current one
+    ``sp``; inf when they are of different kinds (a different behaviour: certainly moved)."""
+    if sp_ref[0] != sp[0]:
+        return math.inf
+    if sp[0] == "t":
+        # as ever: the attraction point's direction, wrapped (the same arithmetic as before)
+        return wrap_angle(math.atan2(sp_ref[2] - pose.y, sp_ref[1] - pose.x) - pose.theta)
+    if sp[0] == "o":
+        return limit_cycle.setpoint(pose, sp_ref[1], sp_ref[2], sp_ref[3])[1]
+    return wrap_angle(_sp_theta(pose, sp_ref, k, period_s, v_ref) - pose.theta)
+
+
+def _static_distance(tracks: tuple[Track, ...]):
+    """x, y -> the distance from (x, y) to the nearest static track's surface (for the escape's run)."""
+    from firmware_py.core.avoidance import shapes as shapes_mod
+    statics = [t.shape for t in tracks if t.motion is None]
+
+    def dist(x: float, y: float) -> float:
+        best = math.inf
+        for s in statics:
+            if isinstance(s, Circle):
+                dd = math.hypot(x - s.x, y - s.y) - s.radius
+            else:
+                dd = shapes_mod.distance(s.vertices, x, y) - s.radius_m
+            if dd < best:
+                best = dd
+        return best
+    return dist
+
+
+def _supervise(pose: Pose, theta_tilde: float, v: float, state: ControllerState, movers: list[Track],
+               tracks: tuple[Track, ...], near, params: Params, work: Work, period_s: float,
+               suspects: list[Track] = ()) -> supervisor.Decision:  # type: ignore[assignment]
+    """The supervisor's decision for the command the control law gives (supervisor.py)."""
+    c, robot = params.controller, params.robot
+    ms = tuple((t.circle.x, t.circle.y, t.circle.radius + robot.robot_radius_m, t.motion.vx, t.motion.vy,  # type: ignore[union-attr]
+                t.id) for t in movers)
+    sus = tuple(_suspect_disc(t, pose, robot.robot_radius_m, c.mover_max_speed_m_s) for t in suspects)
+    omega_turn = 0.5 * robot.max_wheel_speed_rad_s * robot.wheel_radius_m * 2.0 / robot.track_width_m
+    # how long from a mover appearing to the robot at rest: two periods, a scan, the wheels' ramp down
+    v_now = kinematics.from_wheels(state.wheels[0], state.wheels[1], robot)[0]
+    ramp = abs(v_now) / (robot.max_wheel_accel_rad_s2 * robot.wheel_radius_m)
+    react = 2.0 * period_s + 0.02 + ramp + c.wheel_lag_s
+    return supervisor.decide(pose.x, pose.y, pose.theta, theta_tilde, v, max(state.k1, c.k1_nominal), ms, state.sup,
+                             c.yield_horizon_s, c.yield_margin_m, c.yield_accel_m_s2, c.v_max_m_s, omega_turn,
+                             robot.robot_radius_m, near, _static_distance(tracks), c.yield_safe_s, work, v_now, react,
+                             sus)
+
+
+def _suspect_disc(t: Track, pose: Pose, robot_radius_m: float, speed: float) -> tuple[float, float, float, float, int]:
+    """A suspect as the supervisor's brake zone sees it: (x, y, reach, assumed speed, id), a circle by
+    its centre, a wall by its point nearest the robot."""
+    if t.segment is None:
+        return (t.circle.x, t.circle.y, t.circle.radius + robot_radius_m, speed, t.id)
+    x1, y1, x2, y2 = t.segment
+    ex, ey = x2 - x1, y2 - y1
+    l2 = ex * ex + ey * ey
+    u = 0.0 if l2 <= 0.0 else max(0.0, min(1.0, ((pose.x - x1) * ex + (pose.y - y1) * ey) / l2))
+    return (x1 + u * ex, y1 + u * ey, robot_radius_m, speed, t.id)
+
+
+def _travel_cap(pose: Pose, heading: float, tracks: tuple[Track, ...], near, free, conts, params: Params,
+                work: Work) -> float:
+    """The speed caps for travel along ``heading`` (an escape may go backwards): the static shapes
+    and the static hits, as for the control law's own command."""
+    c, robot = params.controller, params.robot
+    cap = control_law.clearance_speed_cap(pose.x, pose.y, heading, [t.shape for t in tracks if t.motion is None],
+                                          robot.robot_radius_m, c.epsilon_m, c.v_max_m_s)
+    if near:
+        cap = min(cap, control_law.point_speed_cap(pose.x, pose.y, heading, near, robot.robot_radius_m, c.epsilon_m,
+                                                   c.v_max_m_s, c.unseen_margin_m, c.unseen_end_m, free, conts, work))
+    return cap

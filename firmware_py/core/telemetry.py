@@ -16,6 +16,7 @@ class Mode(enum.IntEnum):
     AVOIDANCE_REPULSIVE = 3   #: limit cycle R_c = R_cl + xi
     GOAL_REACHED = 4          #: d <= R_T: zero command until a new goal
     SAFE_STOP = 5             #: inputs stale or invalid: zero command until fresh valid data
+    EVADE = 6                 #: out of a mover's way (the supervisor's escape direction; supervisor.py)
 
 
 class Phase(enum.IntEnum):
@@ -60,3 +61,9 @@ class Telemetry:
     #: the pending switch's set-point moved after t_s (perception revised its obstacle, or a new
     #: goal during attraction): the decay of eq. 12 is not what the robot experienced
     setpoint_moved: bool = False
+    #: the supervisor's decision (``supervisor.GO``, ``YIELD``, ``EVADE``, ``CORNERED``), the predicted
+    #: time to contact with a mover of the command as the control law gave it (s, inf: none within
+    #: the horizon), and the number of movers followed
+    supervisor: int = 0
+    ttc_s: float = float("inf")
+    n_movers: int = 0

@@ -168,3 +168,50 @@ def can_pass_between(o1: Circle | Shape, r_cl1: float, o2: Circle | Shape, r_cl2
     if isinstance(o1, Circle) and isinstance(o2, Circle):
         return math.hypot(o1.x - o2.x, o1.y - o2.y) > r_cl1 + r_cl2
     return shapes.skeleton_distance(shapes.as_shape(o1).vertices, shapes.as_shape(o2).vertices) > r_cl1 + r_cl2
+
+
+# -- a moving obstacle: the same cycle in its frame ------------------------------------------------
+
+def relative_target(x: float, y: float, x_t: float, y_t: float, wx: float, wy: float, v_ref: float,
+                    horizon_s: float) -> tuple[float, float]:
+    """The target as a mover's frame sees it when the robot, heading for it at ``v_ref``, gets there:
+    T - w tau, tau = d / v_ref capped at ``horizon_s`` (a constant velocity is a guess that holds for
+    a few seconds, not for the whole way). The direction robot -> this point is the relative velocity
+    of a robot driving straight to the target: the paper's tests on the line robot -> target
+    (hinders, the side rule, the axis) done on it are the same tests in the mover's frame."""
+    tau = min(math.hypot(x_t - x, y_t - y) / v_ref, horizon_s) if v_ref > 0.0 else horizon_s
+    return x_t - wx * tau, y_t - wy * tau
+
+
+def moving_heading(theta_f: float, wx: float, wy: float, v_ref: float) -> tuple[float, bool]:
+    """(theta_d, feasible): the heading whose velocity at ``v_ref``, less the mover's (wx, wy), points
+    along the cycle's field direction ``theta_f``: v u(theta_d) = w + lambda f, lambda > 0 (in the
+    mover's frame the robot then moves along eq. 7's field, so the paper's orbit argument holds
+    there). Not feasible when the mover is as fast as ``v_ref`` along the field or faster: then the
+    field direction itself (the best the robot can do; the supervisor decides the rest)."""
+    fx, fy = math.cos(theta_f), math.sin(theta_f)
+    b = wx * fx + wy * fy
+    disc = b * b - (wx * wx + wy * wy) + v_ref * v_ref
+    if disc < 0.0:
+        return theta_f, False
+    lam = -b + math.sqrt(disc)
+    if lam <= 0.0:
+        return theta_f, False
+    return math.atan2(wy + lam * fy, wx + lam * fx), True
+
+
+def moving_setpoint(pose: Pose, obstacle: Circle | Shape, r_c: float, a: int, wx: float, wy: float,
+                    v_ref: float) -> tuple[float, float]:
+    """(theta_d, theta_tilde) of eq. 7's cycle round a mover, followed in its frame (``moving_heading``).
+    Its rate omega_r is taken over the coming period with the mover moved on (the step's predicted
+    rate), so theta_tilde obeys eq. 12 with this set-point as with a static one."""
+    theta_f = setpoint(pose, obstacle, r_c, a)[0]
+    theta_d = moving_heading(theta_f, wx, wy, v_ref)[0]
+    return theta_d, wrap_angle(theta_d - pose.theta)
+
+
+def shifted(obstacle: Circle | Shape, dx: float, dy: float) -> Circle | Shape:
+    """The obstacle moved by (dx, dy)."""
+    if isinstance(obstacle, Circle):
+        return Circle(obstacle.x + dx, obstacle.y + dy, obstacle.radius)
+    return Shape(tuple((vx + dx, vy + dy) for vx, vy in obstacle.vertices), obstacle.radius_m)

@@ -60,6 +60,12 @@ class Obstacle:
     members: tuple[int, ...]     #: track ids (one for a track)
     group: int = -1              #: for a member of a group: the group's id
     terminal: bool = False       #: the margin is shrunk for a target inside the nominal R_cl
+    vx: float = 0.0              #: a mover's velocity (m/s): its limit cycle moves with it
+    vy: float = 0.0
+
+    @property
+    def moving(self) -> bool:
+        return self.vx != 0.0 or self.vy != 0.0
 
 
 def _radius(shape: Circle | Shape) -> float:
@@ -134,8 +140,19 @@ def _passages(shp: list, rad: list[float], skel: list, rr: float, epsilon_m: flo
 
 
 def build(tracks, robot_radius_m: float, epsilon_m: float, xi_m: float, terminal_clearance_m: float,
-          target: tuple[float, float] | None) -> tuple[Obstacle, ...]:
-    """The obstacles of these tracks: each track with its margin, then each group."""
+          target: tuple[float, float] | None, mover_epsilon_m: float | None = None) -> tuple[Obstacle, ...]:
+    """The obstacles of these tracks: each static track with its margin, each mover (its own margin
+    ``mover_epsilon_m``, its velocity; never in a passage, a group or a terminal margin: where a
+    person walks past a post is no lasting passage), then each group."""
+    movers = [t for t in tracks if getattr(t, "motion", None) is not None]
+    if movers:
+        statics = build([t for t in tracks if getattr(t, "motion", None) is None], robot_radius_m, epsilon_m, xi_m,
+                        terminal_clearance_m, target)
+        eps = epsilon_m if mover_epsilon_m is None else mover_epsilon_m
+        moving = tuple(Obstacle(t.id, t.shape, t.circle.radius + robot_radius_m + eps, eps, (t.id,), -1, False,
+                                t.motion.vx, t.motion.vy) for t in movers)
+        n = sum(1 for o in statics if o.id < GROUP_ID_BASE)
+        return statics[:n] + moving + statics[n:]
     rr = robot_radius_m
     floor = terminal_clearance_m + xi_m
     shp = [t.shape for t in tracks]

@@ -1,0 +1,243 @@
+"""The supervisor: the time to contact with each mover decides whether the robot goes on, yields,
+evades or stops, so that it is never the one moving when a contact happens.
+
+Passive motion safety (Fraichard and colleagues: a robot is passively safe when, if a collision
+happens, it is at rest). The paper's controller, and the limit cycle that follows a mover, assume
+the mover keeps its velocity; a person does not have to. Each tick, for every mover the perception
+follows (position, velocity, radius), the robot's path under the command the controller is about to
+give is predicted over ``yield_horizon_s`` (the heading turning onto its set-point at k1, the speed
+held) against the mover's constant-velocity path, with a margin that grows with the prediction's
+age (``yield_margin_m`` + a/2 t^2, a = ``yield_accel_m_s2``: what a person may do unpredicted):
+
+- no contact within the horizon: GO, the command stands;
+- a contact, but none if the robot stands still here: YIELD, v = 0 (it may turn on the spot towards
+  its set-point: a disc turning in place sweeps nothing), until the way is free again;
+- a contact even standing still (the mover walks into where the robot is): EVADE, the direction
+  (forwards or backwards, after a turn of at most 90 degrees) whose predicted path keeps out of
+  every mover's way for the whole horizon and clear of the static hits, followed by the same
+  control law (theta_tilde to that heading, omega = k1 theta_tilde);
+- no such direction (cornered, or the mover is too fast): CORNERED, the robot stops: if the
+  contact comes, it comes with the robot at rest.
+
+A pure function of the tick's values.
+"""
+
+from __future__ import annotations
+
+import math
+
+try:
+    import cython
+except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
+    from firmware_py.core import _cython as cython
+if cython.compiled:
+    from cython.cimports.libc.math import sqrt
+else:
+    from math import sqrt
+
+from firmware_py.core.frozen import frozen
+from firmware_py.core.geometry import wrap_angle
+
+GO, YIELD, EVADE, CORNERED = 0, 1, 2, 3
+NAMES = ("go", "yield", "evade", "cornered")
+#: the prediction's step (s)
+STEP_S = 0.05
+#: an evasion ends when the command keeps clear this much longer than the horizon (s)
+EVADE_EXIT_S = 0.5
+#: the margin's growth with the prediction's age stops at this (m)
+GROWTH_MAX_M = 0.1
+#: the candidate directions of an escape: this many round the robot
+ESCAPE_DIRECTIONS = 16
+
+
+@frozen
+class Decision:
+    """What the supervisor decided this tick, and why."""
+
+    state: int = GO
+    ttc_s: float = math.inf      #: predicted time to contact of the command as it was (inf: none in the horizon)
+    mover: int = -1              #: the track id of the mover that decided it
+    heading: float = 0.0         #: EVADE: the direction of travel (rad, world frame)
+    reverse: bool = False        #: EVADE: travel backwards (the robot's heading is heading + pi)
+    closing_m_s: float = 0.0     #: that mover's closing speed towards the robot (m/s)
+
+
+@cython.locals(x=cython.double, y=cython.double, theta=cython.double, theta_d=cython.double,
+               theta_tilde=cython.double, v=cython.double, k1=cython.double, horizon=cython.double,
+               margin=cython.double, accel=cython.double, mx=cython.double, my=cython.double,
+               wx=cython.double, wy=cython.double, reach=cython.double, t=cython.double, h=cython.double,
+               dx=cython.double, dy=cython.double, grow=cython.double, px=cython.double, py=cython.double,
+               turn_left=cython.double, omega=cython.double, dth=cython.double)
+def contact_time(x: float, y: float, theta: float, theta_tilde: float, v: float, k1: float, mover,
+                 horizon: float, margin: float, accel: float, turn_first: bool = False,
+                 omega_turn: float = 0.0, stop_at: float = math.inf) -> float:
+    """The first predicted time (s) the robot comes within reach of ``mover`` (x, y, radius + R_r, vx,
+    vy, id), or inf within ``horizon``. The robot's heading turns from theta onto theta + theta_tilde
+    (at k1, or first on the spot at ``omega_turn`` when ``turn_first``), at speed v (signed: < 0
+    backwards), stopping after ``stop_at`` metres."""
+    mx, my, reach, wx, wy = mover[0], mover[1], mover[2], mover[3], mover[4]
+    theta_d = theta + theta_tilde
+    px, py = x, y
+    travelled = 0.0
+    turn_left = abs(theta_tilde)
+    t = 0.0
+    h = STEP_S
+    n = int(horizon / h) + 1
+    for _ in range(n):
+        grow = margin + min(0.5 * accel * t * t, GROWTH_MAX_M)
+        dx, dy = px - (mx + wx * t), py - (my + wy * t)
+        if dx * dx + dy * dy < (reach + grow) * (reach + grow):
+            return t
+        # advance the robot by one step
+        if turn_first and turn_left > 1e-3:
+            dth = min(turn_left, omega_turn * h)
+            turn_left -= dth
+            theta += dth if theta_tilde > 0.0 else -dth
+        else:
+            if not turn_first:
+                theta = theta_d - (theta_d - theta) * math.exp(-k1 * h)
+            if travelled < stop_at:
+                step = min(abs(v) * h, stop_at - travelled)
+                travelled += step
+                sgn = 1.0 if v >= 0.0 else -1.0
+                px += sgn * step * math.cos(theta)
+                py += sgn * step * math.sin(theta)
+        t += h
+    return math.inf
+
+
+def closing_speed(x: float, y: float, vx_r: float, vy_r: float, mover) -> float:
+    """How fast the gap to ``mover`` shrinks now (m/s; negative: it grows)."""
+    dx, dy = mover[0] - x, mover[1] - y
+    d = math.hypot(dx, dy)
+    if d <= 0.0:
+        return 0.0
+    return ((mover[3] - vx_r) * -dx + (mover[4] - vy_r) * -dy) / d
+
+
+def free_run(x: float, y: float, heading: float, length: float, robot_radius_m: float, margin: float,
+             points, shapes_dist) -> float:
+    """How far (m, up to ``length``) the robot can travel along ``heading`` before its disc comes
+    within ``margin`` of a static hit in ``points`` or a static shape (``shapes_dist(x, y)``: the
+    distance from the robot's centre to the nearest static surface)."""
+    ux, uy = math.cos(heading), math.sin(heading)
+    reach = robot_radius_m + margin
+    best = length
+    for px, py in points:
+        qx, qy = px - x, py - y
+        along = qx * ux + qy * uy
+        if along <= 0.0:
+            continue
+        lat2 = qx * qx + qy * qy - along * along
+        if lat2 >= reach * reach:
+            continue
+        s = along - math.sqrt(reach * reach - lat2)
+        if s < best:
+            best = max(0.0, s)
+    s = 0.0
+    step = 0.05
+    while s < best:
+        if shapes_dist(x + ux * s, y + uy * s) < reach:
+            return max(0.0, s - step)
+        s += step
+    return best
+
+
+def brake_gap(mover_speed: float, robot_speed: float, react_s: float, margin: float) -> float:
+    """The gap (m) to a mover inside which the robot must already be stopping: whatever the mover does
+    at its speed, it cannot close more than (its speed + the robot's) x ``react_s`` (a tick, the scan,
+    the wheels' braking) before the robot is at rest."""
+    return (mover_speed + abs(robot_speed)) * react_s + margin
+
+
+def decide(x: float, y: float, theta: float, theta_tilde: float, v: float, k1: float, movers, prev: Decision,
+           horizon: float, margin: float, accel: float, v_max: float, omega_turn: float, robot_radius_m: float,
+           points, shapes_dist, safe_s: float = 0.6, work=None, v_now: float = 0.0,
+           react_s: float = 0.12, suspects=()) -> Decision:
+    """This tick's decision (see the module docstring) for the command (theta_tilde, v) the
+    controller is about to give, against ``movers`` ((x, y, radius + R_r, vx, vy, id) each).
+
+    Two horizons: a contact of the command within ``safe_s`` (what braking and the next ticks'
+    reactions need) is never accepted; one within ``horizon`` is acted on only where standing still
+    would not avoid it either (the mover comes at the robot): then an escape that keeps clear longer
+    than the command does."""
+    # passive safety first: a mover so near that it could reach the robot before the robot can stop,
+    # whatever it does (a turn the prediction does not know): stop now. A suspect (x, y, reach,
+    # assumed speed, id: something that came into free space, not yet known to move) counts as a
+    # mover at that speed here, and only here
+    hold = 0.0
+    for sx, sy, reach, w, sid in suspects:
+        if math.hypot(x - sx, y - sy) - reach < brake_gap(w, v_now, react_s, margin) + hold:
+            return Decision(CORNERED, 0.0, sid)
+    if not movers:
+        return Decision()
+    for m in movers:
+        w = math.hypot(m[3], m[4])
+        if math.hypot(x - m[0], y - m[1]) - m[2] < brake_gap(w, v_now, react_s, margin) + hold:
+            return Decision(CORNERED, 0.0, m[5], closing_m_s=closing_speed(x, y, v_now * math.cos(theta),
+                                                                             v_now * math.sin(theta), m))
+    units = 0
+    # the actions are ranked by how long they keep clear of every mover, over twice the horizon
+    # (a conflict that develops is met early: standing in a mover's way is left while it is still
+    # far); ties go to going on, then to waiting, then to the escape with the longest free run
+    far = 2.0 * horizon
+    n_steps = int(far / STEP_S) + 1
+    go_t, who = math.inf, -1
+    # leaving an evasion needs the command to keep clear half a second longer (no chatter at its edge)
+    h_go = far + (EVADE_EXIT_S if prev.state == EVADE else 0.0)
+    for m in movers:
+        t = contact_time(x, y, theta, theta_tilde, v, k1, m, h_go, margin, accel)
+        units += n_steps
+        if t < go_t:
+            go_t, who = t, m[5]
+    if go_t >= h_go:
+        if work is not None:
+            work.caps += units
+        return Decision(GO, go_t, who)
+    m_who = next(m for m in movers if m[5] == who)
+    closing = closing_speed(x, y, v * math.cos(theta), v * math.sin(theta), m_who)
+    stop_t = math.inf
+    for m in movers:
+        stop_t = min(stop_t, contact_time(x, y, theta, 0.0, 0.0, k1, m, far, margin, accel))
+        units += n_steps
+    best_esc = None
+    if stop_t < far:
+        # an escape: the current one while it still keeps clear, else the best direction
+        cands = []
+        if prev.state == EVADE:
+            cands.append((prev.heading, prev.reverse))
+        for i in range(ESCAPE_DIRECTIONS):
+            psi = wrap_angle(theta + 2.0 * math.pi * i / ESCAPE_DIRECTIONS)
+            fwd = abs(wrap_angle(psi - theta))
+            cands.append((psi, fwd > 0.5 * math.pi + 1e-9))
+        for psi, rev in cands:
+            heading = psi if not rev else wrap_angle(psi + math.pi)   # the robot's heading while it travels psi
+            turn = wrap_angle(heading - theta)
+            run = free_run(x, y, psi, v_max * far, robot_radius_m, margin, points, shapes_dist)
+            units += len(points) + 10
+            worst = math.inf
+            for m in movers:
+                t = contact_time(x, y, theta, turn, -v_max if rev else v_max, k1, m, far, margin, accel,
+                                 turn_first=True, omega_turn=omega_turn, stop_at=run)
+                units += n_steps
+                worst = min(worst, t)
+            key = (min(worst, far), run, -abs(turn))
+            if best_esc is None or key > best_esc[0]:
+                best_esc = (key, psi, rev)
+            if prev.state == EVADE and (psi, rev) == (prev.heading, prev.reverse) and worst >= far:
+                best_esc = ((far, math.inf, 0.0), psi, rev)
+                break
+    if work is not None:
+        work.caps += units
+    options = [(min(go_t, far), 2, GO), (min(stop_t, far), 1, YIELD)]
+    if best_esc is not None:
+        options.append((best_esc[0][0], 0, EVADE))
+    t_best, _, act = max(options)
+    if t_best <= STEP_S:
+        return Decision(CORNERED, go_t, who, closing_m_s=closing)   # every way meets it at once: stop
+    # short of safe_s the best way is still taken: the brake zone above stops the robot before a
+    # contact it cannot avoid, so trying to get away costs nothing of passive safety
+    if act == EVADE:
+        assert best_esc is not None
+        return Decision(EVADE, go_t, who, best_esc[1], best_esc[2], closing)
+    return Decision(act, go_t, who, closing_m_s=closing)

@@ -1,0 +1,305 @@
+"""People in the room: movers in the world, their perception (a velocity per mover), the limit cycle
+in a mover's frame, the supervisor (passive safety), and what a run reports of them."""
+
+import math
+from pathlib import Path
+
+import pytest
+
+from firmware_py.core import motion, supervisor
+from firmware_py.core.avoidance import limit_cycle
+from firmware_py.core.geometry import Circle, Pose
+from firmware_py.core.perception import perceive
+from firmware_py.params import ControllerParams, RobotGeometry
+from hil.loop import controller_params, run_closed_loop, trace_csv
+from hil.worlds import CROSSING_COUNT, crossing_world, crowd_world, hard_world
+from plant_sim import ScenarioError, load_scenario
+from plant_sim.physics import Plant, PlantParams
+from plant_sim.scenario import parse_scenario, scenario_toml
+from plant_sim.world import Mover, Obstacle, World
+
+SCEN = Path(__file__).resolve().parents[1] / "hil" / "scenarios"
+ROBOT = RobotGeometry()
+C = ControllerParams()
+
+
+# -- the world ----------------------------------------------------------------------------------
+
+def test_a_mover_at_constant_velocity_and_on_a_walk():
+    m = Mover(0.25, 1.0, 2.0, 0.5, -0.25)
+    assert m.at(2.0) == pytest.approx((2.0, 1.5, 0.5, -0.25))
+    walk = Mover(0.25, waypoints=((0.0, 0.0), (3.0, 0.0), (3.0, 4.0)), speed=1.0)
+    assert walk.at(1.5) == pytest.approx((1.5, 0.0, 1.0, 0.0))
+    assert walk.at(5.0) == pytest.approx((3.0, 2.0, 0.0, 1.0))
+    assert walk.at(100.0) == pytest.approx((3.0, 4.0, 0.0, 0.0))        # it stops at the last point
+    loop = Mover(0.25, waypoints=((0.0, 0.0), (3.0, 0.0), (3.0, 4.0)), speed=1.0, loop=True)
+    assert loop.at(12.0 + 1.0) == pytest.approx(loop.at(1.0))             # round 3 + 4 + 5 m
+    assert loop.at(10.0)[:2] == pytest.approx((3.0 * 0.4, 4.0 * 0.4))       # on the closing leg
+
+
+def test_the_range_sensors_see_a_mover_where_it_is_at_the_scan():
+    world = World(movers=(Mover(0.25, 2.0, -1.0, 0.0, 1.0),))
+    plant = Plant(PlantParams(), world, 0.0, 0.0, 0.0)
+    assert plant.ranges()[0] == PlantParams().beam_max_range_m             # at t = 0 it is off beam 0
+    plant.state.t = 1.0                                                      # ... at t = 1 s in front of it
+    assert plant.ranges()[0] == pytest.approx(2.0 - 0.25 - 0.2, abs=1e-3)
+
+
+def test_a_mover_walking_into_a_robot_at_rest_is_its_contact_with_the_robot_at_rest():
+    world = World((Obstacle(-3.0, 0.0, 0.2),), movers=(Mover(0.25, 2.0, 0.0, -0.8, 0.0),))
+    plant = Plant(PlantParams(), world, 0.0, 0.0, 0.0)
+    for _ in range(400):
+        plant.advance(0.01)
+        if plant.collided():
+            break
+    c = plant.contact()
+    assert c is not None and c.mover == 0 and c.robot_at_rest and c.mover_speed_m_s == pytest.approx(0.8)
+    # first touch found at a sub-step: the discs overlap by at most what 2.5 ms of motion closes
+    assert (2.0 - 0.8 * c.t_s) - 0.45 == pytest.approx(0.0, abs=0.8 * 0.0025 + 1e-9)
+
+
+def test_a_robot_driving_into_a_standing_obstacle_is_not_at_rest_and_names_no_mover():
+    plant = Plant(PlantParams(), World((Obstacle(1.0, 0.0, 0.2),)), 0.0, 0.0, 0.0)
+    plant.command(6.0, 6.0)
+    for _ in range(400):
+        plant.advance(0.01)
+        if plant.collided():
+            break
+    c = plant.contact()
+    assert c is not None and c.mover is None and not c.robot_at_rest and c.robot_speed_m_s > 0.2
+
+
+# -- the scenario format ------------------------------------------------------------------------
+
+BASE = {"name": "m", "start": {"x": 0.0, "y": 0.0}, "target": {"x": 5.0, "y": 0.0}}
+
+
+def _with_mover(**mover):
+    return {**BASE, "mover": [mover]}
+
+
+def test_mover_tables_of_both_forms_parse_and_round_trip():
+    sc = parse_scenario({**BASE, "mover": [{"x": 3.0, "y": 1.0, "radius": 0.25, "vx": -0.3, "vy": 0.0},
+                                           {"waypoints": [[3.0, 2.0], [3.0, 4.0]], "speed": 0.8, "loop": True,
+                                            "radius": 0.2, "x": 3.0, "y": 2.0}]})
+    a, b = sc.world.movers
+    assert (a.x, a.y, a.vx, a.radius) == (3.0, 1.0, -0.3, 0.25)
+    assert b.waypoints == ((3.0, 2.0), (3.0, 4.0)) and b.speed == 0.8 and b.loop
+    import tomllib
+    again = parse_scenario(tomllib.loads(scenario_toml(sc)))
+    assert again.world.movers == sc.world.movers
+
+
+@pytest.mark.parametrize("mover,fragment", [
+    ({"x": 3.0, "y": 1.0, "radius": -0.2}, "mover[0].radius"),
+    ({"x": 3.0, "y": 1.0}, "mover[0].radius: missing"),
+    ({"x": math.nan, "y": 1.0, "radius": 0.2}, "mover[0].x"),
+    ({"x": 3.0, "y": 1.0, "radius": 0.2, "vx": math.inf}, "mover[0].vx"),
+    ({"waypoints": [[3.0, 1.0]], "speed": 0.5, "radius": 0.2}, "mover[0].waypoints"),
+    ({"waypoints": [[3.0, 1.0], [3.0, 1.0]], "speed": 0.5, "radius": 0.2}, "mover[0].waypoints"),
+    ({"waypoints": [[3.0, 1.0], [3.0, "x"]], "speed": 0.5, "radius": 0.2}, "mover[0].waypoints[1]"),
+    ({"waypoints": [[3.0, 1.0], [3.0, 4.0]], "radius": 0.2}, "mover[0].speed: missing"),
+    ({"waypoints": [[3.0, 1.0], [3.0, 4.0]], "speed": 0.0, "radius": 0.2}, "mover[0].speed"),
+    ({"waypoints": [[3.0, 1.0], [3.0, 4.0]], "speed": -1.0, "radius": 0.2}, "mover[0].speed"),
+    ({"waypoints": [[3.0, 1.0], [3.0, 4.0]], "speed": 1.0, "radius": 0.2, "vx": 0.1}, "mover[0].vx"),
+    ({"waypoints": [[3.0, 1.0], [3.0, 4.0]], "speed": 1.0, "radius": 0.2, "x": 2.0}, "mover[0].x"),
+    ({"waypoints": [[3.0, 1.0], [3.0, 4.0]], "speed": 1.0, "radius": 0.2, "loop": "yes"}, "mover[0].loop"),
+    ({"x": 3.0, "y": 1.0, "radius": 0.2, "speed": 1.0}, "mover[0].speed"),
+    ({"x": 3.0, "y": 1.0, "radius": 0.2, "colour": "red"}, "mover[0].colour: unknown key"),
+    ({"x": 0.3, "y": 0.0, "radius": 0.2}, "overlaps the robot's footprint at the start"),
+    ({"x": 5.0, "y": 0.3, "radius": 0.2}, "overlaps the robot's footprint at the target"),
+])
+def test_bad_mover_tables_name_the_key(mover, fragment):
+    with pytest.raises(ScenarioError, match=fragment.replace("[", r"\[").replace("]", r"\]")):
+        parse_scenario(_with_mover(**mover))
+
+
+def test_the_closed_loop_cli_exits_2_on_a_bad_mover(tmp_path):
+    from hil.closed_loop import main
+    bad = tmp_path / "bad.toml"
+    bad.write_text((SCEN / "crossing.toml").read_text().replace("speed = 0.4", "speed = -0.4"))
+    assert main([str(bad), "--out", str(tmp_path / "o"), "--no-plots"]) == 2
+
+
+# -- perception ---------------------------------------------------------------------------------
+
+def _ranges(world: World, pose: Pose, t: float) -> tuple[float, ...]:
+    plant = Plant(PlantParams(), world, pose.x, pose.y, pose.theta)
+    plant.state.t = t
+    return plant.ranges()
+
+
+def _perceive(world: World, poses, period: float = 0.02):
+    tracks, nid, hist = (), 0, ()
+    from firmware_py.core.perception import free_rays
+    for k, pose in enumerate(poses):
+        r = _ranges(world, pose, k * period)
+        rays = free_rays(pose, r, ROBOT)
+        hist = tuple(e for e in hist if e[0] >= k - C.mover_window_s / period) + ((k, pose.theta, rays),)
+        p = perceive(tracks, nid, pose, r, ROBOT, C, k, period, history=hist)
+        tracks, nid = p.tracks, p.next_id
+    return tracks
+
+
+def test_a_person_crossing_in_front_of_a_standing_robot_becomes_a_mover_with_its_velocity():
+    world = World(movers=(Mover(0.25, 1.4, -1.2, 0.0, 0.6),))
+    tracks = _perceive(world, [Pose(0.0, 0.0, 0.0)] * 100)      # 2 s of scans at 50 Hz
+    movers = [t for t in tracks if t.moving]
+    assert len(movers) == 1
+    m = movers[0].motion
+    assert (m.vx, m.vy) == pytest.approx((0.0, 0.6), abs=0.1)
+    true_y = -1.2 + 0.6 * 99 * 0.02
+    assert math.hypot(m.x - 1.4, m.y - true_y) < 0.08
+
+
+def test_standing_obstacles_swept_by_a_turning_robot_never_become_movers():
+    """Two obstacles side by side, the beams sweeping across one then the other as the robot turns:
+    a circle moving between them fits the hits, free space says nothing moved (hard 22 at 0.95 s)."""
+    world = World((Obstacle(1.2, 0.4, 0.11), Obstacle(0.95, -0.05, 0.33), Obstacle(-1.0, 1.0, 0.3)))
+    poses = [Pose(0.0, 0.0, 1.2 * k * 0.02) for k in range(250)]
+    assert not any(t.moving for t in _perceive(world, poses))
+
+
+def test_a_standing_obstacle_passed_by_a_driving_robot_never_becomes_a_mover():
+    world = World((Obstacle(1.5, 0.6, 0.25), Obstacle(3.0, -0.6, 0.4)))
+    poses = [Pose(0.008 * k, 0.0, 0.0) for k in range(400)]
+    assert not any(t.moving for t in _perceive(world, poses))
+
+
+def test_the_kalman_update_moves_the_estimate_onto_the_hit_along_its_direction():
+    m = motion.Motion(1.0, 0.0, 0.0, 0.0, 0.25, motion.initial_P(0.05, 0.2, 0.01), 0, 1.0, 0.0, 0)
+    u = motion.update(m, 0.70, 0.0, 0.01)          # a hit 5 cm nearer than the surface predicted
+    assert u is not None and u.x < m.x and u.y == pytest.approx(0.0) and abs(u.x - 0.95) < 0.03
+    assert motion.update(m, 0.2, 0.0, 0.01) is None                  # 55 cm off: another surface
+    w = motion.widened(m, 0.1, 1.0)
+    assert motion.update(w, 0.55, 0.0, 0.01) is not None             # a manoeuvre: taken after widening
+
+
+def test_a_constant_velocity_fit_recovers_a_motion_from_three_beams_hits():
+    """A circle of 0.25 m moving at (0.5, -0.8) m/s, hit by three fixed beams from the origin every
+    20 ms for 0.3 s (what the ring sees of a person 2 m away): the fit finds the motion."""
+    pts, taus = [], []
+    for k in range(16):
+        tau = -0.3 + 0.02 * k
+        cx, cy = 2.0 + 0.5 * tau, 0.2 - 0.8 * tau
+        for yaw in (-0.12, 0.0, 0.12):
+            ux, uy = math.cos(yaw), math.sin(yaw)
+            b = cx * ux + cy * uy
+            disc = b * b - (cx * cx + cy * cy - 0.25 ** 2)
+            if disc > 0.0:
+                d = b - math.sqrt(disc)
+                pts.append((d * ux, d * uy))
+                taus.append(tau)
+    fit = motion.cv_fit(pts, taus, 1.9, 0.1, 0.25, v0=motion.centroid_velocity(pts, taus))
+    assert fit is not None and fit[5] < 2e-3
+    assert fit[2:4] == pytest.approx((0.5, -0.8), abs=0.1) and fit[:2] == pytest.approx((2.0, 0.2), abs=0.03)
+
+
+# -- avoidance in a mover's frame, and the supervisor -------------------------------------------
+
+def test_the_heading_round_a_mover_gives_a_relative_velocity_along_the_cycle():
+    for theta_f in (-2.0, 0.3, 1.6):
+        theta_d, ok = limit_cycle.moving_heading(theta_f, 0.2, -0.1, 0.4)
+        rel = (0.4 * math.cos(theta_d) - 0.2, 0.4 * math.sin(theta_d) + 0.1)
+        assert ok and math.atan2(rel[1], rel[0]) == pytest.approx(theta_f, abs=1e-9)
+    # the field says "along the mover, faster than it": the robot at 0.4 m/s cannot outrun 1 m/s
+    assert not limit_cycle.moving_heading(math.pi, -1.0, 0.0, 0.4)[1]
+
+
+def _decide(movers, v=0.4, theta_tilde=0.0, prev=supervisor.Decision(), points=(), v_now=0.0):
+    return supervisor.decide(0.0, 0.0, 0.0, theta_tilde, v, 1.0, movers, prev, 2.0, 0.05, 0.3, 0.4, 2.0, 0.2,
+                             points, lambda x, y: math.inf, 0.6, None, v_now, 0.12)
+
+
+def test_the_supervisor_goes_on_yields_evades_and_stops():
+    assert _decide(((3.0, 3.0, 0.45, 0.0, -0.1, 1),)).state == supervisor.GO            # far off, slow
+    # a person about to cross the robot's way just ahead: standing still lets it pass
+    assert _decide(((1.2, -1.0, 0.45, 0.0, 0.5, 1),)).state == supervisor.YIELD
+    # a person walking at the robot: standing still would not do; it moves out of the way
+    d = _decide(((1.6, 0.0, 0.45, -0.5, 0.0, 1),), v=0.0, theta_tilde=0.0)
+    assert d.state == supervisor.EVADE
+    # a fast one too near to do anything but stop (passive safety: at rest if it comes)
+    assert _decide(((0.6, 0.0, 0.45, -1.4, 0.0, 1),), v_now=0.4).state == supervisor.CORNERED
+    # a suspect (came into free space, not yet known to move) that near is treated the same
+    d = supervisor.decide(0.0, 0.0, 0.0, 0.0, 0.4, 1.0, (), supervisor.Decision(), 2.0, 0.05, 0.3, 0.4, 2.0, 0.2, (),
+                          lambda x, y: math.inf, 0.6, None, 0.4, 0.12, ((0.6, 0.0, 0.45, 1.5, 7),))
+    assert d.state == supervisor.CORNERED and d.mover == 7
+
+
+# -- runs ---------------------------------------------------------------------------------------
+
+def test_the_crossing_runs_are_the_issue_s_and_a_person_walks_round_the_obstacles():
+    assert CROSSING_COUNT == 63
+    tags = {crossing_world(s).tags[1:3] for s in range(CROSSING_COUNT)}
+    assert len(tags) == 9                                  # 3 kinds x 3 speeds (x 7 times)
+    for s in (0, 10, 30, 50):
+        sc = crossing_world(s)
+        m = sc.world.movers[0]
+        for k in range(0, 600):
+            x, y, _, _ = m.at(0.1 * k)
+            assert min(math.hypot(x - o.x, y - o.y) - o.radius for o in sc.world.obstacles) >= m.radius + 0.049
+
+
+@pytest.mark.parametrize("rate", [100.0])
+def test_no_contact_of_the_crossing_runs_finds_the_robot_moving(rate):
+    """Passive motion safety on the issue's crossing runs (seeds 0-20: a person across the line at
+    0.2, 0.4, 0.8 m/s): whatever the outcome, a contact never comes with the robot moving."""
+    for s in range(0, 21):
+        sc = crossing_world(s)
+        run = run_closed_loop(sc, controller_params(sc), rate)
+        if run.outcome == "collision":
+            assert run.collision["mover"] == 0 and run.collision["robot_at_rest"], (s, run.collision)
+        else:
+            assert run.outcome == "reached", (s, run.outcome)
+
+
+def test_a_run_with_a_mover_traces_it_and_its_summary_reports_the_supervisor(tmp_path):
+    sc = load_scenario(SCEN / "crossing.toml")
+    run = run_closed_loop(sc, controller_params(sc), 20.0)
+    text = trace_csv(run.rows)
+    header = text.splitlines()[0].split(",")
+    assert header[-2:] == ["mover0_x_m", "mover0_y_m"]
+    row = text.splitlines()[50].split(",")
+    t = float(row[0])
+    assert (float(row[-2]), float(row[-1])) == pytest.approx(sc.world.movers[0].at(t)[:2], abs=1e-6)
+    s = run.summary()
+    assert s["movers"]["followed_max"] >= 1 and s["mover_gaps"][0]["speed_m_s"] == 0.4
+    assert s["mover_gaps"][0]["closest_gap_m"] == pytest.approx(run.min_clearance_m, abs=0.5) or \
+        s["mover_gaps"][0]["closest_gap_m"] >= run.min_clearance_m
+
+
+def test_a_static_world_is_driven_as_before_where_no_mover_is_seen():
+    """The motion perception, on in a room of standing obstacles, changes nothing of the paper run."""
+    sc = load_scenario(SCEN / "paper.toml")
+    on = run_closed_loop(sc, controller_params(sc))
+    off = run_closed_loop(sc, controller_params(sc, {"movers": False}))
+    assert trace_csv(on.rows) == trace_csv(off.rows) and on.outcome == "reached"
+    assert not any(r.n_movers for r in on.records)
+
+
+def test_the_crowd_family_is_seeded_and_its_people_keep_clear_of_start_obstacles_and_walls():
+    for seed in (0, 7, 33):
+        sc = crowd_world(seed)
+        assert sc == crowd_world(seed) and 1 <= len(sc.world.movers) <= 6
+        room = hard_world(seed)
+        assert (sc.start, sc.target, sc.world.obstacles, sc.world.walls) == \
+            (room.start, room.target, room.world.obstacles, room.world.walls)
+        for m in sc.world.movers:
+            assert 0.2 <= m.speed <= 1.5 and 0.2 <= m.radius <= 0.3
+            x0, y0, _, _ = m.at(0.0)
+            assert math.hypot(x0 - sc.start[0], y0 - sc.start[1]) >= m.radius + 0.2 + 0.3
+            for k in range(0, 400):
+                x, y, _, _ = m.at(0.1 * k)
+                assert room.world.clearance(x, y, m.radius) >= 0.02
+        if "slow" in sc.tags:
+            assert all(m.speed <= 0.3 for m in sc.world.movers)
+
+
+def test_ctrl_movers_round_trips_through_the_codec():
+    from can_db import load_database
+    from can_db.codec import Codec, CtrlMovers
+    codec = Codec(load_database())
+    f = CtrlMovers(2, 3, 1.25, 17, -0.62, 9, 12.3)
+    g = codec.decode(codec.encode(f))
+    assert (g.supervisor, g.movers, g.mover, g.cornered) == (2, 3, 17, 9)
+    assert g.ttc_s == pytest.approx(1.25) and g.closing_m_s == pytest.approx(-0.62) and g.held_s == pytest.approx(12.3)
