@@ -166,6 +166,23 @@ def write_report(out: Path, spec, reports: Sequence[tuple[Mapping[str, Any], dic
                      f"<tr><th>switches recovered within t_min + T</th><td>"
                      f"{rep['unsaturated_jumps_recovered_within_t_min']} of {rep['unsaturated_jumps']} "
                      f"(worst {rep['worst_recovery_s']} s)</td></tr></table>")
+        m = rep.get("movers")
+        if m:
+            contacts = ", ".join(f"{k.replace('_', ' ')}: {v}" for k, v in sorted(m["contacts"].items())) or "none"
+            parts.append("<h3>People in the room</h3><table>"
+                         f"<tr><th>worlds with movers</th><td>{m['worlds']}</td></tr>"
+                         f"<tr><th>contacts by cause</th><td>{html.escape(contacts)}</td></tr>"
+                         f"<tr><th>contacts with the robot moving</th><td>{m['contacts_robot_moving']}</td></tr>"
+                         f"<tr><th>worlds without any contact</th><td>{m['worlds_without_contact']}</td></tr>"
+                         f"<tr><th>slow worlds (every mover &le; 0.3 m/s)</th><td>{m['slow_worlds']}: "
+                         f"{m['slow_worlds_without_contact']} without contact, {m['slow_worlds_reached']} reached"
+                         f"</td></tr><tr><th>time held by the supervisor</th><td>mean {m['held_s_mean']} s a run, "
+                         f"most {m['held_s_max']} s; cornered {m['cornered_events']} times</td></tr></table>"
+                         "<table><tr><th>mover speed [m/s]</th><th>movers</th><th>least gap [m]</th>"
+                         "<th>10 % under [m]</th><th>median gap [m]</th></tr>" +
+                         "".join(f"<tr><td>{html.escape(k)}</td><td>{b['movers']}</td><td>{b['min']}</td>"
+                                 f"<td>{b['p10']}</td><td>{b['median']}</td></tr>"
+                                 for k, b in m["closest_gap_m_by_speed"].items()) + "</table>")
         if not rows:
             continue
         f1, f2, f3 = out / f"{tag}_features.png", out / f"{tag}_clearance.png", out / f"{tag}_recovery.png"

@@ -100,8 +100,56 @@ def report(results: list[dict[str, Any]], first: int, count: int, overrides: dic
         "worst_recovery_s": max((sw["recovered_in_s"] for sw in unsat if sw["recovered_in_s"] is not None), default=None),
         "t_min_s": t_min,
         "work_units": _work(results),
+        "movers": _movers(results),
         "failed_seeds": [(r["seed"], r["outcome"]) for r in results if r["outcome"] != "reached"],
         "results": results,
+    }
+
+
+#: the mover speeds (m/s) the closest approaches are binned by
+SPEED_BINS = (0.3, 0.5, 1.0, 1.5)
+
+
+def _movers(results: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """What the people did to the runs (None when no run had a mover): contacts by cause (the robot
+    moving, or at rest: the mover's doing; with a mover or a static surface), the worlds without any
+    contact (all, and those whose every mover is at most 0.3 m/s: slower than the robot), the time
+    the supervisor held the robot, the times it was cornered, and the closest approach per mover
+    speed (m, the gap between the discs)."""
+    with_movers = [r for r in results if r.get("mover_gaps")]
+    if not with_movers:
+        return None
+    contacts = Counter()
+    for r in with_movers:
+        c = r.get("collision")
+        if r["outcome"] == "collision" and c:
+            contacts[("mover" if c.get("mover") is not None else "static") + "_" +
+                     ("robot_at_rest" if c.get("robot_at_rest") else "robot_moving")] += 1
+    slow = [r for r in with_movers if all(g["speed_m_s"] <= 0.3 for g in r["mover_gaps"])]
+    held = [r["movers"]["held_s"] for r in with_movers if r.get("movers")]
+    bins: dict[str, list[float]] = {}
+    for r in with_movers:
+        for g in r["mover_gaps"]:
+            if g.get("closest_gap_m") is None:
+                continue
+            lab = next((f"<= {b:g}" for b in SPEED_BINS if g["speed_m_s"] <= b + 1e-9), f"> {SPEED_BINS[-1]:g}")
+            bins.setdefault(lab, []).append(g["closest_gap_m"])
+    def q(v: list[float], f: float) -> float:
+        v = sorted(v)
+        return round(v[min(len(v) - 1, int(f * len(v)))], 4)
+    return {
+        "worlds": len(with_movers),
+        "contacts": dict(contacts),
+        "contacts_robot_moving": contacts["mover_robot_moving"] + contacts["static_robot_moving"],
+        "worlds_without_contact": sum(1 for r in with_movers if r["outcome"] != "collision"),
+        "slow_worlds": len(slow),
+        "slow_worlds_without_contact": sum(1 for r in slow if r["outcome"] != "collision"),
+        "slow_worlds_reached": sum(1 for r in slow if r["outcome"] == "reached"),
+        "held_s_mean": round(sum(held) / len(held), 3) if held else 0.0,
+        "held_s_max": round(max(held), 3) if held else 0.0,
+        "cornered_events": sum(r["movers"]["cornered_events"] for r in with_movers if r.get("movers")),
+        "closest_gap_m_by_speed": {k: {"movers": len(v), "min": round(min(v), 4), "p10": q(v, 0.1),
+                                       "median": q(v, 0.5)} for k, v in sorted(bins.items())},
     }
 
 
@@ -139,7 +187,18 @@ def format_report(rep: dict[str, Any]) -> str:
     if w:
         lines.append(f"  work units per tick: worst {w['worst_tick']} (seed {w['worst_seed']}), worst world's p99 "
                      f"{w['worst_p99']}, median world's p99 {w['median_world_p99']} and worst {w['median_world_max']}")
-    if rep.get("family") == "hard":
+    m = rep.get("movers")
+    if m:
+        lines.append(f"  movers: {m['worlds']} worlds with people; contacts {m['contacts'] or 'none'} (with the robot "
+                     f"moving: {m['contacts_robot_moving']}); without any contact {m['worlds_without_contact']}; "
+                     f"slow worlds (every mover <= 0.3 m/s) {m['slow_worlds']}: {m['slow_worlds_without_contact']} "
+                     f"without contact, {m['slow_worlds_reached']} reached")
+        lines.append(f"  held by the supervisor: mean {m['held_s_mean']} s a run, most {m['held_s_max']} s; cornered "
+                     f"{m['cornered_events']} times")
+        for k, b in m["closest_gap_m_by_speed"].items():
+            lines.append(f"  closest approach, movers {k} m/s: {b['movers']} movers, least {b['min']} m, 10 % under "
+                         f"{b['p10']} m, median {b['median']} m")
+    if rep.get("family") in ("hard", "crowd"):
         for tag, c in rep["by_feature"].items():
             n = sum(c.values())
             lines.append(f"  {tag:12s} {n:5d} worlds: reached {c.get('reached', 0)} ({100 * c.get('reached', 0) / n:.1f} %), "
