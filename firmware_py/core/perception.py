@@ -736,6 +736,12 @@ def _motion_check(t: Track, tick: int, c: ControllerParams, period_s: float,
     if -tau0 < MOVER_MIN_SPAN_S:
         return same
     pts = [t.points[i] for i in idx]
+    # first the cheap test: a circle that fits the window's hits to MOVER_STATIC_EXCESS_M already
+    # (the track's own) leaves no room for a motion to explain them markedly better
+    cx0, cy0, r00 = t.circle.x, t.circle.y, t.circle.radius
+    if sum((math.hypot(px - cx0, py - cy0) - r00) ** 2 for px, py in pts) < \
+            len(pts) * MOVER_STATIC_EXCESS_M * MOVER_STATIC_EXCESS_M:
+        return same
     if len(t.beams) == len(t.points) and len({t.beams[i] for i in idx}) == 1 and history:
         # one beam's hits: a motion only if that beam kept its direction (a turning robot sweeps one
         # beam along standing surfaces, which looks like a surface sliding along the beam)

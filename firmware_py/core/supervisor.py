@@ -40,14 +40,14 @@ from firmware_py.core.geometry import wrap_angle
 
 GO, YIELD, EVADE, CORNERED = 0, 1, 2, 3
 NAMES = ("go", "yield", "evade", "cornered")
-#: the prediction's step (s)
-STEP_S = 0.05
+#: the prediction's step (s): the brake zone keeps the short term, this the ranking of actions
+STEP_S = 0.1
 #: an evasion ends when the command keeps clear this much longer than the horizon (s)
 EVADE_EXIT_S = 0.5
 #: the margin's growth with the prediction's age stops at this (m)
 GROWTH_MAX_M = 0.1
 #: the candidate directions of an escape: this many round the robot
-ESCAPE_DIRECTIONS = 16
+ESCAPE_DIRECTIONS = 12
 
 
 @frozen
@@ -67,7 +67,8 @@ class Decision:
                margin=cython.double, accel=cython.double, mx=cython.double, my=cython.double,
                wx=cython.double, wy=cython.double, reach=cython.double, t=cython.double, h=cython.double,
                dx=cython.double, dy=cython.double, grow=cython.double, px=cython.double, py=cython.double,
-               turn_left=cython.double, omega=cython.double, dth=cython.double)
+               turn_left=cython.double, omega=cython.double, dth=cython.double, decay=cython.double,
+               travelled=cython.double, step=cython.double, sgn=cython.double, n=cython.Py_ssize_t)
 def contact_time(x: float, y: float, theta: float, theta_tilde: float, v: float, k1: float, mover,
                  horizon: float, margin: float, accel: float, turn_first: bool = False,
                  omega_turn: float = 0.0, stop_at: float = math.inf) -> float:
@@ -83,6 +84,7 @@ def contact_time(x: float, y: float, theta: float, theta_tilde: float, v: float,
     t = 0.0
     h = STEP_S
     n = int(horizon / h) + 1
+    decay = math.exp(-k1 * h)
     for _ in range(n):
         grow = margin + min(0.5 * accel * t * t, GROWTH_MAX_M)
         dx, dy = px - (mx + wx * t), py - (my + wy * t)
@@ -95,7 +97,7 @@ def contact_time(x: float, y: float, theta: float, theta_tilde: float, v: float,
             theta += dth if theta_tilde > 0.0 else -dth
         else:
             if not turn_first:
-                theta = theta_d - (theta_d - theta) * math.exp(-k1 * h)
+                theta = theta_d - (theta_d - theta) * decay
             if travelled < stop_at:
                 step = min(abs(v) * h, stop_at - travelled)
                 travelled += step
