@@ -41,8 +41,8 @@ def bus_load(db: cantools.database.can.Database, bitrate: int, rate_hz: float | 
              telemetry_every: int = 1, status_every: int = 1, auth: frozenset[str] | set[str] = frozenset(),
              lockstep: bool = False) -> list[FrameLoad]:
     """Per-frame worst-case load. With ``rate_hz`` the per-tick frames (those at 10 ms in the DBC, the
-    100 Hz design rate) follow the control rate, telemetry is decimated by ``telemetry_every`` and
-    CTRL_STATUS by ``status_every``. An authenticator frame (``X_AUTH``) counts only when ``X`` is
+    100 Hz design rate) follow the control rate; with or without it telemetry is decimated by
+    ``telemetry_every`` and CTRL_STATUS by ``status_every``. An authenticator frame (``X_AUTH``) counts only when ``X`` is
     in ``auth`` (it is sent only with a key configured)."""
     out = []
     for m in sorted(db.messages, key=lambda m: m.frame_id):
@@ -53,9 +53,12 @@ def bus_load(db: cantools.database.can.Database, bitrate: int, rate_hz: float | 
             continue
         if m.name == "SYNC" and not lockstep:
             continue   # the lockstep simulation's frame: a real bus never carries it
-        if rate_hz is not None and m.name in TICK_FRAMES:
-            cycle = 1000.0 / rate_hz * (telemetry_every if m.name in TELEMETRY_FRAMES else
-                                        status_every if m.name == "CTRL_STATUS" else 1)
+        if m.name in TICK_FRAMES:
+            # per-tick frames follow the control rate (the DBC's cycle without one); the decimations
+            # apply either way
+            tick_ms = 1000.0 / rate_hz if rate_hz is not None else cycle
+            cycle = tick_ms * (telemetry_every if m.name in TELEMETRY_FRAMES else
+                               status_every if m.name == "CTRL_STATUS" else 1)
         bits = frame_bits(m.length, m.is_extended_frame)
         bps = bits * 1000.0 / cycle
         out.append(FrameLoad(m.name, m.frame_id, m.length, cycle, bits, bps, bps / bitrate))

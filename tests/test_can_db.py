@@ -181,6 +181,15 @@ def test_bus_load_within_budget_at_100_hz():
     assert r.returncode == 0 and "total" in r.stdout
 
 
+def test_bus_load_decimation_applies_without_a_rate():
+    from can_db.busload import bus_load
+    full = {r.name: r for r in bus_load(DB, 500000)}
+    half = {r.name: r for r in bus_load(DB, 500000, telemetry_every=2, status_every=5)}
+    assert half["CTRL_MOVERS"].cycle_ms == 2 * full["CTRL_MOVERS"].cycle_ms
+    assert half["CTRL_STATUS"].cycle_ms == 5 * full["CTRL_STATUS"].cycle_ms
+    assert half["WHEEL_CMD"].cycle_ms == full["WHEEL_CMD"].cycle_ms
+
+
 def test_all_frame_types_decode_to_their_dataclass():
     tx, rx = Codec(), Codec()
     for f in (Sync(7), CtrlStatus(mode=3, direction=-1, fault_bits=0x7FF, tick=9), CtrlTelem(-0.5, 12.34, 1e-4),
