@@ -188,3 +188,18 @@ def test_every_tool_takes_v_and_q_and_an_error_survives_q(tmp_path):
     assert r.returncode == 0 and "progress: 1/1" in r.stderr
     r = run("hil.faults", *common[:2], str(tmp_path / "rel2"), *common[3:], "-q", timeout=300)
     assert r.returncode == 0 and "progress:" not in r.stderr
+
+
+def test_the_licence_is_apache_2_in_the_file_the_metadata_and_the_readme():
+    """Issue 34 #5: LICENSE, the licence field and classifier in pyproject.toml, a line in the README."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:   # Python 3.10
+        import tomli as tomllib
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    assert "Apache License" in (root / "LICENSE").read_text() and "Version 2.0" in (root / "LICENSE").read_text()
+    project = tomllib.loads((root / "pyproject.toml").read_text())["project"]
+    assert project["license"] == {"text": "Apache-2.0"}
+    assert "License :: OSI Approved :: Apache Software License" in project["classifiers"]
+    assert "Apache License, Version 2.0" in (root / "README.md").read_text()
