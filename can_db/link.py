@@ -1,7 +1,8 @@
 """The bus edge both nodes share: a python-can bus whose every send and receive is guarded and counted.
 
-A real bus goes away (``ip link set can0 down``, a driver reporting bus-off, a full transmit queue:
-ENETDOWN, ENOBUFS, ENODEV). python-can reports those as ``CanOperationError``/``OSError`` from
+A real bus goes away (``ip link set can0 down``, a driver reporting bus-off: ENETDOWN, ENODEV) or
+is only busy (a full transmit queue: ENOBUFS, a socket that stays unwritable); the second is
+back-pressure, counted apart (``tx_full``), never taken for an outage. python-can reports those as ``CanOperationError``/``OSError`` from
 ``send`` and ``recv``; left alone, one of them ends the process, and a controller that has exited
 cannot command a stop when the bus returns. ``BusLink`` turns them into a state (``up``), counters
 by kind and errno, and a retry with exponential backoff: first the same socket (a SocketCAN socket
@@ -25,13 +26,37 @@ from typing import Callable
 import can
 
 
-def _errno_name(e: BaseException) -> str:
+def _errno(e: BaseException) -> int | None:
     code = getattr(e, "error_code", None) or getattr(e, "errno", None)
     if code is None and e.__cause__ is not None:
         code = getattr(e.__cause__, "errno", None)
-    if isinstance(code, int):
+    return code if isinstance(code, int) else None
+
+
+def _errno_name(e: BaseException) -> str:
+    code = _errno(e)
+    if code is not None:
         return errno_mod.errorcode.get(code, str(code))
+    if is_backpressure(e) and not isinstance(e, can.CanTimeoutError):
+        return "TXFULL"   # python-can's "Transmit buffer full": the socket stayed unwritable
     return type(e).__name__
+
+
+#: errnos that mean the transmit queue is full, not that the interface is gone
+BACKPRESSURE_ERRNOS = frozenset({errno_mod.ENOBUFS, errno_mod.EAGAIN, errno_mod.EWOULDBLOCK})
+
+
+def is_backpressure(e: BaseException) -> bool:
+    """A send that failed because the transmit queue is full (the kernel's ENOBUFS or EAGAIN, python-can's
+    "Transmit buffer full" when the socket stayed unwritable for the send's timeout, a send timeout):
+    the bus is busy, the interface is there. Anything else (ENETDOWN, ENODEV, ENXIO, a closed socket)
+    is an outage."""
+    if isinstance(e, can.CanTimeoutError):
+        return True
+    code = _errno(e)
+    if code is not None:
+        return code in BACKPRESSURE_ERRNOS
+    return isinstance(e, can.CanOperationError) and "buffer full" in str(e).lower()
 
 
 @dataclass
@@ -42,6 +67,7 @@ class LinkStats:
     rx_by_id: dict[int, int] = field(default_factory=dict)
     errors: dict[str, int] = field(default_factory=dict)
     send_dropped: int = 0         #: frames not sent because the link was down or the send failed
+    tx_full: int = 0              #: of those, refused by a full transmit queue (back-pressure, link still up)
     outages: int = 0              #: up -> down transitions
     reopens: int = 0              #: new buses opened after the old one kept failing
     down_s: float = 0.0           #: total time spent down
@@ -50,7 +76,7 @@ class LinkStats:
         return {"tx_by_id": {f"0x{k:03X}": v for k, v in sorted(self.tx_by_id.items())},
                 "rx_by_id": {f"0x{k:03X}": v for k, v in sorted(self.rx_by_id.items())},
                 "errors": dict(sorted(self.errors.items())), "send_dropped": self.send_dropped,
-                "outages": self.outages, "reopens": self.reopens, "down_s": round(self.down_s, 6)}
+                "tx_full": self.tx_full, "outages": self.outages, "reopens": self.reopens, "down_s": round(self.down_s, 6)}
 
 
 class BusLink:
@@ -127,8 +153,13 @@ class BusLink:
         return self.bus is not None
 
     # -- I/O ------------------------------------------------------------------------------------
-    def send(self, msg: can.Message, timeout: float | None = 0.01) -> bool:
-        """True when the frame went out; a failure is counted and marks the link down."""
+    def send(self, msg: can.Message, timeout: float | None = 0.0) -> bool:
+        """True when the frame went out. A full transmit queue (``is_backpressure``) is counted
+        (``tx_full``) and the frame dropped with the link still up: the caller's next period sends a
+        newer frame, never one queued behind. Any other failure marks the link down.
+
+        ``timeout``: how long a full queue may block the caller (default 0: never; a control loop
+        must not wait inside its tick for the bus)."""
         if not self._may_try():
             self.stats.send_dropped += 1
             return False
@@ -136,6 +167,12 @@ class BusLink:
             self.bus.send(msg, timeout=timeout)  # type: ignore[union-attr]
         except (can.CanError, OSError) as e:
             self.stats.send_dropped += 1
+            if is_backpressure(e):
+                self.stats.tx_full += 1
+                key = f"send:{_errno_name(e)}"
+                self.stats.errors[key] = self.stats.errors.get(key, 0) + 1
+                self._ok()      # the interface answered: it is up, only busy
+                return False
             self._fail("send", e)
             return False
         self._ok()

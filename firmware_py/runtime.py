@@ -26,6 +26,8 @@ from firmware_py.node import ControllerNode
 
 log = logging.getLogger("lcnav.controller")   #: the node's notices (a second sender, ...)
 
+#: lockstep's sends may wait this long for a full transmit queue (s)
+LOCKSTEP_SEND_TIMEOUT_S = 0.01
 #: SYNC.Tick that ends a lockstep run (the simulated base sends it when its run is over)
 SYNC_END = 0xFFFFFFFF
 
@@ -235,6 +237,7 @@ class LoopStats:
     overruns: int = 0
     skipped: int = 0
     send_errors: int = 0
+    reports_shed: int = 0        #: report frames not sent for back-pressure (``ReportShedder``)
     watchdog_ticks: int = 0      #: feedback trigger: ticks run because no feedback came within 1.5 periods
     end_reason: str = ""
     exec_s_sum: float = 0.0
@@ -258,7 +261,7 @@ class LoopStats:
 
     def as_dict(self) -> dict:
         return {"ticks": self.ticks, "overruns": self.overruns, "skipped": self.skipped,
-                "send_errors": self.send_errors, "watchdog_ticks": self.watchdog_ticks, "end_reason": self.end_reason,
+                "send_errors": self.send_errors, "reports_shed": self.reports_shed, "watchdog_ticks": self.watchdog_ticks, "end_reason": self.end_reason,
                 "exec": self.exec_hist.summary() if self.exec_hist else None,
                 "lateness": self.lateness.summary() if self.lateness else None,
                 "phases": {k: h.summary() for k, h in self.phases.items()} if self.phases else None,
@@ -296,10 +299,61 @@ class RecordWriter:
             self.f.flush()
 
 
-def _send(link: BusLink, msgs: list[can.Message], stats: LoopStats) -> None:
+def _send(link: BusLink, msgs: list[can.Message], stats: LoopStats, timeout: float = 0.0) -> None:
+    """Realtime: never wait for the queue (timeout 0); lockstep waits a little, since there a lost
+    reply costs a SYNC retry (0.25 s) and no deadline is at stake."""
     for m in msgs:
-        if not link.send(m, timeout=0.01):
+        if not link.send(m, timeout=timeout):
             stats.send_errors += 1
+
+
+class ReportShedder:
+    """Back-pressure on the bus: the reports give way to the commands.
+
+    A send never blocks the tick (``BusLink.send``, timeout 0). When the transmit queue refuses a
+    frame (``link.stats.tx_full`` grew), the rest of that period's reports are dropped unsent and
+    the reports pause for ``skip`` periods, doubling while the refusals go on (up to ``max_skip``)
+    and halving after each period without one. The command frames are always tried, first in each
+    period: on a bus that cannot carry everything, what the base's watchdog waits for goes out, and
+    the queue holds this period's frames rather than older reports. Plain counters; no clock."""
+
+    def __init__(self, max_skip: int = 32):
+        self.max_skip = max_skip
+        self.skip = 0           #: current pause after a refusal (periods)
+        self._wait = 0          #: periods left before reports are sent again
+        self.shed = 0           #: report frames not sent because of back-pressure
+        self.episodes = 0       #: periods in which the queue refused a frame
+
+    def allow(self) -> bool:
+        if self._wait > 0:
+            self._wait -= 1
+            return False
+        return True
+
+    def refused(self) -> None:
+        self.episodes += 1
+        self.skip = min(self.max_skip, max(1, 2 * self.skip))
+        self._wait = self.skip
+
+    def clear(self) -> None:
+        self.skip //= 2
+
+    def send_reports(self, link: BusLink, msgs: list[can.Message], stats: LoopStats, refused_before: bool) -> None:
+        """The period's reports, after its command (``refused_before``: the command met a full queue)."""
+        if refused_before or not self.allow():
+            self.shed += len(msgs)
+            if refused_before:
+                self.refused()
+            return
+        full0 = link.stats.tx_full
+        for i, m in enumerate(msgs):
+            if not link.send(m, timeout=0.0):
+                stats.send_errors += 1
+                if link.stats.tx_full > full0:
+                    self.shed += len(msgs) - i - 1
+                    self.refused()
+                    return
+        self.clear()
 
 
 def run_realtime(link: BusLink, node: ControllerNode, stop: threading.Event, rec: RecordWriter,
@@ -338,7 +392,11 @@ def _realtime_loop(link: BusLink, node: ControllerNode, stop: threading.Event, r
     def stamped(m: can.Message) -> None:
         receive(m, arrivals.period_of(m.timestamp, k_next))
 
+    shedder = ReportShedder()
+    full_before_cmd = [0]
+
     def emit(msgs: list[can.Message]) -> None:
+        full_before_cmd[0] = link.stats.tx_full
         _send(link, msgs, stats)
     while not stop.is_set() and (max_ticks is None or stats.ticks < max_ticks):
         t0 = perf()
@@ -349,7 +407,9 @@ def _realtime_loop(link: BusLink, node: ControllerNode, stop: threading.Event, r
         t1 = perf()
         out = node.tick(overrun, bus_error=not link.up, emit=emit)   # the command goes out inside the tick
         t2 = perf()
-        _send(link, out, stats)
+        shedder.send_reports(link, out, stats, link.stats.tx_full > full_before_cmd[0])
+        stats.reports_shed = shedder.shed
+        full_before_cmd[0] = link.stats.tx_full
         t3 = perf()
         drain_h.add(t1 - t0)
         tick_h.add(t2 - t1)
@@ -401,11 +461,11 @@ def run_lockstep(link: BusLink, node: ControllerNode, stop: threading.Event, rec
             break
         if k == last_sync:      # the base did not get our reply: send it again
             node.note_sent(last_out)   # (their echo is ours, not a second sender's)
-            _send(link, last_out, stats)
+            _send(link, last_out, stats, LOCKSTEP_SEND_TIMEOUT_S)
             continue
         t0 = perf()
         last_out = node.tick(bus_error=not link.up)
-        _send(link, last_out, stats)
+        _send(link, last_out, stats, LOCKSTEP_SEND_TIMEOUT_S)
         stats.add_exec(perf() - t0)
         last_sync = k
         rec.write(node)

@@ -57,7 +57,7 @@ class LoopWatchdog:
 
 def _publish(link: BusLink, node: PlantNode) -> None:
     for f in node.frames():
-        link.send(f)
+        link.send(f, timeout=0.01)   # the simulated world waits for its bus; no deadline of a real device here
     if node.auth is not None:
         node.auth.checkpoint()   # the freshness references, outside the step
 

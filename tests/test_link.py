@@ -135,3 +135,69 @@ def test_a_bus_that_cannot_be_opened_yet_is_retried():
     assert len(tries) == 3 and link.stats.errors == {"open:CanInitializationError": 2}
     with pytest.raises(ValueError):
         BusLink(None)
+
+
+class BusyBus(FlakyBus):
+    """A bus whose transmit queue holds ``room`` frames; a full queue refuses with ``how``."""
+
+    def __init__(self, room=2, how="enobufs"):
+        super().__init__("busy")
+        self.room, self.how = room, how
+
+    def send(self, msg, timeout=None):
+        if len(self.sent) >= self.room:
+            if self.how == "enobufs":
+                raise can.CanOperationError("Failed to transmit: No buffer space available", errno.ENOBUFS)
+            if self.how == "timeout":
+                raise can.CanTimeoutError("send timed out")
+            raise can.CanOperationError("Transmit buffer full")   # python-can socketcan: never writable
+        super().send(msg, timeout)
+
+
+@pytest.mark.parametrize("how,key", [("enobufs", "send:ENOBUFS"), ("full", "send:TXFULL"),
+                                     ("timeout", "send:CanTimeoutError")])
+def test_a_full_transmit_queue_is_back_pressure_not_an_outage(how, key):
+    """Issue 34 #1: ENOBUFS / an unwritable socket / a send timeout drop the frame and count it; the
+    link stays up (no backoff: the next frame is tried at once)."""
+    bus = BusyBus(room=2, how=how)
+    link = BusLink(bus, clock=Clock())
+    assert link.send(msg(0x100)) and link.send(msg(0x100))
+    assert not link.send(msg(0x100)) and link.up
+    assert link.stats.tx_full == 1 and link.stats.send_dropped == 1 and link.stats.outages == 0
+    assert link.stats.errors == {key: 1}
+    bus.sent.clear()                      # the queue drained: the very next send goes out
+    assert link.send(msg(0x100)) and link.stats.as_dict()["tx_full"] == 1
+
+
+def test_a_link_down_is_still_an_outage():
+    bus = FlakyBus()
+    link = BusLink(bus, clock=Clock())
+    for code in (errno.ENETDOWN, errno.ENODEV, errno.ENXIO):
+        bus.down, bus.fail = True, code
+        link.up = True
+        assert not link.send(msg(0x100)) and not link.up
+    assert link.stats.tx_full == 0 and link.stats.outages == 3
+
+
+def test_reports_give_way_to_commands_under_back_pressure():
+    """Issue 34 #1: a refusal drops the rest of the period's reports and pauses them (1, 2, 4, ...
+    periods while refusals go on, halving after a clean period); commands are never shed."""
+    from firmware_py.runtime import LoopStats, ReportShedder
+    bus = BusyBus(room=10 ** 9)
+    link, stats, sh = BusLink(bus, clock=Clock()), LoopStats(), ReportShedder(max_skip=8)
+    reports = [msg(0x110), msg(0x112), msg(0x114)]
+    sh.send_reports(link, reports, stats, refused_before=False)
+    assert len(bus.sent) == 3 and sh.shed == 0
+    bus.room = 4                                   # the queue fills after one more frame
+    sh.send_reports(link, reports, stats, refused_before=False)
+    assert len(bus.sent) == 4 and sh.shed == 1 and sh.skip == 1 and link.up   # 0x112 refused, 0x114 not tried
+    sh.send_reports(link, reports, stats, refused_before=False)               # paused one period
+    assert len(bus.sent) == 4 and sh.shed == 4
+    sh.send_reports(link, reports, stats, refused_before=True)                # this period's command was refused
+    assert sh.shed == 7 and sh.skip == 2
+    assert [sh.allow() for _ in range(3)] == [False, False, True]
+    bus.room = 10 ** 9
+    sh.send_reports(link, reports, stats, refused_before=False)
+    assert sh.skip == 1 and len(bus.sent) == 7
+    sh.send_reports(link, reports, stats, refused_before=False)
+    assert sh.skip == 0
