@@ -25,6 +25,7 @@ import argparse
 import logging
 import gc
 import json
+import math
 import multiprocessing
 import os
 import sys
@@ -200,16 +201,19 @@ def _goals(goals: dict[str, float], measured: dict[str, float]) -> dict[str, Any
 
 # -- realtime: SIL ------------------------------------------------------------------------------
 
-def classify_stops(records) -> dict[str, Any]:
+def classify_stops(records, end_tick: int | None = None) -> dict[str, Any]:
     """SAFE_STOP ticks of a run: before the robot first moved (start-up: waiting for the base), after
-    it reached the goal (the run is over), and between, by the cause CTRL_FAULT named (none of those
-    has an explanation in a run with nothing injected)."""
+    it reached the goal or the plant ended the run (``end_tick``: a contact, after which the
+    simulated base stops: the run is over), and between, by the cause CTRL_FAULT named (none of
+    those has an explanation in a run with nothing injected)."""
     from firmware_py.bases import SOURCE_NAMES
     modes = [r.mode.name for r in records]
     first = next((i for i, m in enumerate(modes) if m in MOVING), len(modes))
     # the run is over at the goal; a run that did not get there ends when the records do (a robot
     # that stopped for good before is stopped during the run)
     last = next((i for i, m in enumerate(modes) if m == "GOAL_REACHED"), len(modes) - 1)
+    if end_tick is not None:
+        last = min(last, next((i for i, r in enumerate(records) if r.tick >= end_tick), len(records)) - 1)
     during: dict[str, int] = {}
     for r in records[first:last + 1]:
         if r.mode.name == "SAFE_STOP":
@@ -242,7 +246,9 @@ def _realtime_world(source: str, rate: float, iface: str, channel: str, out: Pat
             "overruns": cs.get("overruns"), "skipped": cs.get("skipped"),
             "step_us": {"p50": step.get("p50_us"), "p99": step.get("p99_us"), "max": step.get("max_us")},
             "work": {k: (s.get("work_units") or {}).get(k) for k in ("p99", "max")},
-            "feedback_implausible": cs.get("feedback_implausible"), "safe_stop": classify_stops(recs),
+            "feedback_implausible": cs.get("feedback_implausible"),
+            "safe_stop": classify_stops(recs, end_tick=None if not s.get("collision") else
+                                        math.floor(s["collision"]["t_s"] * rate)),
             "plant_late_periods": si.get("plant_late_periods"), "plant_stalled_periods": si.get("plant_stalled_periods"),
             "command_gap_ms": command_gap_ms(d / "bus.log", params),
             "bus_log_complete": (si.get("bus_log") or {}).get("complete"), "rt": si.get("rt"),

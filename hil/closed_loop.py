@@ -30,7 +30,7 @@ log = logging.getLogger("lcnav.closed_loop")   #: what the tool says on stderr (
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """Options shared by the harnesses that run one scenario."""
     p.add_argument("scenario", help="scenario TOML file (see README: Scenario format), or a generated world "
-                                    "FAMILY:SEED (e.g. hard:10001; families easy, hard)")
+                                    "FAMILY:SEED (e.g. hard:10001; families easy, hard, crowd, crossing)")
     p.add_argument("--gain", choices=("constant", "paper", "discrete"), help="k1 adaptation (default: discrete)")
     p.add_argument("--velocity-law", choices=("bounded", "paper"), help="linear velocity law (default: bounded)")
     p.add_argument("--perception", choices=("ranges", "oracle"), help="obstacles from range beams or true circles")

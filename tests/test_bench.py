@@ -42,6 +42,11 @@ def test_safe_stops_before_the_robot_moves_and_after_the_run_are_explained_the_r
     assert bench.classify_stops([_rec(0, S, 11)] * 3)["start_up"] == 3     # never moved: all start-up
     stuck = bench.classify_stops([_rec(0, S, 11), _rec(1, A), _rec(2, S, 7), _rec(3, S, 7)])
     assert stuck["during"] == {"feedback implausible": 2} and stuck["after_the_run"] == 0   # no goal: not over
+    # a contact with a mover ends the run: the simulated base's stop after it is the run's end, not a fault
+    hit = bench.classify_stops([_rec(0, S, 11), _rec(1, A), _rec(2, A), _rec(3, S, 4), _rec(4, S, 4)], end_tick=3)
+    assert hit["after_the_run"] == 2 and hit["unexplained"] == 0
+    early = bench.classify_stops([_rec(0, S, 11), _rec(1, A), _rec(2, S, 12), _rec(3, S, 4)], end_tick=3)
+    assert early["during"] == {"feedback lost": 1}       # what came before the contact still counts
 
 
 def test_step_bench_reports_every_world_and_the_goals(tmp_path):
