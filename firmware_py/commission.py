@@ -39,7 +39,8 @@ from can_db.bases import agilex as agx
 from can_db.bases import odrive as od
 from can_db.codec import Codec, FrameError
 from can_db.link import BusLink
-from firmware_py.bases import AXIS_BASE, AXIS_LEFT, AXIS_RIGHT, SOURCE_NAMES, make_adapter
+from firmware_py.bases import (AXIS_BASE, AXIS_LEFT, AXIS_RIGHT, SOURCE_NAMES, SRC_FEEDBACK_LOST, BaseFault,
+                               make_adapter)
 from firmware_py.params import ConfigError, Params, load_params, params_from_tables
 
 CONFIRM = "wheels off the ground"
@@ -160,13 +161,25 @@ class BaseFaulted(Exception):
         self.fault, self.k = fault, k
 
 
+def feedback_timeout_ticks(adapter, params: Params, period_s: float = 0.01) -> int:
+    """The controller's own staleness rule for wheel feedback (``runtime.stale_encoder_periods``, or 3
+    of the base's feedback cycles if longer), in ticks of ``period_s``."""
+    n = params.runtime.stale_encoder_periods
+    fb = adapter.feedback_period_s
+    return n if fb is None else max(n, math.ceil(3.0 * fb / period_s - 1e-9))
+
+
 def run_ticks(link: BusLink, adapter, codec: Codec, seconds: float, wheels: tuple[float, float], k0: int,
               period_s: float = 0.01, until: Callable[[int], bool] | None = None,
-              clock: Callable[[], float] = time.monotonic, watch: bool = False) -> tuple[int, list]:
+              clock: Callable[[], float] = time.monotonic, watch: bool = False,
+              feedback_timeout: int | None = None, feedback_since: int | None = None) -> tuple[int, list]:
     """Drive the adapter at its period for ``seconds`` (or until ``until()``): frames in, frames out.
     With ``watch``, a fault the base reports or its silence (the adapter's health, the controller's
-    own rules) stops the commands at once: the base's stop frames go out and ``BaseFaulted`` says why."""
+    own rules) stops the commands at once: the base's stop frames go out and ``BaseFaulted`` says why.
+    With ``feedback_timeout`` (ticks) too, so does wheel feedback that stopped while the heartbeat goes
+    on (no sample since tick ``feedback_since``, default ``k0``, for that long): never drive blind."""
     k, samples = k0, []
+    last_fb = k0 if feedback_since is None else feedback_since
     nxt = clock()
     end = nxt + seconds
     while clock() < end:
@@ -179,14 +192,21 @@ def run_ticks(link: BusLink, adapter, codec: Codec, seconds: float, wheels: tupl
                     adapter.receive(codec.decode(m), m, k)
                 except FrameError:
                     pass
-        samples += adapter.take_samples(k)
+        got = adapter.take_samples(k)
+        if got:
+            samples += got
+            last_fb = k
         h = adapter.health(k)
+        if watch and (h is None or not h.blocking) and feedback_timeout is not None and k - last_fb > feedback_timeout:
+            h = BaseFault(SRC_FEEDBACK_LOST, adapter.feedback_axis(k),
+                          text=f"no wheel feedback for {(k - last_fb) * period_s:.2f} s (timeout "
+                               f"{feedback_timeout * period_s:.2f} s) while the base is otherwise up")
         if watch and h is not None and h.blocking:
             for m in adapter.stop_frames(k):
-                link.send(m)
+                link.send(m, timeout=0.05)   # a stop may wait for a busy queue
             raise BaseFaulted(h, k)
         for m in adapter.command(wheels[0], wheels[1], k, 0):
-            link.send(m)
+            link.send(m, timeout=0.01)
         k += 1
         if until is not None and until(k):
             break
@@ -227,7 +247,7 @@ def spin_test(link: BusLink, params: Params, codec: Codec, speed: float, seconds
         return [f"the base did not come up: {SOURCE_NAMES[h.source]}: {h.text}"]
     say("base ready (closed loop / command mode confirmed)")
     try:
-        return _spin(link, adapter, cfg, robot, codec, speed, seconds, say, ask, k)
+        return _spin(link, adapter, cfg, robot, codec, speed, seconds, say, ask, k, params)
     except BaseFaulted as e:
         f = e.fault
         say(f"STOPPED: the base reported {SOURCE_NAMES[f.source]} ({_AXES.get(f.axis, f.axis)}): {f.text}; "
@@ -235,16 +255,24 @@ def spin_test(link: BusLink, params: Params, codec: Codec, speed: float, seconds
         return [f"during the spin test, {_AXES.get(f.axis, f.axis)}: {SOURCE_NAMES[f.source]}: {f.text}"]
 
 
-def _spin(link, adapter, cfg, robot, codec, speed, seconds, say, ask, k) -> list[str]:
+def _spin(link, adapter, cfg, robot, codec, speed, seconds, say, ask, k, params) -> list[str]:
     problems: list[str] = []
     bits = adapter.counter_bits
     tpr = robot.ticks_per_rev / (2.0 * math.pi)
     plan = [("left", (speed, 0.0)), ("right", (0.0, speed))] if cfg.profile != "agilex" else \
         [("straight", (speed, speed)), ("on the spot", (-speed, speed))]
+    fb_timeout = feedback_timeout_ticks(adapter, params)
+    fb_k = k
     for name, wheels in plan:
-        k, s0 = run_ticks(link, adapter, codec, 0.3, (0.0, 0.0), k, watch=True)
-        k, s1 = run_ticks(link, adapter, codec, seconds, wheels, k, watch=True)
-        k, s2 = run_ticks(link, adapter, codec, 0.4, (0.0, 0.0), k, watch=True)
+        k, s0 = run_ticks(link, adapter, codec, 0.3, (0.0, 0.0), k, watch=True, feedback_timeout=fb_timeout,
+                          feedback_since=fb_k)
+        fb_k = s0[-1].k if s0 else fb_k
+        k, s1 = run_ticks(link, adapter, codec, seconds, wheels, k, watch=True, feedback_timeout=fb_timeout,
+                          feedback_since=fb_k)
+        fb_k = s1[-1].k if s1 else fb_k
+        k, s2 = run_ticks(link, adapter, codec, 0.4, (0.0, 0.0), k, watch=True, feedback_timeout=fb_timeout,
+                          feedback_since=fb_k)
+        fb_k = s2[-1].k if s2 else fb_k
         if not s0 or not s2:
             problems.append(f"{name}: no feedback while testing")
             continue
@@ -281,7 +309,7 @@ def _spin(link, adapter, cfg, robot, codec, speed, seconds, say, ask, k) -> list
             if not ask("Did both wheels turn FORWARD (the way the robot drives ahead)? [y/n] "):
                 problems.append("the base's own sense of forward is reversed (AgileX: check its mounting / settings)")
     for m in adapter.stop_frames(k):
-        link.send(m)
+        link.send(m, timeout=0.05)
     return problems
 
 

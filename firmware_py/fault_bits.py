@@ -23,7 +23,12 @@ FAULT_OVERLOAD = 1 << 11
 #: CTRL_FAULT names it: source 15, the ID in Code, the count in State)
 FAULT_FOREIGN = 1 << 12
 
-STOPPING = FAULT_ENC_STALE | FAULT_RANGE_STALE | FAULT_BASE | FAULT_NONFINITE | FAULT_OVERLOAD | FAULT_FOREIGN
+#: the CAN controller reports bus-off or error-passive (SocketCAN error frames), or the bus came back and no
+#: fresh feedback has arrived since (beyond CTRL_STATUS's 11 bits; CTRL_FAULT names it: source 16 or 17)
+FAULT_BUS_STATE = 1 << 13
+
+STOPPING = FAULT_ENC_STALE | FAULT_RANGE_STALE | FAULT_BASE | FAULT_NONFINITE | FAULT_OVERLOAD | FAULT_FOREIGN \
+    | FAULT_BUS_STATE
 
 # the names that older code used for bits 2 and 3
 FAULT_ENC_E2E = FAULT_ENC_REJECTED

@@ -39,16 +39,17 @@ from array import array
 import can
 
 from can_db.bases import build_database
+from can_db import errframe
 from can_db.codec import (MAX_BEAMS, NO_ECHO_RAW_M, RANGE_FRAMES, Auth, Codec, CtrlFault, CtrlMovers, CtrlPose,
                           CtrlStatus, CtrlTelem, FrameError, Goal, RangePart)
 from can_db.e2e import ACCEPTED, E2EStatus
 from can_db.secoc import Authenticator
 from firmware_py.bases import (AXIS_BASE, AXIS_NONE, SRC_AUTH_FAILED, SRC_BUS_ERROR, SRC_FEEDBACK_IMPLAUSIBLE,
-                               SRC_FOREIGN_SENDER,
+                               SRC_BUS_OFF, SRC_BUS_PASSIVE, SRC_FOREIGN_SENDER,
                                SRC_FEEDBACK_LOST, SRC_GOAL_REJECTED, SRC_NONE, SRC_OVERLOAD, SRC_RANGES_LOST,
                                BaseFault, Feedback, make_adapter)
 from firmware_py.fault_bits import (FAULT_BASE, FAULT_BUS, FAULT_ENC_E2E, FAULT_ENC_REJECTED, FAULT_ENC_STALE,
-                                    FAULT_FOREIGN,
+                                    FAULT_BUS_STATE, FAULT_FOREIGN,
                                     FAULT_GOAL, FAULT_LOST, FAULT_MALFORMED, FAULT_NONFINITE, FAULT_OVERLOAD, FAULT_OVERRUN,
                                     FAULT_RANGE_E2E, FAULT_RANGE_REJECTED, FAULT_RANGE_STALE, STOPPING)
 from firmware_py.core.frozen import frozen
@@ -267,6 +268,16 @@ class ControllerNode:
         self._foreign_active = False
         #: lines for the shell's log (the node does no I/O): what it found that an operator must know
         self.notices: collections.deque[str] = collections.deque(maxlen=64)
+        #: frames whose handling raised, by 'ExceptionType on 0xID' (``receive``: supervised)
+        self.receive_errors: dict[str, int] = {}
+        #: the CAN controller's state from its error frames, and the frames by kind
+        self.bus_state = errframe.ACTIVE
+        self.error_frames: dict[str, int] = {}
+        self.bus_off_events = 0
+        self.bus_passive_events = 0
+        self.bus_state_ticks = 0         #: ticks stopped for the bus state
+        self._bus_last_bad = SRC_BUS_OFF  #: the source the last bad state was (CTRL_FAULT while waiting after it)
+        self._bus_back_k = -1            #: the period the bus came back in, until fresh feedback (-1: none pending)
         self._waiting_first_k = self._waiting_next_k = max(1, round(WAITING_NOTICE_S[0] / period_s))
         self._waiting_said_ok = False
         #: every frame the controller process needs (inputs, the base's, SYNC, and its own IDs to see a
@@ -372,8 +383,29 @@ class ControllerNode:
     def receive(self, msg: can.Message, k: int | None = None) -> None:
         """A frame arrived; ``k``: the period it arrived in (realtime: from its receive timestamp, so a
         frame that waited in the socket while this process was not scheduled keeps its true age);
-        default the coming tick's."""
+        default the coming tick's.
+
+        Supervised: no exception in decoding or handling one frame ends the loop. It is counted by
+        kind (``receive_errors``), the frame dropped and reported as malformed (``FaultBits``), the
+        reason logged once per kind; the frame's data is never half-used (the handlers only change
+        state after a frame decoded and checked)."""
+        try:
+            self._receive(msg, k)
+        except Exception as e:  # noqa: BLE001 - any bug or bad value in one frame's handling
+            kind = f"{type(e).__name__} on 0x{msg.arbitration_id:03X}"
+            n = self.receive_errors.get(kind, 0)
+            self.receive_errors[kind] = n + 1
+            self.malformed += 1
+            self._pending_faults |= FAULT_MALFORMED
+            if n == 0:
+                self.notices.append(f"a frame could not be handled ({kind}: {e!r}); dropped and counted "
+                                    f"(receive_errors in the stats), said once per kind")
+
+    def _receive(self, msg: can.Message, k: int | None) -> None:
         k = self.k if k is None else k
+        if msg.is_error_frame:
+            self._bus_error_frame(msg, k)
+            return
         fid = msg.arbitration_id
         if fid in self._own_tx_ids and not msg.is_extended_id:
             self._own_id_frame(fid, msg, k)
@@ -735,6 +767,46 @@ class ControllerNode:
                     self.auth_failures += 1
                     self._reject_goal(GOAL_NOT_AUTHENTIC, "a GOAL came without a valid authenticator")
 
+    def _bus_error_frame(self, msg: can.Message, k: int) -> None:
+        """What the CAN controller says about the bus (SocketCAN error frames, ``can_db.errframe``):
+        counted by kind; bus-off and error-passive stop the robot (``FAULT_BUS_STATE``) until the
+        controller reports error-active again (or restarted), and then until fresh base feedback has
+        arrived: commands resume only as fresh ones."""
+        e = errframe.decode(msg)
+        self.error_frames[e.kind] = self.error_frames.get(e.kind, 0) + 1
+        state = e.state
+        if state is None or state == self.bus_state:
+            return
+        before, self.bus_state = self.bus_state, state
+        if state == errframe.BUS_OFF:
+            self.bus_off_events += 1
+        elif state == errframe.PASSIVE:
+            self.bus_passive_events += 1
+        if state in (errframe.BUS_OFF, errframe.PASSIVE):
+            self._bus_last_bad = SRC_BUS_OFF if state == errframe.BUS_OFF else SRC_BUS_PASSIVE
+            self._bus_back_k = -1
+        elif before in (errframe.BUS_OFF, errframe.PASSIVE):
+            self._bus_back_k = k     # back: fresh feedback from a later period is asked for
+        self.notices.append(f"period {k}: the CAN controller is {state} (was {before}): {e.describe()}"
+                            + ("; the robot stops" if state in (errframe.BUS_OFF, errframe.PASSIVE) else
+                               "; commands resume with fresh feedback" if self._bus_back_k == k else ""))
+
+    def _bus_state_fault(self, fb) -> BaseFault | None:
+        """The stop the bus state asks for, or None."""
+        if self.bus_state == errframe.BUS_OFF:
+            return BaseFault(SRC_BUS_OFF, AXIS_NONE, code=self.bus_off_events & 0xFF,
+                             text="the CAN controller is bus-off (restart-ms, or ip link set can0 down/up)")
+        if self.bus_state == errframe.PASSIVE:
+            return BaseFault(SRC_BUS_PASSIVE, AXIS_NONE, code=self.bus_passive_events & 0xFF,
+                             text="the CAN controller is error-passive (wiring, termination, bitrate)")
+        if self._bus_back_k >= 0:
+            if fb is not None and fb.k > self._bus_back_k:
+                self._bus_back_k = -1
+                return None
+            return BaseFault(self._bus_last_bad, AXIS_NONE, state=1,
+                             text="the bus is back; waiting for fresh feedback from the base")
+        return None
+
     # -- one period -----------------------------------------------------------------------------
     def tick(self, overrun: bool = False, bus_error: bool = False, emit=None) -> list[can.Message]:
         """One period; the frames to send (with ``emit``, the command frames go to ``emit`` as soon as
@@ -795,6 +867,12 @@ class ControllerNode:
                 stale = foreign          # it is the cause of the stop: CTRL_FAULT names it
             elif k > self._fault_until or self._fault is None or self._fault.source == SRC_FOREIGN_SENDER:
                 self._raise(foreign)
+        if self.bus_state != errframe.ACTIVE and self.bus_state != errframe.WARNING or self._bus_back_k >= 0:
+            bus = self._bus_state_fault(fb)
+            if bus is not None:
+                faults |= FAULT_BUS_STATE
+                self.bus_state_ticks += 1
+                stale = bus          # the cause of the stop: CTRL_FAULT names it
         stop = bool(faults & STOPPING)
         ranges = self._scan if self._scan_new else None
         if ranges is not None and self.audit is not None and not stop:
@@ -911,4 +989,8 @@ class ControllerNode:
                 "overload_ticks": self.overload_ticks, "foreign_frames": self.foreign_frames,
                 "foreign_by_id": {f"0x{i:03X}": n for i, n in sorted(self.foreign_by_id.items())},
                 "foreign_ticks": self.foreign_ticks, "supervisor_held_s": round(self.held_ticks * self.period_s, 6),
-                "cornered_events": self.cornered_events, "core": _core_build()}
+                "cornered_events": self.cornered_events, "receive_errors": dict(sorted(self.receive_errors.items())),
+                "bus": {"state": self.bus_state, "error_frames": dict(sorted(self.error_frames.items())),
+                        "bus_off_events": self.bus_off_events, "passive_events": self.bus_passive_events,
+                        "stopped_s": round(self.bus_state_ticks * self.period_s, 6)},
+                "core": _core_build()}

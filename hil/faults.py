@@ -33,6 +33,10 @@ simulated time; default 0), ``for`` (duration, s; default forever).
                                 a forged or replayed frame reaches both sides
   babble:id=HEX,share=F[,bitrate=B] a flood on ID taking share F of the bus (default 500 kbit/s)
   down:at=S,for=S               the interface is down: nothing passes either way
+  buserror:state=busoff|passive,at=S,for=S
+                                the controller's CAN controller reports bus-off (nothing passes
+                                either way meanwhile) or error-passive (frames pass) at ``at``, as
+                                a SocketCAN error frame, and restarted / error-active after ``for``
 
 Every frame a fault creates or alters (corrupt, forge, replay) is *tainted*: the campaign counts
 the controller ticks whose inputs came from a tainted frame (``ControllerNode.audit``).
@@ -64,7 +68,7 @@ UP, DOWN = "up", "down"
 #: what ``forge`` can send: lcnav's GOAL / WHEEL_CMD / ENCODERS, an ODrive pair's Set_Input_Vel (left,
 #: right in rev/s), an AgileX MOTION_COMMAND (v m/s, w rad/s)
 FORGEABLE = ("GOAL", "WHEEL_CMD", "ENCODERS", "Set_Input_Vel", "MOTION_COMMAND")
-KINDS = ("drop", "delay", "dup", "reorder", "corrupt", "replay", "forge", "babble", "down")
+KINDS = ("drop", "delay", "dup", "reorder", "corrupt", "replay", "forge", "babble", "down", "buserror")
 
 
 log = logging.getLogger("lcnav.faults")   #: what the tool says on stderr (-v/-q)
@@ -127,12 +131,12 @@ def _num(where: str, v: str, lo: float | None = None, hi: float | None = None) -
 
 NEEDS = {"drop": {"p"}, "delay": {"ms"}, "dup": {"p"}, "reorder": {"p"}, "corrupt": {"p"},
          "replay": {"ids", "capture", "at", "for"}, "forge": {"msg", "at"}, "babble": {"id", "share"},
-         "down": {"at", "for"}}
+         "down": {"at", "for"}, "buserror": {"state", "at", "for"}}
 ALLOWED = {"drop": {"p", "burst"}, "delay": {"ms", "jitter_ms"}, "dup": {"p"}, "reorder": {"p"},
            "corrupt": {"p", "bits"}, "replay": {"capture", "freeze"},
            "forge": {"msg", "rate_hz", "after", "x", "y", "r", "left", "right", "v", "w"},
            "babble": {"id", "share", "bitrate"},
-           "down": set()}
+           "down": set(), "buserror": {"state"}}
 COMMON = {"ids", "dir", "at", "for"}
 
 
@@ -209,6 +213,10 @@ def parse_spec(spec: str, codec: Codec) -> tuple[list[Fault], int]:
             for k in ("x", "y", "r", "left", "right", "v", "w"):
                 if k in o:
                     f.opts[k] = _num(f"{where} {k}", o[k])
+        if kind == "buserror":
+            if o["state"] not in ("busoff", "passive"):
+                raise SpecError(f"{where} state: busoff or passive; got {o['state']!r}")
+            f.opts["state"] = o["state"]
         if kind == "babble":
             fid = _ids(o["id"], codec, f"{where} id")
             if len(fid) != 1:
@@ -237,7 +245,7 @@ class FaultLayer:
         self._n = 0
         self.tainted: dict[int, can.Message] = {}
         self.counts = {k: 0 for k in ("dropped", "delayed", "duplicated", "reordered", "corrupted", "replayed",
-                                      "forged", "babbled", "down")}
+                                      "forged", "babbled", "down", "bus_errors")}
         self.onset = min((f.at for f in self.faults), default=math.inf)
 
     def _push(self, t: float, direction: str, msg: can.Message) -> None:
@@ -278,9 +286,11 @@ class FaultLayer:
                 continue
             if f.kind == "babble" or not f.applies(msg, t, direction):
                 continue
-            if f.kind == "down":
+            if f.kind == "down" or (f.kind == "buserror" and f.opts["state"] == "busoff"):
                 self.counts["down"] += 1
                 return
+            if f.kind == "buserror":
+                continue
             if f.kind == "drop":
                 p = f.opts["p"]
                 burst = f.opts.get("burst")
@@ -376,6 +386,20 @@ class FaultLayer:
                         self._attack(f.next_inject, m)
                     self.counts["forged"] += 1
                     f.next_inject += 1.0 / rate
+            elif f.kind == "buserror":
+                from can_db import errframe as ef
+                if not f.injected_once and t + 1e-9 >= f.at:
+                    f.injected_once = True
+                    bad = ef.error_frame(ef.CAN_ERR_BUSOFF) if f.opts["state"] == "busoff" else \
+                        ef.error_frame(0, ef.CAN_ERR_CRTL_TX_PASSIVE, tx_errors=128, rx_errors=0)
+                    self._push(f.at, UP, bad)
+                    self.counts["bus_errors"] += 1
+                if f.next_inject == 0.0 and t + 1e-9 >= f.until:
+                    f.next_inject = f.until
+                    back = ef.error_frame(ef.CAN_ERR_RESTARTED) if f.opts["state"] == "busoff" else \
+                        ef.error_frame(0, ef.CAN_ERR_CRTL_ACTIVE)
+                    self._push(f.until, UP, back)
+                    self.counts["bus_errors"] += 1
             elif f.kind == "babble" and f.active(t):
                 rate = f.opts["share"] * f.opts["bitrate"] / frame_bits(8)
                 if f.next_inject == 0.0:

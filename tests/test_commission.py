@@ -158,6 +158,27 @@ def test_an_agilex_fault_or_silence_during_the_spin_stops_it_and_is_named(capsys
     assert _motion_after_fault(node) in (None, (0.0, 0.0))   # nothing but a stop after the fault
 
 
+@pytest.mark.parametrize("profile", ["odrive", "agilex"])
+def test_wheel_feedback_that_stops_while_the_heartbeat_goes_on_stops_the_spin(capsys, profile):
+    """Issue 34 #3: the heartbeat keeps coming, the wheel feedback stops (ODrive encoder estimates,
+    AgileX MOTION_STATE and odometry): the tool stops commanding within its feedback timeout, names it,
+    sends the stop and exits 1. The timeout here is 0.5 s ([runtime] stale_encoder_periods = 50, the
+    tool's tick 10 ms): the emulated base runs on the wall clock in a thread, and the default 3 periods
+    would be the machine's load, not the base (see AGX_CONFIG)."""
+    config = (AGX_CONFIG if profile == "agilex" else f'[base]\nprofile = "{profile}"\n') + \
+        "[runtime]\nstale_encoder_periods = 50\n"
+    rc, out, node = commission(capsys, profile, f"fblost-{profile}", CONFIRM + "\n", ["--spin", "--spin-s", "5.0"],
+                               config=config, feedback_lost_at_s=1.6)
+    assert rc == 1, out
+    assert "STOPPED" in out and "feedback lost" in out and "no wheel feedback for" in out, out
+    problems = out.split("PROBLEMS:", 1)[1]
+    assert "feedback lost" in problems and "did not move as commanded" not in problems
+    if profile == "agilex":
+        assert _motion_after_fault(node) in (None, (0.0, 0.0))
+    else:
+        assert all(ax.input_vel == 0.0 for ax in node.base.axes.values())
+
+
 def test_the_steady_speed_comes_from_the_frames_timestamps_not_an_assumed_rate():
     """A base that publishes 67 frames/s instead of 100 at an irregular pace: the speed measured over
     the frames' own timestamps is the true one."""

@@ -107,6 +107,29 @@ def test_all_frames_lost_for_a_while_stops_by_staleness_and_recovers():
     assert stopped and 400 <= stopped[0] <= 405 and stopped[-1] < 520
 
 
+@pytest.mark.parametrize("state,src", [("busoff", 16), ("passive", 17)])
+def test_bus_off_and_error_passive_stop_within_a_period_and_recover_with_fresh_commands(state, src):
+    """Issue 34 #2 through the fault layer: the error frame at 4 s is SAFE_STOP with its cause by the next
+    tick (100 Hz: tick 400 or 401); after the recovery frame at 5 s the robot drives again, and reaches."""
+    r = run(f"buserror:state={state},at=4,for=1")
+    modes = [x.mode.name for x in r.records]
+    stopped = [i for i, m in enumerate(modes) if m == "SAFE_STOP"]
+    assert stopped and 400 <= stopped[0] <= 401 and r.records[stopped[0]].fault_source == src
+    assert all(modes[i] == "SAFE_STOP" for i in range(stopped[0], 500))     # held for the whole fault
+    assert stopped[-1] < 520 and at_target(r)
+    assert r.faults["counts"]["bus_errors"] == 2
+    bus = r.faults["controller"]["bus"]
+    assert bus["state"] == "error-active" and bus["stopped_s"] >= 1.0
+    assert bus["bus_off_events" if state == "busoff" else "passive_events"] == 1
+
+
+def test_a_bus_error_spec_is_checked():
+    with pytest.raises(SpecError, match="busoff or passive"):
+        parse_spec("buserror:state=warning,at=1,for=1", Codec())
+    with pytest.raises(SpecError, match="needs"):
+        parse_spec("buserror:state=busoff", Codec())
+
+
 def test_duplicates_and_reordering_are_rejected_as_stale_not_stopped_for():
     for spec in ("dup:p=0.1;seed=1", "reorder:p=0.1;seed=1"):
         r = run(spec)

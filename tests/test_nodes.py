@@ -133,6 +133,26 @@ def test_malformed_frames_are_counted_and_ignored():
     assert ctrl.malformed == 3 and rec.fault_bits & FAULT_MALFORMED and rec.mode != Mode.SAFE_STOP
 
 
+def test_a_frame_whose_handling_raises_is_dropped_counted_and_said_once(monkeypatch):
+    """Issue 34 #3: the supervised receive path. A bug or a bad value in one frame's handling (here
+    the base adapter raising on every feedback frame) never ends the loop: each is counted by kind,
+    reported as malformed, said once; without feedback the node goes to SAFE_STOP by staleness."""
+    ctrl, plant = pair()
+    for _ in range(5):
+        exchange(ctrl, plant)
+
+    def broken(frame, msg, k):
+        raise ValueError("a value the handler did not expect")
+    monkeypatch.setattr(ctrl.base, "receive", broken)
+    modes = [exchange(ctrl, plant)[0].mode for _ in range(10)]
+    kinds = ctrl.summary()["receive_errors"]
+    assert len(kinds) >= 1 and all(k.startswith("ValueError on 0x") for k in kinds)
+    assert sum(kinds.values()) >= 10 and ctrl.malformed == sum(kinds.values())
+    said = [n for n in ctrl.notices if "could not be handled" in n]
+    assert len(said) == len(kinds)                # once per kind, however many frames
+    assert modes[-1] == Mode.SAFE_STOP            # the feedback it could not use is stale feedback
+
+
 def test_goal_over_can_is_validated_and_applied():
     params = Params()
     ctrl = ControllerNode(params, T, start=Pose(*SC.start))
@@ -366,3 +386,50 @@ def test_non_finite_command_is_replaced_by_zero_and_reported(monkeypatch):
     _, out = exchange(ctrl, plant)
     status = next(codec.decode(m) for m in out if m.arbitration_id == codec.frame_id("CTRL_STATUS"))
     assert not status.fault_bits & FAULT_NONFINITE
+
+
+@pytest.mark.parametrize("bad,src", [("busoff", 16), ("passive", 17)])
+def test_bus_off_and_error_passive_stop_at_once_and_resume_only_with_fresh_feedback(bad, src):
+    """Issue 34 #2: an error frame saying bus-off (or error-passive) is SAFE_STOP with its own CTRL_FAULT
+    cause in the very next tick; error-active again (restarted) is not enough: the commands resume
+    only after fresh base feedback from a later period. Every error frame is counted by kind."""
+    from can_db import errframe as ef
+    ctrl, plant = pair()
+    for _ in range(20):
+        rec, _ = exchange(ctrl, plant)
+    assert rec.mode != Mode.SAFE_STOP
+    frame = ef.error_frame(ef.CAN_ERR_BUSOFF) if bad == "busoff" else \
+        ef.error_frame(0, ef.CAN_ERR_CRTL_TX_PASSIVE, tx_errors=130, rx_errors=4)
+    ctrl.receive(frame)
+    rec, out = exchange(ctrl, plant)
+    assert rec.mode == Mode.SAFE_STOP and rec.fault_source == src
+    cmd = next(Codec().decode(m) for m in out if m.arbitration_id == 0x100)     # WHEEL_CMD: zero
+    assert cmd.left_rad_s == 0.0 and cmd.right_rad_s == 0.0
+    for _ in range(5):                                   # it stays stopped while the state holds
+        assert exchange(ctrl, plant)[0].mode == Mode.SAFE_STOP
+    back = ef.error_frame(ef.CAN_ERR_RESTARTED) if bad == "busoff" else ef.error_frame(0, ef.CAN_ERR_CRTL_ACTIVE)
+    ctrl.receive(back)
+    rec = ctrl.tick() and ctrl.records[-1]               # no feedback in this period: still stopped
+    assert rec.mode == Mode.SAFE_STOP and rec.fault_source == src
+    plant.advance()
+    modes = [exchange(ctrl, plant)[0].mode for _ in range(5)]
+    assert modes[-1] != Mode.SAFE_STOP
+    b = ctrl.summary()["bus"]
+    assert b["state"] == ef.ACTIVE and sum(b["error_frames"].values()) == 2
+    assert (b["bus_off_events"], b["passive_events"]) == ((1, 0) if bad == "busoff" else (0, 1))
+    assert any("bus-off" in n or "error-passive" in n for n in ctrl.notices)
+
+
+def test_error_frames_that_report_no_state_are_counted_not_acted_on():
+    from can_db import errframe as ef
+    ctrl, plant = pair()
+    for _ in range(20):
+        exchange(ctrl, plant)
+    for f in (ef.error_frame(ef.CAN_ERR_LOSTARB), ef.error_frame(ef.CAN_ERR_PROT | ef.CAN_ERR_BUSERROR),
+              ef.error_frame(0, ef.CAN_ERR_CRTL_RX_WARNING), ef.error_frame(ef.CAN_ERR_ACK),
+              can.Message(arbitration_id=0x40, data=b"", is_error_frame=True)):   # bus-off with no data bytes
+        ctrl.receive(f)
+    rec, _ = exchange(ctrl, plant)
+    kinds = ctrl.summary()["bus"]["error_frames"]
+    assert kinds["lost-arbitration"] == 1 and kinds["protocol,bus-error"] == 1 and kinds["bus-off"] == 1
+    assert rec.mode == Mode.SAFE_STOP and ctrl.receive_errors == {}      # the short bus-off frame still counts

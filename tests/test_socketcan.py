@@ -214,3 +214,43 @@ while time.monotonic() - t0 < float(sys.argv[2]):
 bus.shutdown()
 print(n)
 """
+
+
+def test_error_frames_from_the_interface_reach_the_controller_and_stop_it():
+    """Issue 34 #2 on a real vcan0: error frames (sent here by a raw socket, as a driver would report
+    them) are received beside the kernel filters, decoded, counted; bus-off stops the controller
+    (SAFE_STOP, CTRL_FAULT source 16) in the next tick; restarted + fresh feedback resumes it."""
+    from can_db import errframe as ef
+    from firmware_py import Mode
+    from plant_sim import load_scenario
+    from plant_sim.node import PlantNode
+    from firmware_py.core.geometry import Pose
+    from firmware_py.core.step import Target
+    sc = load_scenario(ROOT / "hil" / "scenarios" / "paper.toml")
+    node = ControllerNode(Params(), 0.01, start=Pose(*sc.start), target=Target(*sc.target))
+    plant = PlantNode(sc, 0.01)
+    with can.Bus(interface="socketcan", channel="vcan0") as tx, \
+            can.Bus(interface="socketcan", channel="vcan0", receive_own_messages=False) as rx:
+        link = BusLink(rx)
+        assert link.use_kernel_filters(node.listen_ids)
+
+        def period(extra=()):
+            for m in [*plant.frames(), *extra]:
+                tx.send(m)
+            time.sleep(0.005)
+            link.drain(node.receive)
+            for m in node.tick():
+                plant.receive(m)
+            plant.advance()
+            return node.records[-1]
+        for _ in range(20):
+            rec = period()
+        assert rec.mode != Mode.SAFE_STOP
+        rec = period([ef.error_frame(ef.CAN_ERR_BUSOFF)])
+        assert rec.mode == Mode.SAFE_STOP and rec.fault_source == 16
+        assert node.summary()["bus"]["error_frames"] == {"bus-off": 1}
+        rec = period([ef.error_frame(ef.CAN_ERR_RESTARTED)])
+        assert rec.mode == Mode.SAFE_STOP
+        modes = [period().mode for _ in range(5)]
+    assert modes[-1] != Mode.SAFE_STOP and node.bus_state == ef.ACTIVE
+    assert node.receive_errors == {} and node.malformed == 0
