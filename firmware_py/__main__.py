@@ -57,6 +57,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _interface_warnings(channel: str, profile: str) -> None:
+    """A SocketCAN interface set up so that it cannot work or recover (restart-ms 0: bus-off for good;
+    a short transmit queue; bus-off now) is said at start-up with the command that fixes it (the
+    doctor's checks; ``python -m firmware_py.doctor`` says all of it)."""
+    if not channel:
+        return
+    from firmware_py import doctor
+    try:
+        h = doctor.read_host(channel)
+        for f in doctor.check_interface(h, profile=profile):
+            if f.level == doctor.FAIL:
+                log.warning(f"warning: {f.what}" + (f"; fix: {f.fix}" if f.fix else ""))
+    except Exception as e:  # noqa: BLE001 - advice only: never a reason not to start
+        log.debug(f"interface check skipped: {e}")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = build_parser()
     cliargs.add_verbosity(p)
@@ -93,6 +109,8 @@ def main(argv: list[str] | None = None) -> int:
               f"authenticator {'on' if auth else 'off'}; listening to {len(node.listen_ids)} IDs")
     link = BusLink(bus, open_bus)
     link.use_kernel_filters(node.listen_ids)
+    if bus.__class__.__name__ == "SocketcanBus":
+        _interface_warnings(str(getattr(bus, "channel", "") or ""), params.base.profile)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
