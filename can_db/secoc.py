@@ -63,8 +63,9 @@ class KeyError_(SecurityError):
 
 def load_key(path: str | Path) -> bytes:
     """A 128-bit key from a file of this user's, mode 600 (no one else may read or change it; as ssh
-    treats a private key): 32 hex digits (whitespace around them ignored) or 16 raw bytes. An
-    all-zero key, or one that repeats a pattern of 1-4 bytes, is refused: it is no secret."""
+    treats a private key): 32 hex digits (whitespace around them ignored) or 16 raw bytes of a binary file. A guessable key
+    (``weak_key``: a repeated block, a monotone run) or 16 printable characters read as raw bytes (a
+    password, a 64-bit key in hex) is refused, with how to make a key."""
     p = Path(path)
     raw = files.read_regular(p, KeyError_, "key file", limit=256, secret=True)
     text = raw.decode("ascii", "replace").strip()
@@ -72,13 +73,37 @@ def load_key(path: str | Path) -> bytes:
         key = bytes.fromhex(text)
     elif len(raw) == 16:
         key = raw
+        if all(0x20 <= c < 0x7F for c in raw):
+            raise KeyError_(f"{p}: 16 printable characters read as raw bytes ({raw!r}): a password or a hex "
+                            "string is no 128-bit key; the raw form is for binary files only. " + KEYGEN_HINT)
     else:
-        raise KeyError_(f"{p}: expected a 128-bit key: 32 hex digits, or 16 raw bytes; got {len(raw)} bytes")
-    for n in (1, 2, 4):
-        if key == key[:n] * (16 // n):
-            raise KeyError_(f"{p}: the key repeats {key[:n].hex()} (a pattern of {n} byte{'s' if n > 1 else ''}): "
-                            "no secret; generate one, e.g. python3 -c 'import secrets; print(secrets.token_hex(16))'")
+        raise KeyError_(f"{p}: expected a 128-bit key: 32 hex digits, or 16 raw bytes; got {len(raw)} bytes. "
+                        + KEYGEN_HINT)
+    why = weak_key(key)
+    if why:
+        raise KeyError_(f"{p}: {why}: no secret. " + KEYGEN_HINT)
     return key
+
+
+KEYGEN_HINT = "Make one with: python -m can_db keygen KEYFILE (then copy it to the other node)"
+
+
+def weak_key(key: bytes) -> str | None:
+    """Why a 128-bit key is guessable, or None: a block shorter than the key repeated (period 1-8
+    bytes, which includes all-zero), or a monotone run (bytes in constant steps over 8 or more, such
+    as 00 01 02 ...). A key from a random source has such a pattern with probability under 1e-12."""
+    n = len(key)
+    for period in range(1, n // 2 + 1):
+        if all(key[i] == key[i + period] for i in range(n - period)):
+            return f"the key repeats {key[:period].hex()} (a pattern of {period} byte{'s' if period > 1 else ''})"
+    steps = [(key[i + 1] - key[i]) % 256 for i in range(n - 1)]
+    run = best = 1                       # equal consecutive steps, counted in bytes
+    for i in range(n - 1):
+        run = run + 1 if i > 0 and steps[i] == steps[i - 1] else 2
+        best = max(best, run)
+    if best >= 8:
+        return f"the key has a monotone run of {best} bytes ({key.hex()})"
+    return None
 
 
 def mac(key: bytes, frame_id: int, payload: bytes | bytearray, freshness: int) -> int:

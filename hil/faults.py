@@ -480,7 +480,7 @@ def _key_file() -> str:
     d.mkdir(exist_ok=True)
     p = d / "campaign.key"
     if not p.exists():
-        p.write_text("000102030405060708090a0b0c0d0e0f\n")   # a test key; the campaign's own
+        p.write_text("2b7e151628aed2a6abf7158809cf4f3c\n")   # a test key (RFC 4493's example); the campaign's own
     p.chmod(0o600)
     return str(p)
 

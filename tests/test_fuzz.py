@@ -30,7 +30,7 @@ N = 1_000_000
 @pytest.mark.fuzz
 def test_a_million_random_frames_raise_nothing(tmp_path):
     key = tmp_path / "k.key"
-    key.write_text("000102030405060708090a0b0c0d0e0f\n")
+    key.write_text("2b7e151628aed2a6abf7158809cf4f3c\n")
     key.chmod(0o600)
     sc = load_scenario(ROOT / "hil" / "scenarios" / "paper.toml")
     rng = random.Random(20261214)

@@ -158,3 +158,27 @@ def test_a_flood_of_authenticators_costs_at_most_the_mac_budget_a_period():
     v.new_period()
     v.hold(0x100, genuine)
     assert v.verify(0x100, fv, tag) == genuine  # the next period: checked, accepted
+
+
+@pytest.mark.parametrize("data,words", [
+    (b"password12345678", "printable characters"),                 # printf password12345678 > k
+    (b"0123456789abcdef", "printable characters"),                 # 16 hex digits meant as a 64-bit key
+    (bytes(range(16)).hex().encode(), "monotone run"),             # 00 01 02 ... 0f
+    (bytes(range(255, 239, -1)).hex().encode(), "monotone run"),   # ff fe fd ...
+    ((b"\x11\x22\x33" * 6)[:16].hex().encode(), "repeats 112233"),  # a 3-byte block repeated
+    ((bytes(range(8)) + bytes.fromhex("9c4e21d7f03a86b5")).hex().encode(), "monotone run of 8"),
+])
+def test_a_guessable_key_is_refused_with_how_to_make_one(tmp_path, data, words):
+    """Issue 30 #2: low-entropy keys are refused (a repeated block shorter than the key, a monotone
+    run, printable ASCII read as raw bytes), and the error says how to make a key."""
+    with pytest.raises(KeyError_, match=words) as e:
+        load_key(_key(tmp_path, "k", data))
+    assert "python -m can_db keygen" in str(e.value)
+
+
+def test_random_keys_are_not_refused():
+    import secrets
+    from can_db.secoc import weak_key
+    rng = __import__("random").Random(7)
+    assert all(weak_key(bytes(rng.randrange(256) for _ in range(16))) is None for _ in range(20000))
+    assert all(weak_key(secrets.token_bytes(16)) is None for _ in range(100))   # as keygen makes them
