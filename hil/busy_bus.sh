@@ -6,7 +6,7 @@
 # 10-frame queue: the kernel refuses frames) | tight (100 kbit/s, 10-frame queue, no other sender).
 # PROFILE: lcnav | odrive | agilex. Then read OUTDIR/summary.json (sil.controller_stats: send_errors,
 # reports_shed; link.tx_full), OUTDIR/controller.csv (FaultBits bit 9: link down) and the plant's
-# watchdog_trips in OUTDIR/plant/summary.json.
+# watchdog_trips in OUTDIR/plant/summary.json. SIL_ARGS (e.g. "--rt on") is passed to hil.sil.
 set -u
 MODE=${1:?MODE}; PROFILE=${2:?PROFILE}; OUT=${3:?OUTDIR}
 cd "$(dirname "$0")/.."
@@ -19,7 +19,7 @@ case $MODE in
   tight) ip link set vcan0 txqueuelen 10; tc qdisc add dev vcan0 root tbf rate 100kbit burst 256 limit 160 ;;
   *) echo "unknown MODE $MODE" >&2; exit 2 ;;
 esac
-timeout 300 .venv/bin/python -m hil.sil hil/scenarios/paper.toml --base "$PROFILE" --bus vcan0 --mode realtime --out "$OUT" -q
+timeout 300 .venv/bin/python -m hil.sil hil/scenarios/paper.toml --base "$PROFILE" --bus vcan0 --mode realtime --out "$OUT" -q ${SIL_ARGS:-}
 rc=$?
 tc -s qdisc show dev vcan0 | head -3
 pkill cangen 2>/dev/null
