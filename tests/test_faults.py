@@ -163,10 +163,13 @@ def test_without_a_key_a_forged_goal_is_followed_with_one_it_is_rejected_and_rep
     assert any(x.fault_source == SRC_GOAL_REJECTED for x in r.records)
 
 
-def test_forged_wheel_commands_after_each_genuine_one_win_without_a_key_and_lose_with_one(tmp_path):
+def test_forged_wheel_commands_after_each_genuine_one_latch_the_base_without_a_key_and_lose_with_one(tmp_path):
+    """A forger that sends the next counter right after each genuine frame: the first forged frame is
+    taken, then the second stream shows and lcnav's base latches (issue 30 #3; it won 300+ periods
+    before); with a key every forged frame fails its authenticator."""
     spec = "forge:msg=WHEEL_CMD,at=3,for=4,after=1,left=12,right=12"
     r = run(spec, limit=8)
-    assert r.base_obeyed_bad_ticks > 300
+    assert r.base_obeyed_bad_ticks <= 1 and r.faults["base"]["second_sender_latches"] == 1
     r = run(spec, keyed(["WHEEL_CMD", "GOAL"], tmp_path))
     assert r.base_obeyed_bad_ticks == 0 and at_target(r)
     assert r.faults["base"]["unauthenticated"] >= 390 and r.faults["base"]["rejected_stops"] == 0   # no denial of service

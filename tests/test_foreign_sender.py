@@ -148,3 +148,31 @@ def test_a_controller_with_no_base_says_so_after_5_s_and_when_the_base_comes():
     plant = PlantNode(SC, 0.01, Codec(node.codec.db))
     _tick_to(node, plant, 3)
     assert any("feedback from the base arrived" in n for n in node.notices)
+
+
+@pytest.mark.parametrize("spec,before", [
+    ("forge:msg=WHEEL_CMD,at=3,for=2,rate_hz=100,left=12,right=12;seed=1", 0),
+    # right after each genuine frame with the next counter: the first one is taken before the
+    # second stream shows; none after
+    ("forge:msg=WHEEL_CMD,at=3,for=2,after=1,left=12,right=12;seed=1", 1),
+])
+def test_lcnavs_base_latches_on_a_second_sender_and_obeys_it_no_more(spec, before):
+    """Issue 30 #3: lcnav's base takes commands from one sender. A second stream on WHEEL_CMD (two
+    interleaved E2E counter sequences, or the controller's foreign-sender report) latches it stopped
+    (BASE_STATUS LATCHED) until one in-sequence stream alone has come for 1 s: the forger is obeyed
+    in no period after that, and the run goes on to the goal once it is quiet."""
+    run = run_closed_loop(SC, params_for("lcnav"), faults=spec, time_limit_s=60)
+    b = run.faults["base"]
+    assert b["second_sender_latches"] == 1 and b["latched_ignored"] > 100
+    assert 2.0 <= b["latched_s"] <= 5.0                 # the forger's 2 s, the hold, the quiet second
+    assert run.base_obeyed_bad_ticks == before
+    assert run.outcome == "reached" and run.min_clearance_m > 0.0
+
+
+def test_a_single_senders_lost_frames_or_restart_do_not_latch_lcnavs_base():
+    """Lost frames (counter jumps forward, in bursts too), duplicates and swapped pairs are one stream,
+    not two: only counters behind the last accepted one, twice within 10 periods, are a second sender."""
+    for spec in ("drop:p=0.2,dir=down;seed=4", "drop:p=0.1,burst=4,dir=down;seed=2", "dup:p=0.1;seed=1",
+                 "reorder:p=0.1;seed=1"):
+        run = run_closed_loop(SC, params_for("lcnav"), faults=spec)
+        assert run.faults["base"]["second_sender_latches"] == 0, spec

@@ -6,8 +6,8 @@ import math
 
 import can
 
-from can_db.bases.lcnav import (STATE_CMD_REJECTED, STATE_CMD_TIMEOUT, STATE_COLLISION, STATE_ENDED, STATE_RUNNING,
-                                STATE_WATCHDOG, BaseStatus, Encoders, WheelCmd)
+from can_db.bases.lcnav import (STATE_CMD_REJECTED, STATE_CMD_TIMEOUT, STATE_COLLISION, STATE_ENDED, STATE_LATCHED,
+                                STATE_RUNNING, STATE_WATCHDOG, BaseStatus, Encoders, WheelCmd)
 from can_db.codec import Auth
 from can_db.e2e import ACCEPTED, E2EStatus
 from firmware_py.bases import (AXIS_BASE, SRC_BASE_ERROR, SRC_BASE_LOST, SRC_BASE_STOPPED,
@@ -104,7 +104,8 @@ class LcnavAdapter(BaseAdapter):
             return BaseFault(SRC_BASE_ERROR, AXIS_BASE, st.state, st.state,
                              "the base reports a collision" if st.state == STATE_COLLISION else "the base's run ended")
         why = {STATE_CMD_TIMEOUT: "no valid command", STATE_CMD_REJECTED: "rejected commands",
-               STATE_WATCHDOG: "its watchdog fired"}.get(st.state, f"state {st.state}")
+               STATE_WATCHDOG: "its watchdog fired",
+               STATE_LATCHED: "latched: a second sender on WHEEL_CMD"}.get(st.state, f"state {st.state}")
         # the base stopped itself; it resumes on the next valid command, which this controller sends
         return BaseFault(SRC_BASE_STOPPED, AXIS_BASE, st.state, st.state, f"the base stopped: {why}", blocking=False)
 

@@ -5,17 +5,37 @@ the wheels when no valid command came for ``cmd_timeout_periods`` periods and af
 ``reject_limit`` rejected ones in a row (a forged or broken sender must not keep it driving on the
 last good command), publishes ENCODERS every period and BASE_STATUS every 100 ms with its loop
 counter, so a frozen base loop shows as a heartbeat that stops.
+
+One sender only (without a key): a second node on WHEEL_CMD shows as two interleaved E2E counter
+streams: frames whose counter is *behind* the last accepted one (8-15 steps ahead mod 16, which one
+sender's lost frames cannot make unless 8 or more are lost in a row, a command timeout anyway;
+a duplicate is 0 steps), ``SECOND_SENDER_ERRORS`` of them within ``SECOND_SENDER_WINDOW`` periods;
+or the controller says so (CTRL_FAULT source 15, foreign sender). Either latches
+the base: the wheels stop and no command is obeyed (BASE_STATUS state 6, LATCHED) until one
+in-sequence stream alone has come for ``UNLATCH_S`` with no sequence error and no foreign-sender
+report: the controller's own bring-up after its lockout. ODrive and AgileX cannot do this; this
+base is ours.
 """
 
 from __future__ import annotations
 
 import math
 
-from can_db.bases.lcnav import (STATE_CMD_REJECTED, STATE_CMD_TIMEOUT, STATE_ENDED, STATE_RUNNING, STATE_WATCHDOG,
-                                BaseStatus, Encoders, WheelCmd)
-from can_db.codec import Auth
+from can_db.bases.lcnav import (STATE_CMD_REJECTED, STATE_CMD_TIMEOUT, STATE_ENDED, STATE_LATCHED, STATE_RUNNING,
+                                STATE_WATCHDOG, BaseStatus, Encoders, WheelCmd)
+from can_db.codec import Auth, CtrlFault
 from can_db.e2e import ACCEPTED
 from plant_sim.bases import BaseEmulation, Cycle
+
+
+#: a second sender: this many frames with a good CRC and a counter behind the last accepted one ...
+SECOND_SENDER_ERRORS = 2
+#: ... within this many periods of an accepted frame
+SECOND_SENDER_WINDOW = 10
+#: a latched base resumes after one sender's in-sequence stream alone for this long (s)
+UNLATCH_S = 1.0
+#: CTRL_FAULT.Source: another node sends on the controller's command IDs
+SRC_FOREIGN_SENDER = 15
 
 
 class LcnavEmulation(BaseEmulation):
@@ -27,7 +47,18 @@ class LcnavEmulation(BaseEmulation):
         self.verify_cmd = auth is not None and "WHEEL_CMD" in auth.frames
         self.sign_enc = auth is not None and "ENCODERS" in auth.frames
         self.cmd_id = codec.frame_id("WHEEL_CMD")
-        self.listen_ids = frozenset({self.cmd_id} | ({codec.frame_id("WHEEL_CMD_AUTH")} if self.verify_cmd else set()))
+        self.fault_id = codec.frame_id("CTRL_FAULT")
+        self.listen_ids = frozenset({self.cmd_id, self.fault_id}
+                                    | ({codec.frame_id("WHEEL_CMD_AUTH")} if self.verify_cmd else set()))
+        self.latched = False
+        self.latches = 0           #: times a second sender latched the base
+        self.latched_ignored = 0   #: valid-looking WHEEL_CMD frames not obeyed while latched
+        self.latched_ticks = 0
+        self._latch_k = -1
+        self._seq_err_ks: list[int] = []     #: periods of recent sequence errors
+        self._accept_k = -(1 << 30)         #: the last period a WHEEL_CMD was accepted
+        self._accept_counter: int | None = None   #: and its E2E counter
+        self._foreign_k = -(1 << 30)        #: the last period the controller reported a foreign sender
         self.cmd_timeout_periods = cmd_timeout_periods
         self.cmd: tuple[float, float] | None = None
         self.cmd_k = -1            #: plant tick of the last valid command
@@ -71,7 +102,36 @@ class LcnavEmulation(BaseEmulation):
     def applied_msgs(self):
         return [self.cmd_msg] if self.cmd is not None and self.cmd_msg is not None else []
 
+    def _latch(self, k: int) -> None:
+        if not self.latched:
+            self.latched = True
+            self.latches += 1
+        self._latch_k = k
+        self.cmd = None              # the wheels stop at the next period
+        self.state = STATE_LATCHED
+
+    def _second_sender(self, k: int, msg) -> bool:
+        """A frame out of sequence now: is its counter behind the last accepted one (a second stream)?
+        With enough of them in the window near an accepted frame: two senders."""
+        if self._accept_counter is None or len(msg.data) < 2:
+            return False
+        if not 8 <= ((msg.data[1] & 0x0F) - self._accept_counter) % 16 <= 15:
+            return False
+        self._seq_err_ks = [x for x in self._seq_err_ks if k - x <= SECOND_SENDER_WINDOW] + [k]
+        return len(self._seq_err_ks) >= SECOND_SENDER_ERRORS and k - self._accept_k <= SECOND_SENDER_WINDOW
+
+    def _may_unlatch(self, k: int) -> bool:
+        quiet = max(self._latch_k, self._foreign_k, self._seq_err_ks[-1] if self._seq_err_ks else -1)
+        return (k - quiet) * self.period_s >= UNLATCH_S - 1e-9
+
     def receive(self, frame, msg, t):
+        if isinstance(frame, CtrlFault):
+            # the controller's own report of a second sender (without a key: with one, the forged
+            # commands fail their authenticator here anyway)
+            if frame.source == SRC_FOREIGN_SENDER and not self.verify_cmd:
+                self._foreign_k = self._k(t)
+                self._latch(self._k(t))
+            return
         if isinstance(frame, WheelCmd):
             if self.verify_cmd:
                 # CRC now; the counter once it is authentic (a forged frame must not take its value)
@@ -84,8 +144,20 @@ class LcnavEmulation(BaseEmulation):
                 if len(self._pending) > 8:
                     self._pending.pop(next(iter(self._pending)))
             elif self.codec.check(msg) not in ACCEPTED:
+                k = self._k(t)
+                if self.codec.check_crc(msg) and self._second_sender(k, msg):
+                    self._latch(k)
                 self._reject()
+            elif self.latched:
+                k = self._k(t)
+                self._accept_k, self._accept_counter = k, msg.data[1] & 0x0F
+                if self._may_unlatch(k):
+                    self.latched = False
+                    self._apply(frame, t, msg)
+                else:
+                    self.latched_ignored += 1
             else:
+                self._accept_k, self._accept_counter = self._k(t), msg.data[1] & 0x0F
                 self._apply(frame, t, msg)
         elif isinstance(frame, Auth) and self.verify_cmd:
             payload = self.auth.verifier.verify(self.cmd_id, frame.freshness, frame.mac)
@@ -118,6 +190,10 @@ class LcnavEmulation(BaseEmulation):
                 if self._pending.pop(payload, None) is not None:
                     self.unauthenticated += 1
                     self._reject(counts_to_stop=False)
+        if self.latched:
+            self.state = STATE_LATCHED
+            self.latched_ticks += 1
+            return 0.0, 0.0
         if self.cmd is None or k - self.cmd_k > self.cmd_timeout_periods:
             if not self._timed_out and self.cmd is not None:
                 self.cmd_timeouts += 1
@@ -163,11 +239,13 @@ class LcnavEmulation(BaseEmulation):
 
     def state_name(self):
         return ("running", "command timeout", "collision", "ended", "stopped: rejected commands",
-                "stopped: watchdog")[self.state]
+                "stopped: watchdog", "latched: a second sender")[self.state]
 
     def summary(self):
         d = super().summary()
         d.update(rejected_stops=self.rejected_stops, watchdog_trips=self.watchdog_trips,
+                 second_sender_latches=self.latches, latched_ignored=self.latched_ignored,
+                 latched_s=round(self.latched_ticks * self.period_s, 6),
                  unauthenticated=self.unauthenticated,
                  auth_rejected=(self.auth.verifier.rejected_mac + self.auth.verifier.rejected_stale)
                  if self.verify_cmd else None,
