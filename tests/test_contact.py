@@ -14,21 +14,54 @@ from plant_sim import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
-GAP = ROOT / "hil" / "scenarios" / "gap.toml"
-#: forged wheel commands at 12 rad/s after each of the controller's (no key): the base drives into the pair
-FORGE = "forge:msg=WHEEL_CMD,at=3,for=5,after=1,left=12,right=12;seed=0"
+#: a person walking fast (1.44 m/s) at the robot as it starts: contact within 2 s, whatever the robot does
+#: (a forged WHEEL_CMD no longer makes a collision: lcnav's base latches on a second sender, issue 30 #3)
+CHASE = """name = "chase"
+[start]
+x = 0.0
+y = 0.0
+theta = 0.0
+[target]
+x = 5.5
+y = 5.0
+radius = 0.1
+[[obstacle]]
+x = 3.0
+y = 3.1
+radius = 0.45
+[[mover]]
+x = 3.0
+y = 2.0
+radius = 0.3
+vx = -1.2
+vy = -0.8
+"""
+
+
+@pytest.fixture
+def chase(tmp_path):
+    p = tmp_path / "chase.toml"
+    p.write_text(CHASE)
+    return p
 
 
 def last_row_clearance(text: str, sc) -> float:
+    """The last row's clearance to the static world and to each mover where the trace has it then."""
     rows = list(csv.DictReader(io.StringIO(text)))
-    x, y = float(rows[-1]["x_m"]), float(rows[-1]["y_m"])
-    return sc.world.clearance(x, y, sc.robot.robot_radius_m)
+    last = rows[-1]
+    x, y = float(last["x_m"]), float(last["y_m"])
+    r = sc.robot.robot_radius_m
+    clr = sc.world.clearance(x, y, r)
+    for i, m in enumerate(sc.world.movers):
+        mx, my = float(last[f"mover{i}_x_m"]), float(last[f"mover{i}_y_m"])
+        clr = min(clr, ((x - mx) ** 2 + (y - my) ** 2) ** 0.5 - r - m.radius)
+    return clr
 
 
-def test_the_trace_of_a_collision_ends_at_the_contact_pose():
-    sc = load_scenario(GAP)
-    run = run_closed_loop(sc, controller_params(sc), faults=FORGE, fault_seed=0)
-    assert run.outcome == "collision"
+def test_the_trace_of_a_collision_ends_at_the_contact_pose(chase):
+    sc = load_scenario(chase)
+    run = run_closed_loop(sc, controller_params(sc))
+    assert run.outcome == "collision" and run.collision["mover"] == 0
     text = trace_csv(run.rows)
     clr = last_row_clearance(text, sc)
     assert clr < 0.0
@@ -36,20 +69,15 @@ def test_the_trace_of_a_collision_ends_at_the_contact_pose():
     assert float(text.splitlines()[-1].split(",")[0]) == pytest.approx(run.time_s)
 
 
-def test_sil_collision_trace_ends_at_the_contact_pose(tmp_path):
+def test_sil_collision_trace_ends_at_the_contact_pose(tmp_path, chase):
     from tests.test_sil import _netns_ok
     if not _netns_ok():
         pytest.skip("cannot create a private network namespace (unshare -n)")
     out = tmp_path / "sil"
-    # the forwarder's fault times are wall seconds since it started, while the robot's progress
-    # depends on the CPU the processes get: a 5 s forgery on a loaded machine can end before the robot
-    # reaches the obstacle (the probable cause of a timeout seen once under load, issue 26 #5; not
-    # reproduced here). Forged until the contact, the outcome no longer depends on how far it got.
-    r = subprocess.run([sys.executable, "-m", "hil.sil", str(GAP), "--bus", "udp_multicast", "--mode", "realtime",
-                        "--faults", FORGE.replace("for=5", "for=60"),
+    r = subprocess.run([sys.executable, "-m", "hil.sil", str(chase), "--bus", "udp_multicast", "--mode", "realtime",
                         "--out", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["outcome"] == "collision"
-    clr = last_row_clearance((out / "trace.csv").read_text(), load_scenario(GAP))
+    clr = last_row_clearance((out / "trace.csv").read_text(), load_scenario(chase))
     assert clr < 0.0 and clr == pytest.approx(s["min_clearance_m"], abs=1e-6)
