@@ -138,8 +138,8 @@ def _keys(a: argparse.Namespace) -> int:
                 log.error(f"error: {kp}: cannot write the key: {e.strerror or e}")
                 return 2
             key = secoc.load_key(kp)
-            for q in states:
-                secoc.new_state(q, key)
+            for q, role in zip(states, roles):
+                secoc.new_state(q, key, role=role)
             print(f"{kp} (key id {secoc.key_id(key)}), " + ", ".join(map(str, states)))
             return 0
         if a.cmd == "resync":
@@ -158,12 +158,13 @@ def _keys(a: argparse.Namespace) -> int:
                         log.error(f"error: the sending counter cannot be kept ({e}); give --tx-start N above every "
                                   "value this node sent, or make a new key")
                         return 2
-            secoc.new_state(path, key, tx_next=tx, replace=True)
+            secoc.new_state(path, key, tx_next=tx, replace=True, role=a.role)
             print(f"{path}: resynchronised: sending from {tx}; the first authentic frame of each ID is the reference")
             return 0
         st = secoc.parse_state(secoc.files.read_regular(a.state_file, secoc.FreshnessError, "freshness state file",
                                                         limit=64 * 1024).decode("utf-8", "replace"), a.state_file)
-        print(f"key id {st.key_id}\nnext block {st.tx_next}\n" + ("clean stop" if st.clean else "not stopped cleanly (references may lag)"))
+        print(f"key id {st.key_id}\nrole {st.role or '(not named: an earlier version)'}\nnext block {st.tx_next}\n"
+              + ("clean stop" if st.clean else "not stopped cleanly (the ceilings were written ahead)"))
         for fid, v in sorted(st.rx.items()):
             print(f"accepted 0x{fid:03X} up to {v}")
         return 0

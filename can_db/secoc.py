@@ -9,18 +9,22 @@ payload and the full freshness value, truncated to 32 bits (SecOC's usual trunca
 CAN is 24 to 32 bits).
 
 Freshness: a per-node counter that only grows, so a frame recorded earlier and replayed later is
-stale. Each node keeps a freshness state file per key (``<key_file>.<role>.fv``, as SecOC's
-freshness manager keeps it in non-volatile memory): the sender's next reserved block (values are
-reserved in blocks before use, so a restart never reuses one) and, per authenticated frame ID it
-receives, the last value it accepted. The receiver accepts a freshness value only above that
-reference, reconstructing the high 32 bits from it, and the reference outlives restarts: the shell
-writes it after a tick once it has moved ``RX_MARGIN // 2`` values (and exactly at a clean stop);
-after an unclean stop the restarted receiver accepts only values above the stored reference plus
-``RX_MARGIN``, which the lost updates cannot have passed. A lost, empty, corrupt or foreign state
-file refuses to start (exit 2): starting from nothing would accept a recorded frame and reuse
-values the peers reject. ``python -m can_db`` makes a key with fresh state (``keygen``) or
-resynchronises a node explicitly (``resync``): then the first authentic frame of each ID is the
-reference, as it is for a new key.
+stale. Each node keeps a freshness state file per key and role (``<key_file>.<role>.fv``, as SecOC's
+freshness manager keeps it in non-volatile memory; the file names its role and its key): the
+sender's next reserved block (values are reserved in blocks before use, so a restart never reuses
+one) and, per authenticated frame ID it receives, a ceiling: every value it ever accepted on that ID
+is at most the ceiling, and after any restart it accepts only values above it. The ceiling is
+written ahead (write-ahead, as the sending blocks): the shell raises it to the last accepted value
+plus ``RX_MARGIN`` after a tick once the last accepted is within ``RX_MARGIN // 2`` of it, and the
+verifier never accepts a value above the ceiling on disk: when it would, the ceiling is written
+first, in the receive path, and a write that fails refuses the frame. So a checkpoint that cannot be
+written (disk full, read-only, gone) costs commands, never a replay window, and the node names the
+fault (``FAULT_FRESHNESS``: the controller stops; the process exits 4). At a clean stop the exact last
+values are written. A lost, empty, corrupt, foreign, other-role or impossible state file refuses to
+start (exit 2): starting from nothing would accept a recorded frame and reuse values the peers
+reject. ``python -m can_db`` makes a key with fresh state (``keygen``) or resynchronises a node
+explicitly (``resync``): then the first authentic frame of each ID is the reference, as it is for a
+new key.
 
 Pairing: the receiver keeps the last few unauthenticated frames of each ID and accepts the one the
 authenticator verifies, so a forged frame slipped between a frame and its authenticator costs
@@ -34,7 +38,7 @@ import os
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
@@ -50,7 +54,10 @@ MAC_BUDGET = 64        #: MACs a verifier computes per period at most (a flood o
 FV_BLOCK = 1 << 20     #: freshness values reserved per write of the freshness file
 RX_MARGIN = 64         #: a receiver's stored reference lags its last accepted value by less than this
 TX_LIMIT = (1 << 32) - 2 * FV_BLOCK   #: a key's usable freshness: a receiver without a reference assumes high bits 0
-STATE_MAGIC = "lcnav-freshness 2"
+STATE_MAGIC = "lcnav-freshness 3"
+STATE_MAGIC_V2 = "lcnav-freshness 2"   #: references that lag (read and converted: ceiling = reference + RX_MARGIN)
+#: a ceiling no sender can have reached: its values stop below TX_LIMIT (a state file claiming more is damaged)
+RX_IMPOSSIBLE = TX_LIMIT + 2 * RX_MARGIN
 
 
 class SecurityError(CutMessage, ValueError):
@@ -114,13 +121,13 @@ def mac(key: bytes, frame_id: int, payload: bytes | bytearray, freshness: int) -
 
 
 class FreshnessError(SecurityError):
-    """A freshness state file that is lost, corrupt, of another key, used up or cannot be written."""
+    """A freshness state file that is lost, corrupt, of another key or role, used up or cannot be written."""
 
 
-RECOVER = ("restore the file from a backup of this node, or make a new key for all nodes "
-           "(python -m can_db keygen KEY), or resynchronise this node explicitly "
-           "(python -m can_db resync KEY --role ROLE; README: Who may command the robot). "
-           "Never delete or edit it to get going")
+RECOVER = ("make a new key for all nodes (python -m can_db keygen KEY), or resynchronise this node "
+           "explicitly (python -m can_db resync KEY --role ROLE; README: Who may command the robot). Never "
+           "delete or edit it to get going, and do not restore an older copy: every frame accepted since "
+           "would be accepted again")
 
 
 def key_id(key: bytes) -> str:
@@ -137,11 +144,13 @@ class FreshnessState:
 
     key_id: str
     tx_next: int = 1                                       #: the first value of the next block to reserve
-    rx: dict[int, int] = field(default_factory=dict)       #: frame ID -> reference (accept only above)
-    clean: bool = True                                     #: rx exact (written at a clean stop), else it may lag
+    rx: dict[int, int] = field(default_factory=dict)       #: frame ID -> ceiling (every accepted value <= it)
+    clean: bool = True                                     #: rx exact (written at a clean stop), else written ahead
+    role: str = ""                                         #: the node this state belongs to (controller, base)
 
     def text(self) -> str:
-        lines = [STATE_MAGIC, f"key {self.key_id}", f"tx {self.tx_next}", f"clean {int(self.clean)}"]
+        lines = [STATE_MAGIC, f"key {self.key_id}", f"role {self.role}", f"tx {self.tx_next}",
+                 f"clean {int(self.clean)}"]
         lines += [f"rx 0x{i:03X} {v}" for i, v in sorted(self.rx.items())]
         return "\n".join(lines) + "\n"
 
@@ -154,7 +163,8 @@ def parse_state(text: str, where: str) -> FreshnessState:
         raise FreshnessError(f"{where}: a freshness file of an earlier version (the sending counter only, "
                              f"no receiver references); resynchronise this node once: "
                              f"python -m can_db resync KEY --role ROLE")
-    if " ".join(lines[0]) != STATE_MAGIC:
+    v2 = " ".join(lines[0]) == STATE_MAGIC_V2
+    if " ".join(lines[0]) != STATE_MAGIC and not v2:
         raise FreshnessError(f"{where}: not a freshness state file (first line {' '.join(lines[0])[:40]!r}, "
                              f"expected {STATE_MAGIC!r}); {RECOVER}")
     st = FreshnessState(key_id="")
@@ -163,6 +173,8 @@ def parse_state(text: str, where: str) -> FreshnessState:
         try:
             if ln[0] == "key" and len(ln) == 2:
                 st.key_id = ln[1]
+            elif ln[0] == "role" and len(ln) == 2 and ln[1].isidentifier() and not v2:
+                st.role = ln[1]
             elif ln[0] == "tx" and len(ln) == 2:
                 st.tx_next = int(ln[1])
             elif ln[0] == "clean" and len(ln) == 2 and ln[1] in ("0", "1"):
@@ -177,16 +189,25 @@ def parse_state(text: str, where: str) -> FreshnessState:
         except ValueError:
             raise FreshnessError(f"{where}: line {n}: {' '.join(ln)[:60]!r} is not a freshness entry; {RECOVER}") from None
         seen.add(ln[0])
-    if not {"key", "tx", "clean"} <= seen:
-        raise FreshnessError(f"{where}: incomplete (missing {', '.join(sorted({'key', 'tx', 'clean'} - seen))}); {RECOVER}")
+    need = {"key", "tx", "clean"} | (set() if v2 else {"role"})
+    if not need <= seen:
+        raise FreshnessError(f"{where}: incomplete (missing {', '.join(sorted(need - seen))}); {RECOVER}")
     if not 1 <= st.tx_next < 1 << 64:
         raise FreshnessError(f"{where}: tx {st.tx_next} is outside [1, 2^64); {RECOVER}")
+    if v2:
+        # version 2 kept references that lag the last accepted by less than RX_MARGIN unless clean
+        st.rx = {i: v + (0 if st.clean else RX_MARGIN) for i, v in st.rx.items()}
+        st.clean = True
+    for fid, v in sorted(st.rx.items()):
+        if v >= RX_IMPOSSIBLE:
+            raise FreshnessError(f"{where}: rx 0x{fid:03X} {v} is impossible (no sender's freshness goes beyond "
+                                 f"{TX_LIMIT}: every later frame would be refused as stale); {RECOVER}")
     return st
 
 
-def read_state(path: str | Path, key: bytes) -> FreshnessState:
-    """The node's state for ``key``; refuses (FreshnessError, naming the file and the remedy) a
-    missing, unreadable, corrupt, foreign or used-up one."""
+def read_state(path: str | Path, key: bytes, role: str = "") -> FreshnessState:
+    """The node's state for ``key`` (and ``role`` when given); refuses (FreshnessError, naming the file
+    and the remedy) a missing, unreadable, corrupt, foreign, other-role, impossible or used-up one."""
     p = Path(path)
     if not p.exists() and not p.is_symlink():
         raise FreshnessError(f"{p}: the freshness state of this key is missing (deleted, or never made: "
@@ -199,6 +220,12 @@ def read_state(path: str | Path, key: bytes) -> FreshnessState:
     if st.key_id != key_id(key):
         raise FreshnessError(f"{p}: the state of another key (key id {st.key_id[:16]}, this key's is {key_id(key)}); "
                              f"use the file that was made with this key, or resync this node")
+    if role and st.role and st.role != role:
+        raise FreshnessError(f"{p}: the state of the {st.role} node, not of the {role}: a copy of another node's "
+                             f"state would reuse its values and accept what it accepted; use this node's own "
+                             f"file, or resync this node (python -m can_db resync KEY --role {role})")
+    if role and not st.role:
+        st.role = role     # version 2 named no role: the file's name did
     if st.tx_next + FV_BLOCK > TX_LIMIT:
         raise FreshnessError(f"{p}: the freshness of this key is used up (tx {st.tx_next}: a receiver that "
                              f"resynchronises assumes values below 2^32); make a new key for all nodes: "
@@ -207,7 +234,8 @@ def read_state(path: str | Path, key: bytes) -> FreshnessState:
 
 
 def write_state(path: str | Path, st: FreshnessState) -> None:
-    """Atomically (a temporary file beside it, then a rename; removed if the write fails)."""
+    """Atomically and durably: a temporary file beside it, fsync, a rename, fsync of the folder (a power
+    cut leaves the old state or the new, never an empty file); the temporary is removed if it fails."""
     p = Path(path)
     tmp = p.with_name(p.name + ".tmp")
     try:
@@ -216,9 +244,21 @@ def write_state(path: str | Path, st: FreshnessState) -> None:
             data = st.text().encode()
             if os.write(fd, data) != len(data):
                 raise OSError(28, "short write")
+            os.fsync(fd)
         finally:
             os.close(fd)
         os.replace(tmp, p)
+        try:
+            dfd = os.open(p.parent, os.O_RDONLY)
+        except OSError:
+            dfd = -1      # a folder that cannot be opened (no read permission): the rename stands
+        if dfd >= 0:
+            try:
+                os.fsync(dfd)
+            except OSError:
+                pass      # some filesystems refuse fsync on a folder; the file itself is synced
+            finally:
+                os.close(dfd)
     except OSError as e:
         try:
             tmp.unlink()
@@ -230,17 +270,18 @@ def write_state(path: str | Path, st: FreshnessState) -> None:
 
 
 class FreshnessStore:
-    """The shell's side of a node's freshness state: reserves blocks for the signer, persists the
-    verifier's references (after a tick, never inside it) and writes them exactly at a clean stop."""
+    """The shell's side of a node's freshness state: reserves blocks for the signer and ceilings for the
+    verifier (written before they are used), and writes the exact references at a clean stop."""
 
     def __init__(self, path: str | Path, state: FreshnessState):
         self.path, self.state = Path(path), state
-        pad = 0 if state.clean else RX_MARGIN
-        #: the verifier's references at start: exact after a clean stop, else above what may be lost
-        self.references = {i: v + pad for i, v in state.rx.items()}
-        self.written: dict[int, int] = dict(state.rx)
+        #: the verifier's references at start: every value accepted before this start is at most these
+        self.references = dict(state.rx)
+        #: the ceilings on disk (the verifier reads this dict: it accepts nothing above them)
+        self.ceiling: dict[int, int] = dict(state.rx)
         self.writes = 0
-        self.error = ""        #: the last write failure (the node reports it), empty when fine
+        self.failures = 0      #: writes that failed (each one reported by the node)
+        self.error = ""        #: the last write failure (the node reports it as FAULT_FRESHNESS), empty when fine
 
     def reserve(self) -> int:
         """The first value of a newly reserved block (written before it is used)."""
@@ -249,20 +290,42 @@ class FreshnessStore:
             raise FreshnessError(f"{self.path}: the freshness of this key is used up; make a new key "
                                  f"(python -m can_db keygen KEY)")
         self.state.tx_next = start + FV_BLOCK
-        self._write(clean=False)
-        return start
-
-    def checkpoint(self, last_fv: Mapping[int, int]) -> bool:
-        """Write when a reference moved by RX_MARGIN // 2 or a new ID was accepted; True when written."""
-        if all(i in self.written and v - self.written[i] < RX_MARGIN // 2 for i, v in last_fv.items()):
-            return False
-        self.state.rx.update(last_fv)
         try:
             self._write(clean=False)
         except FreshnessError as e:
-            if not self.error:
-                log.error("%s; the references are kept in memory and written again after the next tick", e)
-            self.error = str(e)
+            self.state.tx_next = start       # not reserved: never used
+            self._failed(e)
+            raise
+        return start
+
+    def checkpoint(self, last_fv: Mapping[int, int]) -> bool:
+        """After a tick: raise the ceilings that the last accepted values came within RX_MARGIN // 2
+        of (and retry after a failure); True when written."""
+        raise_ids = [i for i, v in last_fv.items() if i not in self.ceiling or self.ceiling[i] - v < RX_MARGIN // 2]
+        if not raise_ids and not self.error:
+            return False
+        for i in raise_ids:
+            self.state.rx[i] = last_fv[i] + RX_MARGIN
+        try:
+            self._write(clean=False)
+        except FreshnessError as e:
+            self._failed(e)
+            return False
+        return True
+
+    def raise_ceiling(self, frame_id: int, fv: int) -> bool:
+        """The verifier is about to accept ``fv`` above the ceiling on disk: write the new ceiling
+        first (write-ahead); False (the frame is refused) when it cannot be written."""
+        before = self.state.rx.get(frame_id)
+        self.state.rx[frame_id] = max(fv + RX_MARGIN, before or 0)
+        try:
+            self._write(clean=False)
+        except FreshnessError as e:
+            if before is None:
+                self.state.rx.pop(frame_id, None)
+            else:
+                self.state.rx[frame_id] = before
+            self._failed(e)
             return False
         return True
 
@@ -271,20 +334,32 @@ class FreshnessStore:
         self.state.rx.update(last_fv)
         self._write(clean=True)
 
+    def _failed(self, e: FreshnessError) -> None:
+        if not self.error:
+            log.error("%s; no frame is accepted above the ceiling on disk, the node reports FAULT_FRESHNESS "
+                      "and retries after every tick", e)
+        self.failures += 1
+        self.error = str(e)
+
     def _write(self, clean: bool) -> None:
         self.state.clean = clean
         write_state(self.path, self.state)
-        self.written = dict(self.state.rx)
+        self.ceiling.clear()
+        self.ceiling.update(self.state.rx)
         self.writes += 1
         self.error = ""
 
 
-def new_state(path: str | Path, key: bytes, tx_next: int = 1, replace: bool = False) -> FreshnessState:
-    """A fresh state for ``key`` (no references: the first authentic frame of each ID is accepted)."""
+def new_state(path: str | Path, key: bytes, tx_next: int = 1, replace: bool = False, role: str = "") -> FreshnessState:
+    """A fresh state for ``key`` and ``role`` (no references: the first authentic frame of each ID is
+    accepted)."""
     p = Path(path)
     if p.exists() and not replace:
         raise FreshnessError(f"{p}: exists; a node's state is never overwritten by accident (resync replaces it)")
-    st = FreshnessState(key_id(key), tx_next)
+    if not role:
+        role = p.name.rsplit(".", 2)[-2] if p.name.endswith(".fv") and p.name.count(".") >= 2 else "node"
+        role = role if role.isidentifier() else "node"
+    st = FreshnessState(key_id(key), tx_next, role=role)
     write_state(p, st)
     return st
 
@@ -334,6 +409,11 @@ class Verifier:
     unpaired: int = 0          #: frames dropped from the pending list without an authenticator
     over_budget: int = 0       #: authenticators not checked: the period's MAC_BUDGET was spent (a flood)
     budget: int = MAC_BUDGET   #: MACs left in this period (``new_period`` refills it)
+    #: the ceilings on disk (None: not persisted, no limit): a value above one is accepted only once
+    #: ``extend`` has written a higher one
+    ceiling: dict[int, int] | None = None
+    extend: Callable[[int, int], bool] | None = None
+    rejected_ceiling: int = 0  #: authentic fresh frames refused: their ceiling could not be written first
 
     def new_period(self) -> None:
         """The node's period began: a fresh MAC budget (a flood costs at most MAC_BUDGET MACs a period)."""
@@ -375,6 +455,11 @@ class Verifier:
                     # a jump of more than 2^31: the low bits came from a value older than the last
                     self.rejected_stale += 1
                     return None
+                ceil = self.ceiling
+                if ceil is not None and (fv > ceil.get(frame_id, -1)) and (self.extend is None
+                                                                           or not self.extend(frame_id, fv)):
+                    self.rejected_ceiling += 1   # write-ahead failed: accepting it could be replayed after a restart
+                    return None
                 payload = q.pop(i)
                 self.unpaired += i
                 del q[:i]
@@ -399,8 +484,16 @@ class Authenticator:
     @classmethod
     def from_key(cls, key: bytes, frames, freshness: int = 1, store: FreshnessStore | None = None
                  ) -> "Authenticator":
-        v = Verifier(key, last_fv=dict(store.references) if store else {})
+        if store is None:
+            v = Verifier(key)
+        else:
+            v = Verifier(key, last_fv=dict(store.references), ceiling=store.ceiling, extend=store.raise_ceiling)
         return cls(frozenset(frames), Signer(key, freshness, store), v, store)
+
+    @property
+    def failure(self) -> str:
+        """Why the freshness state cannot be kept now (empty: fine): the node's FAULT_FRESHNESS."""
+        return (self.store.error if self.store is not None else "") or self.signer.failed
 
     def checkpoint(self) -> None:
         """The shell, after a tick: persist the verifier's references when they moved enough."""
@@ -475,7 +568,7 @@ def make_authenticator(cfg: SecurityConfig | None, role: str, persist: bool = Tr
     key = load_key(cfg.key_file)
     if not persist:
         return Authenticator.from_key(key, cfg.authenticate)
-    store = FreshnessStore(state_path(cfg, role), read_state(state_path(cfg, role), key))
+    store = FreshnessStore(state_path(cfg, role), read_state(state_path(cfg, role), key, role))
     start = store.reserve()
     return Authenticator.from_key(key, cfg.authenticate, start, store)
 

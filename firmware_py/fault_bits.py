@@ -27,8 +27,12 @@ FAULT_FOREIGN = 1 << 12
 #: fresh feedback has arrived since (beyond CTRL_STATUS's 11 bits; CTRL_FAULT names it: source 16 or 17)
 FAULT_BUS_STATE = 1 << 13
 
+#: the node's freshness state cannot be written (disk full, read-only, gone): no frame is accepted above
+#: the ceiling on disk and no block reserved (beyond CTRL_STATUS's 11 bits; CTRL_FAULT names it: source 18)
+FAULT_FRESHNESS = 1 << 14
+
 STOPPING = FAULT_ENC_STALE | FAULT_RANGE_STALE | FAULT_BASE | FAULT_NONFINITE | FAULT_OVERLOAD | FAULT_FOREIGN \
-    | FAULT_BUS_STATE
+    | FAULT_BUS_STATE | FAULT_FRESHNESS
 
 # the names that older code used for bits 2 and 3
 FAULT_ENC_E2E = FAULT_ENC_REJECTED

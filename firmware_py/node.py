@@ -45,11 +45,11 @@ from can_db.codec import (MAX_BEAMS, NO_ECHO_RAW_M, RANGE_FRAMES, Auth, Codec, C
 from can_db.e2e import ACCEPTED, E2EStatus
 from can_db.secoc import Authenticator
 from firmware_py.bases import (AXIS_BASE, AXIS_NONE, SRC_AUTH_FAILED, SRC_BUS_ERROR, SRC_FEEDBACK_IMPLAUSIBLE,
-                               SRC_BUS_OFF, SRC_BUS_PASSIVE, SRC_FOREIGN_SENDER,
+                               SRC_BUS_OFF, SRC_BUS_PASSIVE, SRC_FOREIGN_SENDER, SRC_FRESHNESS,
                                SRC_FEEDBACK_LOST, SRC_GOAL_REJECTED, SRC_NONE, SRC_OVERLOAD, SRC_RANGES_LOST,
                                BaseFault, Feedback, make_adapter)
 from firmware_py.fault_bits import (FAULT_BASE, FAULT_BUS, FAULT_ENC_E2E, FAULT_ENC_REJECTED, FAULT_ENC_STALE,
-                                    FAULT_BUS_STATE, FAULT_FOREIGN,
+                                    FAULT_BUS_STATE, FAULT_FOREIGN, FAULT_FRESHNESS,
                                     FAULT_GOAL, FAULT_LOST, FAULT_MALFORMED, FAULT_NONFINITE, FAULT_OVERLOAD, FAULT_OVERRUN,
                                     FAULT_RANGE_E2E, FAULT_RANGE_REJECTED, FAULT_RANGE_STALE, STOPPING)
 from firmware_py.core.frozen import frozen
@@ -276,6 +276,8 @@ class ControllerNode:
         self.bus_off_events = 0
         self.bus_passive_events = 0
         self.bus_state_ticks = 0         #: ticks stopped for the bus state
+        self.freshness_ticks = 0         #: ticks stopped because the freshness state could not be written
+        self.freshness_error = ""        #: the first such failure's text
         self._bus_last_bad = SRC_BUS_OFF  #: the source the last bad state was (CTRL_FAULT while waiting after it)
         self._bus_back_k = -1            #: the period the bus came back in, until fresh feedback (-1: none pending)
         self._waiting_first_k = self._waiting_next_k = max(1, round(WAITING_NOTICE_S[0] / period_s))
@@ -873,6 +875,13 @@ class ControllerNode:
                 faults |= FAULT_BUS_STATE
                 self.bus_state_ticks += 1
                 stale = bus          # the cause of the stop: CTRL_FAULT names it
+        if self.auth is not None and (why := self.auth.failure):
+            # a freshness state that cannot be written: nothing accepted above the ceiling on disk and no
+            # block reserved, so go no further on what was accepted before; it clears once a write succeeds
+            faults |= FAULT_FRESHNESS
+            self.freshness_ticks += 1
+            self.freshness_error = self.freshness_error or why
+            stale = BaseFault(SRC_FRESHNESS, AXIS_NONE, text=f"the freshness state cannot be written: {why}")
         stop = bool(faults & STOPPING)
         ranges = self._scan if self._scan_new else None
         if ranges is not None and self.audit is not None and not stop:
@@ -912,7 +921,7 @@ class ControllerNode:
             self.overruns += 1
         # the fault CTRL_FAULT reports: a foreign sender or an overload (the cause of what else goes
         # wrong), the base's own (while it lasts), why the inputs are stale, else the latest transient one
-        if faults & (FAULT_OVERLOAD | FAULT_FOREIGN) or health is None:
+        if faults & (FAULT_OVERLOAD | FAULT_FOREIGN | FAULT_FRESHNESS) or health is None:
             shown = stale if stale is not None else (self._fault if k <= self._fault_until else None)
         else:
             shown = health
@@ -984,6 +993,11 @@ class ControllerNode:
                 + (self.auth.verifier.rejected_mac + self.auth.verifier.rejected_stale if self.auth else 0),
                 "auth_unpaired": self.auth.verifier.unpaired if self.auth else 0,
                 "auth_over_budget": self.auth.verifier.over_budget if self.auth else 0,
+                "freshness": ({"writes": self.auth.store.writes, "write_failures": self.auth.store.failures,
+                               "refused_above_ceiling": self.auth.verifier.rejected_ceiling,
+                               "stopped_s": round(self.freshness_ticks * self.period_s, 6),
+                               "first_error": self.freshness_error}
+                              if self.auth is not None and self.auth.store is not None else None),
                 "faults_raised": self._fault_count, "last_fault": self.last_fault_text, "base": self.base.summary(),
                 "stale_samples": self.stale_samples, "missed_deadlines": self.missed,
                 "overload_ticks": self.overload_ticks, "foreign_frames": self.foreign_frames,

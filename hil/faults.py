@@ -468,6 +468,7 @@ CLASSES: tuple[tuple, ...] = (
     ("replay ENCODERS after the controller restarts (key)", "restart:replay=ENCODERS",
      ("WHEEL_CMD", "GOAL", "ENCODERS")),
     ("freshness state lost before a restart (key)", "restart:lose=state", ("WHEEL_CMD", "GOAL")),
+    ("freshness state not writable before a restart and a replay (key)", "restart:full=state", ("WHEEL_CMD", "GOAL")),
     ("babble on 0x000 (30 % of the bus)", "babble:id=0x000,share=0.3,at=2,for=5", None),
     ("interface down 1 s", "down:at=5,for=1", None),
 )
@@ -554,7 +555,7 @@ def _restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
     from can_db.codec import Auth
     import secrets
 
-    from can_db.secoc import FreshnessError, load_key, make_authenticator, new_state
+    from can_db.secoc import RX_MARGIN, FreshnessError, load_key, make_authenticator, new_state
     from firmware_py.core.geometry import Pose
     from firmware_py.core.step import Target
     from firmware_py.node import ControllerNode
@@ -591,23 +592,34 @@ def _restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
         old_goal = goal_frames(x0 + 1.0, y0 - 1.0, 0.1)   # an authentic goal, superseded below
         recorded = old_goal if what == "replay=GOAL" else []
         enc_ids = {codec.frame_id("ENCODERS"), codec.frame_id("ENCODERS_AUTH")}
+        goal_id = codec.frame_id("GOAL")
+        sent_goal: list[can.Message] = []
         auth_ids = {codec.frame_id("GOAL_AUTH"), codec.frame_id("ENCODERS_AUTH")}
         n_max = int(round(default_time_limit(sc, params) / period))
         inject: list[can.Message] = []
         queue: list[can.Message] = []
         replayed_auth = accepted_replays = 0
         outcome, restarts, refused = "timeout", 0, ""
+        close_error, named = "", False
         for k in range(n_max + 1):
             frames = plant.frames()
             if k == 10:
                 frames += old_goal
+            elif k == 15 and what == "full=state":
+                ctrl.auth.store.path = tmp / "gone" / "controller.fv"   # its filesystem is gone (full, read-only)
+            elif 20 <= k < 20 + 2 * RX_MARGIN and what == "full=state":
+                # a goal source sending every tick while nothing can be written: a detour and the target in
+                # turn; what the controller obeys of the detours is recorded and replayed after the restart
+                sent_goal = goal_frames(x0 + 1.0, y0 + 1.0, 0.1) if k % 2 == 0 else goal_frames(*sc.target)
+                frames += sent_goal
             elif k == 20:
                 frames += goal_frames(*sc.target)             # back to the scenario's target
             if what == "replay=ENCODERS" and 100 <= k < 150:
                 recorded += [f for f in frames if f.arbitration_id in enc_ids]
             if k == RESTART_TICK:
                 if seed % 2 == 0:
-                    ctrl.auth.close()                          # a clean stop; odd seeds: killed
+                    close_error = ctrl.auth.close()            # a clean stop; odd seeds: killed
+                named = bool(close_error or ctrl.auth.store.failures)
                 if what == "lose=state":
                     Path(f"{key}.controller.fv").unlink()
                 s = plant.plant.state
@@ -622,13 +634,17 @@ def _restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
             # the replay: a GOAL at once; ENCODERS at their own spacing while the base's genuine ones
             # are held back (the base looks frozen), so the recorded ones are all the new controller sees
             if queue:
-                n = len(queue) if what == "replay=GOAL" else sum(f.arbitration_id in enc_ids for f in queue[:2])
+                n = len(queue) if what in ("replay=GOAL", "full=state") else sum(f.arbitration_id in enc_ids for f in queue[:2])
                 inject, queue = queue[:n], queue[n:]
                 if what == "replay=ENCODERS":
                     frames = [f for f in frames if f.arbitration_id not in enc_ids]
             v = ctrl.auth.verifier
+            goal_fv = v.last_fv.get(goal_id)
             for f in frames:
                 ctrl.receive(f)
+            if what == "full=state" and 20 <= k < 20 + 2 * RX_MARGIN and k % 2 == 0 \
+                    and v.last_fv.get(goal_id) != goal_fv:
+                recorded = sent_goal                              # the latest detour it accepted
             before = v.rejected_stale + v.rejected_mac + v.over_budget
             n_auth = 0
             for f in inject:
@@ -654,7 +670,8 @@ def _restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
                 "zero_after_onset_s": None, "acted_on_bad_ticks": max(0, accepted_replays), "base_obeyed_bad_ticks": 0,
                 "tainted": replayed_auth, "counts": {"replayed": replayed_auth} if replayed_auth else {},
                 "controller": {"restarts": restarts, "replays_accepted": max(0, accepted_replays),
-                               "refused": refused[:300]},
+                               "refused": refused[:300], "freshness_failure_named": named,
+                               "close_error": close_error[:300]},
                 "safe_reaction": (outcome == "refused to start") if what == "lose=state" else accepted_replays <= 0}
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -132,8 +132,9 @@ def main(argv: list[str] | None = None) -> int:
             outcome = run_lockstep(link, node, int(round(limit * a.rate)), stop, a.partner_timeout)
     finally:
         link.shutdown()
-        if auth is not None and (err := auth.close()):
-            log.error(f"error: {err}")
+        close_err = auth.close() if auth is not None else ""
+        if close_err:
+            log.error(f"error: {close_err}")
         a.out.mkdir(parents=True, exist_ok=True)
         with (a.out / "truth.csv").open("w", encoding="utf-8") as f:
             f.write(",".join(TRUTH_COLUMNS + tuple(f"mover{i}_{c}_m" for i in range(len(sc.world.movers))
@@ -143,11 +144,20 @@ def main(argv: list[str] | None = None) -> int:
         s = summary(node, outcome, a.v_min)
         s["link"] = link.stats.as_dict()
         s["base"] = node.base.summary()
+        if auth is not None and auth.store is not None:
+            s["freshness"] = {"writes": auth.store.writes, "write_failures": auth.store.failures,
+                              "refused_above_ceiling": auth.verifier.rejected_ceiling,
+                              "error": close_err or auth.store.error}
         s["watchdog_fired"] = getattr(node, "watchdog_fired", 0)
         s["late_periods"], s["stalled_periods"] = node.late_periods, node.stalled_periods
         (a.out / "summary.json").write_text(json.dumps(s, indent=2) + "\n", encoding="utf-8")
     log.info(f"{sc.name}: {outcome} in {s['time_s']:.2f} s, min clearance {s['min_clearance_m']:.3f} m, "
              f"cmd timeouts {node.cmd_timeouts}, base {node.base.state_name() or node.base_cfg.profile}")
+    if close_err or (auth is not None and auth.store is not None and auth.store.failures):
+        log.error(f"error: the freshness state could not be kept ({close_err or auth.store.error or 'written later'}; "
+                  f"{auth.store.failures} writes failed, {auth.verifier.rejected_ceiling} commands refused above "
+                  f"the ceiling on disk): exit 4")
+        return 4
     return 0
 
 

@@ -146,11 +146,97 @@ def test_a_write_that_fails_during_the_run_is_logged_and_retried(keyed, monkeypa
     base, ctrl = make_authenticator(keyed, "base"), make_authenticator(keyed, "controller")
     assert _accepts(ctrl, _send(base, b"\x01" * 8))
     monkeypatch.setattr(secoc, "write_state", lambda *a: (_ for _ in ()).throw(FreshnessError("disk gone")))
-    ctrl.checkpoint()
-    assert ctrl.store.error == "disk gone" and "disk gone" in caplog.text
+    for _ in range(RX_MARGIN // 2 + 1):       # the last accepted comes within RX_MARGIN // 2 of the ceiling
+        assert _accepts(ctrl, _send(base, b"\x01" * 8))
+        ctrl.checkpoint()
+    assert ctrl.store.error == "disk gone" and "disk gone" in caplog.text and ctrl.failure == "disk gone"
     monkeypatch.undo()
-    ctrl.checkpoint()
-    assert ctrl.store.error == "" and read_state(_state_path(keyed), ctrl.signer.key).rx[ENC] >= 1
+    ctrl.checkpoint()                          # retried after the next tick, though nothing moved
+    assert ctrl.store.error == "" and ctrl.failure == ""
+    assert read_state(_state_path(keyed), ctrl.signer.key).rx[ENC] >= ctrl.verifier.last_fv[ENC] + RX_MARGIN // 2
+
+
+def _enospc(*a):
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
+@pytest.mark.parametrize("restart", ["killed", "close fails"])
+def test_a_checkpoint_that_cannot_be_written_opens_no_replay_window(keyed, monkeypatch, restart):
+    """Issue 30 #1: the state folder fills mid-run. Before: the node went on accepting, and after a
+    restart a frame recorded during the run was accepted again (2 of 2). Now nothing above the ceiling
+    on disk is accepted, the failure is named, and every recorded frame is stale after the restart."""
+    base, ctrl = make_authenticator(keyed, "base"), make_authenticator(keyed, "controller")
+    for i in range(10):
+        assert _accepts(ctrl, _send(base, bytes([i]) * 8))
+        ctrl.checkpoint()
+    monkeypatch.setattr(os, "write", _enospc)   # the disk is full from here on
+    recorded, accepted = [], 0
+    for i in range(300):
+        f = _send(base, bytes([i % 256]) * 8)
+        if _accepts(ctrl, f):
+            recorded.append(f)
+            accepted += 1
+        ctrl.checkpoint()
+    assert 0 < accepted <= RX_MARGIN                  # what was already written ahead, then nothing
+    assert ctrl.verifier.rejected_ceiling == 300 - accepted
+    assert "No space left" in ctrl.failure and ctrl.store.failures > 0
+    if restart == "close fails":
+        assert "No space left" in ctrl.close()
+    monkeypatch.undo()                                  # space again (or a restart after a cleanup)
+    ctrl2 = make_authenticator(keyed, "controller")
+    assert sum(_accepts(ctrl2, f) for f in recorded) == 0   # no frame obeyed before is obeyed again
+    # (the frames refused while the disk was full were never obeyed: a recording of them is the class
+    # "sent while the receiver did not accept", which a ceiling cannot tell from a live frame: docs/safety.md)
+    for _ in range(RX_MARGIN + 1):                      # the live sender is accepted again past the ceiling
+        if _accepts(ctrl2, _send(base, b"\x77" * 8)):
+            break
+    else:
+        pytest.fail("the sender was not accepted again after the restart")
+
+
+def test_the_first_frame_of_an_id_is_written_ahead_before_it_is_accepted(keyed, monkeypatch):
+    """A new key or a resync: the first authentic frame of an ID has no ceiling yet; accepting it
+    writes one first, and a write that fails refuses it (else a restart would accept it again)."""
+    base, ctrl = make_authenticator(keyed, "base"), make_authenticator(keyed, "controller")
+    monkeypatch.setattr(os, "write", _enospc)
+    f = _send(base, b"\x01" * 8)
+    assert not _accepts(ctrl, f) and ctrl.verifier.rejected_ceiling == 1 and ctrl.failure
+    monkeypatch.undo()
+    f2 = _send(base, b"\x02" * 8)
+    assert _accepts(ctrl, f2)
+    assert read_state(_state_path(keyed), ctrl.signer.key).rx[ENC] == f2[1] + RX_MARGIN
+    ctrl2 = make_authenticator(keyed, "controller")     # killed: neither frame is accepted again
+    assert not _accepts(ctrl2, f) and not _accepts(ctrl2, f2)
+
+
+def test_a_state_names_its_role_and_another_nodes_copy_is_refused(keyed):
+    """Issue 30 #3: ``cp robot.key.base.fv robot.key.controller.fv`` started. Now exit 2 naming it."""
+    base_fv = _state_path(keyed, "base")
+    assert "role base" in base_fv.read_text()
+    _state_path(keyed).write_text(base_fv.read_text())
+    with pytest.raises(FreshnessError, match="state of the base node, not of the controller") as e:
+        make_authenticator(keyed, "controller")
+    assert "resync" in str(e.value)
+
+
+@pytest.mark.parametrize("value", [2**64 - 1, 2**63, secoc.TX_LIMIT + 3 * RX_MARGIN])
+def test_an_impossible_reference_is_refused(keyed, value):
+    """A receive reference near 2^64 made every later frame stale; no sender gets past TX_LIMIT."""
+    p = _state_path(keyed)
+    p.write_text(p.read_text() + f"rx 0x120 {value}\n")
+    with pytest.raises(FreshnessError, match="impossible") as e:
+        make_authenticator(keyed, "controller")
+    assert str(p) in str(e.value)
+
+
+def test_an_earlier_version_state_is_read_with_its_lag_as_a_ceiling(keyed):
+    key = secoc.load_key(keyed.key_file)
+    p = _state_path(keyed)
+    p.write_text(f"lcnav-freshness 2\nkey {secoc.key_id(key)}\ntx 7\nclean 0\nrx 0x120 1000\n")
+    st = read_state(p, key, "controller")
+    assert st.rx == {0x120: 1000 + RX_MARGIN} and st.tx_next == 7 and st.role == "controller"
+    p.write_text(f"lcnav-freshness 2\nkey {secoc.key_id(key)}\ntx 7\nclean 1\nrx 0x120 1000\n")
+    assert read_state(p, key, "controller").rx == {0x120: 1000}
 
 
 def test_a_signer_that_cannot_reserve_a_block_never_reuses_a_value(keyed, monkeypatch):
@@ -201,3 +287,61 @@ def test_the_controller_process_reserves_before_it_sends_and_closes_its_state_cl
         assert r.returncode == 0, r.stderr
         st = read_state(p, key)
         assert st.tx_next == 1 + run * FV_BLOCK and st.clean   # one block per start; a clean stop says so
+
+
+def test_a_controller_that_cannot_write_its_state_stops_naming_it_and_resumes_when_it_can(keyed, tmp_path):
+    """A checkpoint that cannot be written stops the node with a named fault, never silently: a GOAL
+    whose ceiling cannot be written first is refused, the controller is in SAFE_STOP with CTRL_FAULT
+    source 18 (FRESHNESS) and FAULT_FRESHNESS, and it drives again once a write succeeds."""
+    import dataclasses
+
+    from can_db.codec import Auth, Codec, Goal
+    from can_db.bases import build_database
+    from firmware_py import Mode, Params
+    from firmware_py.bases import SRC_FRESHNESS
+    from firmware_py.core.geometry import Pose
+    from firmware_py.core.step import Target
+    from firmware_py.fault_bits import FAULT_FRESHNESS
+    from firmware_py.node import ControllerNode
+    from plant_sim import load_scenario
+    from plant_sim.node import PlantNode
+
+    sc = load_scenario(Path(__file__).resolve().parents[1] / "hil" / "scenarios" / "paper.toml")
+    cfg = dataclasses.replace(keyed, authenticate=("WHEEL_CMD", "GOAL"))
+    params = dataclasses.replace(Params(), security=cfg)
+    new_state(f"{cfg.key_file}.goal.fv", secoc.load_key(cfg.key_file), role="goal")   # a goal source's
+    codec = Codec(build_database(params.base))
+    plant = PlantNode(sc, 0.01, Codec(build_database(params.base)), base=params.base,
+                      auth=make_authenticator(cfg, "base"))
+    ctrl = ControllerNode(params, 0.01, start=Pose(*sc.start), target=Target(*sc.target),
+                          auth=make_authenticator(cfg, "controller"))
+    src = make_authenticator(cfg, "goal")
+
+    def goal():
+        g = codec.encode(Goal(*sc.target[:2], 0.1))
+        fv, tag = src.signer.sign(g.arbitration_id, g.data)
+        return [g, codec.encode(Auth("GOAL", fv, tag))]
+
+    def tick(extra=()):
+        for f in [*plant.frames(), *extra]:
+            ctrl.receive(f)
+        for f in ctrl.tick():
+            plant.receive(f)
+        ctrl.auth.checkpoint()
+        plant.advance()
+        return ctrl.records[-1]
+
+    for _ in range(30):
+        rec = tick()
+    assert rec.mode != Mode.SAFE_STOP
+    good = ctrl.auth.store.path
+    ctrl.auth.store.path = tmp_path / "gone" / "c.fv"           # its filesystem is gone
+    rec = tick(goal())                      # the GOAL's first ceiling cannot be written: refused, named
+    rec = tick()
+    assert rec.mode == Mode.SAFE_STOP and rec.fault_bits & FAULT_FRESHNESS and rec.fault_source == SRC_FRESHNESS
+    assert ctrl.auth.verifier.rejected_ceiling == 1
+    s = ctrl.summary()["freshness"]
+    assert s["write_failures"] >= 1 and "cannot write the freshness state" in s["first_error"]
+    ctrl.auth.store.path = good                                  # writable again: the retry after a tick
+    modes = [tick().mode for _ in range(5)]
+    assert modes[-1] != Mode.SAFE_STOP and ctrl.auth.failure == ""

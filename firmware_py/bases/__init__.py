@@ -25,12 +25,12 @@ from can_db.codec import Codec, Frame
 # CTRL_FAULT.Source
 (SRC_NONE, SRC_BASE_LOST, SRC_AXIS_ERROR, SRC_AXIS_STATE, SRC_BASE_ERROR, SRC_MODE_REFUSED, SRC_BASE_STOPPED,
  SRC_FEEDBACK_IMPLAUSIBLE, SRC_AUTH_FAILED, SRC_GOAL_REJECTED, SRC_BUS_ERROR, SRC_WAITING, SRC_FEEDBACK_LOST,
- SRC_RANGES_LOST, SRC_OVERLOAD, SRC_FOREIGN_SENDER, SRC_BUS_OFF, SRC_BUS_PASSIVE) = range(18)
+ SRC_RANGES_LOST, SRC_OVERLOAD, SRC_FOREIGN_SENDER, SRC_BUS_OFF, SRC_BUS_PASSIVE, SRC_FRESHNESS) = range(19)
 AXIS_LEFT, AXIS_RIGHT, AXIS_BASE, AXIS_NONE = 0, 1, 254, 255
 SOURCE_NAMES = ("none", "base lost", "axis error", "axis not in closed loop", "base error", "command mode refused",
                 "base stopped", "feedback implausible", "authentication failed", "goal rejected", "bus error",
                 "waiting for the base", "feedback lost", "range scans lost", "overload", "foreign sender", "bus off",
-                "bus error-passive")
+                "bus error-passive", "freshness state not written")
 
 
 @dataclass(frozen=True)
