@@ -12,7 +12,9 @@ import argparse
 import logging
 import math
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Callable
 
@@ -44,34 +46,77 @@ def number(lo: float | None = None, hi: float | None = None, *, lo_open: bool = 
 finite = number()
 positive = number(0.0, lo_open=True)
 non_negative = number(0.0)
-rate_hz = number(0.0, 10000.0, lo_open=True)
+rate_hz = number(0.1, 10000.0)   #: a control or plant rate: a period of 0.1 ms to 10 s
 positive_int = number(1, kind=int)
 non_negative_int = number(0, kind=int)
 priority = number(1, 99, kind=int)
 
 
+#: exit codes, one meaning each (README: Exit codes)
+EXIT_OK, EXIT_CHECK, EXIT_BAD_INPUT, EXIT_NO_BUS, EXIT_FRESHNESS, EXIT_OUTPUT = 0, 1, 2, 3, 4, 5
+MIN_FREE_BYTES = 16 << 20   #: an output folder with less free space than this is refused before the run
+
+
+def _free_bytes(path: Path) -> int | None:
+    try:
+        st = os.statvfs(path)
+    except OSError:
+        return None
+    return st.f_bavail * st.f_frsize
+
+
 def check_out_dir(parser: argparse.ArgumentParser, path: Path | None, option: str = "--out") -> None:
-    """--out must be a directory this process could create and write, checked before any work starts
-    and without creating anything (a run refused for bad input leaves nothing behind)."""
+    """--out must be a directory this process can create and write, with room, checked before any work
+    starts: a symlink loop, a place the kernel refuses (sysfs, a read-only mount) or a full disk is a
+    usage error (exit 2), never a traceback after the run. The probe is removed again: a run refused
+    for bad input leaves nothing behind."""
     if path is None:
         return
-    if path.exists():
-        if not path.is_dir():
-            parser.error(f"{option}: {path} exists and is not a directory")
-        if not os.access(path, os.W_OK | os.X_OK):
-            parser.error(f"{option}: cannot write to {path}")
-        return
-    parent = path.absolute().parent
+    try:
+        real = path.absolute().resolve(strict=False)
+    except (OSError, RuntimeError) as e:     # a symlink loop (RuntimeError before Python 3.13)
+        parser.error(f"{option}: {path}: {getattr(e, 'strerror', None) or e}")
+    if real.exists() and not real.is_dir():
+        parser.error(f"{option}: {path} exists and is not a directory")
+    parent = real
     while not parent.exists():
         parent = parent.parent
     if not parent.is_dir():
         parser.error(f"{option}: {parent} is not a directory, {path} cannot be created")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        parser.error(f"{option}: cannot create {path}: {parent} is not writable")
+    made: list[Path] = []
+    try:
+        q = real
+        todo = []
+        while not q.exists():
+            todo.append(q)
+            q = q.parent
+        for d in reversed(todo):
+            d.mkdir()
+            made.append(d)
+        probe = real / ".lcnav-write-probe"
+        with open(probe, "wb") as f:
+            f.write(b"x")
+            f.flush()
+            os.fsync(f.fileno())
+        probe.unlink()
+    except OSError as e:
+        parser.error(f"{option}: cannot write to {path}: {e.strerror or e}")
+    finally:
+        for d in reversed(made):
+            try:
+                d.rmdir()
+            except OSError:
+                pass
+    free = _free_bytes(parent)
+    if free is not None and free < MIN_FREE_BYTES:
+        parser.error(f"{option}: {path}: only {free >> 20} MiB free there (a run needs at least "
+                     f"{MIN_FREE_BYTES >> 20} MiB for its trace and logs)")
 
 
 def check_out_file(parser: argparse.ArgumentParser, path: Path | None, option: str) -> None:
-    """A file option (--record, --stats): its directory must be writable and it must not be a directory."""
+    """A file option (--record, --stats): not a directory, in a writable directory, and writable now
+    (a byte written and flushed: /dev/full, a full disk or a read-only mount is refused before the run;
+    an existing file is left as it was)."""
     if path is None:
         return
     if path.is_dir():
@@ -79,8 +124,22 @@ def check_out_file(parser: argparse.ArgumentParser, path: Path | None, option: s
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
         parser.error(f"{option}: directory {parent} does not exist")
-    if not os.access(parent, os.W_OK):
+    if not os.access(parent, os.W_OK) and not (path.exists() and os.access(path, os.W_OK)):
         parser.error(f"{option}: cannot write to {parent}")
+    existed = path.exists()
+    try:
+        with open(path, "ab") as f:
+            if not existed or not path.is_file():
+                f.write(b"\n")
+                f.flush()
+                os.fsync(f.fileno()) if path.is_file() else None
+    except OSError as e:
+        parser.error(f"{option}: cannot write {path}: {e.strerror or e}")
+    if not existed:
+        try:
+            path.unlink()
+        except OSError:
+            pass
 
 
 # -- what a tool says on stderr -------------------------------------------------------------------
@@ -124,3 +183,19 @@ def setup_logging(args: argparse.Namespace | None = None, verbose: int = 0, quie
         root.addHandler(h)
     root.propagate = False
     return root
+
+
+class Interrupted(threading.Event):
+    """Set by SIGTERM or SIGINT: the run ends with its summary, never a traceback (exit 128 + signal)."""
+
+    signal_name = ""
+    signum = 0
+
+    def install(self) -> None:
+        def on_signal(signum, _frame) -> None:
+            if not self.is_set():
+                self.signum, self.signal_name = signum, signal.Signals(signum).name
+                logging.getLogger("lcnav").warning(f"{self.signal_name}: stopping the run (the summary is still written)")
+            self.set()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, on_signal)

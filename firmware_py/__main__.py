@@ -120,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     rec = RecordWriter(rec_file)
     print("READY", flush=True)
     stats = None
+    output_error = False
     try:
         if a.mode == "realtime":
             stats = run_realtime(link, node, stop, rec, a.max_ticks,
@@ -132,16 +133,25 @@ def main(argv: list[str] | None = None) -> int:
             link.send(m, timeout=0.05)
         rec.close(node)
         if rec_file:
-            rec_file.close()
+            try:
+                rec_file.close()
+            except OSError as e:
+                rec.error = rec.error or e.strerror or str(e)
         link.shutdown()
-        if auth is not None and (err := auth.close()):
-            log.error(f"error: {err}")
+        close_err = auth.close() if auth is not None else ""
+        if close_err:
+            log.error(f"error: {close_err}")
     if stats is not None and a.stats:
         import json
         d = stats.as_dict()
         d.update(node.summary())
-        d.update(rate_hz=a.rate, mode=a.mode, trigger=a.trigger, link=link.stats.as_dict())
-        a.stats.write_text(json.dumps(d, indent=2) + "\n", encoding="utf-8")
+        d.update(rate_hz=a.rate, mode=a.mode, trigger=a.trigger, link=link.stats.as_dict(),
+                 record={"error": rec.error, "lost_rows": rec.lost_rows} if a.record else None)
+        try:
+            a.stats.write_text(json.dumps(d, indent=2) + "\n", encoding="utf-8")
+        except OSError as e:
+            log.error(f"error: cannot write --stats {a.stats}: {e.strerror or e}")
+            output_error = True
     if stats is not None:
         mean_us = 1e6 * stats.exec_s_sum / max(1, stats.ticks)
         end = f", ended: {stats.end_reason}" if stats.end_reason else ""
@@ -149,7 +159,15 @@ def main(argv: list[str] | None = None) -> int:
                  f"{stats.send_errors}, malformed {node.malformed}, e2e errors {node.e2e_errors}, "
                  f"exec mean {mean_us:.0f} us max {1e6 * stats.exec_s_max:.0f} us{end}"
                  + (f"; last fault: {node.last_fault_text}" if node.last_fault_text else ""))
-    return 0
+    if rec.error:
+        log.error(f"error: --record {a.record}: stopped after a write failed ({rec.error}); {rec.lost_rows} ticks "
+                  f"not recorded")
+        output_error = True
+    if close_err or node.freshness_ticks:
+        log.error(f"error: the freshness state could not be kept ({node.freshness_error or close_err}); "
+                  f"stopped {node.freshness_ticks} periods for it (FAULT_FRESHNESS): exit 4")
+        return cliargs.EXIT_FRESHNESS
+    return cliargs.EXIT_OUTPUT if output_error else 0
 
 
 if __name__ == "__main__":

@@ -276,27 +276,41 @@ class RecordWriter:
         self.f = f
         self.flush_every = flush_every
         self._n = 0
+        self.error = ""        #: why the record stopped (a full disk): said once, the run goes on
+        self.lost_rows = 0     #: ticks not recorded after that
         if f is not None:
             from firmware_py.node import RECORD_COLUMNS
             f.write(",".join(RECORD_COLUMNS) + "\n")
+            f.flush()
 
     def write(self, node: ControllerNode) -> None:
         if not node.records:
             return
-        if self.f is None:
-            node.records.clear()   # nobody asked for the record: never let it grow
+        if self.f is None or self.error:
+            self.lost_rows += len(node.records) if self.error else 0
+            node.records.clear()   # nobody asked for the record (or it cannot be written): never let it grow
             return
-        for r in node.records:
-            self.f.write(r.csv() + "\n")
+        try:
+            for r in node.records:
+                self.f.write(r.csv() + "\n")
+            self._n += 1
+            if self._n % self.flush_every == 0:
+                self.f.flush()
+        except OSError as e:
+            # the record is for people, not for the robot: it stops, the control loop does not
+            self.error = e.strerror or str(e)
+            self.lost_rows += len(node.records)
+            log.error(f"error: the record cannot be written ({self.error}): recording stops, the controller runs on")
         node.records.clear()
-        self._n += 1
-        if self._n % self.flush_every == 0:
-            self.f.flush()
 
     def close(self, node: ControllerNode) -> None:
         self.write(node)
-        if self.f is not None:
-            self.f.flush()
+        if self.f is not None and not self.error:
+            try:
+                self.f.flush()
+            except OSError as e:
+                self.error = e.strerror or str(e)
+                log.error(f"error: the record's last lines cannot be written ({self.error})")
 
 
 def _send(link: BusLink, msgs: list[can.Message], stats: LoopStats, timeout: float = 0.0) -> None:

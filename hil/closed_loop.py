@@ -84,6 +84,8 @@ def write_outputs(out: Path, run, plots: bool = True) -> dict:
     (out / "trace.csv").write_text(trace_csv(run.rows), encoding="utf-8")
     from hil.replay import world_doc
     (out / "world.json").write_text(json.dumps(world_doc(run.scenario, run.params), indent=1) + "\n", encoding="utf-8")
+    if run.interrupted:
+        summary["interrupted"] = run.interrupted
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     if plots:
         from hil.plots import plot_run
@@ -116,14 +118,28 @@ def main(argv: list[str] | None = None) -> int:
         except SpecError as e:
             log.error(f"error: {e}")
             return 2
+    interrupted = cliargs.Interrupted()
+    interrupted.install()
+    log.info(f"closed_loop: running {scenario.name} at {args.rate:g} Hz (SIGTERM or Ctrl-C stop it with its summary)")
     try:
-        run = run_closed_loop(scenario, params, args.rate, args.time_limit, faults=args.faults)
+        run = run_closed_loop(scenario, params, args.rate, args.time_limit, faults=args.faults, stop=interrupted)
     except ConfigError as e:   # e.g. the scenario's target outside the configured goal limits
         log.error(f"error: {e}")
         return 2
-    s = write_outputs(out, run, plots=not args.no_plots)
+    if interrupted.is_set():
+        run.interrupted = interrupted.signal_name
+    try:
+        s = write_outputs(out, run, plots=not args.no_plots)
+    except OSError as e:    # the disk filled or failed during the run: said, with what was lost
+        log.error(f"error: cannot write the outputs to {out}: {e.strerror or e} (the run's outcome was "
+                  f"{run.outcome} at {run.time_s:.2f} s; what is in {out} may be incomplete)")
+        return cliargs.EXIT_OUTPUT
     print(f"{scenario.name}: {s['outcome']} in {s['time_s']:.2f} s, min clearance {s['min_clearance_m']:.3f} m, "
           f"path {s['path_length_m']:.2f} m, {len(s['switches'])} switches -> {out}")
+    if interrupted.is_set():
+        print(f"{scenario.name}: interrupted by {interrupted.signal_name}: stopped early; the summary and trace hold "
+              f"what ran -> {out}")
+        return 128 + interrupted.signum
     return 0
 
 

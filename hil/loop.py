@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from threading import Event
 from typing import Any, Callable, Mapping
 
 from firmware_py import Params
@@ -71,6 +72,7 @@ class Run:
     collision: dict[str, Any] | None = None
     #: each mover's speed and the closest it came to the robot (``mover_gaps``)
     mover_gaps: list[dict[str, Any]] = field(default_factory=list)
+    interrupted: str = ""   #: the signal that stopped the run early (SIGTERM, SIGINT), or empty
 
     @property
     def telemetry(self) -> list[Record]:
@@ -172,7 +174,8 @@ def trace_columns(n_movers: int) -> tuple[str, ...]:
 def run_closed_loop(scenario: Scenario, params: Params, rate_hz: float = 100.0,
                     time_limit_s: float | None = None, faults: str | None = None,
                     fault_seed: int | None = None,
-                    observe: "Callable[[ControllerNode], None] | None" = None) -> Run:
+                    observe: "Callable[[ControllerNode], None] | None" = None,
+                    stop: "Event | None" = None) -> Run:
     """Controller node + plant node at a fixed period, frames handed over directly (no bus).
 
     Every value crosses the same DBC codec as over CAN (quantised wheel commands, 24-bit encoder
@@ -180,6 +183,7 @@ def run_closed_loop(scenario: Scenario, params: Params, rate_hz: float = 100.0,
     a lockstep SIL run of the same scenario gives the same trace, byte for byte. ``faults``: a
     ``hil.faults`` SPEC applied between the two nodes (CRCs on, the controller audited).
     ``observe(ctrl)``: called after every controller tick (a replay reads the state it drew from).
+    ``stop`` set (SIGTERM/SIGINT at the CLI): the run ends after the tick in progress, outcome "aborted".
     """
     period = 1.0 / rate_hz
     limit = default_time_limit(scenario, params) if time_limit_s is None else time_limit_s
@@ -206,6 +210,9 @@ def run_closed_loop(scenario: Scenario, params: Params, rate_hz: float = 100.0,
         layer = FaultLayer(faults, lambda: Codec(db), fault_seed)
         ctrl.audit = []
     for k in range(n_max + 1):
+        if stop is not None and stop.is_set():
+            run.outcome, run.time_s = "aborted", k * period
+            break
         if layer is None:
             for f in plant.frames():
                 ctrl.receive(f)

@@ -25,6 +25,9 @@ from can_db.files import CutMessage
 #: the CONTROLLER_SWITCH | OBSTACLE_SWITCH | PHASE_SWITCH event bits
 SWITCH_BITS = 7
 MAX_SAMPLES = 6000
+#: the largest trace.csv or bus.log a page is made from (about 10 hours at 100 Hz): a larger file is
+#: refused at once rather than read for minutes into memory
+MAX_INPUT_BYTES = 512 << 20
 
 
 log = logging.getLogger("lcnav.replay")   #: what the tool says on stderr (-v/-q)
@@ -424,6 +427,15 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--out: {a.out} is a directory; give the HTML file's name")
     cliargs.check_out_dir(p, a.out.parent if str(a.out.parent) else Path("."))
     src = Path(a.source)
+    big = src / "trace.csv" if src.is_dir() else src
+    try:
+        size = big.stat().st_size if big.is_file() else 0
+    except OSError:
+        size = 0
+    if size > MAX_INPUT_BYTES:
+        log.error(f"error: {big}: {size / (1 << 20):.0f} MiB, over the replay's limit of {MAX_INPUT_BYTES >> 20} MiB "
+                  f"(about 10 hours at 100 Hz); replay a part of it (e.g. head -n 2000000 {big.name} > part)")
+        return cliargs.EXIT_BAD_INPUT
     try:
         if src.is_dir():
             d = from_trace(src)
@@ -438,8 +450,12 @@ def main(argv: list[str] | None = None) -> int:
         log.error(f"error: {a.source}: nothing to replay (no ticks)")
         return 2
     page = render(decimate(d))
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(page, encoding="utf-8")
+    try:
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        a.out.write_text(page, encoding="utf-8")
+    except OSError as e:
+        log.error(f"error: cannot write {a.out}: {e.strerror or e}")
+        return cliargs.EXIT_OUTPUT
     print(f"replay: {len(d['t'])} ticks -> {a.out}")
     return 0
 

@@ -23,6 +23,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -93,7 +94,21 @@ def reexec_in_netns(argv: list[str], module: str = "hil.sil") -> int | None:
     for flags in (["-n"], ["-r", "-n"]):
         probe = subprocess.run(["unshare", *flags, "true"], capture_output=True)
         if probe.returncode == 0:
-            return subprocess.call(["unshare", *flags, "sh", "-c", setup, "sh", *cmd], env=env)
+            # unshare and sh exec into the command: its pid is the child's, and a SIGTERM or SIGINT
+            # given to this process is passed on, so the run inside ends with its word, never orphaned
+            child = subprocess.Popen(["unshare", *flags, "sh", "-c", setup, "sh", *cmd], env=env)
+
+            def forward(signum, _frame) -> None:
+                try:
+                    child.send_signal(signum)
+                except ProcessLookupError:
+                    pass
+            old = {sig: signal.signal(sig, forward) for sig in (signal.SIGINT, signal.SIGTERM)}
+            try:
+                return child.wait()
+            finally:
+                for sig, h in old.items():
+                    signal.signal(sig, h)
     return None
 
 
@@ -213,12 +228,15 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
             kill_signal: str = "KILL", log_rcvbuf: int = DEFAULT_RCVBUF, stall_logger_s: float | None = None,
             kill_plant_after_s: float | None = None,
             echo=lambda line: None, emulation: list[str] | None = None, trigger: str = "period",
-            faults: str | None = None, rt: bool = False, progress=None, progress_every_s: float = 10.0) -> dict:
+            faults: str | None = None, rt: bool = False, progress=None, progress_every_s: float = 10.0,
+            interrupted: threading.Event | None = None) -> dict:
     """With ``faults``: the controller on ``channel``, the plant on a second bus (vcan0 -> vcan1; a
     second multicast group and port), ``python -m hil.faults forward`` between them; the recorder
     logs the controller's side. ``progress(wall_s, frames)`` is called every ``progress_every_s`` of
     wall time while the run goes on (frames: what the recorder has written so far), so a long run is
-    never silent."""
+    never silent. ``interrupted`` set (the launcher got SIGTERM or SIGINT): the plant is told to stop,
+    then the controller and the recorder, and the summary is written as for any run (outcome
+    "aborted")."""
     sc = load_source(str(scenario_path))
     out.mkdir(parents=True, exist_ok=True)
     # the plant process reads the world from a file: this run's copy (a generated world has no other)
@@ -278,6 +296,7 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
                                  text=True, env=env)
         _wait_ready(plant, "the plant", stderr=out / "plant.stderr")
         t_plant = time.monotonic()
+        log.info(f"sil: running {sc.name} over {iface}:{channel} ({mode}); SIGTERM or Ctrl-C stop it with its summary")
         if stall_logger_s is not None:   # fault injection: the recorder is not scheduled for a while
             recorder.send_signal(signal.SIGSTOP)
             stalled = True
@@ -285,8 +304,12 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
         deadline_plant = t_plant + kill_plant_after_s if kill_plant_after_s is not None else math.inf
         deadline_cont = t_plant + stall_logger_s if stall_logger_s is not None else math.inf
         next_progress, log_pos, log_frames = t_plant + progress_every_s, 0, 0
+        told_to_stop = False
         while plant.poll() is None:
             now = time.monotonic()
+            if interrupted is not None and interrupted.is_set() and not told_to_stop:
+                plant.send_signal(signal.SIGTERM)    # it ends its run and writes its summary
+                told_to_stop = True
             if progress is not None and now >= next_progress:
                 next_progress = now + progress_every_s
                 try:
@@ -310,7 +333,7 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
             time.sleep(max(0.0, min(0.05, deadline_kill - now, deadline_cont - now, deadline_plant - now)))
         plant_rc = plant.returncode
         wall = time.monotonic() - t0
-        if mode == "realtime" and ctrl.poll() is None:
+        if (mode == "realtime" or told_to_stop) and ctrl.poll() is None:
             ctrl.send_signal(signal.SIGTERM)   # a realtime controller runs until told to stop
         ctrl_rc = _stop(ctrl, 30.0)
     finally:
@@ -381,6 +404,8 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
                       "cmd_e2e_errors": plant_summary["cmd_e2e_errors"], "controller_stats": cstats,
                       "last_controller_tick": n_ctrl_ticks - 1, "faults": fwd, "controller_stderr":
                       (out / "controller.stderr").read_text().strip().splitlines()[-1:], "bus_log": bus_info}
+    if interrupted is not None and interrupted.is_set():
+        summary["interrupted"] = getattr(interrupted, "signal_name", "a signal")
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return summary
 
@@ -444,20 +469,34 @@ def main(argv: list[str] | None = None) -> int:
             return 3
         return rc
     out = a.out or Path("out") / "sil" / sc.name
+    interrupted = cliargs.Interrupted()
+    interrupted.install()
     try:
         s = run_sil(Path(a.scenario), params, bus[0], bus[1], a.mode, a.rate, out, a.time_limit, a.bitrate,
                     a.kill_controller_after, a.kill_signal, a.log_rcvbuf, a.stall_logger, a.kill_plant_after, echo=print,
                     emulation=a.emulation, trigger=a.trigger, faults=a.faults,
                     progress=None if a.quiet else _progress_line(a.time_limit or sc.time_limit_s),
-                    rt=a.mode == "realtime" and (a.rt == "on" or (a.rt == "auto" and realtime_helps())))
+                    rt=a.mode == "realtime" and (a.rt == "on" or (a.rt == "auto" and realtime_helps())),
+                    interrupted=interrupted)
     except (RuntimeError, OSError, can.CanError) as e:
+        if interrupted.is_set():
+            log.error(f"error: interrupted by {interrupted.signal_name} before the run began: {e}")
+            return 128 + interrupted.signum
+        if isinstance(e, OSError) and not isinstance(e, can.CanError):
+            # the launcher itself only reads and writes files (the nodes own the bus): a full disk, an I/O error
+            log.error(f"error: cannot write the outputs to {out}: {e.strerror or e}")
+            return cliargs.EXIT_OUTPUT
         log.error(f"error: {e}")
-        return 3
+        return cliargs.EXIT_NO_BUS
     si = s["sil"]
     print(f"{sc.name}: {s['outcome']} in {s['time_s']:.2f} s over {si['bus']} ({si['mode']}), min clearance "
           f"{s['min_clearance_m']:.3f} m, {len(s['switches'])} switches, {si['bus_log']['frames']} frames logged"
           f"{'' if si['bus_log']['complete'] else ' (INCOMPLETE, see above)'}, real-time factor "
           f"{si['real_time_factor']} -> {out}")
+    if interrupted.is_set():
+        print(f"{sc.name}: interrupted by {interrupted.signal_name}: the run was stopped early; its summary and "
+              f"trace hold what ran -> {out}")
+        return 128 + interrupted.signum
     return 0
 
 

@@ -118,6 +118,8 @@ def run_realtime(link: BusLink, node: PlantNode, n_max: int, stop: threading.Eve
             now = time.monotonic()
             if nxt > now:
                 time.sleep(nxt - now)
+        else:
+            outcome = "aborted"    # told to stop (SIGTERM, SIGINT) before the run's end
     finally:
         wd_stop.set()
         _end(link, node, lockstep=False)
