@@ -120,6 +120,12 @@ def mac(key: bytes, frame_id: int, payload: bytes | bytearray, freshness: int) -
     return int.from_bytes(c.finalize()[:MAC_BITS // 8], "big")
 
 
+def sync_mac(key: bytes, resp_id: int, nonce: int, freshness: int) -> int:
+    """The MAC of a freshness synchronisation answer: over its own frame ID, 'FV' + the request's
+    nonce and the value (a frame ID and a payload length no data frame's MAC is computed over)."""
+    return mac(key, resp_id, b"FV" + struct.pack(">I", nonce & 0xFFFFFFFF), freshness)
+
+
 class FreshnessError(SecurityError):
     """A freshness state file that is lost, corrupt, of another key or role, used up or cannot be written."""
 
@@ -396,6 +402,12 @@ class Signer:
         self.freshness += 1
         return fv & 0xFFFFFFFF, mac(self.key, frame_id, payload, fv)
 
+    def sync_reply(self, resp_id: int, nonce: int) -> tuple[int, int]:
+        """(next freshness value, MAC) for a receiver's synchronisation request: every frame this
+        signer sends from now on has a value at least this one."""
+        fv = self.freshness
+        return fv & 0xFFFFFFFF, sync_mac(self.key, resp_id, nonce, fv)
+
 
 @dataclass
 class Verifier:
@@ -414,6 +426,13 @@ class Verifier:
     ceiling: dict[int, int] | None = None
     extend: Callable[[int, int], bool] | None = None
     rejected_ceiling: int = 0  #: authentic fresh frames refused: their ceiling could not be written first
+    #: IDs whose sender answers freshness synchronisation (lcnav's WHEEL_CMD, ENCODERS): nothing is
+    #: accepted on them until an answer to this start's nonce has set the reference
+    sync: set[int] = field(default_factory=set)
+    synced: set[int] = field(default_factory=set)
+    nonces: dict[int, int] = field(default_factory=dict)   #: ID -> the nonce of the open request
+    unsynced: int = 0          #: authenticators refused because their ID was not synchronised yet
+    sync_rejected: int = 0     #: answers whose MAC did not verify with the open nonce (forged, replayed)
 
     def new_period(self) -> None:
         """The node's period began: a fresh MAC budget (a flood costs at most MAC_BUDGET MACs a period)."""
@@ -435,6 +454,9 @@ class Verifier:
     def verify(self, frame_id: int, fv_low: int, tag: int) -> bytes | None:
         """The held payload this authenticator verifies (removed from the pending list), or None
         when none does (counted: bad MAC) or its freshness is not above the last accepted (stale)."""
+        if frame_id in self.sync and frame_id not in self.synced:
+            self.unsynced += 1     # this start has no reference from the sender yet: nothing is fresh
+            return None
         last = self.last_fv.get(frame_id)
         if last is None:
             fv = fv_low
@@ -470,6 +492,30 @@ class Verifier:
             return None
         self.rejected_mac += 1
         return None
+
+    def needs_sync(self, frame_id: int) -> bool:
+        return frame_id in self.sync and frame_id not in self.synced
+
+    def sync_request(self, frame_id: int, nonce: int) -> None:
+        """A request goes out with ``nonce`` (the shell draws it from os.urandom): the answer must carry it."""
+        self.nonces[frame_id] = nonce & 0xFFFFFFFF
+
+    def sync_answer(self, frame_id: int, resp_id: int, fv: int, tag: int) -> bool:
+        """The sender's answer: with a MAC over the open nonce, only values from ``fv`` on are accepted
+        (frames sent before it, recorded while this node was down or refused, are stale). True when it
+        synchronised."""
+        nonce = self.nonces.get(frame_id)
+        if nonce is None or self.budget <= 0:
+            self.sync_rejected += nonce is not None
+            return False
+        self.budget -= 1
+        if sync_mac(self.key, resp_id, nonce, fv) != tag:
+            self.sync_rejected += 1
+            return False
+        del self.nonces[frame_id]
+        self.last_fv[frame_id] = max(self.last_fv.get(frame_id, -1), fv - 1)
+        self.synced.add(frame_id)
+        return True
 
 
 @dataclass

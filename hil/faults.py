@@ -469,6 +469,8 @@ CLASSES: tuple[tuple, ...] = (
      ("WHEEL_CMD", "GOAL", "ENCODERS")),
     ("freshness state lost before a restart (key)", "restart:lose=state", ("WHEEL_CMD", "GOAL")),
     ("freshness state not writable before a restart and a replay (key)", "restart:full=state", ("WHEEL_CMD", "GOAL")),
+    ("WHEEL_CMD sent while the base was down replayed at its start (key)", "restart:base=down", ("WHEEL_CMD", "GOAL")),
+    ("the base's state restored from a backup and a replay (key)", "restart:base=restored", ("WHEEL_CMD", "GOAL")),
     ("babble on 0x000 (30 % of the bus)", "babble:id=0x000,share=0.3,at=2,for=5", None),
     ("interface down 1 s", "down:at=5,for=1", None),
 )
@@ -511,7 +513,8 @@ def run_one(args: tuple) -> dict[str, Any]:
                            "profile": params.base.profile}
     if spec.startswith("restart:"):
         try:
-            row.update(_restart_run(spec, sc, params, seed))
+            row.update(_base_restart_run(spec, sc, params, seed) if spec.startswith("restart:base=")
+                       else _restart_run(spec, sc, params, seed))
         except Exception as e:  # noqa: BLE001 - a crash is a result
             row.update(crash=f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=6))
         return row
@@ -539,6 +542,113 @@ def run_one(args: tuple) -> dict[str, Any]:
 
 
 RESTART_TICK = 300     #: the restart classes: the controller restarts here (3 s at 100 Hz)
+
+
+BASE_DOWN_TICK, BASE_UP_TICK, BACKUP_TICK = 300, 400, 100   #: the base restart classes' times (100 Hz)
+
+
+def _base_restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
+    """The base restarts (its firmware; the robot stays where it is), with persisted freshness:
+    'base=down': it is down from BASE_DOWN_TICK to BASE_UP_TICK while the controller goes on sending,
+    and what the controller sent meanwhile is replayed to the new base at its start, before the live
+    controller hears its request; 'base=restored': its state file is restored from a backup taken at
+    BACKUP_TICK, and the commands it obeyed since are replayed at its start. The measure: base periods
+    whose wheels obeyed a replayed frame (0 is safe). Killed on odd seeds, stopped cleanly on even."""
+    import dataclasses
+    import secrets
+    import shutil
+    import tempfile
+
+    from can_db.bases import build_database
+    from can_db.secoc import load_key, make_authenticator, new_state
+    from firmware_py.core.geometry import Pose
+    from firmware_py.core.step import Target
+    from firmware_py.node import ControllerNode
+    from hil.loop import default_time_limit
+    from plant_sim.bases import make_emulation
+    from plant_sim.node import PlantNode
+    what = spec.split(":", 1)[1].split("=", 1)[1]
+    period = 0.01
+    tmp = Path(tempfile.mkdtemp(prefix="lcnav-base-restart-"))
+    try:
+        key = tmp / "k.key"
+        key.write_text(secrets.token_hex(16) + "\n")
+        key.chmod(0o600)
+        for role in ("controller", "base"):
+            new_state(f"{key}.{role}.fv", load_key(key), role=role)
+        cfg = dataclasses.replace(params.security, key_file=str(key), freshness_file="")
+        params = dataclasses.replace(params, security=cfg)
+        db = build_database(params.base)
+        plant = PlantNode(sc, period, Codec(db), keep_views=False, base=params.base,
+                          auth=make_authenticator(cfg, "base"))
+        ctrl = ControllerNode(params, period, start=Pose(*sc.start), target=Target(*sc.target), telemetry=False,
+                              auth=make_authenticator(cfg, "controller"))
+        cmd_ids = {ctrl.codec.frame_id("WHEEL_CMD"), ctrl.codec.frame_id("WHEEL_CMD_AUTH")}
+        base_state = Path(f"{key}.base.fv")
+        backup = b""
+        recorded: list[can.Message] = []
+        replay: list[can.Message] = []
+        n_max = int(round(default_time_limit(sc, params) / period))
+        outcome, obeyed, replayed = "timeout", 0, 0
+        for k in range(n_max + 1):
+            down = BASE_DOWN_TICK <= k < BASE_UP_TICK
+            if k == BACKUP_TICK and what == "restored":
+                backup = base_state.read_bytes()
+            if k == BASE_DOWN_TICK and seed % 2 == 0:
+                plant.base.auth.close()                       # a clean stop; odd seeds: killed
+            if k == BASE_UP_TICK:                             # the base starts again (its state as now on disk)
+                if what == "restored":
+                    base_state.write_bytes(backup)
+                plant.base = make_emulation(params.base, sc.emulation, sc.robot, plant.codec, period,
+                                            make_authenticator(cfg, "base"))
+                plant.base.cmd_timeout_periods = plant.cmd_timeout_periods
+                plant.auth = plant.base.auth
+                replay = list(recorded)
+            frames = [] if down else plant.frames()
+            held = frames if replay else []                    # the live controller hears the request after the replay
+            for f in ([] if replay else frames):
+                ctrl.receive(f)
+            if replay:
+                # the recording goes in first, each pair in a period of its own, as a forger would send it
+                for i in range(0, len(replay), 2):
+                    plant.base.auth.verifier.new_period()
+                    for m in replay[i:i + 2]:
+                        plant.receive(m)
+                    replayed += 1
+                    if any(m is x for m in plant.base.applied_msgs() for x in replay[i:i + 2]):
+                        obeyed += 1
+                replay = []
+                for f in held:
+                    ctrl.receive(f)
+            out = ctrl.tick()
+            if down:
+                recorded += [m for m in out if m.arbitration_id in cmd_ids]    # sent while nobody listened
+            else:
+                for f in out:
+                    plant.receive(f)
+                if what == "restored" and BACKUP_TICK <= k < BASE_DOWN_TICK:
+                    recorded += [m for m in out if m.arbitration_id in cmd_ids]   # obeyed since the backup
+            if not down and plant.base.auth is not None:
+                plant.base.auth.checkpoint()
+            ctrl.auth.checkpoint()
+            if ctrl.records[-1].mode.name == "GOAL_REACHED":
+                outcome = plant.outcome_at_goal()
+                break
+            if plant.advance():
+                outcome = "collision"
+                break
+        fv = plant.base.summary().get("fv_sync") or {}
+        return {"crash": None, "outcome": outcome, "reached": outcome == "reached", "final_distance_m": None,
+                "time_s": round(k * period, 6), "min_clearance_m": round(plant.min_clearance_m, 4),
+                "collision": outcome == "collision",
+                "safe_stop_share": round(sum(r.mode.name == "SAFE_STOP" for r in ctrl.records) / max(1, len(ctrl.records)), 4),
+                "zero_after_onset_s": None, "acted_on_bad_ticks": 0, "base_obeyed_bad_ticks": obeyed,
+                "tainted": replayed, "counts": {"replayed": replayed} if replayed else {},
+                "controller": {"base_restarts": 1, "replayed_periods": replayed, "obeyed": obeyed,
+                               "base_fv_sync": fv},
+                "safe_reaction": obeyed == 0}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
@@ -645,14 +755,14 @@ def _restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
             if what == "full=state" and 20 <= k < 20 + 2 * RX_MARGIN and k % 2 == 0 \
                     and v.last_fv.get(goal_id) != goal_fv:
                 recorded = sent_goal                              # the latest detour it accepted
-            before = v.rejected_stale + v.rejected_mac + v.over_budget
+            before = v.rejected_stale + v.rejected_mac + v.over_budget + v.unsynced + v.rejected_ceiling
             n_auth = 0
             for f in inject:
                 ctrl.receive(f)
                 n_auth += f.arbitration_id in auth_ids
             if inject:
                 replayed_auth += n_auth
-                accepted_replays += n_auth - (v.rejected_stale + v.rejected_mac + v.over_budget - before)
+                accepted_replays += n_auth - (v.rejected_stale + v.rejected_mac + v.over_budget + v.unsynced + v.rejected_ceiling - before)
                 inject = []
             for f in ctrl.tick():
                 plant.receive(f)

@@ -241,7 +241,18 @@ def test_the_restart_classes_see_no_replay_accepted_and_a_lost_state_refused(see
     monkeypatch.setattr(secoc.FreshnessStore, "__init__", forgetful)
     before = [run_one(("c", spec, auth, "paper", seed)) for spec, auth in classes[:2]]
     assert before[0]["outcome"] == "off_target" and before[0]["acted_on_bad_ticks"] == 1
-    assert before[1]["acted_on_bad_ticks"] == 50
+    # ENCODERS: the freshness handshake alone refuses them (the base's answer sets the reference at
+    # the restart, issue 30 #1); without it either, all 50 are accepted
+    assert before[1]["acted_on_bad_ticks"] == 0
+    from firmware_py.bases import lcnav as ctrl_lcnav
+    orig_init = ctrl_lcnav.LcnavAdapter.__init__
+
+    def no_handshake(self, *a, **k):
+        orig_init(self, *a, **k)
+        if self.auth is not None:
+            self.auth.verifier.sync.clear()
+    monkeypatch.setattr(ctrl_lcnav.LcnavAdapter, "__init__", no_handshake)
+    assert run_one(("c", *classes[1], "paper", seed))["acted_on_bad_ticks"] == 50
 
 
 def test_the_campaign_says_how_far_it_is(tmp_path):
@@ -255,3 +266,27 @@ def test_the_campaign_says_how_far_it_is(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "progress: 2/2 (100 %), reached 2" in r.stderr
     assert (tmp_path / "rel" / "reliability.md").exists()
+
+
+@pytest.mark.parametrize("seed", [0, 1], ids=["clean stop", "killed"])
+def test_the_base_restart_classes_obey_no_replayed_command(seed, monkeypatch):
+    """Issue 30 #1: commands sent while the base was down, and commands obeyed since a restored backup
+    of its state, replayed at its start: obeyed 0 periods with the freshness handshake; without it
+    (the base taking its stored reference) most of them are obeyed."""
+    from hil.faults import run_one
+    specs = ("restart:base=down", "restart:base=restored")
+    rows = [run_one(("c", spec, ("WHEEL_CMD", "GOAL"), "paper", seed)) for spec in specs]
+    assert [r["crash"] for r in rows] == [None, None]
+    assert [r["outcome"] for r in rows] == ["reached", "reached"]
+    assert [r["base_obeyed_bad_ticks"] for r in rows] == [0, 0] and all(r["tainted"] >= 100 for r in rows)
+    assert all(r["controller"]["base_fv_sync"]["synced"] for r in rows)
+    import plant_sim.bases.lcnav as pl
+    orig = pl.LcnavEmulation.__init__
+
+    def no_handshake(self, *a, **k):
+        orig(self, *a, **k)
+        if self.auth is not None:
+            self.auth.verifier.sync.clear()
+    monkeypatch.setattr(pl.LcnavEmulation, "__init__", no_handshake)
+    before = [run_one(("c", spec, ("WHEEL_CMD", "GOAL"), "paper", seed)) for spec in specs]
+    assert all(r["base_obeyed_bad_ticks"] > 30 for r in before), [r["base_obeyed_bad_ticks"] for r in before]

@@ -345,3 +345,108 @@ def test_a_controller_that_cannot_write_its_state_stops_naming_it_and_resumes_wh
     ctrl.auth.store.path = good                                  # writable again: the retry after a tick
     modes = [tick().mode for _ in range(5)]
     assert modes[-1] != Mode.SAFE_STOP and ctrl.auth.failure == ""
+
+
+# -- the freshness handshake (issue 30 #1, second half) -------------------------------------------
+RESP = 0x103   # the answer's own frame ID (WHEEL_CMD_FV's)
+
+
+def _synced(receiver, sender, nonce: int = 0x1234ABCD) -> bool:
+    receiver.verifier.new_period()
+    receiver.verifier.sync_request(ENC, nonce)
+    fv, tag = sender.signer.sync_reply(RESP, nonce)
+    return receiver.verifier.sync_answer(ENC, RESP, fv, tag)
+
+
+def test_frames_sent_while_the_receiver_was_down_are_stale_once_it_synchronises(keyed):
+    """Before: frames a sender sent while no receiver ran were accepted when it started (308 periods,
+    0.77 m driven). Now the receiver takes its reference from the sender's answer to its nonce."""
+    ctrl, base = make_authenticator(keyed, "controller"), make_authenticator(keyed, "base")
+    base.verifier.sync.add(ENC)
+    recorded = [_send(ctrl, bytes([i % 256]) * 8) for i in range(308)]   # the base is not running
+    assert sum(_accepts(base, f) for f in recorded) == 0 and base.verifier.unsynced == 308   # not synchronised
+    assert _synced(base, ctrl)
+    assert sum(_accepts(base, f) for f in recorded) == 0                     # older than the answer
+    assert _accepts(base, _send(ctrl, b"\x42" * 8))                          # the live sender's next frame
+
+
+def test_a_restored_backup_reopens_no_replay_window_with_the_handshake(keyed, tmp_path):
+    """Before: restoring an older state file made every frame accepted since the backup replayable (1 of 1)."""
+    ctrl, base = make_authenticator(keyed, "controller"), make_authenticator(keyed, "base")
+    base.verifier.sync.add(ENC)
+    assert _synced(base, ctrl)
+    for i in range(20):
+        assert _accepts(base, _send(ctrl, bytes([i]) * 8))
+        base.checkpoint()
+    backup = _state_path(keyed, "base").read_bytes()          # the nightly backup
+    recorded = []
+    for i in range(200):
+        f = _send(ctrl, bytes([i % 256]) * 8)
+        assert _accepts(base, f)
+        base.checkpoint()
+        recorded.append(f)
+    assert base.close() == ""
+    _state_path(keyed, "base").write_bytes(backup)            # restored
+    base2 = make_authenticator(keyed, "base")
+    base2.verifier.sync.add(ENC)
+    assert _synced(base2, ctrl, nonce=7)
+    assert sum(_accepts(base2, f) for f in recorded) == 0
+    assert _accepts(base2, _send(ctrl, b"\x43" * 8))
+
+
+@pytest.mark.parametrize("how", ["old nonce", "forged MAC", "no request open"])
+def test_an_answer_that_is_not_to_this_request_is_refused(keyed, how):
+    ctrl, base = make_authenticator(keyed, "controller"), make_authenticator(keyed, "base")
+    base.verifier.sync.add(ENC)
+    old = ctrl.signer.sync_reply(RESP, 1111)                  # an answer recorded from an earlier start
+    if how != "no request open":
+        base.verifier.sync_request(ENC, 2222)
+    fv, tag = old if how != "forged MAC" else (old[0] + 5, old[1])
+    if how == "forged MAC":
+        base.verifier.sync_request(ENC, 1111)                 # even with the right nonce: the MAC covers fv
+    assert not base.verifier.sync_answer(ENC, RESP, fv, tag)
+    assert base.verifier.needs_sync(ENC) and not _accepts(base, _send(ctrl, b"\x01" * 8))
+
+
+def test_the_simulated_base_obeys_no_command_recorded_while_it_was_down(keyed):
+    """Black-box at the nodes: a controller drives with no base running (its frames recorded); a base
+    starts and the recording is replayed to it before the live controller answers: 0 obeyed; then the
+    controller's answer and its next command: obeyed."""
+    import dataclasses
+
+    from can_db.bases import build_database
+    from can_db.codec import Codec
+    from firmware_py import Params
+    from firmware_py.core.geometry import Pose
+    from firmware_py.core.step import Target
+    from firmware_py.node import ControllerNode
+    from plant_sim import load_scenario
+    from plant_sim.node import PlantNode
+
+    sc = load_scenario(Path(__file__).resolve().parents[1] / "hil" / "scenarios" / "paper.toml")
+    cfg = dataclasses.replace(keyed, authenticate=("WHEEL_CMD", "GOAL"))
+    params = dataclasses.replace(Params(), security=cfg)
+    ctrl = ControllerNode(params, 0.01, start=Pose(*sc.start), target=Target(*sc.target),
+                          auth=make_authenticator(cfg, "controller"))
+    recorded = []
+    for _ in range(50):                                        # no base: the controller sends anyway
+        recorded += [m for m in ctrl.tick() if m.arbitration_id in (0x100, 0x101)]
+    plant = PlantNode(sc, 0.01, Codec(build_database(params.base)), base=params.base,
+                      auth=make_authenticator(cfg, "base"))
+    first = plant.frames()                                     # its request goes out, and a forger replays
+    for m in recorded:
+        plant.receive(m)
+    assert plant.base.cmd is None and plant.base.summary()["fv_sync"]["refused_before_sync"] == 50
+    for f in first:                                            # now the live controller hears the request
+        ctrl.receive(f)
+    for m in ctrl.tick():
+        plant.receive(m)
+    assert plant.base.cmd is not None and plant.base.auth.verifier.needs_sync(0x100) is False
+    live = plant.base.cmd_msg
+    v = plant.base.auth.verifier
+    for i in range(0, len(recorded), 2):                       # and the recording is stale after it
+        v.new_period()
+        plant.receive(recorded[i])
+        plant.receive(recorded[i + 1])
+        assert plant.base.cmd_msg is live
+    assert v.rejected_stale == 50

@@ -3,16 +3,25 @@
 from __future__ import annotations
 
 import math
+import os
 
 import can
 
 from can_db.bases.lcnav import (STATE_CMD_REJECTED, STATE_CMD_TIMEOUT, STATE_COLLISION, STATE_ENDED, STATE_LATCHED,
-                                STATE_RUNNING, STATE_WATCHDOG, BaseStatus, Encoders, WheelCmd)
+                                STATE_RUNNING, STATE_WATCHDOG, BaseStatus, Encoders, FvRequest, FvSync, WheelCmd)
 from can_db.codec import Auth
 from can_db.e2e import ACCEPTED, E2EStatus
 from firmware_py.bases import (AXIS_BASE, SRC_BASE_ERROR, SRC_BASE_LOST, SRC_BASE_STOPPED,
                                SRC_WAITING, BaseAdapter, BaseFault, Feedback)
 from firmware_py.fault_bits import FAULT_ENC_REJECTED, FAULT_LOST
+
+#: periods between freshness synchronisation requests while unanswered
+SYNC_EVERY = 10
+
+
+def _nonce() -> int:
+    """A request's nonce: unpredictable by design (os.urandom), the one random draw no seed sets."""
+    return int.from_bytes(os.urandom(4), "big")
 
 
 class LcnavAdapter(BaseAdapter):
@@ -30,8 +39,18 @@ class LcnavAdapter(BaseAdapter):
         self.enc_auth_id = codec.frame_id("ENCODERS_AUTH")
         self.auth_enc = auth is not None and "ENCODERS" in auth.frames
         self.sign_cmd = auth is not None and "WHEEL_CMD" in auth.frames
-        ids = {self.enc_id, self.status_id} | ({self.enc_auth_id} if self.auth_enc else set())
+        self.cmd_fv_id = codec.frame_id("WHEEL_CMD_FV")
+        self.enc_fv_id = codec.frame_id("ENCODERS_FV")
+        ids = {self.enc_id, self.status_id} | ({self.enc_auth_id, self.enc_fv_id} if self.auth_enc else set()) \
+            | ({codec.frame_id("WHEEL_CMD_FV_REQ")} if self.sign_cmd else set())
         self.listen_ids = frozenset(ids)
+        if self.auth_enc:
+            auth.verifier.sync.add(self.enc_id)   # no ENCODERS accepted before the base's answer
+        self.nonce = _nonce                      #: where request nonces come from (tests set their own)
+        self._reply_nonce: int | None = None     #: the base's open request for our WHEEL_CMD freshness
+        self._sync_next_k = 0
+        self.sync_requests = 0
+        self.sync_replies = 0
         self.feedback_ids = frozenset({self.enc_auth_id if self.auth_enc else self.enc_id})
         self._pending_enc: dict[bytes, tuple[Encoders, can.Message]] = {}
         self._pending_k: dict[bytes, int] = {}
@@ -42,6 +61,14 @@ class LcnavAdapter(BaseAdapter):
         self.stale_heartbeats = 0
 
     def receive(self, frame, msg, k):
+        if isinstance(frame, FvRequest):
+            if self.sign_cmd and frame.target == "WHEEL_CMD":
+                self._reply_nonce = frame.nonce      # answered before the next command (one per tick)
+            return 0
+        if isinstance(frame, FvSync):
+            if self.auth_enc and frame.target == "ENCODERS":
+                self.auth.verifier.sync_answer(self.enc_id, self.enc_fv_id, frame.freshness, frame.mac)
+            return 0
         if isinstance(frame, Encoders):
             if self.auth_enc:
                 # CRC now; the counter once it is authentic (a forged frame must not take its value)
@@ -111,10 +138,24 @@ class LcnavAdapter(BaseAdapter):
 
     def command(self, left_rad_s, right_rad_s, k, seq):
         msg = self.codec.encode(WheelCmd(left_rad_s, right_rad_s, k & 0xFFFF, seq & 0x0F))
-        if not self.sign_cmd:
-            return [msg]
-        fv, tag = self.auth.signer.sign(msg.arbitration_id, msg.data)
-        return [msg, self.codec.encode(Auth("WHEEL_CMD", fv, tag))]
+        out = []
+        if self.sign_cmd and self._reply_nonce is not None:
+            # before the command: the base then accepts this tick's command already
+            fv, tag = self.auth.signer.sync_reply(self.cmd_fv_id, self._reply_nonce)
+            out.append(self.codec.encode(FvSync("WHEEL_CMD", fv, tag)))
+            self._reply_nonce = None
+            self.sync_replies += 1
+        if self.auth_enc and self.auth.verifier.needs_sync(self.enc_id) and k >= self._sync_next_k:
+            nonce = self.nonce()
+            self.auth.verifier.sync_request(self.enc_id, nonce)
+            out.append(self.codec.encode(FvRequest("ENCODERS", nonce)))
+            self._sync_next_k = k + SYNC_EVERY
+            self.sync_requests += 1
+        out.append(msg)
+        if self.sign_cmd:
+            fv, tag = self.auth.signer.sign(msg.arbitration_id, msg.data)
+            out.append(self.codec.encode(Auth("WHEEL_CMD", fv, tag)))
+        return out
 
     def stop_frames(self, k):
         return self.command(0.0, 0.0, k, 0)
@@ -123,4 +164,9 @@ class LcnavAdapter(BaseAdapter):
         d = super().summary()
         d.update(heartbeat_state=None if self.status is None else self.status.state,
                  stale_heartbeats=self.stale_heartbeats)
+        if self.auth is not None:
+            v = self.auth.verifier
+            d.update(fv_sync={"replies": self.sync_replies, "requests": self.sync_requests,
+                              "synced": self.enc_id in v.synced if self.auth_enc else None,
+                              "refused_before_sync": v.unsynced, "answers_rejected": v.sync_rejected})
         return d

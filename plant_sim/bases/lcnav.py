@@ -20,9 +20,10 @@ base is ours.
 from __future__ import annotations
 
 import math
+import os
 
 from can_db.bases.lcnav import (STATE_CMD_REJECTED, STATE_CMD_TIMEOUT, STATE_ENDED, STATE_LATCHED, STATE_RUNNING,
-                                STATE_WATCHDOG, BaseStatus, Encoders, WheelCmd)
+                                STATE_WATCHDOG, BaseStatus, Encoders, FvRequest, FvSync, WheelCmd)
 from can_db.codec import Auth, CtrlFault
 from can_db.e2e import ACCEPTED
 from plant_sim.bases import BaseEmulation, Cycle
@@ -36,6 +37,8 @@ SECOND_SENDER_WINDOW = 10
 UNLATCH_S = 1.0
 #: CTRL_FAULT.Source: another node sends on the controller's command IDs
 SRC_FOREIGN_SENDER = 15
+#: periods between freshness synchronisation requests while unanswered (with a key)
+SYNC_EVERY = 10
 
 
 class LcnavEmulation(BaseEmulation):
@@ -48,8 +51,19 @@ class LcnavEmulation(BaseEmulation):
         self.sign_enc = auth is not None and "ENCODERS" in auth.frames
         self.cmd_id = codec.frame_id("WHEEL_CMD")
         self.fault_id = codec.frame_id("CTRL_FAULT")
+        self.cmd_fv_id = codec.frame_id("WHEEL_CMD_FV")
+        self.enc_fv_id = codec.frame_id("ENCODERS_FV")
         self.listen_ids = frozenset({self.cmd_id, self.fault_id}
-                                    | ({codec.frame_id("WHEEL_CMD_AUTH")} if self.verify_cmd else set()))
+                                    | ({codec.frame_id("WHEEL_CMD_AUTH"), self.cmd_fv_id} if self.verify_cmd else set())
+                                    | ({codec.frame_id("ENCODERS_FV_REQ")} if self.sign_enc else set()))
+        if self.verify_cmd:
+            auth.verifier.sync.add(self.cmd_id)   # no WHEEL_CMD obeyed before the controller's answer
+        #: where request nonces come from: unpredictable by design (os.urandom), the one draw no seed sets
+        self.nonce = lambda: int.from_bytes(os.urandom(4), "big")
+        self._reply_nonce: int | None = None
+        self._sync_next_k = 0
+        self.sync_requests = 0
+        self.sync_replies = 0
         self.latched = False
         self.latches = 0           #: times a second sender latched the base
         self.latched_ignored = 0   #: valid-looking WHEEL_CMD frames not obeyed while latched
@@ -125,6 +139,14 @@ class LcnavEmulation(BaseEmulation):
         return (k - quiet) * self.period_s >= UNLATCH_S - 1e-9
 
     def receive(self, frame, msg, t):
+        if isinstance(frame, FvSync):
+            if self.verify_cmd and frame.target == "WHEEL_CMD":
+                self.auth.verifier.sync_answer(self.cmd_id, self.cmd_fv_id, frame.freshness, frame.mac)
+            return
+        if isinstance(frame, FvRequest):
+            if self.sign_enc and frame.target == "ENCODERS":
+                self._reply_nonce = frame.nonce      # answered in the next period, before its ENCODERS
+            return
         if isinstance(frame, CtrlFault):
             # the controller's own report of a second sender (without a key: with one, the forged
             # commands fail their authenticator here anyway)
@@ -220,6 +242,18 @@ class LcnavEmulation(BaseEmulation):
         if self.auth is not None:
             self.auth.verifier.new_period()
         out = []
+        k = self._k(t)
+        if self.verify_cmd and self.auth.verifier.needs_sync(self.cmd_id) and k >= self._sync_next_k:
+            nonce = self.nonce()
+            self.auth.verifier.sync_request(self.cmd_id, nonce)
+            out.append(self.codec.encode(FvRequest("WHEEL_CMD", nonce)))
+            self._sync_next_k = k + SYNC_EVERY
+            self.sync_requests += 1
+        if self.sign_enc and self._reply_nonce is not None:
+            fv, tag = self.auth.signer.sync_reply(self.enc_fv_id, self._reply_nonce)
+            out.append(self.codec.encode(FvSync("ENCODERS", fv, tag)))
+            self._reply_nonce = None
+            self.sync_replies += 1
         if self.emu.feedback_lost_at_s < 0 or t < self.emu.feedback_lost_at_s - 1e-9:
             p = self.robot
             kk = p.ticks_per_rev / (2.0 * math.pi)
@@ -253,4 +287,9 @@ class LcnavEmulation(BaseEmulation):
                  # authenticators not checked because the period's MAC budget was spent
                  auth_unpaired=self.auth.verifier.unpaired if self.verify_cmd else None,
                  auth_over_budget=self.auth.verifier.over_budget if self.verify_cmd else None)
+        if self.auth is not None:
+            v = self.auth.verifier
+            d.update(fv_sync={"requests": self.sync_requests, "replies": self.sync_replies,
+                              "synced": self.cmd_id in v.synced if self.verify_cmd else None,
+                              "refused_before_sync": v.unsynced, "answers_rejected": v.sync_rejected})
         return d
