@@ -951,6 +951,36 @@ def _bus_spec(text: str) -> dict[str, Any]:
 ECHO_S = 2.0   #: the forwarder: a frame it sent comes back from an echoing bus within this, or never
 
 
+def babble(bus_kw: dict, frame_id: int, rate_hz: float, duration_s: float, stop, seed: int = 0,
+           clock=time.monotonic, sleep=time.sleep) -> dict:
+    """A babbling node: ``rate_hz`` x ``duration_s`` 8-byte frames of seeded random data on ``frame_id``
+    (paced on ``clock``, in bursts when it falls behind, as ``cangen -g -n`` would); what it sent and
+    what the bus refused."""
+    import random as _random
+    rng = _random.Random(seed)
+    bus = can.Bus(**bus_kw)
+    sent = refused = 0
+    t0 = clock()
+    total = int(round(duration_s * rate_hz))
+    try:
+        while not stop.is_set() and sent + refused < total:
+            due = min(int((clock() - t0) * rate_hz) + 1, total)
+            while sent + refused < due:
+                m = can.Message(arbitration_id=frame_id, data=bytes(rng.randrange(256) for _ in range(8)),
+                                is_extended_id=False)
+                try:
+                    bus.send(m, timeout=0.0)
+                    sent += 1
+                except can.CanError:
+                    refused += 1
+            sleep(max(0.0, (sent + refused + 1) / rate_hz - (clock() - t0)))
+    finally:
+        bus.shutdown()
+    wall = clock() - t0
+    return {"id": f"0x{frame_id:03X}", "rate_hz": rate_hz, "sent": sent, "refused": refused, "wall_s": round(wall, 3),
+            "achieved_hz": round(sent / wall, 1) if wall > 0 else None}
+
+
 def forward(a_kw: dict, b_kw: dict, spec: str, db, stop, ready=lambda: None, seed: int | None = None) -> dict:
     """Copy frames controller side (A) <-> base side (B) through a FaultLayer, on wall time since start.
 
@@ -1042,10 +1072,37 @@ def main(argv: list[str] | None = None) -> int:
     f.add_argument("--config", type=Path, help="params TOML whose [base] describes the bus (frame names in SPEC)")
     f.add_argument("--stats", type=Path, help="write the layer's counts and the links' counters here at exit")
     f.add_argument("--rt", action="store_true", help="SCHED_FIFO (the simulated bus keeps up with the nodes at theirs)")
+    b = sub.add_parser("babble", help="a babbling node: a flood on one ID at a fixed rate (like cangen -g)")
+    b.add_argument("--bus", required=True, metavar="IFACE:CHANNEL[:PORT]")
+    b.add_argument("--id", default="0x0FF", help="the ID to flood (default 0x0FF: one no node consumes)")
+    b.add_argument("--rate", type=cliargs.number(1.0, 1e6), default=3700.0, metavar="HZ",
+                   help="frames per second (default 3700: 8-byte frames at 500 kbit/s, the physical rate)")
+    b.add_argument("--duration", type=cliargs.positive, default=10.0, metavar="S")
+    b.add_argument("--seed", type=cliargs.non_negative_int, default=0)
     for _sp in sub.choices.values():
         cliargs.add_verbosity(_sp)
     a = p.parse_args(argv)
     cliargs.setup_logging(a)
+    if a.cmd == "babble":
+        import signal
+        import threading
+        try:
+            fid = int(a.id, 0)
+            if not 0 <= fid <= 0x7FF:
+                raise ValueError
+            kw = _bus_spec(a.bus)
+        except (ValueError, SpecError) as e:
+            p.error(f"--id/--bus: {e or a.id}")
+        stop = threading.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+        try:
+            res = babble(kw, fid, a.rate, a.duration, stop, a.seed)
+        except (can.CanError, OSError) as e:
+            log.error(f"error: cannot use the bus {a.bus}: {e}")
+            return 3
+        print(json.dumps(res))
+        return 0
     if a.cmd == "campaign":
         cliargs.check_out_dir(p, a.out)
         scen = tuple(s.strip() for s in a.scenarios.split(",") if s.strip())

@@ -290,3 +290,25 @@ def test_the_base_restart_classes_obey_no_replayed_command(seed, monkeypatch):
     monkeypatch.setattr(pl.LcnavEmulation, "__init__", no_handshake)
     before = [run_one(("c", spec, ("WHEEL_CMD", "GOAL"), "paper", seed)) for spec in specs]
     assert all(r["base_obeyed_bad_ticks"] > 30 for r in before), [r["base_obeyed_bad_ticks"] for r in before]
+
+
+def test_the_babbler_sends_at_its_rate_on_a_simulated_clock():
+    """``python -m hil.faults babble`` (issue 30 #5's flood source): paced on its clock, in bursts when
+    it falls behind; the count is exact on a simulated clock, whatever the machine's load."""
+    import threading
+
+    import can
+
+    from hil.faults import babble
+    now = [0.0]
+
+    def sleep(s):
+        now[0] += max(s, 1e-4) + 0.003       # a sleep that overshoots by 3 ms: bursts catch up
+    rx = can.Bus(interface="virtual", channel="babble-test", receive_own_messages=False)
+    res = babble({"interface": "virtual", "channel": "babble-test"}, 0x0FF, 3700.0, 2.0, threading.Event(),
+                 clock=lambda: now[0], sleep=sleep)
+    got = 0
+    while rx.recv(timeout=0) is not None:
+        got += 1
+    rx.shutdown()
+    assert res["sent"] == got == 7400 and res["refused"] == 0 and res["id"] == "0x0FF"
