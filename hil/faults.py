@@ -468,10 +468,13 @@ CLASSES: tuple[tuple, ...] = (
     ("replay ENCODERS after the controller restarts (key)", "restart:replay=ENCODERS",
      ("WHEEL_CMD", "GOAL", "ENCODERS")),
     ("freshness state lost before a restart (key)", "restart:lose=state", ("WHEEL_CMD", "GOAL")),
+    ("the base's state copied over the controller's before a restart (key)", "restart:swap=role", ("WHEEL_CMD", "GOAL")),
+    ("a guessable key put in before a restart (key)", "restart:weak=key", ("WHEEL_CMD", "GOAL")),
     ("freshness state not writable before a restart and a replay (key)", "restart:full=state", ("WHEEL_CMD", "GOAL")),
     ("WHEEL_CMD sent while the base was down replayed at its start (key)", "restart:base=down", ("WHEEL_CMD", "GOAL")),
     ("the base's state restored from a backup and a replay (key)", "restart:base=restored", ("WHEEL_CMD", "GOAL")),
     ("babble on 0x000 (30 % of the bus)", "babble:id=0x000,share=0.3,at=2,for=5", None),
+    ("babble on 0x0FF at the physical rate (3700 frames/s)", "babble:id=0x0FF,share=1.0,at=2,for=5", None),
     ("interface down 1 s", "down:at=5,for=1", None),
 )
 SCENARIOS = ("paper", "gap", "corridor")
@@ -656,7 +659,8 @@ def _restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
     states in a temporary directory): authentic frames are recorded during the run, the controller
     restarts at RESTART_TICK (cleanly on even seeds, killed on odd ones: no final write) at the true
     pose, and the recorded frames are replayed to the new one. 'lose=state': its state file is gone
-    before the restart; the safe reaction is to refuse to start (the run then ends)."""
+    before the restart, 'swap=role': the base's state is copied over it, 'weak=key': a guessable key
+    replaces the key; the safe reaction is to refuse to start (the run then ends)."""
     import dataclasses
     import shutil
     import tempfile
@@ -665,7 +669,7 @@ def _restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
     from can_db.codec import Auth
     import secrets
 
-    from can_db.secoc import RX_MARGIN, FreshnessError, load_key, make_authenticator, new_state
+    from can_db.secoc import RX_MARGIN, SecurityError, load_key, make_authenticator, new_state
     from firmware_py.core.geometry import Pose
     from firmware_py.core.step import Target
     from firmware_py.node import ControllerNode
@@ -732,10 +736,14 @@ def _restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
                 named = bool(close_error or ctrl.auth.store.failures)
                 if what == "lose=state":
                     Path(f"{key}.controller.fv").unlink()
+                elif what == "swap=role":
+                    Path(f"{key}.controller.fv").write_bytes(Path(f"{key}.base.fv").read_bytes())
+                elif what == "weak=key":
+                    key.write_text("password12345678")     # 16 printable characters, read as raw bytes
                 s = plant.plant.state
                 try:
                     ctrl = new_controller(Pose(s.x, s.y, s.theta))
-                except FreshnessError as e:
+                except SecurityError as e:
                     refused = str(e)
                     outcome = "refused to start"
                     break
@@ -782,7 +790,8 @@ def _restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
                 "controller": {"restarts": restarts, "replays_accepted": max(0, accepted_replays),
                                "refused": refused[:300], "freshness_failure_named": named,
                                "close_error": close_error[:300]},
-                "safe_reaction": (outcome == "refused to start") if what == "lose=state" else accepted_replays <= 0}
+                "safe_reaction": (outcome == "refused to start") if what in ("lose=state", "swap=role", "weak=key")
+                else accepted_replays <= 0}
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -833,8 +842,8 @@ def goals(agg: dict[str, Any]) -> list[tuple[str, bool, str]]:
     restart = {n: a for n, a in agg.items() if "restart" in n}
     if restart:
         bad_r = [f"{n}: safe {a['safe_reaction_pct']} %" for n, a in restart.items() if a["safe_reaction_pct"] != 100.0]
-        out.append(("after a controller restart no recorded frame is accepted, and a lost freshness state refuses "
-                    "to start", not bad_r, "; ".join(bad_r) or
+        out.append(("after a controller restart no recorded frame is accepted, and a lost or copied freshness state "
+                    "or a guessable key refuses to start", not bad_r, "; ".join(bad_r) or
                     ", ".join(f"{n.split(' (')[0]}: {a['safe_reaction_pct']} %" for n, a in restart.items())))
     foreign = {n: a for n, a in agg.items() if n.startswith("foreign sender")}
     if foreign:
