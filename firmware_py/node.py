@@ -207,6 +207,8 @@ class ControllerNode:
         self.lost_frames = 0
         self.partial_scans = 0
         self.goals_rejected = 0
+        self.goals_accepted = 0          #: GOAL frames from the bus the controller took as its target
+        self.last_goal: tuple[float, float, float, float] | None = None   #: (t s, x m, y m, R_T m) of the last
         self.implausible = 0
         self.recovered = 0               #: rejected streams taken back (``_plausible_again``)
         self.rejection_texts = ["", ""]  #: why the first and the latest rejected sample were
@@ -344,6 +346,8 @@ class ControllerNode:
             self._reject_goal(code, f"goal ({g.x_m:.3f}, {g.y_m:.3f}, {g.radius_m:.3f}) rejected: {why}")
             return
         self._goal = g
+        self.goals_accepted += 1
+        self.last_goal = (round(self.k * self.period_s, 6), g.x_m, g.y_m, g.radius_m)
         if self.audit is not None:
             self.audit.extend(getattr(self, "_goal_msgs", ()))
 
@@ -987,6 +991,7 @@ class ControllerNode:
         """Counters for the stats file: what was rejected, lost, implausible, and the base's state."""
         return {"malformed": self.malformed, "e2e_errors": self.e2e_errors, "lost_frames": self.lost_frames,
                 "partial_scans": self.partial_scans, "goals_rejected": self.goals_rejected,
+                "goals_accepted": self.goals_accepted, "last_goal": self.last_goal,
                 "feedback_implausible": self.implausible, "feedback_recovered": self.recovered,
                 "feedback_rejections": [t for t in self.rejection_texts if t],
                 "auth_failures": self.auth_failures

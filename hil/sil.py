@@ -386,11 +386,17 @@ def run_sil(scenario_path: Path, params, iface: str, channel: str, mode: str, ra
                       db=db)
     bus_info = plot_bus_figures(out, out / "bus.log", sc, params, rate_hz, check)
     echo(describe(check))
-    if plant_summary.get("goal_frames_seen"):
+    if cstats and cstats.get("goals_accepted"):
+        # the controller's own account: what it took as its target (the plant may not see the frame:
+        # behind a fault forwarder it is on the other bus)
+        g = cstats.get("last_goal") or [0.0, 0.0, 0.0, 0.0]
+        echo(f"the goal was changed on the bus: the controller took {cstats['goals_accepted']} GOAL frame(s), the "
+             f"last at {g[0]:.2f} s to ({g[1]:.3f}, {g[2]:.3f}, R_T {g[3]:.3f}); the outcome is judged at the "
+             f"scenario's target {tuple(sc.target)}")
+    elif plant_summary.get("goal_frames_seen"):
         g = plant_summary.get("last_goal_seen") or [0.0, 0.0, 0.0, 0.0]
-        echo(f"the goal was changed on the bus: {plant_summary['goal_frames_seen']} GOAL frame(s), the last at "
-             f"{g[0]:.2f} s to ({g[1]:.3f}, {g[2]:.3f}, R_T {g[3]:.3f}); the outcome is judged at the scenario's "
-             f"target {tuple(sc.target)}")
+        echo(f"GOAL frames on the bus: {plant_summary['goal_frames_seen']}, the last at {g[0]:.2f} s to "
+             f"({g[1]:.3f}, {g[2]:.3f}, R_T {g[3]:.3f}); the controller took none of them")
     if cstats and cstats.get("foreign_frames"):
         echo(f"a second sender on the controller's IDs: {cstats['foreign_frames']} frames "
              f"({', '.join(f'{k}: {v}' for k, v in cstats['foreign_by_id'].items())}), "

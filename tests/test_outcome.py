@@ -64,6 +64,9 @@ def test_sil_says_off_target_and_that_the_goal_was_changed_on_the_bus(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     s = json.loads((out / "summary.json").read_text())
     plant = json.loads((out / "plant" / "summary.json").read_text())
-    assert s["outcome"] == "off_target" and plant["goal_frames_seen"] == 1
-    assert plant["last_goal_seen"][1:] == [4.0, -2.0, 0.1]
-    assert "the goal was changed on the bus: 1 GOAL frame" in r.stdout and "off_target" in r.stdout
+    assert s["outcome"] == "off_target" and plant["goal_frames_seen"] <= 1
+    # the controller's own account (issue 30 #5: the plant, on the other side of the forwarder or not up
+    # yet, may not see the frame; the report no longer depends on it)
+    c = s["sil"]["controller_stats"]
+    assert c["goals_accepted"] == 1 and c["last_goal"][1:] == [4.0, -2.0, 0.1]
+    assert "the goal was changed on the bus: the controller took 1 GOAL frame" in r.stdout and "off_target" in r.stdout
