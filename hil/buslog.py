@@ -199,10 +199,14 @@ def check_log(log: Path, expected: Mapping[int, int], expected_source: Mapping[s
     sync_ticks: list[int] = []
     status_id, sync_id = codec.frame_id("CTRL_STATUS"), codec.frame_id("SYNC")
     unreadable = None
+    n_read = 0
     try:
         for msg in can.LogReader(str(log)):
             fid = msg.arbitration_id
             logged[fid] = logged.get(fid, 0) + 1
+            n_read += 1
+            if n_read % 1_000_000 == 0:   # a long log is read as a stream, and never in silence
+                logging.getLogger("lcnav.buslog").info(f"buslog: {n_read:,} frames of {log} read so far")
             if fid == status_id or fid == sync_id:
                 try:
                     f = codec.decode(msg)
