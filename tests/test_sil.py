@@ -183,14 +183,16 @@ def test_sigterm_sends_a_zero_command_before_exit(tmp_path, bus):
 def test_lockstep_with_a_dead_controller_ends_as_controller_lost_with_its_outputs(tmp_path, bus):
     """Before, --kill-controller-after in lockstep hung for ever and left no summary.json."""
     t0 = time.monotonic()
-    s, out = sil(tmp_path, "paper", bus, "--kill-controller-after", "1")
+    # at 1 kHz the lockstep run lasts ~10x longer in wall time than at 100 Hz: the kill lands mid-run on a
+    # fast machine too (at 100 Hz a run of 1.1 s could end before it)
+    s, out = sil(tmp_path, "paper", bus, "--rate", "1000", "--kill-controller-after", "1")
     assert s["outcome"] == "controller_lost" and time.monotonic() - t0 < 120
     assert (out / "trace.csv").read_text().startswith("t_s,") and len((out / "trace.csv").read_text().splitlines()) > 10
 
 
 @pytest.mark.parametrize("bus", [UDP, VCAN])
 def test_lockstep_with_a_dead_plant_the_controller_exits_by_itself_and_says_why(tmp_path, bus):
-    s, out = sil(tmp_path, "paper", bus, "--kill-plant-after", "1")
+    s, out = sil(tmp_path, "paper", bus, "--rate", "1000", "--kill-plant-after", "1")   # mid-run (above)
     assert s["outcome"] == "plant_lost"
     stats = s["sil"]["controller_stats"]
     assert stats is not None and stats["end_reason"].startswith("base lost") and s["sil"]["controller_rc"] == 0
