@@ -226,6 +226,33 @@ def test_the_supervisor_goes_on_yields_evades_and_stops():
     assert d.state == supervisor.CORNERED and d.mover == 7
 
 
+def test_the_brake_zone_is_sized_for_the_speed_commanded_not_only_the_speed_now():
+    """At 20 Hz the zone sized for the braking robot's speed shrank under it, the supervisor let it
+    go on at 0.4 m/s, and the next tick braked again: a stop-go chatter that met a mover at
+    0.07 m/s (crowd:1, crowd:242). A robot almost at rest that is about to be told 0.4 m/s is
+    judged at 0.4 m/s."""
+    # a suspect 0.20 m clear, assumed at 1 m/s: the zone is 0.17 m at 0.02 m/s, 0.22 m at 0.4 m/s
+    slow_now = supervisor.decide(0.0, 0.0, 0.0, 0.0, 0.4, 1.0, (), supervisor.Decision(), 2.0, 0.05, 0.3, 0.4,
+                                 2.0, 0.2, (), lambda x, y: math.inf, 0.6, None, 0.02, 0.12,
+                                 ((0.65, 0.0, 0.45, 1.0, 7),))
+    assert slow_now.state == supervisor.CORNERED and slow_now.mover == 7
+    # the same suspect with nothing commanded and the robot at rest: outside the zone
+    at_rest = supervisor.decide(0.0, 0.0, 0.0, 0.0, 0.0, 1.0, (), supervisor.Decision(), 2.0, 0.05, 0.3, 0.4,
+                                2.0, 0.2, (), lambda x, y: math.inf, 0.6, None, 0.0, 0.12,
+                                ((0.65, 0.0, 0.45, 1.0, 7),))
+    assert at_rest.state == supervisor.GO
+
+
+@pytest.mark.parametrize("seed", [1, 242, 929])
+def test_crowd_worlds_that_met_a_mover_with_the_robot_moving_now_meet_it_at_rest_or_not(seed):
+    """Three of the 15 crowd worlds (20 Hz) whose contact came with the robot moving at the issue's
+    last measurement: the brake-zone chatter (1, 242), and a person that merged into a standing
+    obstacle's track, whose suspect mark a motion test then cleared (929)."""
+    sc = crowd_world(seed)
+    run = run_closed_loop(sc, controller_params(sc), 20.0)
+    assert run.outcome != "collision" or run.collision["robot_at_rest"], run.collision
+
+
 # -- runs ---------------------------------------------------------------------------------------
 
 def test_the_crossing_runs_are_the_issue_s_and_a_person_walks_round_the_obstacles():

@@ -725,7 +725,8 @@ def _motion_check(t: Track, tick: int, c: ControllerParams, period_s: float,
     moving circle explains the hits to ``MOVER_FIT_RMS_M``, the static one markedly worse, and the
     speed is at least ``mover_min_speed_m_s``: then its Kalman filter starts from that fit and its
     points are its latest hits. Otherwise the track, with the test's tick noted."""
-    same = Track(t.id, t.circle, t.points, t.last_seen_tick, t.cells, t.sums, None, t.ticks, None, tick, t.beams)
+    same = Track(t.id, t.circle, t.points, t.last_seen_tick, t.cells, t.sums, None, t.ticks, None, tick, t.beams,
+                 t.suspect_tick)   # a test that finds no motion does not clear a suspect
     if len(t.ticks) != len(t.points):
         return same
     idx = [i for i, k in enumerate(t.ticks) if (tick - k) * period_s <= c.mover_window_s]
@@ -811,6 +812,9 @@ def _motion_check(t: Track, tick: int, c: ControllerParams, period_s: float,
 #: suspect
 SUSPECT_AGE_S = 0.6
 SUSPECT_MAX_POINTS = 16
+#: how long a track's arrival in free space keeps it a suspect (s); a suspect marked within it is
+#: renewed by new hits in free space without the age and size gates
+SUSPECT_HOLD_S = 0.3
 
 
 #: a new cluster joins a young suspect it could be (s since the suspect was last seen, at most)
@@ -855,8 +859,12 @@ def _suspected(t: Track, tick: int, period_s: float, history, sensor_frames) -> 
     """``t`` marked a suspect (``suspect_tick``) when it is a young static track (a circle, or a wall:
     a mover swept by a turning robot's beams lines up like one) whose hits of this scan lie where a
     beam looking the same way passed freely before: something came in."""
-    if t.motion is not None or len(t.ticks) != len(t.points) or not t.ticks or len(t.points) > SUSPECT_MAX_POINTS \
-            or (tick - min(t.ticks)) * period_s >= SUSPECT_AGE_S or t.last_seen_tick != tick:
+    if t.motion is not None or len(t.ticks) != len(t.points) or not t.ticks or t.last_seen_tick != tick:
+        return t
+    # a suspect of late stays one while its new hits keep coming into free space, however old and
+    # many its points (a mover that walked into a static obstacle's track merges with it)
+    recent = t.suspect_tick >= 0 and (tick - t.suspect_tick) * period_s <= SUSPECT_HOLD_S
+    if not recent and (len(t.points) > SUSPECT_MAX_POINTS or (tick - min(t.ticks)) * period_s >= SUSPECT_AGE_S):
         return t
     idx = [i for i, k in enumerate(t.ticks) if k == tick]
     sel, dirs = _hit_dirs(t, idx, history, sensor_frames)
@@ -957,6 +965,10 @@ def _merge(tracks: list[Track], c: ControllerParams, keep: tuple[int, ...],
                     if t.segment is not None and drop.segment is not None and kept.segment is not None:
                         t = Track(t.id, t.circle, t.points, t.last_seen_tick, t.cells, t.sums,
                                   _union(t.segment, drop.segment), t.ticks, None, t.checked_tick, t.beams)
+                    sus = max(a.suspect_tick, b.suspect_tick)
+                    if t.suspect_tick < sus:   # a suspect merged into a known obstacle is still one
+                        t = Track(t.id, t.circle, t.points, t.last_seen_tick, t.cells, t.sums, t.segment, t.ticks,
+                                  None, t.checked_tick, t.beams, sus)
                     tracks[i] = t
                     del tracks[j]
                     merged = True

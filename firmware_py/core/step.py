@@ -36,8 +36,8 @@ from firmware_py.core.frozen import frozen
 from firmware_py.core.geometry import Circle, Pose, wrap_angle
 from firmware_py.core.odometry import integrate_arc, update_odometry
 from firmware_py.params import Params
-from firmware_py.core.perception import (Track, free_rays, hit_points, near_points, near_reach_m, oracle_tracks,
-                                        outside_trails, perceive, predicted)
+from firmware_py.core.perception import (SUSPECT_HOLD_S, Track, free_rays, hit_points, near_points, near_reach_m,
+                                        oracle_tracks, outside_trails, perceive, predicted)
 from firmware_py.core.selection import AVOIDING, Behaviour, select
 from firmware_py.core.telemetry import Event, Mode, Phase, Telemetry
 from firmware_py.core.work import Work
@@ -153,9 +153,6 @@ class StepResult:
     #: the step's work units by part (``work.PARTS``): its cost, counted the same on every machine
     work: tuple[int, ...] = (0, 0, 0, 0, 0)
 
-
-#: how long a young track's arrival in free space keeps it a suspect (s)
-SUSPECT_HOLD_S = 0.3
 
 #: what a route plan is for: the way out of a dead end, or the next sub-target after one was reached
 PLAN_NONE, PLAN_DEAD_END, PLAN_NEXT = 0, 1, 2
@@ -337,8 +334,8 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
                                             robot.robot_radius_m, c.epsilon_m, c.v_max_m_s)
     near, near_cells = state.near, state.near_cells
     movers = [t for t in tracks if t.motion is not None] if c.movers else []
-    # young tracks that came into free space: possibly movers not known as such yet (their brake
-    # zone is a fast mover's); a short memory of it, since a refit drops the mark
+    # tracks that came into free space: possibly movers not known as such yet (their brake zone is a
+    # fast mover's), for SUSPECT_HOLD_S after the last hits that did
     suspects = [t for t in tracks if t.suspect_tick >= 0 and (k - t.suspect_tick) * period_s <= SUSPECT_HOLD_S] \
         if c.movers else []
     if tracks is not state.tracks and (scanned or c.perception == "oracle"):
@@ -593,8 +590,9 @@ def _supervise(pose: Pose, theta_tilde: float, v: float, state: ControllerState,
     sus = tuple(_suspect_disc(t, pose, robot.robot_radius_m, c.mover_max_speed_m_s) for t in suspects)
     omega_turn = 0.5 * robot.max_wheel_speed_rad_s * robot.wheel_radius_m * 2.0 / robot.track_width_m
     # how long from a mover appearing to the robot at rest: two periods, a scan, the wheels' ramp down
+    # (from the faster of the speed now and the one commanded: supervisor.decide sizes its brake zone so)
     v_now = kinematics.from_wheels(state.wheels[0], state.wheels[1], robot)[0]
-    ramp = abs(v_now) / (robot.max_wheel_accel_rad_s2 * robot.wheel_radius_m)
+    ramp = max(abs(v_now), abs(v)) / (robot.max_wheel_accel_rad_s2 * robot.wheel_radius_m)
     react = 2.0 * period_s + 0.02 + ramp + c.wheel_lag_s
     return supervisor.decide(pose.x, pose.y, pose.theta, theta_tilde, v, max(state.k1, c.k1_nominal), ms, state.sup,
                              c.yield_horizon_s, c.yield_margin_m, c.yield_accel_m_s2, c.v_max_m_s, omega_turn,

@@ -167,15 +167,19 @@ def decide(x: float, y: float, theta: float, theta_tilde: float, v: float, k1: f
     # whatever it does (a turn the prediction does not know): stop now. A suspect (x, y, reach,
     # assumed speed, id: something that came into free space, not yet known to move) counts as a
     # mover at that speed here, and only here
+    # The zone is sized for the faster of the speed now and the one commanded: sized for the speed now
+    # alone it shrinks as the robot brakes, lets it go on, and grows again as it speeds up (a stop-go
+    # chatter at the zone's edge that drove into a mover at 20 Hz)
     hold = 0.0
+    v_zone = max(abs(v_now), abs(v))
     for sx, sy, reach, w, sid in suspects:
-        if math.hypot(x - sx, y - sy) - reach < brake_gap(w, v_now, react_s, margin) + hold:
+        if math.hypot(x - sx, y - sy) - reach < brake_gap(w, v_zone, react_s, margin) + hold:
             return Decision(CORNERED, 0.0, sid)
     if not movers:
         return Decision()
     for m in movers:
         w = math.hypot(m[3], m[4])
-        if math.hypot(x - m[0], y - m[1]) - m[2] < brake_gap(w, v_now, react_s, margin) + hold:
+        if math.hypot(x - m[0], y - m[1]) - m[2] < brake_gap(w, v_zone, react_s, margin) + hold:
             return Decision(CORNERED, 0.0, m[5], closing_m_s=closing_speed(x, y, v_now * math.cos(theta),
                                                                              v_now * math.sin(theta), m))
     units = 0
