@@ -243,6 +243,79 @@ def test_the_brake_zone_is_sized_for_the_speed_commanded_not_only_the_speed_now(
     assert at_rest.state == supervisor.GO
 
 
+def test_a_way_that_passes_inside_a_mover_s_brake_zone_is_no_way_to_go_on():
+    """A command that passes a mover outside the prediction's margin but inside its brake zone leads
+    the robot into the zone, where it must stop in the mover's way, and the mover walks into it at
+    rest (most contacts of the slow crowd worlds). The prediction keeps the zone's distance."""
+    # a person coming down a line 0.19 m clear of the robot's: 0.05 m of margin and 0.1 m of growth
+    # let it pass, the zone at 0.4 m/s against 0.3 m/s (0.134 m) and the growth do not
+    m = (2.0, 0.64, 0.45, -0.3, 0.0, 1)
+    assert supervisor.contact_time(0.0, 0.0, 0.0, 0.0, 0.4, 1.0, m, 4.0, 0.05, 0.3) == math.inf
+    d = _decide((m,))
+    assert d.state != supervisor.GO and d.ttc_s < 4.0 and d.mover == 1
+    # the same person 0.6 m further out: the way is clear, the command stands
+    assert _decide(((2.0, 1.24, 0.45, -0.3, 0.0, 1),)).state == supervisor.GO
+
+
+def _in_zone(m, points=()):
+    return supervisor.decide(0.0, 0.0, 0.0, 0.0, 0.4, 1.0, (m,), supervisor.Decision(), 2.0, 0.05, 0.3, 0.4, 2.0,
+                             0.2, points, lambda x, y: math.inf, 0.6, None, 0.4, 0.12)
+
+
+def test_in_a_slower_mover_s_brake_zone_the_robot_backs_away_where_it_can_and_stops_where_it_cannot():
+    """Stopped in the zone of a person slower than it who comes on, the robot is walked into at rest
+    (the slow crowd worlds' contacts). Moving straight away closes on the person no faster than
+    standing would, so it backs away; it stops where it cannot (a wall behind it), where the person
+    could close while it stops (the standing zone), for one faster than the robot, and for one who
+    walks away."""
+    # 0.11 m clear, coming at 0.3 m/s: inside the zone at 0.4 m/s (0.134 m), outside the standing one (0.086 m)
+    d = _in_zone((0.56, 0.0, 0.45, -0.3, 0.0, 1))
+    assert d.state == supervisor.EVADE and d.reverse and abs(abs(d.heading) - math.pi) < 1e-9 and d.mover == 1
+    wall = tuple((-0.3, y / 10) for y in range(-10, 11))
+    assert _in_zone((0.56, 0.0, 0.45, -0.3, 0.0, 1), wall).state == supervisor.CORNERED
+    assert _in_zone((0.53, 0.0, 0.45, -0.3, 0.0, 1)).state == supervisor.CORNERED     # in the standing zone
+    assert _in_zone((0.56, 0.0, 0.45, -0.5, 0.0, 1)).state == supervisor.CORNERED     # faster than the robot
+    assert _in_zone((0.56, 0.0, 0.45, 0.3, 0.0, 1)).state == supervisor.CORNERED      # walking away: it waits
+
+
+def test_an_escape_that_leads_away_from_a_near_mover_is_judged_by_what_it_closes():
+    """The robot's share of a brake zone is how fast its own travel closes on the mover: an escape
+    straight away from a person 0.12 m off is a way out, not a contact at once (crowd 107: every
+    escape judged at 0.4 m/s towards the person, so waiting won, and the person walked in)."""
+    m = (0.0, 0.57, 0.45, 0.0, -0.1, 1)      # 0.12 m off the robot's left, coming at 0.1 m/s
+    assert supervisor._toward(0.0, 0.0, -0.5 * math.pi, 0.4, m) == 0.0
+    assert abs(supervisor._toward(0.0, 0.0, 0.5 * math.pi, 0.4, m) - 0.4) < 1e-12
+    # a reaction of 0.18 s (20 Hz): at 0.4 m/s towards the person the zone would be 0.14 m, already entered
+    d = supervisor.decide(0.0, 0.0, 0.0, 0.0, 0.0, 1.0, (m,), supervisor.Decision(), 2.0, 0.05, 0.3, 0.4, 2.0,
+                          0.2, (), lambda x, y: math.inf, 0.6, None, 0.0, 0.18)
+    assert d.state == supervisor.EVADE and math.sin(d.heading) < -0.49, d
+
+
+def test_a_suspect_is_where_its_newest_hits_are_when_they_are_nearer_than_its_circle():
+    """A person who walked into an older track's place lands hits in front of the circle fitted to
+    all of them (crowd 566: the edge 0.16 m further than the person's): the brake zone is measured
+    to the newest hits."""
+    from firmware_py.core.perception import Track
+    from firmware_py.core.step import _suspect_disc
+    t = Track(5, Circle(2.0, 0.0, 0.3), ((1.7, 0.0), (1.2, 0.1)), 10, ticks=(4, 10), suspect_tick=10)
+    x, y, reach, speed, tid = _suspect_disc(t, Pose(0.0, 0.0, 0.0), 0.2, 1.5)
+    assert (x, y, reach, speed, tid) == (1.2, 0.1, 0.2, 1.5, 5)
+    # older hits nearer than the circle say nothing of where it is now
+    t_old = Track(5, Circle(2.0, 0.0, 0.3), ((1.2, 0.1), (1.7, 0.0)), 10, ticks=(4, 10), suspect_tick=10)
+    assert _suspect_disc(t_old, Pose(0.0, 0.0, 0.0), 0.2, 1.5)[:3] == (2.0, 0.0, 0.5)
+
+
+@pytest.mark.parametrize("seed", [164, 601, 967])
+def test_slow_crowd_worlds_whose_person_walked_into_the_stopped_robot_are_now_contact_free(seed):
+    """Three of the 89 slow crowd worlds (every person at most 0.3 m/s; 20 Hz) whose run ended with a
+    person walking into the robot at rest in its brake zone at the start of 2026-12-24's work: the
+    way ahead keeps out of the zone, and in it the robot backs away."""
+    sc = crowd_world(seed)
+    assert max(m.speed_at(0.0) for m in sc.world.movers) <= 0.3
+    run = run_closed_loop(sc, controller_params(sc), 20.0)
+    assert run.collision is None, run.collision
+
+
 @pytest.mark.parametrize("seed", [1, 242, 929])
 def test_crowd_worlds_that_met_a_mover_with_the_robot_moving_now_meet_it_at_rest_or_not(seed):
     """Three of the 15 crowd worlds (20 Hz) whose contact came with the robot moving at the issue's

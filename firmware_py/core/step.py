@@ -604,7 +604,18 @@ def _suspect_disc(t: Track, pose: Pose, robot_radius_m: float, speed: float) -> 
     """A suspect as the supervisor's brake zone sees it: (x, y, reach, assumed speed, id), a circle by
     its centre, a wall by its point nearest the robot."""
     if t.segment is None:
-        return (t.circle.x, t.circle.y, t.circle.radius + robot_radius_m, speed, t.id)
+        best = (t.circle.x, t.circle.y, t.circle.radius + robot_radius_m, speed, t.id)
+        gap = math.hypot(pose.x - t.circle.x, pose.y - t.circle.y) - best[2]
+        # its newest hits where they are: a mover merged with an older track's points leaves the
+        # fitted circle behind it (crowd 566 at 20 Hz: the circle's edge 0.16 m further than the
+        # person's, a brake zone not entered, a contact with the robot moving)
+        if len(t.ticks) == len(t.points):
+            for (px, py), tk in zip(t.points, t.ticks):
+                if tk == t.last_seen_tick:
+                    g = math.hypot(pose.x - px, pose.y - py) - robot_radius_m
+                    if g < gap:
+                        gap, best = g, (px, py, robot_radius_m, speed, t.id)
+        return best
     x1, y1, x2, y2 = t.segment
     ex, ey = x2 - x1, y2 - y1
     l2 = ex * ex + ey * ey

@@ -44,6 +44,10 @@ NAMES = ("go", "yield", "evade", "cornered")
 STEP_S = 0.1
 #: an evasion ends when the command keeps clear this much longer than the horizon (s)
 EVADE_EXIT_S = 0.5
+#: backing away from a mover in the brake zone: within this cosine of straight away from it
+BACK_AWAY_COS = 0.5
+#: ... and only along a free run at least this long (m)
+BACK_AWAY_MIN_RUN_M = 0.3
 #: the margin's growth with the prediction's age stops at this (m)
 GROWTH_MAX_M = 0.1
 #: the candidate directions of an escape: this many round the robot
@@ -145,11 +149,80 @@ def free_run(x: float, y: float, heading: float, length: float, robot_radius_m: 
     return best
 
 
+def _toward(x: float, y: float, psi: float, speed: float, mover) -> float:
+    """How fast (m/s) travel at ``speed`` along ``psi`` closes on ``mover`` by the robot's own motion
+    (0 when it leads away): the robot's share of a brake zone is what it closes, not its speed."""
+    dx, dy = mover[0] - x, mover[1] - y
+    d = math.hypot(dx, dy)
+    if d <= 0.0:
+        return speed
+    return max(0.0, speed * (math.cos(psi) * dx + math.sin(psi) * dy) / d)
+
+
 def brake_gap(mover_speed: float, robot_speed: float, react_s: float, margin: float) -> float:
     """The gap (m) to a mover inside which the robot must already be stopping: whatever the mover does
     at its speed, it cannot close more than (its speed + the robot's) x ``react_s`` (a tick, the scan,
     the wheels' braking) before the robot is at rest."""
     return (mover_speed + abs(robot_speed)) * react_s + margin
+
+
+@cython.locals(i=cython.Py_ssize_t)
+def _back_away(x: float, y: float, theta: float, k1: float, movers, zone, prev: Decision, horizon: float,
+               margin: float, accel: float, v_max: float, omega_turn: float, robot_radius_m: float, points,
+               shapes_dist, react_s: float, work) -> Decision:
+    """Inside the brake zone of movers slower than the robot that come at it (``zone``), yet outside
+    what they can close while it stops: stopping there lets them walk into it (the slow crowd worlds'
+    contacts at rest). It travels away from each of them instead, if a direction does that and keeps
+    out of every mover's standing zone over ``horizon``: moving away, it closes on none of them faster
+    than standing still would, and if one comes on after all, the gap reaches that standing zone,
+    where the robot stops (passive safety holds: at rest at a contact). Else CORNERED."""
+    units = 0
+    n_steps = int(horizon / STEP_S) + 1
+    best = None
+    for i in range(ESCAPE_DIRECTIONS + 1):
+        if i == ESCAPE_DIRECTIONS:
+            if prev.state != EVADE:
+                break
+            psi, rev = prev.heading, prev.reverse
+        else:
+            psi = wrap_angle(theta + 2.0 * math.pi * i / ESCAPE_DIRECTIONS)
+            rev = abs(wrap_angle(psi - theta)) > 0.5 * math.pi + 1e-9
+        ux, uy = math.cos(psi), math.sin(psi)
+        away = True
+        for m in zone:
+            dx, dy = x - m[0], y - m[1]
+            if ux * dx + uy * dy < BACK_AWAY_COS * math.hypot(dx, dy):
+                away = False
+                break
+        if not away:
+            continue
+        run = free_run(x, y, psi, v_max * horizon, robot_radius_m, margin, points, shapes_dist)
+        units += len(points) + 10
+        if run < BACK_AWAY_MIN_RUN_M:
+            continue
+        heading = psi if not rev else wrap_angle(psi + math.pi)
+        turn = wrap_angle(heading - theta)
+        worst = math.inf
+        for m in movers:
+            t = contact_time(x, y, theta, turn, -v_max if rev else v_max, k1, m, horizon,
+                             brake_gap(math.hypot(m[3], m[4]), _toward(x, y, psi, v_max, m), react_s, margin),
+                             accel,
+                             turn_first=True, omega_turn=omega_turn, stop_at=run)
+            units += n_steps
+            worst = min(worst, t)
+        if worst < horizon:
+            continue
+        # the escape under way first (no back and forth), then the least turn, then the longest run
+        key = (i == ESCAPE_DIRECTIONS, -abs(turn), run)
+        if best is None or key > best[0]:
+            best = (key, psi, rev)
+    if work is not None:
+        work.caps += units
+    who = zone[0]
+    closing = closing_speed(x, y, 0.0, 0.0, who)
+    if best is None:
+        return Decision(CORNERED, 0.0, who[5], closing_m_s=closing)
+    return Decision(EVADE, 0.0, who[5], best[1], best[2], closing)
 
 
 def decide(x: float, y: float, theta: float, theta_tilde: float, v: float, k1: float, movers, prev: Decision,
@@ -177,11 +250,18 @@ def decide(x: float, y: float, theta: float, theta_tilde: float, v: float, k1: f
             return Decision(CORNERED, 0.0, sid)
     if not movers:
         return Decision()
+    zone = []
     for m in movers:
         w = math.hypot(m[3], m[4])
-        if math.hypot(x - m[0], y - m[1]) - m[2] < brake_gap(w, v_zone, react_s, margin) + hold:
-            return Decision(CORNERED, 0.0, m[5], closing_m_s=closing_speed(x, y, v_now * math.cos(theta),
-                                                                             v_now * math.sin(theta), m))
+        gap = math.hypot(x - m[0], y - m[1]) - m[2]
+        if gap < brake_gap(w, v_zone, react_s, margin) + hold:
+            closing = closing_speed(x, y, v_now * math.cos(theta), v_now * math.sin(theta), m)
+            if gap < brake_gap(w, 0.0, react_s, margin) or w >= v_max or closing_speed(x, y, 0.0, 0.0, m) <= 0.0:
+                return Decision(CORNERED, 0.0, m[5], closing_m_s=closing)
+            zone.append(m)
+    if zone:
+        return _back_away(x, y, theta, k1, movers, zone, prev, horizon, margin, accel, v_max, omega_turn,
+                          robot_radius_m, points, shapes_dist, react_s, work)
     units = 0
     # the actions are ranked by how long they keep clear of every mover, over twice the horizon
     # (a conflict that develops is met early: standing in a mover's way is left while it is still
@@ -191,8 +271,14 @@ def decide(x: float, y: float, theta: float, theta_tilde: float, v: float, k1: f
     go_t, who = math.inf, -1
     # leaving an evasion needs the command to keep clear half a second longer (no chatter at its edge)
     h_go = far + (EVADE_EXIT_S if prev.state == EVADE else 0.0)
+    # a predicted path is clear of a mover only if it keeps out of that mover's brake zone at the speed
+    # it travels: a path that passes inside it (a mover's predicted way crossed just ahead of it) ends in
+    # a stop in its way, and the mover walks into the robot at rest
     for m in movers:
-        t = contact_time(x, y, theta, theta_tilde, v, k1, m, h_go, margin, accel)
+        toward = max(_toward(x, y, theta if v >= 0.0 else theta + math.pi, abs(v), m),
+                     _toward(x, y, theta + theta_tilde if v >= 0.0 else theta + theta_tilde + math.pi, abs(v), m))
+        t = contact_time(x, y, theta, theta_tilde, v, k1, m, h_go,
+                         brake_gap(math.hypot(m[3], m[4]), toward, react_s, margin), accel)
         units += n_steps
         if t < go_t:
             go_t, who = t, m[5]
@@ -204,7 +290,8 @@ def decide(x: float, y: float, theta: float, theta_tilde: float, v: float, k1: f
     closing = closing_speed(x, y, v * math.cos(theta), v * math.sin(theta), m_who)
     stop_t = math.inf
     for m in movers:
-        stop_t = min(stop_t, contact_time(x, y, theta, 0.0, 0.0, k1, m, far, margin, accel))
+        stop_t = min(stop_t, contact_time(x, y, theta, 0.0, 0.0, k1, m, far,
+                                          brake_gap(math.hypot(m[3], m[4]), 0.0, react_s, margin), accel))
         units += n_steps
     best_esc = None
     if stop_t < far:
@@ -223,7 +310,9 @@ def decide(x: float, y: float, theta: float, theta_tilde: float, v: float, k1: f
             units += len(points) + 10
             worst = math.inf
             for m in movers:
-                t = contact_time(x, y, theta, turn, -v_max if rev else v_max, k1, m, far, margin, accel,
+                t = contact_time(x, y, theta, turn, -v_max if rev else v_max, k1, m, far,
+                                 brake_gap(math.hypot(m[3], m[4]), _toward(x, y, psi, v_max, m), react_s, margin),
+                                 accel,
                                  turn_first=True, omega_turn=omega_turn, stop_at=run)
                 units += n_steps
                 worst = min(worst, t)
