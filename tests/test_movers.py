@@ -316,6 +316,17 @@ def test_slow_crowd_worlds_whose_person_walked_into_the_stopped_robot_are_now_co
     assert run.collision is None, run.collision
 
 
+@pytest.mark.parametrize("seed", [125, 171, 305])
+def test_a_person_plainly_walking_at_the_robot_is_a_mover_before_free_space_confirms_it(seed):
+    """Crowd worlds (20 Hz) where a person walked at the driving robot along its beams: the moving
+    circle fitted the hits to 0.000 m and a standing one 0.025-0.031 m, yet no beam had passed
+    freely where a hit then was, so the track stayed static until 0.09 m off (171), and the person
+    walked into the stopped robot. A motion that plain is taken without that confirmation."""
+    sc = crowd_world(seed)
+    run = run_closed_loop(sc, controller_params(sc), 20.0)
+    assert run.collision is None, run.collision
+
+
 @pytest.mark.parametrize("seed", [1, 242, 929])
 def test_crowd_worlds_that_met_a_mover_with_the_robot_moving_now_meet_it_at_rest_or_not(seed):
     """Three of the 15 crowd worlds (20 Hz) whose contact came with the robot moving at the issue's

@@ -662,6 +662,11 @@ MOVER_FIT_RMS_M = 0.015
 MOVER_STATIC_EXCESS_M = 0.005
 #: ... over at least this many hits spanning at least this long (s)
 MOVER_MIN_POINTS, MOVER_MIN_SPAN_S = 6, 0.12
+#: a motion so plain that free space need not confirm it: this many hits, fitted by the moving circle
+#: to this rms (m) and by a standing one this many times worse (a person walking at the robot along
+#: its beams leaves no beam passing freely where it then is: crowd 171 was seen to move 0.35 s late,
+#: 0.09 m from the robot, and walked into it at rest)
+MOVER_PLAIN_POINTS, MOVER_PLAIN_RMS_M, MOVER_PLAIN_RATIO = 12, 0.002, 10.0
 #: one beam's hits are evidence of motion only while the robot turned less than this (rad)
 ONE_BEAM_TURN_RAD = 0.15
 #: a mover's radius is kept within these (a person, a trolley, a small robot)
@@ -773,7 +778,9 @@ def _motion_check(t: Track, tick: int, c: ControllerParams, period_s: float,
         # beams passed freely where that motion puts it: the hits are of surfaces that stand (two
         # obstacles swept by the beams of a turning robot, one after the other), not one that moves
         return same
-    if history and sensor_frames is not None:
+    plain = len(idx) >= MOVER_PLAIN_POINTS and rms <= MOVER_PLAIN_RMS_M and static is not None and \
+        static[5] >= MOVER_PLAIN_RATIO * max(rms, MOVER_PLAIN_RMS_M * 0.1)
+    if history and sensor_frames is not None and not plain:
         # and free space must say it moved: a beam looking the same way passed freely where one of
         # its hits is, before it (something came in) or after it (what was hit has gone). Hits of
         # two standing surfaces that no one circle explains fit a moving circle as well, never this
