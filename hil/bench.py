@@ -224,6 +224,17 @@ def classify_stops(records, end_tick: int | None = None) -> dict[str, Any]:
     return {"start_up": start, "after_the_run": end, "during": during, "unexplained": sum(during.values())}
 
 
+def run_end_tick(summary: dict[str, Any], rate: float) -> int | None:
+    """The controller tick at which the plant ended the run, when it did before the goal: a contact
+    (the simulated base stops at it) or the time limit (the plant's run ends, the base stops and
+    says so: "the base's run ended"). None for a run that reached its goal (GOAL_REACHED ends it)."""
+    if summary.get("collision"):
+        return math.floor(summary["collision"]["t_s"] * rate)
+    if summary.get("outcome") == "timeout" and summary.get("time_s") is not None:
+        return math.floor(summary["time_s"] * rate)
+    return None
+
+
 def _realtime_world(source: str, rate: float, iface: str, channel: str, out: Path, rt: bool,
                     time_limit_s: float | None, base: str = "lcnav") -> dict[str, Any]:
     import dataclasses
@@ -247,8 +258,7 @@ def _realtime_world(source: str, rate: float, iface: str, channel: str, out: Pat
             "step_us": {"p50": step.get("p50_us"), "p99": step.get("p99_us"), "max": step.get("max_us")},
             "work": {k: (s.get("work_units") or {}).get(k) for k in ("p99", "max")},
             "feedback_implausible": cs.get("feedback_implausible"),
-            "safe_stop": classify_stops(recs, end_tick=None if not s.get("collision") else
-                                        math.floor(s["collision"]["t_s"] * rate)),
+            "safe_stop": classify_stops(recs, end_tick=run_end_tick(s, rate)),
             "plant_late_periods": si.get("plant_late_periods"), "plant_stalled_periods": si.get("plant_stalled_periods"),
             "command_gap_ms": command_gap_ms(d / "bus.log", params),
             "bus_log_complete": (si.get("bus_log") or {}).get("complete"), "rt": si.get("rt"),

@@ -49,6 +49,21 @@ def test_safe_stops_before_the_robot_moves_and_after_the_run_are_explained_the_r
     assert early["during"] == {"feedback lost": 1}       # what came before the contact still counts
 
 
+def test_the_run_ends_where_the_plant_ended_it_at_a_contact_or_its_time_limit():
+    """A realtime run that timed out (crowd:4 at 100 Hz, both cores busy: the time limit at 128.08 s)
+    ends there: the base stops when the plant's run ends, and its 16 SAFE_STOP ticks after it were
+    counted as unexplained stops during the run."""
+    assert bench.run_end_tick({"outcome": "collision", "collision": {"t_s": 7.415}}, 100.0) == 741
+    assert bench.run_end_tick({"outcome": "timeout", "time_s": 128.08, "collision": None}, 100.0) == 12808
+    assert bench.run_end_tick({"outcome": "reached", "time_s": 21.2, "collision": None}, 100.0) is None
+    S, A = Mode.SAFE_STOP, Mode.ATTRACTION
+    recs = [_rec(0, S, 11), _rec(1, A), _rec(2, A), _rec(3, A), _rec(4, S, 4), _rec(5, S, 4)]
+    end = bench.run_end_tick({"outcome": "timeout", "time_s": 0.04}, 100.0)
+    assert bench.classify_stops(recs, end_tick=end) == {"start_up": 1, "after_the_run": 2, "during": {},
+                                                         "unexplained": 0}
+    assert bench.classify_stops(recs)["unexplained"] == 2     # as it was counted before
+
+
 def test_step_bench_reports_every_world_and_the_goals(tmp_path):
     r = subprocess.run([sys.executable, "-m", "hil.bench", "step", "--worlds", "hard:10001", "--rate", "100",
                         "--repeat", "1", "--out", str(tmp_path)], capture_output=True, text=True, cwd=ROOT,

@@ -19,6 +19,12 @@ age (``yield_margin_m`` + a/2 t^2, a = ``yield_accel_m_s2``: what a person may d
 - no such direction (cornered, or the mover is too fast): CORNERED, the robot stops: if the
   contact comes, it comes with the robot at rest.
 
+A predicted path is clear of a mover only if it keeps out of that mover's brake zone at the speed
+the path closes on it (its own travel's component towards the mover, not its speed): a way that
+passes inside the zone ends in a stop in the mover's way. Inside the zone of a mover slower than
+the robot that comes on, yet outside what it can close while the robot stops, the robot backs
+away (``_back_away``) instead of waiting to be walked into.
+
 A pure function of the tick's values.
 """
 
