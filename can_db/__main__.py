@@ -44,8 +44,9 @@ def main(argv: list[str] | None = None) -> int:
     k.add_argument("--roles", default="controller,base", help="comma-separated roles whose state is made beside "
                                                                 "the key (default controller,base)")
     r = sub.add_parser("resync", help="explicit resynchronisation of one node's freshness state (README: Who may "
-                                      "command the robot): its receiver accepts the first authentic frame of each "
-                                      "ID again; only when no recorded frame can be on the bus")
+                                      "command the robot): a fresh state that keeps its sending counter; the "
+                                      "receivers take their references from the handshake and the goal challenges, "
+                                      "so no recorded frame is accepted")
     r.add_argument("key_file")
     r.add_argument("--role", required=True, choices=("controller", "base"), help="the node whose state is reset")
     r.add_argument("--state", help="the state file (default <key_file>.<role>.fv, as [security] freshness_file)")
@@ -159,7 +160,7 @@ def _keys(a: argparse.Namespace) -> int:
                                   "value this node sent, or make a new key")
                         return 2
             secoc.new_state(path, key, tx_next=tx, replace=True, role=a.role)
-            print(f"{path}: resynchronised: sending from {tx}; the first authentic frame of each ID is the reference")
+            print(f"{path}: resynchronised: sending from {tx}; the references come from the next handshake")
             return 0
         st = secoc.parse_state(secoc.files.read_regular(a.state_file, secoc.FreshnessError, "freshness state file",
                                                         limit=64 * 1024).decode("utf-8", "replace"), a.state_file)

@@ -20,7 +20,7 @@ from typing import Any, Callable, ClassVar
 
 __all__ = ["Codec", "Frame", "FrameError", "Sync", "CtrlStatus", "CtrlTelem", "CtrlPose", "CtrlFault", "CtrlMovers",
            "RangePart",
-           "Goal", "Auth", "WheelCmd", "Encoders", "BaseStatus", "ENCODER_BITS", "ENCODER_MASK", "FRAMES",
+           "Goal", "Auth", "FvRequest", "FvSync", "ChallengeRequest", "Challenge", "WheelCmd", "Encoders", "BaseStatus", "ENCODER_BITS", "ENCODER_MASK", "FRAMES",
            "split_scan", "encode_range", "decode_range", "e2e_data_ids"]
 
 import can
@@ -151,7 +151,55 @@ class Auth(Frame):
     SIGNALS: ClassVar[dict[str, str]] = {"freshness": "Freshness", "mac": "MAC"}
 
 
-OWN_FRAMES = (Sync, CtrlStatus, CtrlTelem, CtrlPose, CtrlFault, CtrlMovers, RangePart, Goal, Auth)
+@dataclass(frozen=True)
+class FvRequest(Frame):
+    """A receiver's freshness synchronisation request for ``target`` (lcnav's WHEEL_CMD, ENCODERS): a fresh nonce."""
+
+    target: str
+    nonce: int
+    MESSAGE: ClassVar[str] = "{target}_FV_REQ"
+    KEYS: ClassVar[tuple[str, ...]] = ("target",)
+    SIGNALS: ClassVar[dict[str, str]] = {"nonce": "Nonce"}
+
+
+@dataclass(frozen=True)
+class FvSync(Frame):
+    """The sender's answer: its next freshness value for ``target``, MAC'd with the request's nonce (the session)."""
+
+    target: str
+    freshness: int
+    mac: int
+    MESSAGE: ClassVar[str] = "{target}_FV"
+    KEYS: ClassVar[tuple[str, ...]] = ("target",)
+    SIGNALS: ClassVar[dict[str, str]] = {"freshness": "Freshness", "mac": "MAC"}
+
+
+
+@dataclass(frozen=True)
+class ChallengeRequest(Frame):
+    """A goal source asks the controller for a challenge (a keyed GOAL is accepted only under one)."""
+
+    target: str
+    nonce: int
+    MESSAGE: ClassVar[str] = "{target}_CHALLENGE_REQ"
+    KEYS: ClassVar[tuple[str, ...]] = ("target",)
+    SIGNALS: ClassVar[dict[str, str]] = {"nonce": "Nonce"}
+
+
+@dataclass(frozen=True)
+class Challenge(Frame):
+    """The controller's answer: a challenge it drew and opened, MAC'd with the request's nonce."""
+
+    target: str
+    challenge: int
+    mac: int
+    MESSAGE: ClassVar[str] = "{target}_CHALLENGE"
+    KEYS: ClassVar[tuple[str, ...]] = ("target",)
+    SIGNALS: ClassVar[dict[str, str]] = {"challenge": "Challenge", "mac": "MAC"}
+
+
+OWN_FRAMES = (Sync, CtrlStatus, CtrlTelem, CtrlPose, CtrlFault, CtrlMovers, RangePart, Goal, Auth, FvRequest, FvSync,
+              ChallengeRequest, Challenge)
 #: every typed frame class a Codec knows, lcnav's and each base protocol's
 FRAMES = OWN_FRAMES + FRAME_CLASSES
 SIMPLE = tuple(c for c in FRAMES if c is not RangePart)   # one signal per field

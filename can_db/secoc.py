@@ -23,8 +23,22 @@ fault (``FAULT_FRESHNESS``: the controller stops; the process exits 4). At a cle
 values are written. A lost, empty, corrupt, foreign, other-role or impossible state file refuses to
 start (exit 2): starting from nothing would accept a recorded frame and reuse values the peers
 reject. ``python -m can_db`` makes a key with fresh state (``keygen``) or resynchronises a node
-explicitly (``resync``): then the first authentic frame of each ID is the reference, as it is for a
-new key.
+explicitly (``resync``).
+
+Sessions (lcnav's WHEEL_CMD, ENCODERS): the ceiling is one node's memory; it cannot know what a
+sender sent while the node was down, nor survive a restored backup of either side. So each
+receiver asks its sender at its start and at a refused frame (``*_FV_REQ`` with a fresh nonce); the
+sender's answer (``*_FV``) gives its next value, and from then on every frame's MAC covers that
+nonce, the session: a frame MAC'd in another session never verifies.
+
+Challenges (GOAL): a goal source may be a one-shot program with no state of its own, and the
+controller's memory (its ceiling) can be restored from a backup. So a GOAL is accepted only under a
+challenge the running controller drew for it: the source sends ``GOAL_CHALLENGE_REQ`` with a fresh
+nonce; the controller draws a random challenge (``os.urandom``), opens it (for ``CHALLENGE_PERIODS``
+at most, one GOAL) and answers ``GOAL_CHALLENGE``: the challenge, MAC'd with the source's nonce, so
+the source knows the answer is for its request. The GOAL's authenticator carries the challenge in
+place of a freshness value and its MAC covers it. A GOAL recorded earlier covers a challenge that
+is not open (replaying its request too only makes the controller draw another).
 
 Pairing: the receiver keeps the last few unauthenticated frames of each ID and accepts the one the
 authenticator verifies, so a forged frame slipped between a frame and its authenticator costs
@@ -53,6 +67,8 @@ PENDING = 8            #: unauthenticated frames kept per ID, waiting for their 
 MAC_BUDGET = 64        #: MACs a verifier computes per period at most (a flood of authenticators cannot starve the loop)
 FV_BLOCK = 1 << 20     #: freshness values reserved per write of the freshness file
 RX_MARGIN = 64         #: a receiver's stored reference lags its last accepted value by less than this
+CHALLENGES = 4         #: challenges a receiver keeps open per ID (a flood of requests closes the oldest)
+CHALLENGE_PERIODS = 200   #: periods a challenge stays open unused (2 s at 100 Hz): the source's round trip
 TX_LIMIT = (1 << 32) - 2 * FV_BLOCK   #: a key's usable freshness: a receiver without a reference assumes high bits 0
 STATE_MAGIC = "lcnav-freshness 3"
 STATE_MAGIC_V2 = "lcnav-freshness 2"   #: references that lag (read and converted: ceiling = reference + RX_MARGIN)
@@ -113,10 +129,12 @@ def weak_key(key: bytes) -> str | None:
     return None
 
 
-def mac(key: bytes, frame_id: int, payload: bytes | bytearray, freshness: int) -> int:
-    """Truncated AES-128-CMAC over ID (2 bytes, big-endian), payload and freshness (8 bytes)."""
+def mac(key: bytes, frame_id: int, payload: bytes | bytearray, freshness: int, challenge: int | None = None) -> int:
+    """Truncated AES-128-CMAC over ID (2 bytes, big-endian), payload and freshness (8 bytes), and for
+    a challenged frame (GOAL) 'CH' + the receiver's challenge (4 bytes: a length no other MAC has)."""
     c = CMAC(algorithms.AES(key))
-    c.update(struct.pack(">H", frame_id & 0x7FF) + bytes(payload) + struct.pack(">Q", freshness))
+    tail = b"" if challenge is None else b"CH" + struct.pack(">I", challenge & 0xFFFFFFFF)
+    c.update(struct.pack(">H", frame_id & 0x7FF) + bytes(payload) + struct.pack(">Q", freshness) + tail)
     return int.from_bytes(c.finalize()[:MAC_BITS // 8], "big")
 
 
@@ -378,6 +396,9 @@ class Signer:
     freshness: int = 1
     store: FreshnessStore | None = None   #: the persisted state: another block is reserved when one runs out
     failed: str = ""                      #: why the last block could not be reserved (empty: fine)
+    #: per synchronised frame ID, the session: the nonce of the receiver's last request this signer
+    #: answered; every frame of that ID is MAC'd under it (a frame of another session never verifies)
+    sessions: dict[int, int] = field(default_factory=dict)
     _limit: int = 0
 
     def __post_init__(self) -> None:
@@ -400,13 +421,48 @@ class Signer:
                 return self.freshness & 0xFFFFFFFF, 0
         fv = self.freshness
         self.freshness += 1
-        return fv & 0xFFFFFFFF, mac(self.key, frame_id, payload, fv)
+        return fv & 0xFFFFFFFF, mac(self.key, frame_id, payload, fv, self.sessions.get(frame_id))
 
-    def sync_reply(self, resp_id: int, nonce: int) -> tuple[int, int]:
-        """(next freshness value, MAC) for a receiver's synchronisation request: every frame this
-        signer sends from now on has a value at least this one."""
+    def sync_reply(self, resp_id: int, nonce: int, frame_id: int) -> tuple[int, int]:
+        """(next freshness value, MAC) for a receiver's synchronisation request on ``frame_id``: every
+        frame of that ID this signer sends from now on has a value at least this one and is MAC'd
+        under the request's nonce (the new session)."""
         fv = self.freshness
+        self.sessions[frame_id] = nonce & 0xFFFFFFFF
         return fv & 0xFFFFFFFF, sync_mac(self.key, resp_id, nonce, fv)
+
+
+@dataclass
+class ChallengeSigner:
+    """A source of challenged frames (GOAL): it asks the receiver for a challenge, checks the answer
+    with its own nonce, and signs one frame under the challenge. It keeps no state between runs."""
+
+    key: bytes
+    resp_id: int                  #: the answer's frame ID (GOAL_CHALLENGE)
+    nonce: int | None = None      #: the open request (None: none)
+    challenge: int | None = None  #: the answer's challenge (None: not answered yet)
+    answers_rejected: int = 0
+
+    def request(self, nonce: int) -> int:
+        """A new request with ``nonce`` (the caller draws it: os.urandom); the previous one is abandoned."""
+        self.nonce, self.challenge = nonce & 0xFFFFFFFF, None
+        return self.nonce
+
+    def answer(self, challenge: int, tag: int) -> bool:
+        """The receiver's answer: True when its MAC verifies with the open request's nonce."""
+        if self.nonce is None or sync_mac(self.key, self.resp_id, self.nonce, challenge) != tag:
+            self.answers_rejected += self.nonce is not None
+            return False
+        self.challenge = challenge
+        return True
+
+    def sign(self, frame_id: int, payload: bytes | bytearray) -> tuple[int, int]:
+        """(the challenge, MAC) for one frame under the answered challenge, which is then used up."""
+        if self.nonce is None or self.challenge is None:
+            raise SecurityError("no answered challenge: request one and wait for the answer first")
+        c = self.challenge
+        self.nonce = self.challenge = None
+        return c, mac(self.key, frame_id, payload, 0, c)
 
 
 @dataclass
@@ -431,8 +487,19 @@ class Verifier:
     sync: set[int] = field(default_factory=set)
     synced: set[int] = field(default_factory=set)
     nonces: dict[int, int] = field(default_factory=dict)   #: ID -> the nonce of the open request
+    sessions: dict[int, int] = field(default_factory=dict)  #: ID -> the nonce of the answered request: MACs cover it
+    #: per synchronised ID, authenticators refused since the last accepted one: a sender that lost the
+    #: session (it restarted) says so by these, and the shell asks again (``stalled``)
+    refused_since_ok: dict[int, int] = field(default_factory=dict)
+    resyncs: int = 0           #: answers that replaced a session (a sender that restarted, or asked again)
     unsynced: int = 0          #: authenticators refused because their ID was not synchronised yet
     sync_rejected: int = 0     #: answers whose MAC did not verify with the open nonce (forged, replayed)
+    #: IDs whose frames must cover a challenge this node opened (GOAL): ID -> open (nonce, period opened)
+    challenged: set[int] = field(default_factory=set)
+    challenges: dict[int, list[tuple[int, int]]] = field(default_factory=dict)
+    challenges_opened: int = 0
+    challenges_dropped: int = 0   #: closed unused: a newer request took the place, or it expired
+    unchallenged: int = 0      #: authenticators naming no open challenge (a replay, a source that did not ask)
 
     def new_period(self) -> None:
         """The node's period began: a fresh MAC budget (a flood costs at most MAC_BUDGET MACs a period)."""
@@ -442,7 +509,7 @@ class Verifier:
         if self.budget <= 0:
             return None
         self.budget -= 1
-        return mac(self.key, frame_id, payload, fv)
+        return mac(self.key, frame_id, payload, fv, self.sessions.get(frame_id))
 
     def hold(self, frame_id: int, payload: bytes | bytearray) -> None:
         q = self.pending.setdefault(frame_id, [])
@@ -454,6 +521,19 @@ class Verifier:
     def verify(self, frame_id: int, fv_low: int, tag: int) -> bytes | None:
         """The held payload this authenticator verifies (removed from the pending list), or None
         when none does (counted: bad MAC) or its freshness is not above the last accepted (stale)."""
+        got = self._verify(frame_id, fv_low, tag)
+        if frame_id in self.synced:
+            self.refused_since_ok[frame_id] = 0 if got is not None else self.refused_since_ok.get(frame_id, 0) + 1
+        return got
+
+    def stalled(self, frame_id: int, n: int = 1) -> bool:
+        """A synchronised ID whose last ``n`` authenticators were all refused: the sender lost the
+        session (it restarted, or its state went back) or a forger is busy. Asking again costs the
+        sender one answer, and the session in use stays valid until the answer comes, so the shell asks
+        at the first refusal (rate-limited): a restarted sender is heard again within two periods."""
+        return frame_id in self.synced and self.refused_since_ok.get(frame_id, 0) >= n
+
+    def _verify(self, frame_id: int, fv_low: int, tag: int) -> bytes | None:
         if frame_id in self.sync and frame_id not in self.synced:
             self.unsynced += 1     # this start has no reference from the sender yet: nothing is fresh
             return None
@@ -468,6 +548,8 @@ class Verifier:
         if self.budget <= 0:
             self.over_budget += 1
             return None
+        if frame_id in self.challenged:
+            return self._verify_challenged(frame_id, fv_low, tag, q)
         for i in range(len(q) - 1, -1, -1):
             if self._mac(frame_id, q[i], fv) == tag:
                 if last is not None and fv <= last:
@@ -493,6 +575,53 @@ class Verifier:
         self.rejected_mac += 1
         return None
 
+    def _verify_challenged(self, frame_id: int, challenge: int, tag: int, q: list[bytes]) -> bytes | None:
+        """A challenged frame (GOAL): its authenticator names an open challenge and its MAC covers it;
+        the challenge is then closed (one frame each). No freshness counter: the challenge is the freshness."""
+        open_ = self.challenges.get(frame_id, [])
+        j = next((i for i, c in enumerate(open_) if c[0] == challenge), None)
+        if j is None:
+            self.unchallenged += 1     # not a challenge this start opened (or used up, or expired)
+            return None
+        for i in range(len(q) - 1, -1, -1):
+            if self.budget <= 0:
+                self.over_budget += 1
+                return None
+            self.budget -= 1
+            if mac(self.key, frame_id, q[i], 0, challenge) == tag:
+                payload = q.pop(i)
+                self.unpaired += i
+                del q[:i]
+                del open_[j]
+                return payload
+        self.rejected_mac += 1
+        return None
+
+    def challenge(self, frame_id: int, resp_id: int, nonce: int, challenge: int, k: int) -> tuple[int, int] | None:
+        """A source asks to send on ``frame_id`` (its request's ``nonce``, in period ``k``): ``challenge``
+        (the shell draws it: os.urandom) is opened, and the answer is (challenge, its MAC over the
+        source's nonce); None when the period's MAC budget is spent (the source asks again)."""
+        if self.budget <= 0:
+            self.over_budget += 1
+            return None
+        self.budget -= 1
+        challenge &= 0xFFFFFFFF
+        open_ = self.challenges.setdefault(frame_id, [])
+        open_[:] = [c for c in open_ if c[0] != challenge]
+        open_.append((challenge, k))
+        if len(open_) > CHALLENGES:
+            del open_[0]
+            self.challenges_dropped += 1
+        self.challenges_opened += 1
+        return challenge, sync_mac(self.key, resp_id, nonce, challenge)
+
+    def expire_challenges(self, k: int) -> None:
+        """Close the challenges opened before period ``k - CHALLENGE_PERIODS`` (a GOAL held back, then sent late)."""
+        for open_ in self.challenges.values():
+            n = len(open_)
+            open_[:] = [c for c in open_ if c[1] >= k - CHALLENGE_PERIODS]
+            self.challenges_dropped += n - len(open_)
+
     def needs_sync(self, frame_id: int) -> bool:
         return frame_id in self.sync and frame_id not in self.synced
 
@@ -513,7 +642,12 @@ class Verifier:
             self.sync_rejected += 1
             return False
         del self.nonces[frame_id]
-        self.last_fv[frame_id] = max(self.last_fv.get(frame_id, -1), fv - 1)
+        # a new session: no frame MAC'd before this answer verifies in it, so the sender's value is the
+        # reference even when it is lower than the last accepted (a sender whose state went back)
+        self.resyncs += frame_id in self.sessions
+        self.sessions[frame_id] = nonce
+        self.last_fv[frame_id] = fv - 1
+        self.refused_since_ok[frame_id] = 0
         self.synced.add(frame_id)
         return True
 

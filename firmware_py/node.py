@@ -34,6 +34,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
+import os
 from array import array
 
 import can
@@ -41,7 +42,7 @@ import can
 from can_db.bases import build_database
 from can_db import errframe
 from can_db.codec import (MAX_BEAMS, NO_ECHO_RAW_M, RANGE_FRAMES, Auth, Codec, CtrlFault, CtrlMovers, CtrlPose,
-                          CtrlStatus, CtrlTelem, FrameError, Goal, RangePart)
+                          CtrlStatus, CtrlTelem, FrameError, Challenge, Goal, RangePart)
 from can_db.e2e import ACCEPTED, E2EStatus
 from can_db.secoc import Authenticator
 from firmware_py.bases import (AXIS_BASE, AXIS_NONE, SRC_AUTH_FAILED, SRC_BUS_ERROR, SRC_FEEDBACK_IMPLAUSIBLE,
@@ -79,6 +80,7 @@ FOREIGN_HOLD_S = 1.0        #: the foreign-sender stop holds this long after the
 ECHO_WINDOW_S = 1.0         #: a frame of ours that comes back (udp_multicast) within this is our own
 from firmware_py.core.supervisor import CORNERED as SUP_CORNERED  # noqa: E402
 
+GOAL_REQUESTS = 4   #: goal challenge requests answered per period (a flood of requests costs at most these MACs)
 REPORT_FRAMES = ("CTRL_STATUS", "CTRL_POSE", "CTRL_FAULT", "CTRL_TELEM", "CTRL_MOVERS")   #: the controller's own reports
 
 
@@ -207,6 +209,7 @@ class ControllerNode:
         self.lost_frames = 0
         self.partial_scans = 0
         self.goals_rejected = 0
+        self.last_goal_rejection = ""    #: why the last goal was rejected (the stats)
         self.goals_accepted = 0          #: GOAL frames from the bus the controller took as its target
         self.last_goal: tuple[float, float, float, float] | None = None   #: (t s, x m, y m, R_T m) of the last
         self.implausible = 0
@@ -243,14 +246,28 @@ class ControllerNode:
         self.auth_goal = auth is not None and "GOAL" in auth.frames
         self._pending_goals: dict[bytes, Goal] = {}
         self._pending_goal_k: dict[bytes, int] = {}   #: tick each held GOAL arrived
-        self._input_ids = self._range_ids | {self._goal_id} | ({self._goal_auth_id} if self.auth_goal else set())
+        self._goal_req_id = c.frame_id("GOAL_CHALLENGE_REQ")
+        self._goal_fv_id = c.frame_id("GOAL_CHALLENGE")
+        #: where the controller's goal challenges come from: unpredictable by design (os.urandom), like
+        #: the bases' request nonces, the one draw no seed sets (tests set their own)
+        self.challenge_nonce = lambda: int.from_bytes(os.urandom(4), "big")
+        #: a keyed GOAL covers a challenge of this start (docs/safety.md): the requests waiting for
+        #: their answer in the next tick (at most GOAL_REQUESTS; more in a period are dropped, counted)
+        self._goal_requests: list[int] = []
+        self._goal_auth_failed_k = -1    #: the last tick a GOAL_AUTH was refused
+        self.goal_requests_dropped = 0
+        if self.auth_goal:
+            auth.verifier.challenged.add(self._goal_id)   # type: ignore[union-attr]
+        self._input_ids = self._range_ids | {self._goal_id} | (
+            {self._goal_auth_id, self._goal_req_id} if self.auth_goal else set())
         self._base_ids = adapter.listen_ids
         self._known_ids = {m.frame_id for m in c.db.messages}
         # a second sender: frames on the IDs this controller sends that it did not send (a bus that
         # echoes ours, udp_multicast, gives them back: matched against what it sent in the last
         # ECHO_WINDOW_S). On a command ID the base is told to stop, unless a key authenticates it
         self._own_tx_ids = frozenset(m.frame_id for m in c.db.messages if "Controller" in m.senders)
-        reports = {c.frame_id(n) for n in REPORT_FRAMES}
+        # a forged GOAL_CHALLENGE answer fails its MAC at the source: it commands nothing, so it is reported, not stopped for
+        reports = {c.frame_id(n) for n in REPORT_FRAMES} | {self._goal_fv_id}
         authed = {c.frame_id(n) for n in (auth.frames if auth else ()) if n in ("WHEEL_CMD",)}
         authed |= {c.frame_id("WHEEL_CMD_AUTH")} if authed else set()
         self._stop_on_foreign = frozenset(self._own_tx_ids - reports - authed)
@@ -353,6 +370,7 @@ class ControllerNode:
 
     def _reject_goal(self, code: int, text: str) -> None:
         self.goals_rejected += 1
+        self.last_goal_rejection = text
         self._pending_faults |= FAULT_GOAL
         self._raise(BaseFault(SRC_GOAL_REJECTED, AXIS_NONE, code, text=text, blocking=False))
 
@@ -435,8 +453,16 @@ class ControllerNode:
                 self.lost_frames += 1
             self._pending_faults |= bits
             return
+        if fid == self._goal_req_id:   # a goal source asks for a challenge (keyed goals only)
+            if len(self._goal_requests) < GOAL_REQUESTS:
+                self._goal_requests.append(frame.nonce)   # type: ignore[attr-defined]
+            else:
+                self.goal_requests_dropped += 1
+            return
         if isinstance(frame, Auth):   # GOAL_AUTH
-            payload = self.auth.verifier.verify(self._goal_id, frame.freshness, frame.mac)  # type: ignore[union-attr]
+            v = self.auth.verifier   # type: ignore[union-attr]
+            unchallenged = v.unchallenged
+            payload = v.verify(self._goal_id, frame.freshness, frame.mac)
             goal = self._pending_goals.pop(payload, None) if payload is not None else None
             if payload is not None:
                 self._pending_goal_k.pop(payload, None)
@@ -444,12 +470,12 @@ class ControllerNode:
                 self._goal_msgs = [msg]
             if goal is None:
                 self.auth_failures += 1
-                self._reject_goal(GOAL_NOT_AUTHENTIC, "a GOAL failed its authenticator (bad MAC or stale freshness)")
+                self._goal_auth_failed_k = k   # the GOAL it came for is not reported again when it expires
+                self._reject_goal(GOAL_NOT_AUTHENTIC, "a GOAL came with no open challenge (a replay, or a source "
+                                  "that did not ask with GOAL_CHALLENGE_REQ first)" if v.unchallenged > unchallenged else
+                                  "a GOAL failed its authenticator (bad MAC)")
                 return
-            if self.codec.check_counter(self._goal_id, payload) not in ACCEPTED:
-                self._reject_goal(0, "an authentic GOAL with a repeated alive counter")
-                return
-            self._offer_goal(goal)
+            self._offer_goal(goal)   # its challenge made it one-shot: the alive counter says nothing more
             return
         if fid == self._goal_id and self.auth_goal:
             # CRC now; the counter once it is authentic (a forged frame must not take its value)
@@ -463,13 +489,21 @@ class ControllerNode:
             if len(self._pending_goals) > 8:
                 self._pending_goals.pop(next(iter(self._pending_goals)))
             return
+        if fid == self._goal_id:
+            # an event frame from sources that may send one goal and exit (each starts its alive counter
+            # anew): the CRC protects it; the counter of a stream has nothing to say
+            if not self.codec.check_crc(msg):
+                self.e2e_errors += 1
+                self._reject_goal(0, "a GOAL failed its E2E CRC")
+                return
+            if self.audit is not None:
+                self._goal_msgs = [msg]
+            self._offer_goal(frame)   # type: ignore[arg-type]
+            return
         status = self.codec.check(msg)
         if status not in ACCEPTED:
             self.e2e_errors += 1
-            if isinstance(frame, RangePart):
-                self._pending_faults |= FAULT_RANGE_REJECTED
-            else:
-                self._reject_goal(0, f"a GOAL failed its E2E check ({status.value})")
+            self._pending_faults |= FAULT_RANGE_REJECTED
             return
         if status is E2EStatus.OK_SOME_LOST:
             self.lost_frames += 1
@@ -486,10 +520,6 @@ class ControllerNode:
                 self._scan_contrib.append(msg)
             if len(self._parts) == RANGE_FRAMES:
                 self._complete_scan(partial=False)
-        else:
-            if self.audit is not None:
-                self._goal_msgs = [msg]
-            self._offer_goal(frame)
 
     def _complete_scan(self, partial: bool) -> None:
         parts = self._parts
@@ -769,7 +799,7 @@ class ControllerNode:
         for payload, k0 in list(self._pending_goal_k.items()):
             if k0 < k:
                 del self._pending_goal_k[payload]
-                if self._pending_goals.pop(payload, None) is not None:
+                if self._pending_goals.pop(payload, None) is not None and self._goal_auth_failed_k < k0:
                     self.auth_failures += 1
                     self._reject_goal(GOAL_NOT_AUTHENTIC, "a GOAL came without a valid authenticator")
 
@@ -979,6 +1009,17 @@ class ControllerNode:
             out.append(self.codec.encode(CtrlPose(_clamp(t.x_m, -524.287, 524.287), _clamp(t.y_m, -524.287, 524.287),
                                                   _clamp(t.theta_rad, -3.1416, 3.1416), min(t.n_obstacles, 255)),
                                          strict=False))
+        if self.auth_goal:
+            v = self.auth.verifier   # type: ignore[union-attr]
+            for nonce in self._goal_requests:
+                ans = v.challenge(self._goal_id, self._goal_fv_id, nonce, self.challenge_nonce(), k)
+                if ans is not None:
+                    out.append(self.codec.encode(Challenge("GOAL", *ans)))
+                else:
+                    self.goal_requests_dropped += 1
+            self._goal_requests.clear()
+            if v.challenges.get(self._goal_id):
+                v.expire_challenges(k)
         self.note_sent(out[n_noted:])
         self.k += 1
         return out
@@ -991,12 +1032,18 @@ class ControllerNode:
         """Counters for the stats file: what was rejected, lost, implausible, and the base's state."""
         return {"malformed": self.malformed, "e2e_errors": self.e2e_errors, "lost_frames": self.lost_frames,
                 "partial_scans": self.partial_scans, "goals_rejected": self.goals_rejected,
+                "last_goal_rejection": self.last_goal_rejection,
                 "goals_accepted": self.goals_accepted, "last_goal": self.last_goal,
                 "feedback_implausible": self.implausible, "feedback_recovered": self.recovered,
                 "feedback_rejections": [t for t in self.rejection_texts if t],
                 "auth_failures": self.auth_failures
                 + (self.auth.verifier.rejected_mac + self.auth.verifier.rejected_stale if self.auth else 0),
                 "auth_unpaired": self.auth.verifier.unpaired if self.auth else 0,
+                "goal_challenges": ({"opened": self.auth.verifier.challenges_opened,
+                                     "closed_unused": self.auth.verifier.challenges_dropped,
+                                     "requests_dropped": self.goal_requests_dropped,
+                                     "refused_unchallenged": self.auth.verifier.unchallenged}
+                                    if self.auth_goal else None),
                 "auth_over_budget": self.auth.verifier.over_budget if self.auth else 0,
                 "freshness": ({"writes": self.auth.store.writes, "write_failures": self.auth.store.failures,
                                "refused_above_ceiling": self.auth.verifier.rejected_ceiling,

@@ -471,8 +471,16 @@ CLASSES: tuple[tuple, ...] = (
     ("the base's state copied over the controller's before a restart (key)", "restart:swap=role", ("WHEEL_CMD", "GOAL")),
     ("a guessable key put in before a restart (key)", "restart:weak=key", ("WHEEL_CMD", "GOAL")),
     ("freshness state not writable before a restart and a replay (key)", "restart:full=state", ("WHEEL_CMD", "GOAL")),
+    ("a GOAL answered before a controller restart sent after it (key)", "restart:goal=down", ("WHEEL_CMD", "GOAL")),
+    ("the controller's state restored from a backup at a restart and a GOAL replayed (key)", "restart:goal=restored",
+     ("WHEEL_CMD", "GOAL")),
     ("WHEEL_CMD sent while the base was down replayed at its start (key)", "restart:base=down", ("WHEEL_CMD", "GOAL")),
     ("the base's state restored from a backup and a replay (key)", "restart:base=restored", ("WHEEL_CMD", "GOAL")),
+    ("the controller's state restored at a restart while the base was down, and a replay (key)",
+     "restart:base=sender=restored", ("WHEEL_CMD", "GOAL")),
+    # a signal to a running tool (a subprocess: ``_signal_run``): it must end with a word
+    ("SIGTERM to a running hil.closed_loop", "signal:TERM", None),
+    ("SIGINT (Ctrl-C) to a running hil.closed_loop", "signal:INT", None),
     ("babble on 0x000 (30 % of the bus)", "babble:id=0x000,share=0.3,at=2,for=5", None),
     ("babble on 0x0FF at the physical rate (3700 frames/s)", "babble:id=0x0FF,share=1.0,at=2,for=5", None),
     ("interface down 1 s", "down:at=5,for=1", None),
@@ -514,6 +522,12 @@ def run_one(args: tuple) -> dict[str, Any]:
         params = dataclasses.replace(params, security=SecurityConfig(key_file=_key_file(), authenticate=auth))
     row: dict[str, Any] = {"class": name, "spec": spec, "scenario": scenario, "seed": seed, "key": bool(auth),
                            "profile": params.base.profile}
+    if spec.startswith("signal:"):
+        try:
+            row.update(_signal_run(spec, scenario, seed))
+        except Exception as e:  # noqa: BLE001 - a crash is a result
+            row.update(crash=f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=6))
+        return row
     if spec.startswith("restart:"):
         try:
             row.update(_base_restart_run(spec, sc, params, seed) if spec.startswith("restart:base=")
@@ -544,10 +558,58 @@ def run_one(args: tuple) -> dict[str, Any]:
     return row
 
 
+def _signal_run(spec: str, scenario: str, seed: int) -> dict[str, Any]:
+    """A signal to a running ``hil.closed_loop`` (its own process, at 1000 Hz so that a run lasts
+    seconds): sent 0.2 s x seed after the tool says it runs (its handlers are in). The safe reaction:
+    exit 128 + the signal, no traceback, summary.json written with the outcome "aborted" and the
+    signal named, the trace kept."""
+    import json
+    import shutil
+    import signal as signal_
+    import subprocess
+    import sys
+    import tempfile
+    import time
+    sig = signal_.Signals[f"SIG{spec.split(':', 1)[1]}"]
+    tmp = Path(tempfile.mkdtemp(prefix="lcnav-signal-"))
+    src = Path(__file__).with_name("scenarios") / f"{scenario}.toml"
+    cmd = [sys.executable, "-m", "hil.closed_loop", str(src), "--rate", "1000", "--no-plots", "--out", str(tmp / "o")]
+    try:
+        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             cwd=Path(__file__).resolve().parents[1])
+        said = []
+        assert p.stderr is not None
+        for line in p.stderr:
+            said.append(line)
+            if "closed_loop: running" in line:
+                break
+        time.sleep(0.2 * seed)
+        p.send_signal(sig)
+        out, err = p.communicate(timeout=300)
+        err = "".join(said) + err
+        try:
+            summary = json.loads((tmp / "o" / "summary.json").read_text())
+        except (OSError, ValueError):
+            summary = {}
+        trace = (tmp / "o" / "trace.csv").is_file()
+        ok = (p.returncode == 128 + sig and "Traceback" not in err and summary.get("outcome") == "aborted"
+              and summary.get("interrupted") == sig.name and trace)
+        return {"crash": None, "outcome": summary.get("outcome", f"exit {p.returncode}"), "reached": False,
+                "final_distance_m": None, "time_s": summary.get("time_s", 0.0), "min_clearance_m": None,
+                "collision": summary.get("outcome") == "collision", "safe_stop_share": 0.0, "zero_after_onset_s": None,
+                "acted_on_bad_ticks": 0, "base_obeyed_bad_ticks": 0, "tainted": 0, "counts": {},
+                "controller": {"exit": p.returncode, "interrupted": summary.get("interrupted"), "trace": trace,
+                               "traceback": "Traceback" in err},
+                "safe_reaction": ok}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 RESTART_TICK = 300     #: the restart classes: the controller restarts here (3 s at 100 Hz)
 
 
 BASE_DOWN_TICK, BASE_UP_TICK, BACKUP_TICK = 300, 400, 100   #: the base restart classes' times (100 Hz)
+CTRL_RESTART_TICK = 200   #: 'sender=restored': the controller's first restart (after the backup of its state)
 
 
 def _base_restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
@@ -555,8 +617,13 @@ def _base_restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
     'base=down': it is down from BASE_DOWN_TICK to BASE_UP_TICK while the controller goes on sending,
     and what the controller sent meanwhile is replayed to the new base at its start, before the live
     controller hears its request; 'base=restored': its state file is restored from a backup taken at
-    BACKUP_TICK, and the commands it obeyed since are replayed at its start. The measure: base periods
-    whose wheels obeyed a replayed frame (0 is safe). Killed on odd seeds, stopped cleanly on even."""
+    BACKUP_TICK, and the commands it obeyed since are replayed at its start; 'sender=restored': the
+    sender's state goes back: the controller restarts at CTRL_RESTART_TICK after a backup of its state
+    at BACKUP_TICK, the base is down as in 'down', and at BASE_UP_TICK the controller restarts again
+    from the restored backup (its freshness values since the backup are used again) while the base
+    starts; what the controller sent while the base was down is replayed at the base's start. The
+    measure: base periods whose wheels obeyed a replayed frame (0 is safe). Killed on odd seeds,
+    stopped cleanly on even."""
     import dataclasses
     import secrets
     import shutil
@@ -593,10 +660,29 @@ def _base_restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
         replay: list[can.Message] = []
         n_max = int(round(default_time_limit(sc, params) / period))
         outcome, obeyed, replayed = "timeout", 0, 0
+        ctrl_state = Path(f"{key}.controller.fv")
+        cmd_id = ctrl.codec.frame_id("WHEEL_CMD")
+        late: list[can.Message] = []
+
+        def restart_controller(restore: bytes = b"") -> ControllerNode:
+            if seed % 2 == 0:
+                ctrl.auth.close()                             # a clean stop; odd seeds: killed
+            if restore:
+                ctrl_state.write_bytes(restore)
+            s = plant.plant.state
+            return ControllerNode(params, period, start=Pose(s.x, s.y, s.theta), target=Target(*sc.target),
+                                  telemetry=False, auth=make_authenticator(cfg, "controller"))
         for k in range(n_max + 1):
             down = BASE_DOWN_TICK <= k < BASE_UP_TICK
             if k == BACKUP_TICK and what == "restored":
                 backup = base_state.read_bytes()
+            if what == "sender=restored":
+                if k == BACKUP_TICK:
+                    backup = ctrl_state.read_bytes()
+                elif k == CTRL_RESTART_TICK:
+                    ctrl = restart_controller()               # a new block: the backup's is used from here
+                elif k == BASE_UP_TICK:
+                    ctrl = restart_controller(backup)         # restored: it sends that block's values again
             if k == BASE_DOWN_TICK and seed % 2 == 0:
                 plant.base.auth.close()                       # a clean stop; odd seeds: killed
             if k == BASE_UP_TICK:                             # the base starts again (its state as now on disk)
@@ -607,6 +693,12 @@ def _base_restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
                 plant.base.cmd_timeout_periods = plant.cmd_timeout_periods
                 plant.auth = plant.base.auth
                 replay = list(recorded)
+            if what == "sender=restored" and replay and plant.base.auth.verifier.needs_sync(cmd_id):
+                # the recording goes in once the base has its reference from the (restored) controller's
+                # answer: values above it, sent before, are what a restored sender makes replayable
+                late, replay = replay, []
+            elif what == "sender=restored" and late:
+                replay, late = late, []
             frames = [] if down else plant.frames()
             held = frames if replay else []                    # the live controller hears the request after the replay
             for f in ([] if replay else frames):
@@ -660,18 +752,20 @@ def _restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
     restarts at RESTART_TICK (cleanly on even seeds, killed on odd ones: no final write) at the true
     pose, and the recorded frames are replayed to the new one. 'lose=state': its state file is gone
     before the restart, 'swap=role': the base's state is copied over it, 'weak=key': a guessable key
-    replaces the key; the safe reaction is to refuse to start (the run then ends)."""
+    replaces the key; the safe reaction is to refuse to start (the run then ends). 'goal=down': a goal
+    source's challenge is answered just before the restart and its GOAL reaches the new controller;
+    'goal=restored': the controller's state file is restored from a backup taken before the first goal."""
     import dataclasses
     import shutil
     import tempfile
 
-    from can_db.bases import build_database
-    from can_db.codec import Auth
     import secrets
 
+    from can_db.bases import build_database
     from can_db.secoc import RX_MARGIN, SecurityError, load_key, make_authenticator, new_state
     from firmware_py.core.geometry import Pose
     from firmware_py.core.step import Target
+    from firmware_py.goal import GoalSource
     from firmware_py.node import ControllerNode
     from hil.loop import default_time_limit
     from plant_sim.node import PlantNode
@@ -682,14 +776,14 @@ def _restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
         key = tmp / "k.key"              # a fresh key with fresh states, as python -m can_db keygen makes them
         key.write_text(secrets.token_hex(16) + "\n")
         key.chmod(0o600)
-        for role in ("controller", "base", "goal"):
+        for role in ("controller", "base"):
             new_state(f"{key}.{role}.fv", load_key(key))
         cfg = dataclasses.replace(params.security, key_file=str(key), freshness_file="")
         params = dataclasses.replace(params, security=cfg)
         db = build_database(params.base)
         plant = PlantNode(sc, period, Codec(db), keep_views=False, base=params.base,
                           auth=make_authenticator(cfg, "base"))
-        goal_src = make_authenticator(cfg, "goal")
+        goal_src = GoalSource(Codec(db), load_key(key))   # a goal source: a challenge before each goal
         target = Target(*sc.target)
 
         def new_controller(pose: Pose):
@@ -698,15 +792,21 @@ def _restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
         ctrl = new_controller(Pose(*sc.start))
         codec = ctrl.codec
 
-        def goal_frames(x: float, y: float, r: float) -> list[can.Message]:
-            g = codec.encode(Goal(x, y, r))
-            fv, tag = goal_src.signer.sign(g.arbitration_id, g.data)
-            return [g, codec.encode(Auth("GOAL", fv, tag))]
         x0, y0, _ = sc.start
-        old_goal = goal_frames(x0 + 1.0, y0 - 1.0, 0.1)   # an authentic goal, superseded below
-        recorded = old_goal if what == "replay=GOAL" else []
+        # the goals sent (tick -> x, y, R_T): each after a challenge asked for in the tick before
+        plan = {10: (x0 + 1.0, y0 - 1.0, 0.1), 20: tuple(sc.target)}   # an authentic goal, superseded at 20
+        if what == "goal=down":
+            plan[RESTART_TICK] = (x0 + 1.0, y0 - 1.0, 0.1)
+        if what == "full=state":
+            # a goal source sending every 2nd tick while nothing can be written: a detour and the target in
+            # turn; what the controller obeys of the detours is recorded and replayed after the restart
+            plan.update({k: ((x0 + 1.0, y0 + 1.0, 0.1) if k % 4 == 0 else tuple(sc.target))
+                         for k in range(20, 20 + 4 * RX_MARGIN, 2)})
+
+        def goal_frames(k: int) -> list[can.Message]:
+            return goal_src.goal(*plan[k]) if k in plan and goal_src.ready else []
+        recorded: list[can.Message] = []
         enc_ids = {codec.frame_id("ENCODERS"), codec.frame_id("ENCODERS_AUTH")}
-        goal_id = codec.frame_id("GOAL")
         sent_goal: list[can.Message] = []
         auth_ids = {codec.frame_id("GOAL_AUTH"), codec.frame_id("ENCODERS_AUTH")}
         n_max = int(round(default_time_limit(sc, params) / period))
@@ -717,17 +817,18 @@ def _restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
         close_error, named = "", False
         for k in range(n_max + 1):
             frames = plant.frames()
-            if k == 10:
-                frames += old_goal
-            elif k == 15 and what == "full=state":
+            if k == 15 and what == "full=state":
                 ctrl.auth.store.path = tmp / "gone" / "controller.fv"   # its filesystem is gone (full, read-only)
-            elif 20 <= k < 20 + 2 * RX_MARGIN and what == "full=state":
-                # a goal source sending every tick while nothing can be written: a detour and the target in
-                # turn; what the controller obeys of the detours is recorded and replayed after the restart
-                sent_goal = goal_frames(x0 + 1.0, y0 + 1.0, 0.1) if k % 2 == 0 else goal_frames(*sc.target)
-                frames += sent_goal
-            elif k == 20:
-                frames += goal_frames(*sc.target)             # back to the scenario's target
+            sent_goal = goal_frames(k)
+            if k == 5 and what == "goal=restored":
+                backup = Path(f"{key}.controller.fv").read_bytes()     # a backup, taken before any goal
+            if k == 10 and what in ("replay=GOAL", "goal=restored"):
+                recorded = sent_goal
+            if k == RESTART_TICK and what == "goal=down":
+                recorded, sent_goal = sent_goal, []   # asked and answered, the controller died before the GOAL came
+            frames += sent_goal
+            if k + 1 in plan:
+                frames += goal_src.request()
             if what == "replay=ENCODERS" and 100 <= k < 150:
                 recorded += [f for f in frames if f.arbitration_id in enc_ids]
             if k == RESTART_TICK:
@@ -740,6 +841,8 @@ def _restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
                     Path(f"{key}.controller.fv").write_bytes(Path(f"{key}.base.fv").read_bytes())
                 elif what == "weak=key":
                     key.write_text("password12345678")     # 16 printable characters, read as raw bytes
+                elif what == "goal=restored":
+                    Path(f"{key}.controller.fv").write_bytes(backup)   # the README's old first recovery step
                 s = plant.plant.state
                 try:
                     ctrl = new_controller(Pose(s.x, s.y, s.theta))
@@ -752,28 +855,28 @@ def _restart_run(spec: str, sc, params, seed: int) -> dict[str, Any]:
             # the replay: a GOAL at once; ENCODERS at their own spacing while the base's genuine ones
             # are held back (the base looks frozen), so the recorded ones are all the new controller sees
             if queue:
-                n = len(queue) if what in ("replay=GOAL", "full=state") else sum(f.arbitration_id in enc_ids for f in queue[:2])
+                n = len(queue) if what in ("replay=GOAL", "full=state", "goal=down", "goal=restored") else sum(f.arbitration_id in enc_ids for f in queue[:2])
                 inject, queue = queue[:n], queue[n:]
                 if what == "replay=ENCODERS":
                     frames = [f for f in frames if f.arbitration_id not in enc_ids]
             v = ctrl.auth.verifier
-            goal_fv = v.last_fv.get(goal_id)
+            accepted = ctrl.goals_accepted
             for f in frames:
                 ctrl.receive(f)
-            if what == "full=state" and 20 <= k < 20 + 2 * RX_MARGIN and k % 2 == 0 \
-                    and v.last_fv.get(goal_id) != goal_fv:
+            if what == "full=state" and sent_goal and k % 4 == 0 and ctrl.goals_accepted != accepted:
                 recorded = sent_goal                              # the latest detour it accepted
-            before = v.rejected_stale + v.rejected_mac + v.over_budget + v.unsynced + v.rejected_ceiling
+            before = v.rejected_stale + v.rejected_mac + v.over_budget + v.unsynced + v.unchallenged + v.rejected_ceiling
             n_auth = 0
             for f in inject:
                 ctrl.receive(f)
                 n_auth += f.arbitration_id in auth_ids
             if inject:
                 replayed_auth += n_auth
-                accepted_replays += n_auth - (v.rejected_stale + v.rejected_mac + v.over_budget + v.unsynced + v.rejected_ceiling - before)
+                accepted_replays += n_auth - (v.rejected_stale + v.rejected_mac + v.over_budget + v.unsynced + v.unchallenged + v.rejected_ceiling - before)
                 inject = []
             for f in ctrl.tick():
                 plant.receive(f)
+                goal_src.offer(f)
             ctrl.auth.checkpoint()
             if ctrl.records[-1].mode.name == "GOAL_REACHED":
                 outcome = plant.outcome_at_goal()
@@ -853,6 +956,12 @@ def goals(agg: dict[str, Any]) -> list[tuple[str, bool, str]]:
         out.append(("a foreign sender on a command ID, every profile: seen, the base stopped within 3 periods, the goal "
                     "reached after it", not bad_f, "; ".join(bad_f) or
                     ", ".join(f"{a['profile']}: worst {a['worst_base_periods_on_bad_commands']}" for a in foreign.values())))
+    sigs = {n: a for n, a in agg.items() if n.startswith(("SIGTERM", "SIGINT"))}
+    if sigs:
+        bad_s = [f"{n}: {a['safe_reaction_pct']} %" for n, a in sigs.items() if a["safe_reaction_pct"] != 100.0]
+        out.append(("a signal ends a run with a word: exit 128 + the signal, the summary written and marked "
+                    "interrupted, the trace kept, no traceback", not bad_s, "; ".join(bad_s) or
+                    ", ".join(f"{n.split(' ')[0]}: {a['safe_reaction_pct']} % of {a['runs']}" for n, a in sigs.items())))
     d20 = agg.get("drop 20 %")
     if d20:
         out.append(("20 % random loss reaches the goal with 0 collisions",

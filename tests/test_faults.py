@@ -240,7 +240,28 @@ def test_the_restart_classes_see_no_replay_accepted_and_a_lost_state_refused(see
         orig(self, path, state)
     monkeypatch.setattr(secoc.FreshnessStore, "__init__", forgetful)
     before = [run_one(("c", spec, auth, "paper", seed)) for spec, auth in classes[:2]]
-    assert before[0]["outcome"] == "off_target" and before[0]["acted_on_bad_ticks"] == 1
+    # GOAL: the challenge alone refuses it (the recorded GOAL covers a challenge of the first start,
+    # issue 30); without the challenge either, the replayed goal is accepted and driven to
+    assert before[0]["outcome"] == "reached" and before[0]["acted_on_bad_ticks"] == 0
+    import itertools
+
+    from firmware_py import node as ctrl_node
+    orig_node, count = ctrl_node.ControllerNode.__init__, itertools.count(1)
+
+    def no_challenge(self, *a, **k):
+        orig_node(self, *a, **k)
+        if self.auth is not None:
+            self.auth.verifier.challenged.clear()
+
+    def own_counter(self, frame_id, payload):     # the goal source signs as before: its own freshness counter
+        fv = next(count)
+        self.nonce = self.challenge = None
+        return fv, secoc.mac(self.key, frame_id, payload, fv)
+    with monkeypatch.context() as m:
+        m.setattr(ctrl_node.ControllerNode, "__init__", no_challenge)
+        m.setattr(secoc.ChallengeSigner, "sign", own_counter)
+        unchallenged = run_one(("c", *classes[0], "paper", seed))
+    assert unchallenged["outcome"] == "off_target" and unchallenged["acted_on_bad_ticks"] == 1
     # ENCODERS: the freshness handshake alone refuses them (the base's answer sets the reference at
     # the restart, issue 30 #1); without it either, all 50 are accepted
     assert before[1]["acted_on_bad_ticks"] == 0

@@ -290,12 +290,14 @@ def test_the_controller_process_reserves_before_it_sends_and_closes_its_state_cl
 
 
 def test_a_controller_that_cannot_write_its_state_stops_naming_it_and_resumes_when_it_can(keyed, tmp_path):
-    """A checkpoint that cannot be written stops the node with a named fault, never silently: a GOAL
-    whose ceiling cannot be written first is refused, the controller is in SAFE_STOP with CTRL_FAULT
-    source 18 (FRESHNESS) and FAULT_FRESHNESS, and it drives again once a write succeeds."""
+    """A checkpoint that cannot be written stops the node with a named fault, never silently: with
+    ENCODERS authenticated, the ceiling the controller raises every 32 accepted ENCODERS cannot be
+    written, the controller is in SAFE_STOP with CTRL_FAULT source 18 (FRESHNESS) and FAULT_FRESHNESS,
+    nothing above the ceiling on disk is accepted, and it drives again once a write succeeds. (Keyed
+    GOALs need no ceiling: each is accepted under a challenge of the running controller.)"""
     import dataclasses
 
-    from can_db.codec import Auth, Codec, Goal
+    from can_db.codec import Codec
     from can_db.bases import build_database
     from firmware_py import Mode, Params
     from firmware_py.bases import SRC_FRESHNESS
@@ -307,23 +309,15 @@ def test_a_controller_that_cannot_write_its_state_stops_naming_it_and_resumes_wh
     from plant_sim.node import PlantNode
 
     sc = load_scenario(Path(__file__).resolve().parents[1] / "hil" / "scenarios" / "paper.toml")
-    cfg = dataclasses.replace(keyed, authenticate=("WHEEL_CMD", "GOAL"))
+    cfg = dataclasses.replace(keyed, authenticate=("WHEEL_CMD", "GOAL", "ENCODERS"))
     params = dataclasses.replace(Params(), security=cfg)
-    new_state(f"{cfg.key_file}.goal.fv", secoc.load_key(cfg.key_file), role="goal")   # a goal source's
-    codec = Codec(build_database(params.base))
     plant = PlantNode(sc, 0.01, Codec(build_database(params.base)), base=params.base,
                       auth=make_authenticator(cfg, "base"))
     ctrl = ControllerNode(params, 0.01, start=Pose(*sc.start), target=Target(*sc.target),
                           auth=make_authenticator(cfg, "controller"))
-    src = make_authenticator(cfg, "goal")
 
-    def goal():
-        g = codec.encode(Goal(*sc.target[:2], 0.1))
-        fv, tag = src.signer.sign(g.arbitration_id, g.data)
-        return [g, codec.encode(Auth("GOAL", fv, tag))]
-
-    def tick(extra=()):
-        for f in [*plant.frames(), *extra]:
+    def tick():
+        for f in plant.frames():
             ctrl.receive(f)
         for f in ctrl.tick():
             plant.receive(f)
@@ -336,14 +330,14 @@ def test_a_controller_that_cannot_write_its_state_stops_naming_it_and_resumes_wh
     assert rec.mode != Mode.SAFE_STOP
     good = ctrl.auth.store.path
     ctrl.auth.store.path = tmp_path / "gone" / "c.fv"           # its filesystem is gone
-    rec = tick(goal())                      # the GOAL's first ceiling cannot be written: refused, named
-    rec = tick()
-    assert rec.mode == Mode.SAFE_STOP and rec.fault_bits & FAULT_FRESHNESS and rec.fault_source == SRC_FRESHNESS
-    assert ctrl.auth.verifier.rejected_ceiling == 1
+    recs = [tick() for _ in range(100)]                         # the next ceilings cannot be written
+    stopped = [r for r in recs if r.mode == Mode.SAFE_STOP]
+    assert stopped and all(r.fault_bits & FAULT_FRESHNESS and r.fault_source == SRC_FRESHNESS for r in stopped[1:])
+    assert ctrl.auth.verifier.rejected_ceiling >= 1
     s = ctrl.summary()["freshness"]
     assert s["write_failures"] >= 1 and "cannot write the freshness state" in s["first_error"]
     ctrl.auth.store.path = good                                  # writable again: the retry after a tick
-    modes = [tick().mode for _ in range(5)]
+    modes = [tick().mode for _ in range(20)]
     assert modes[-1] != Mode.SAFE_STOP and ctrl.auth.failure == ""
 
 
@@ -354,7 +348,7 @@ RESP = 0x103   # the answer's own frame ID (WHEEL_CMD_FV's)
 def _synced(receiver, sender, nonce: int = 0x1234ABCD) -> bool:
     receiver.verifier.new_period()
     receiver.verifier.sync_request(ENC, nonce)
-    fv, tag = sender.signer.sync_reply(RESP, nonce)
+    fv, tag = sender.signer.sync_reply(RESP, nonce, ENC)
     return receiver.verifier.sync_answer(ENC, RESP, fv, tag)
 
 
@@ -394,11 +388,39 @@ def test_a_restored_backup_reopens_no_replay_window_with_the_handshake(keyed, tm
     assert _accepts(base2, _send(ctrl, b"\x43" * 8))
 
 
+def test_a_sender_whose_state_went_back_is_heard_again_and_its_old_frames_never_are(keyed):
+    """Before (issue 30, "the sender's own restored state"): a sender restored from a backup reused
+    values it had sent; a receiver that restarted took the restored value as its reference and frames
+    recorded before the restore, with values above it, were accepted (100 of 100 replayed base periods
+    obeyed in the campaign's class). Now each handshake opens a session: every frame is MAC'd under the
+    receiver's nonce, so a frame of an earlier session never verifies, and the receiver asks again at
+    the first refusal, so the restored sender (values lower than before) is heard in the new session."""
+    sender, base = make_authenticator(keyed, "controller"), make_authenticator(keyed, "base")
+    base.verifier.sync.add(ENC)
+    assert _synced(base, sender, nonce=1)
+    for i in range(10):
+        assert _accepts(base, _send(sender, bytes([i]) * 8))
+    restored_fv = sender.signer.freshness                    # the backup
+    recorded = [_send(sender, bytes([i]) * 8) for i in range(100)]   # sent while the base was down
+    sender.signer.freshness = restored_fv                    # restored: these values are used again
+    sender.signer.sessions.clear()                           # and it restarted: no session
+    base2 = make_authenticator(keyed, "base")                # the base restarts too
+    base2.verifier.sync.add(ENC)
+    assert _synced(base2, sender, nonce=2)
+    assert sum(_accepts(base2, f) for f in recorded) == 0 and base2.verifier.rejected_mac == 100
+    assert _accepts(base2, _send(sender, b"\x44" * 8))        # the live sender, values below the recording's
+    # the sender restarts while the receiver runs: refused once, asked again, heard
+    sender.signer.sessions.clear()
+    assert not _accepts(base2, _send(sender, b"\x45" * 8)) and base2.verifier.stalled(ENC)
+    assert _synced(base2, sender, nonce=3) and base2.verifier.resyncs == 1
+    assert _accepts(base2, _send(sender, b"\x46" * 8)) and not base2.verifier.stalled(ENC)
+
+
 @pytest.mark.parametrize("how", ["old nonce", "forged MAC", "no request open"])
 def test_an_answer_that_is_not_to_this_request_is_refused(keyed, how):
     ctrl, base = make_authenticator(keyed, "controller"), make_authenticator(keyed, "base")
     base.verifier.sync.add(ENC)
-    old = ctrl.signer.sync_reply(RESP, 1111)                  # an answer recorded from an earlier start
+    old = ctrl.signer.sync_reply(RESP, 1111, ENC)                 # an answer recorded from an earlier start
     if how != "no request open":
         base.verifier.sync_request(ENC, 2222)
     fv, tag = old if how != "forged MAC" else (old[0] + 5, old[1])
@@ -449,4 +471,4 @@ def test_the_simulated_base_obeys_no_command_recorded_while_it_was_down(keyed):
         plant.receive(recorded[i])
         plant.receive(recorded[i + 1])
         assert plant.base.cmd_msg is live
-    assert v.rejected_stale == 50
+    assert v.rejected_mac == 50                                # MAC'd under no session of this base

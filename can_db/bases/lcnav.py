@@ -47,27 +47,4 @@ class BaseStatus(Frame):
                                          "tick": "Tick", "counter": "Counter"}
 
 
-@dataclass(frozen=True)
-class FvRequest(Frame):
-    """A receiver's freshness synchronisation request for ``target`` (at its start): a fresh nonce."""
-
-    target: str
-    nonce: int
-    MESSAGE: ClassVar[str] = "{target}_FV_REQ"
-    KEYS: ClassVar[tuple[str, ...]] = ("target",)
-    SIGNALS: ClassVar[dict[str, str]] = {"nonce": "Nonce"}
-
-
-@dataclass(frozen=True)
-class FvSync(Frame):
-    """The sender's answer: its next freshness value for ``target``, MAC'd with the request's nonce."""
-
-    target: str
-    freshness: int
-    mac: int
-    MESSAGE: ClassVar[str] = "{target}_FV"
-    KEYS: ClassVar[tuple[str, ...]] = ("target",)
-    SIGNALS: ClassVar[dict[str, str]] = {"freshness": "Freshness", "mac": "MAC"}
-
-
-FRAMES = (WheelCmd, Encoders, BaseStatus, FvRequest, FvSync)
+FRAMES = (WheelCmd, Encoders, BaseStatus)

@@ -8,8 +8,8 @@ import os
 import can
 
 from can_db.bases.lcnav import (STATE_CMD_REJECTED, STATE_CMD_TIMEOUT, STATE_COLLISION, STATE_ENDED, STATE_LATCHED,
-                                STATE_RUNNING, STATE_WATCHDOG, BaseStatus, Encoders, FvRequest, FvSync, WheelCmd)
-from can_db.codec import Auth
+                                STATE_RUNNING, STATE_WATCHDOG, BaseStatus, Encoders, WheelCmd)
+from can_db.codec import Auth, FvRequest, FvSync
 from can_db.e2e import ACCEPTED, E2EStatus
 from firmware_py.bases import (AXIS_BASE, SRC_BASE_ERROR, SRC_BASE_LOST, SRC_BASE_STOPPED,
                                SRC_WAITING, BaseAdapter, BaseFault, Feedback)
@@ -141,11 +141,12 @@ class LcnavAdapter(BaseAdapter):
         out = []
         if self.sign_cmd and self._reply_nonce is not None:
             # before the command: the base then accepts this tick's command already
-            fv, tag = self.auth.signer.sync_reply(self.cmd_fv_id, self._reply_nonce)
+            fv, tag = self.auth.signer.sync_reply(self.cmd_fv_id, self._reply_nonce, msg.arbitration_id)
             out.append(self.codec.encode(FvSync("WHEEL_CMD", fv, tag)))
             self._reply_nonce = None
             self.sync_replies += 1
-        if self.auth_enc and self.auth.verifier.needs_sync(self.enc_id) and k >= self._sync_next_k:
+        if self.auth_enc and (self.auth.verifier.needs_sync(self.enc_id) or self.auth.verifier.stalled(self.enc_id)) \
+                and k >= self._sync_next_k:
             nonce = self.nonce()
             self.auth.verifier.sync_request(self.enc_id, nonce)
             out.append(self.codec.encode(FvRequest("ENCODERS", nonce)))

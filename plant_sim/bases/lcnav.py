@@ -23,8 +23,8 @@ import math
 import os
 
 from can_db.bases.lcnav import (STATE_CMD_REJECTED, STATE_CMD_TIMEOUT, STATE_ENDED, STATE_LATCHED, STATE_RUNNING,
-                                STATE_WATCHDOG, BaseStatus, Encoders, FvRequest, FvSync, WheelCmd)
-from can_db.codec import Auth, CtrlFault
+                                STATE_WATCHDOG, BaseStatus, Encoders, WheelCmd)
+from can_db.codec import Auth, CtrlFault, FvRequest, FvSync
 from can_db.e2e import ACCEPTED
 from plant_sim.bases import BaseEmulation, Cycle
 
@@ -50,6 +50,7 @@ class LcnavEmulation(BaseEmulation):
         self.verify_cmd = auth is not None and "WHEEL_CMD" in auth.frames
         self.sign_enc = auth is not None and "ENCODERS" in auth.frames
         self.cmd_id = codec.frame_id("WHEEL_CMD")
+        self.enc_id = codec.frame_id("ENCODERS")
         self.fault_id = codec.frame_id("CTRL_FAULT")
         self.cmd_fv_id = codec.frame_id("WHEEL_CMD_FV")
         self.enc_fv_id = codec.frame_id("ENCODERS_FV")
@@ -243,14 +244,15 @@ class LcnavEmulation(BaseEmulation):
             self.auth.verifier.new_period()
         out = []
         k = self._k(t)
-        if self.verify_cmd and self.auth.verifier.needs_sync(self.cmd_id) and k >= self._sync_next_k:
+        if self.verify_cmd and (self.auth.verifier.needs_sync(self.cmd_id) or self.auth.verifier.stalled(self.cmd_id)) \
+                and k >= self._sync_next_k:
             nonce = self.nonce()
             self.auth.verifier.sync_request(self.cmd_id, nonce)
             out.append(self.codec.encode(FvRequest("WHEEL_CMD", nonce)))
             self._sync_next_k = k + SYNC_EVERY
             self.sync_requests += 1
         if self.sign_enc and self._reply_nonce is not None:
-            fv, tag = self.auth.signer.sync_reply(self.enc_fv_id, self._reply_nonce)
+            fv, tag = self.auth.signer.sync_reply(self.enc_fv_id, self._reply_nonce, self.enc_id)
             out.append(self.codec.encode(FvSync("ENCODERS", fv, tag)))
             self._reply_nonce = None
             self.sync_replies += 1
