@@ -137,6 +137,11 @@ def make_summary(scenario: Scenario, params: Params, rate_hz: float, outcome: st
                  mover_gaps: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     last = rows[-1] if rows else None
     final_d = math.hypot(last[1] - scenario.target[0], last[2] - scenario.target[1]) if last else None
+    from hil.failures import classify
+    sup = [r.supervisor for r in records] if records else None
+    if sup is not None:
+        sup = (sup + sup[-1:] * len(rows))[:len(rows)]   # a contact's extra row: the last decision
+    progress = classify(rows, outcome, sup)
     return {
         "scenario": scenario.name,
         "outcome": outcome,
@@ -155,6 +160,11 @@ def make_summary(scenario: Scenario, params: Params, rate_hz: float, outcome: st
         #: and whether the robot was at rest (|v| <= 0.02 m/s: the mover walked into it)
         "collision": collision if outcome == "collision" else None,
         "mover_gaps": mover_gaps or [],
+        #: what kept a run from its target (hil.failures: stall, loop, oscillation, wander; None when it
+        #: reached it or collided) and the longest time still with a goal and no cause, reached or not
+        "failure": progress["failure"],
+        "still_unexplained_s": progress["still_unexplained_s"],
+        "returns": progress["returns"],
         "switches": switches,
     }
 

@@ -1,4 +1,4 @@
-"""Seeded random worlds for campaigns: two families, each world from its seed alone.
+"""Seeded random worlds for campaigns: each family's world from its seed alone.
 
 - ``easy`` (``random_world``): 1-6 circular obstacles between a random start and target.
 - ``hard`` (``hard_world``): rooms. 6-12 obstacles (radius 0.1-0.8 m), obstacles on the start-target
@@ -7,6 +7,9 @@
   walls in 30 % and an interior wall segment across the line in 25 %. A world is kept only if a
   grid search finds a path from start to target with at least ``clearance_m`` (2 cm) of physical
   clearance (``solvable``); otherwise the generator draws again from the same seed's stream.
+- ``box``: hard rooms always closed by an arena box (``hard_world(seed, box=True)``, seeds of their
+  own): the hard family's weak point, a sub-family reported on its own.
+- ``crowd``, ``crossing``: people walking (below).
 
 Each world carries its feature tags (``Scenario.tags``) for the campaign's breakdown.
 """
@@ -22,7 +25,7 @@ from plant_sim import Scenario
 from plant_sim.physics import PlantParams
 from plant_sim.world import Mover, Obstacle, Wall, World
 
-FAMILIES = ("easy", "hard", "crowd", "crossing")
+FAMILIES = ("easy", "hard", "box", "crowd", "crossing")
 
 
 def random_world(seed: int, *, arena_m: float = 8.0, n_min: int = 1, n_max: int = 6,
@@ -128,7 +131,7 @@ def _line_point(sx: float, sy: float, tx: float, ty: float, u: float, off: float
     return sx + u * (tx - sx) + off * nx, sy + u * (ty - sy) + off * ny
 
 
-def _draw_hard(rng: random.Random, robot: PlantParams, arena_m: float):
+def _draw_hard(rng: random.Random, robot: PlantParams, arena_m: float, box: bool = False):
     rr = robot.robot_radius_m
     while True:
         sx, sy, tx, ty = (rng.uniform(0.5, arena_m - 0.5) for _ in range(4))
@@ -182,7 +185,7 @@ def _draw_hard(rng: random.Random, robot: PlantParams, arena_m: float):
             obstacles.append(Obstacle(x, y, r))
             if on_line and "on_line" not in tags:
                 tags.append("on_line")
-    if rng.random() < 0.3:   # an arena box
+    if rng.random() < 0.3 or box:   # an arena box (always in the box family; the draw is made either way)
         xs = [sx, tx] + [o.x for o in obstacles]
         ys = [sy, ty] + [o.y for o in obstacles]
         m = rng.uniform(0.6, 1.2)
@@ -203,12 +206,15 @@ def _draw_hard(rng: random.Random, robot: PlantParams, arena_m: float):
 
 
 def hard_world(seed: int, *, arena_m: float = 8.0, clearance_m: float = 0.02,
-               robot: PlantParams | None = None) -> Scenario:
-    """A solvable hard world from ``seed`` alone (see the module docstring)."""
-    rng = random.Random(f"hard-{seed}")
+               robot: PlantParams | None = None, box: bool = False) -> Scenario:
+    """A solvable hard world from ``seed`` alone (see the module docstring). ``box``: the ``box``
+    family, hard rooms always closed by an arena box (the hard family's weak point, issue 31), from
+    their own seeds."""
+    family = "box" if box else "hard"
+    rng = random.Random(f"{family}-{seed}")
     robot = robot or PlantParams()
     for attempt in range(200):
-        start, target, world, tags = _draw_hard(rng, robot, arena_m)
+        start, target, world, tags = _draw_hard(rng, robot, arena_m, box)
         if world.clearance(start[0], start[1], robot.robot_radius_m) < 0.05:
             continue
         if world.clearance(target[0], target[1], robot.robot_radius_m) < clearance_m:
@@ -216,9 +222,9 @@ def hard_world(seed: int, *, arena_m: float = 8.0, clearance_m: float = 0.02,
         if solvable(world, start[:2], target, robot.robot_radius_m, clearance_m):
             if attempt:
                 tags.append("redrawn")
-            return Scenario(name=f"hard-{seed}", start=start, target=target, world=world, robot=robot,
-                            tags=("hard", *tags))
-    raise RuntimeError(f"hard world {seed}: no solvable draw in 200 attempts")
+            return Scenario(name=f"{family}-{seed}", start=start, target=target, world=world, robot=robot,
+                            tags=(family, *tags))
+    raise RuntimeError(f"{family} world {seed}: no solvable draw in 200 attempts")
 
 
 # -- movers: paths that keep out of the static obstacles ----------------------------------------
@@ -637,11 +643,13 @@ def _mover_fits(m: Mover, room: Scenario, movers: list[Mover]) -> bool:
 
 
 def world(family: str, seed: int) -> Scenario:
-    """The world of ``seed`` in ``family`` ('easy', 'hard', 'crowd' or 'crossing')."""
+    """The world of ``seed`` in ``family`` ('easy', 'hard', 'box', 'crowd' or 'crossing')."""
     if family == "crowd":
         return crowd_world(seed)
     if family == "hard":
         return hard_world(seed)
+    if family == "box":
+        return hard_world(seed, box=True)
     if family == "easy":
         return random_world(seed)
     if family == "crossing":

@@ -46,8 +46,9 @@ def test_solvable_sees_a_closed_wall_and_a_too_narrow_gap():
 
 
 def test_world_names_its_families_and_refuses_others():
-    assert FAMILIES == ("easy", "hard", "crowd", "crossing")
+    assert FAMILIES == ("easy", "hard", "box", "crowd", "crossing")
     assert world("easy", 5) == random_world(5) and world("hard", 5) == hard_world(5)
+    assert world("box", 5) == hard_world(5, box=True) and world("box", 5) != hard_world(5)
     with pytest.raises(ValueError, match="unknown world family 'rooms'"):
         world("rooms", 1)
 

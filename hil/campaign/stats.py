@@ -71,9 +71,16 @@ def report(results: list[dict[str, Any]], first: int, count: int, overrides: dic
     jumps = [sw for sw in switches if sw["recovered_in_s"] != 0.0]
     unsat = [sw for sw in jumps if not sw["saturated"] and not sw["superseded"] and not sw.get("setpoint_moved")]
     by_tag: dict[str, Counter] = {}
+    fail_by_tag: dict[str, Counter] = {}
     for r in results:
         for tag in r["tags"]:
             by_tag.setdefault(tag, Counter())[r["outcome"]] += 1
+            if r.get("failure"):
+                fail_by_tag.setdefault(tag, Counter())[r["failure"]] += 1
+    from hil.failures import CLASSES, STALL_S
+    failures = {c: [r["seed"] for r in results if r.get("failure") == c] for c in CLASSES}
+    stalled = sorted(((r.get("still_unexplained_s") or 0.0, r["seed"], r["outcome"]) for r in results
+                      if (r.get("still_unexplained_s") or 0.0) > STALL_S), reverse=True)
     return {
         "count": count,
         "family": family,
@@ -102,6 +109,11 @@ def report(results: list[dict[str, Any]], first: int, count: int, overrides: dic
         "work_units": _work(results),
         "movers": _movers(results),
         "failed_seeds": [(r["seed"], r["outcome"]) for r in results if r["outcome"] != "reached"],
+        #: what kept the timeouts from the target (hil.failures), the seeds of each class, per feature
+        "failures": failures,
+        "failures_by_feature": {k: dict(v) for k, v in sorted(fail_by_tag.items())},
+        #: runs still for more than STALL_S with a goal and no cause (reached or not): (s, seed, outcome)
+        "stalls": [(round(t, 3), seed, o) for t, seed, o in stalled],
         "results": results,
     }
 
@@ -198,11 +210,23 @@ def format_report(rep: dict[str, Any]) -> str:
         for k, b in m["closest_gap_m_by_speed"].items():
             lines.append(f"  closest approach, movers {k} m/s: {b['movers']} movers, least {b['min']} m, 10 % under "
                          f"{b['p10']} m, median {b['median']} m")
-    if rep.get("family") in ("hard", "crowd"):
+    fails = rep.get("failures")
+    if fails is not None and any(fails.values()):
+        lines.append("  timeouts by class (from the trace, hil.failures): "
+                     + "; ".join(f"{c} {len(seeds)}" + (f" {seeds[:12]}" if seeds else "") for c, seeds in fails.items()))
+    if rep.get("stalls") is not None:
+        st = rep["stalls"]
+        lines.append(f"  still > 5 s with a goal and no cause (yield, fault): {len(st)} runs"
+                     + (f" ({sum(1 for x in st if x[2] == 'reached')} reached), longest {st[0][0]} s (seed {st[0][1]})"
+                        if st else ""))
+    if rep.get("family") in ("hard", "box", "crowd"):
+        fbf = rep.get("failures_by_feature") or {}
         for tag, c in rep["by_feature"].items():
             n = sum(c.values())
+            f = fbf.get(tag) or {}
             lines.append(f"  {tag:12s} {n:5d} worlds: reached {c.get('reached', 0)} ({100 * c.get('reached', 0) / n:.1f} %), "
-                         f"collisions {c.get('collision', 0)}, timeouts {c.get('timeout', 0)}")
+                         f"collisions {c.get('collision', 0)}, timeouts {c.get('timeout', 0)}"
+                         + (" (" + ", ".join(f"{k} {v}" for k, v in sorted(f.items())) + ")" if f else ""))
     if rep["failed_seeds"]:
         lines.append(f"  failed seeds: {rep['failed_seeds']}")
     return "\n".join(lines)
