@@ -71,14 +71,18 @@ class Histogram:
 
 
 class GcMonitor:
-    """Counts the garbage collector's runs per generation and their pauses (via ``gc.callbacks``):
-    a collection inside a tick is a pause the control step did not cause, and at 1 kHz a long one
-    is an overrun. Diagnostic only; ``close()`` removes the callback."""
+    """Counts the garbage collector's runs per generation and their pauses (via ``gc.callbacks``),
+    and those that ran inside a tick (the loop sets ``in_tick`` around a tick's work): a collection
+    there is a pause the control step did not cause, and at 1 kHz a long one is an overrun.
+    Diagnostic only; ``close()`` removes the callback."""
 
     def __init__(self, clock: Callable[[], float] = time.perf_counter):
         self.clock = clock
         self.count = [0, 0, 0]
+        self.in_tick_count = 0
+        self.in_tick = False
         self.pauses = Histogram()
+        self.last_pause_s = [0.0, 0.0, 0.0]   #: each generation's latest pause (IdleCollector's estimate)
         self._t0 = 0.0
         gc.callbacks.append(self._cb)
 
@@ -86,15 +90,95 @@ class GcMonitor:
         if phase == "start":
             self._t0 = self.clock()
         else:
-            self.count[min(2, info.get("generation", 0))] += 1
-            self.pauses.add(self.clock() - self._t0)
+            g = min(2, info.get("generation", 0))
+            self.count[g] += 1
+            dt = self.clock() - self._t0
+            self.pauses.add(dt)
+            self.last_pause_s[g] = dt
+            if self.in_tick:
+                self.in_tick_count += 1
 
     def close(self) -> None:
         if self._cb in gc.callbacks:
             gc.callbacks.remove(self._cb)
 
     def summary(self) -> dict:
-        return {"collections_by_generation": list(self.count), "pause": self.pauses.summary()}
+        return {"collections_by_generation": list(self.count), "collections_in_tick": self.in_tick_count,
+                "pause": self.pauses.summary()}
+
+
+class IdleCollector:
+    """The garbage collector moved out of the ticks, into the idle part of the period.
+
+    While the loop runs, automatic collection is off (``gc.disable``; what was alive at the start is
+    frozen out of every later collection, ``gc.freeze``). After each tick's work, ``idle(left_s)``
+    collects what CPython's own schedule would have collected by then (its thresholds: generation 0
+    after ``threshold0`` net new containers, the oldest generation whose count is over its
+    threshold), if that generation's last pause fits in half the time left before the next tick;
+    else a younger one that fits; else it waits for a later period. Never more than
+    ``force_factor`` x ``threshold0`` containers wait: then generation 0 runs whatever the time
+    (``forced``), so memory stays bounded on a loop with no idle time at all. Counting only; the
+    step is untouched. ``clock`` is injectable (tests).
+    """
+
+    def __init__(self, monitor: GcMonitor | None = None, force_factor: int = 10,
+                 counts: Callable[[], tuple[int, int, int]] = gc.get_count,
+                 thresholds: Callable[[], tuple[int, ...]] = gc.get_threshold,
+                 collect: Callable[[int], object] = gc.collect):
+        self.monitor = monitor
+        self.force_factor = force_factor
+        self._counts, self._thresholds, self._collect = counts, thresholds, collect
+        self.runs = [0, 0, 0]       #: collections run in idle time, by generation
+        self.deferred = 0           #: periods in which a due collection did not fit and waited
+        self.forced = 0             #: generation-0 runs that did not fit but could wait no longer
+        self._was_enabled = False
+        self._frozen = False
+
+    def start(self, freeze: bool = True) -> None:
+        self._was_enabled = gc.isenabled()
+        gc.disable()
+        if freeze and gc.get_freeze_count() == 0:   # (--rt froze at start-up already)
+            gc.collect()
+            gc.freeze()
+            self._frozen = True
+
+    def stop(self) -> None:
+        """Automatic collection as it was (and what ``start`` froze collectable again: a loop run
+        inside a longer process, as in the tests, leaves the process as it found it)."""
+        if self._frozen:
+            gc.unfreeze()
+            self._frozen = False
+        if self._was_enabled:
+            gc.enable()
+
+    def due(self) -> int:
+        """The generation CPython would collect now (-1: none)."""
+        c, th = self._counts(), self._thresholds()
+        if c[0] <= th[0]:
+            return -1
+        return max(g for g in range(3) if g == 0 or (th[g] and c[g] > th[g]))
+
+    def idle(self, left_s: float) -> int:
+        """Collect in the ``left_s`` seconds before the next tick; the generation run, or -1."""
+        gen = self.due()
+        if gen < 0:
+            return -1
+        pauses = self.monitor.last_pause_s if self.monitor is not None else [0.0, 0.0, 0.0]
+        for g in range(gen, -1, -1):
+            if pauses[g] <= 0.5 * left_s:
+                self._collect(g)
+                self.runs[g] += 1
+                return g
+        if self._counts()[0] > self.force_factor * self._thresholds()[0]:
+            self._collect(0)
+            self.runs[0] += 1
+            self.forced += 1
+            return 0
+        self.deferred += 1
+        return -1
+
+    def summary(self) -> dict:
+        return {"idle_collections_by_generation": list(self.runs), "deferred": self.deferred, "forced": self.forced}
 
 
 class Scheduler:
@@ -117,6 +201,10 @@ class Scheduler:
         self.overruns = 0
         self.skipped = 0
         self.lateness = Histogram()   #: wake-up time minus deadline, like cyclictest's latency
+
+    def time_left(self) -> float:
+        """Seconds to the next deadline (the idle part of the period; negative when late)."""
+        return self.next - self.clock()
 
     def wait(self) -> bool:
         """Sleep to the next deadline. True when the tick just finished ran past it (an overrun).
@@ -203,6 +291,10 @@ class FeedbackTrigger:
         self._last = self.t0 = clock()
         self.index = 0               #: the period of the tick about to run, on the clock from ``t0``
 
+    def time_left(self) -> float:
+        """Seconds to the next feedback expected (one period after the last); negative when late."""
+        return self._last + self.period_s - self.clock()
+
     def wait(self) -> bool:
         deadline = self._last + 1.5 * self.period_s
         recv, receive, ids = self.link.recv, self.node.receive, self.trigger_ids
@@ -248,6 +340,7 @@ class LoopStats:
     #: sent, the reports encoded) / the report frames sent; and the core step alone (within tick)
     phases: dict[str, Histogram] | None = None
     gc: GcMonitor | None = None
+    collector: IdleCollector | None = None
     arrivals: ArrivalClock | None = None
 
     def add_exec(self, dt: float) -> None:
@@ -266,7 +359,7 @@ class LoopStats:
                 "lateness": self.lateness.summary() if self.lateness else None,
                 "phases": {k: h.summary() for k, h in self.phases.items()} if self.phases else None,
                 "timestamps_unusable": self.arrivals.unusable if self.arrivals else None,
-                "gc": self.gc.summary() if self.gc else None}
+                "gc": {**self.gc.summary(), **(self.collector.summary() if self.collector else {})} if self.gc else None}
 
 
 class RecordWriter:
@@ -380,9 +473,12 @@ def run_realtime(link: BusLink, node: ControllerNode, stop: threading.Event, rec
     stats.phases = {"drain": Histogram(), "tick": Histogram(), "send": Histogram(), "step": Histogram()}
     node.clock, node.step_hist = time.perf_counter, stats.phases["step"]   # the core step alone, inside "tick"
     stats.gc = GcMonitor()
+    stats.collector = IdleCollector(stats.gc)
+    stats.collector.start()
     try:
         _realtime_loop(link, node, stop, rec, max_ticks, sched, stats, on_tick)
     finally:
+        stats.collector.stop()
         stats.gc.close()
     stats.overruns, stats.skipped, stats.lateness = sched.overruns, sched.skipped, sched.lateness
     stats.watchdog_ticks = getattr(sched, "watchdog_ticks", 0)
@@ -412,7 +508,10 @@ def _realtime_loop(link: BusLink, node: ControllerNode, stop: threading.Event, r
     def emit(msgs: list[can.Message]) -> None:
         full_before_cmd[0] = link.stats.tx_full
         _send(link, msgs, stats)
+    monitor, collector = stats.gc, stats.collector
     while not stop.is_set() and (max_ticks is None or stats.ticks < max_ticks):
+        if monitor is not None:
+            monitor.in_tick = True
         t0 = perf()
         k_next = sched.index
         node.begin(k_next)   # the period clock: deadlines that got no tick are time that passed
@@ -436,6 +535,10 @@ def _realtime_loop(link: BusLink, node: ControllerNode, stop: threading.Event, r
             log.warning(node.notices.popleft())
         if on_tick:
             on_tick()
+        if monitor is not None:
+            monitor.in_tick = False
+        if collector is not None:
+            collector.idle(sched.time_left())   # the period's idle part, not inside the next tick
         overrun = sched.wait()
 
 

@@ -2,14 +2,17 @@
 
 ``step``: the in-process closed loop (the controller and plant nodes, no bus) over a fixed set of
 worlds at each rate, run ``--repeat`` times; every tick's core step is timed and the minimum over
-the repeats kept (load only adds), beside its work units (``firmware_py.core.work``). Per world and
-over all: step p50 / p99 / max, work p99 / max, and the loop's real-time factor. The paper scenario
-is always added: its step median and p99 are goals of their own.
+the repeats kept (load only adds), beside its work units (``firmware_py.core.work``) and the objects
+it leaves allocated (``hil.counts``). Per world and over all: step p50 / p99 / max, work p99 / max,
+objects, and the loop's real-time factor. The paper scenario is always added: its step median and
+p99 are goals of their own; ``--instructions`` adds its instructions and objects created per tick
+under callgrind (step and loop).
 
 ``realtime``: realtime SIL (``hil.sil``: the controller and the plant as processes on a bus) of the
 same worlds at each rate, optionally with ``--load N`` spinning processes beside it (both cores
 busy); per world: overruns and skipped deadlines, the core step's p50 / p99 / max as the running
-controller timed it, work units, feedback rejected as implausible, SAFE_STOP ticks by cause, and the
+controller timed it, work units, feedback rejected as implausible, garbage collections inside a
+tick and in the idle part of the period, SAFE_STOP ticks by cause, and the
 outcome against the same world's lockstep outcome. A SAFE_STOP between the start-up (waiting for
 the base) and the end of the run has no explanation here (nothing is injected): ``--check`` exits 1
 on any, and on a world lockstep reaches that real time does not.
@@ -35,6 +38,7 @@ from typing import Any
 
 from can_db import cliargs
 from can_db.files import CutMessage
+from hil.counts import summarize_objects
 
 PAPER = "hil/scenarios/paper.toml"
 DEFAULT_WORLDS = "hard:10000-10019"
@@ -110,21 +114,28 @@ def _q(v: list[float], q: float) -> float | None:
 
 # -- step: the in-process loop ------------------------------------------------------------------
 
-def _timed_run(source: str, rate: float) -> tuple[list[float], list[int], str, float, float]:
-    """One in-process run: (step seconds per tick, work units per tick, outcome, loop wall s, simulated s)."""
+def _timed_run(source: str, rate: float) -> tuple[list[float], list[int], str, float, float, list[int], list[int]]:
+    """One in-process run: (step seconds per tick, work units per tick, outcome, loop wall s, simulated
+    s, pymalloc blocks and GC containers each step left allocated at its return)."""
     import firmware_py.node as node_mod
     from hil.loop import controller_params, run_closed_loop
     from hil.worlds import load_source
     sc = load_source(source)
     params = controller_params(sc)
     times: list[float] = []
+    blocks: list[int] = []
+    containers: list[int] = []
     real = node_mod.step
     perf = time.perf_counter
+    allocated, count = sys.getallocatedblocks, gc.get_count
 
     def timed(*a):
+        b0, g0 = allocated(), count()[0]
         t = perf()
         r = real(*a)
         times.append(perf() - t)
+        blocks.append(allocated() - b0)
+        containers.append(count()[0] - g0)
         return r
     node_mod.step = timed
     # the collector off while timed: this harness keeps every tick's record and trace row, which the
@@ -140,7 +151,7 @@ def _timed_run(source: str, rate: float) -> tuple[list[float], list[int], str, f
         node_mod.step = real
         gc.enable()
     work = [sum(r.work) for r in run.records]
-    return times, work, run.outcome, wall, len(run.records) / rate
+    return times, work, run.outcome, wall, len(run.records) / rate, blocks, containers
 
 
 def _step_world(args: tuple[str, float, int]) -> dict[str, Any]:
@@ -149,8 +160,10 @@ def _step_world(args: tuple[str, float, int]) -> dict[str, Any]:
     walls = []
     work: list[int] = []
     outcome, sim = "", 0.0
+    blocks: list[int] = []
+    containers: list[int] = []
     for _ in range(repeat):
-        times, work, outcome, wall, sim = _timed_run(source, rate)
+        times, work, outcome, wall, sim, blocks, containers = _timed_run(source, rate)
         best = times if best is None else [min(a, b) for a, b in zip(best, times)]
         walls.append(wall)
     us = [t * 1e6 for t in best or []]
@@ -158,6 +171,7 @@ def _step_world(args: tuple[str, float, int]) -> dict[str, Any]:
             "step_us": {"p50": _round(_q(us, 0.5)), "p99": _round(_q(us, 0.99)), "max": _round(max(us, default=0.0))},
             "work": {"p99": _q(work, 0.99), "max": max(work, default=0)},
             "loop_real_time_factor": round(sim / min(walls), 1) if walls and min(walls) > 0 else None,
+            "objects": summarize_objects({"blocks": blocks, "containers": containers}),
             "_us": us, "_work": work}
 
 
@@ -165,7 +179,8 @@ def _round(x: float | None) -> float | None:
     return None if x is None else round(x, 1)
 
 
-def bench_step(sources: list[str], rates: list[float], repeat: int, jobs: int) -> dict[str, Any]:
+def bench_step(sources: list[str], rates: list[float], repeat: int, jobs: int,
+               instructions: bool = False) -> dict[str, Any]:
     tasks = [(s, r, repeat) for r in rates for s in sources] + [(PAPER, 100.0, repeat)]
     if jobs > 1:
         with multiprocessing.get_context("spawn").Pool(jobs) as pool:
@@ -185,12 +200,16 @@ def bench_step(sources: list[str], rates: list[float], repeat: int, jobs: int) -
                            "worst_world": worst["world"], "work_max": work_worst["work"]["max"],
                            "work_max_world": work_worst["world"],
                            "work_p99": _q([u for w in ws for u in w["_work"]], 0.99),
+                           "objects_max": {k: max((w["objects"][k]["max"] or 0) for w in ws) for k in ("blocks", "containers")},
                            "loop_real_time_factor_median": _q([w["loop_real_time_factor"] or 0.0 for w in ws], 0.5),
                            "goals": _goals(STEP_GOALS.get(r, {}), {"max_us": max(us, default=0.0),
                                                                     "p99_us": _q(us, 0.99) or 0.0})}
     for w in worlds + [paper]:
         del w["_us"], w["_work"]
     paper_goals = _goals(PAPER_GOALS, {"p50_us": paper["step_us"]["p50"] or 0.0, "p99_us": paper["step_us"]["p99"] or 0.0})
+    if instructions:
+        from hil.counts import callgrind
+        paper["callgrind"] = callgrind(PAPER, 100.0)
     return {"what": "step", "machine": machine(), "core": build(), "repeat": repeat, "by_rate": by_rate,
             "paper": {**paper, "goals": paper_goals}, "worlds": worlds}
 
@@ -262,7 +281,7 @@ def _realtime_world(source: str, rate: float, iface: str, channel: str, out: Pat
             "plant_late_periods": si.get("plant_late_periods"), "plant_stalled_periods": si.get("plant_stalled_periods"),
             "command_gap_ms": command_gap_ms(d / "bus.log", params),
             "bus_log_complete": (si.get("bus_log") or {}).get("complete"), "rt": si.get("rt"),
-            "controller_core": cs.get("core"), "out": str(d)}
+            "gc": cs.get("gc"), "controller_core": cs.get("core"), "out": str(d)}
 
 
 #: the controller's command frames per base profile: the base stops (lcnav, AgileX) or its watchdog
@@ -327,6 +346,9 @@ def bench_realtime(sources: list[str], rates: list[float], iface: str, channel: 
             "totals": {"runs": len(worlds), "overruns": sum(w["overruns"] or 0 for w in worlds),
                        "unexplained_safe_stop_ticks": sum(w["safe_stop"]["unexplained"] for w in worlds),
                        "feedback_implausible": sum(w["feedback_implausible"] or 0 for w in worlds),
+                       "collections_in_tick": sum(((w.get("gc") or {}).get("collections_in_tick") or 0) for w in worlds),
+                       "idle_collections": sum(sum((w.get("gc") or {}).get("idle_collections_by_generation") or [])
+                                               for w in worlds),
                        "reached": sum(w["outcome"] == "reached" for w in worlds),
                        "lockstep_reached": sum(w["lockstep_outcome"] == "reached" for w in worlds),
                        "failed": [f"{w['world']}@{w['rate_hz']:g}" for w in bad]}}
@@ -359,8 +381,25 @@ def markdown(rep: dict[str, Any]) -> str:
         p = rep["paper"]
         goals = "; ".join(f"{k} ≤ {g['goal']:g}: {g['measured']:g} {'met' if g['met'] else 'NOT met'}"
                           for k, g in p["goals"].items())
+        ob = p["objects"]
         lines += ["", f"Paper scenario at 100 Hz: step p50 {p['step_us']['p50']} µs, p99 {p['step_us']['p99']} µs, "
-                      f"max {p['step_us']['max']} µs; loop {p['loop_real_time_factor']}× real time; {goals}.", "",
+                      f"max {p['step_us']['max']} µs; loop {p['loop_real_time_factor']}× real time; {goals}. "
+                      f"Objects a step leaves allocated at its return (pymalloc blocks / GC containers): p50 "
+                      f"{ob['blocks']['p50']} / {ob['containers']['p50']}, max {ob['blocks']['max']} / "
+                      f"{ob['containers']['max']}."]
+        cg = p.get("callgrind")
+        if cg:
+            if not cg.get("available"):
+                lines += ["", f"Instructions: not counted ({cg['why']})."]
+            else:
+                for part in ("step", "loop"):
+                    c = cg[part]
+                    lines += ["", f"Callgrind, paper at 100 Hz, {part} (mean of {c.get('ticks')} ticks): " + (
+                        c["why"] if "why" in c else
+                        f"{c['instructions']:,} instructions, {c['objects_created']} objects created, "
+                        f"{c['gc_containers']} GC containers" +
+                        (f", {c['floats_boxed']} floats boxed" if c.get("floats_boxed") is not None else "") + " a tick.")]
+        lines += ["",
                   "| world | rate | outcome | ticks | step p50 | p99 | max µs | work p99 | work max |", "|---|---|---|---|---|---|---|---|---|"]
         for w in rep["worlds"]:
             lines.append(f"| {w['world']} | {w['rate_hz']:g} | {w['outcome']} | {w['ticks']} | {w['step_us']['p50']} | "
@@ -371,7 +410,9 @@ def markdown(rep: dict[str, Any]) -> str:
                   "beside it, SCHED_FIFO "
                   f"{'on' if rep['rt'] else 'off'}. Runs {t['runs']}: reached {t['reached']} (lockstep "
                   f"{t['lockstep_reached']}), overruns {t['overruns']}, feedback rejected as implausible "
-                  f"{t['feedback_implausible']}, SAFE_STOP ticks with no explanation {t['unexplained_safe_stop_ticks']}; "
+                  f"{t['feedback_implausible']}, garbage collections inside a tick {t['collections_in_tick']} "
+                  f"(in the idle part of the period {t['idle_collections']}), "
+                  f"SAFE_STOP ticks with no explanation {t['unexplained_safe_stop_ticks']}; "
                   f"failed: {', '.join(t['failed']) or 'none'}.", "",
                   "| world | rate | outcome (lockstep) | overruns | skipped | step p50 / p99 / max µs | work max | longest command gap ms | implausible | SAFE_STOP start / during (causes) / after |",
                   "|---|---|---|---|---|---|---|---|---|---|"]
@@ -394,6 +435,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeat", type=cliargs.positive_int, default=3, help="step: runs per world, the minimum kept per tick")
     p.add_argument("--jobs", type=cliargs.positive_int, default=1, help="step: worlds in parallel (1: the timing's "
                                                                         "own CPU; more runs faster but times are noisier)")
+    p.add_argument("--instructions", action="store_true",
+                   help="step: also the paper run's instructions and objects created per tick under valgrind's "
+                        "callgrind (exact; about a minute; says so where valgrind is not installed)")
     p.add_argument("--bus", default="auto", help="realtime: as hil.sil --bus (default auto)")
     p.add_argument("--load", type=cliargs.non_negative_int, default=0, metavar="N",
                    help="realtime: N spinning processes beside each run (2: both cores of this machine busy)")
@@ -418,7 +462,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = a.out or Path("out") / "bench" / a.what
     if a.what == "step":
-        rep = bench_step(sources, rates, a.repeat, a.jobs)
+        rep = bench_step(sources, rates, a.repeat, a.jobs, a.instructions)
     else:
         from can_db.process import realtime_helps
         from hil.sil import VCAN_HELP, in_private_netns, reexec_in_netns, resolve_bus
