@@ -202,6 +202,12 @@ class Scheduler:
         self.skipped = 0
         self.lateness = Histogram()   #: wake-up time minus deadline, like cyclictest's latency
 
+    def rebase(self) -> None:
+        """Deadline 0 is now: the set-up between making the scheduler and the first tick (the
+        collection before the loop) is not a missed deadline. Only before the first tick."""
+        self.t0 = self.clock()
+        self.next = self.t0 + self.period_s
+
     def time_left(self) -> float:
         """Seconds to the next deadline (the idle part of the period; negative when late)."""
         return self.next - self.clock()
@@ -290,6 +296,10 @@ class FeedbackTrigger:
         self.lateness = Histogram()
         self._last = self.t0 = clock()
         self.index = 0               #: the period of the tick about to run, on the clock from ``t0``
+
+    def rebase(self) -> None:
+        """As ``Scheduler.rebase``: the period clock starts now."""
+        self._last = self.t0 = self.clock()
 
     def time_left(self) -> float:
         """Seconds to the next feedback expected (one period after the last); negative when late."""
@@ -475,6 +485,7 @@ def run_realtime(link: BusLink, node: ControllerNode, stop: threading.Event, rec
     stats.gc = GcMonitor()
     stats.collector = IdleCollector(stats.gc)
     stats.collector.start()
+    sched.rebase()
     try:
         _realtime_loop(link, node, stop, rec, max_ticks, sched, stats, on_tick)
     finally:

@@ -115,3 +115,13 @@ def test_without_the_collector_the_same_ticks_collect_inside():
         if not enabled:
             gc.disable()
     assert mon.summary()["collections_in_tick"] >= 3
+
+
+def test_the_set_up_before_the_first_tick_is_no_missed_deadline():
+    """The collection before the loop can take longer than a period: deadline 0 is after it."""
+    clock = _Clock()
+    sched = Scheduler(0.01, clock=clock.now, sleep=clock.sleep)
+    clock.t += 0.035                   # the set-up (gc.collect, gc.freeze) on a large heap
+    sched.rebase()
+    assert abs(sched.time_left() - 0.01) < 1e-12
+    assert sched.wait() is False and sched.skipped == 0 and sched.overruns == 0
