@@ -128,6 +128,9 @@ class ControllerParams:
                                                    "narrower than twice this are not routed through)")
     route_inflate_narrow_m: float = _f(0.25, 0.0, 5.0, doc="route: when no route is found with route_inflate_m, "
                                                          "search again with this inflation (0: do not)")
+    route_tried_m: float = _f(1.0, 0.0, 10.0, doc="route memory: a sub-target this near one that a dead end found "
+                                                 "unreached is driven to by attraction alone (the avoidance of the "
+                                                 "passage it is in held the robot back there once; 0: never)")
     route_lookahead_m: float = _f(1.0, 0.1, 100.0, doc="route: the sub-target is at most this far along the route")
     route_reach_m: float = _f(0.25, 0.01, 10.0, doc="route: a sub-target this near is reached (plan again)")
     route_max_cells: int = _f(40000, 100, 10_000_000, doc="route: a search box larger than this gives no route "

@@ -284,7 +284,9 @@ def test_a_robot_held_in_a_rooms_corner_gets_out_at_20_hz():
     it is reached, without contact, and every set-point-stable switch recovers within t_min + T."""
     sc = world("hard", 12878)
     p = controller_params(sc)
-    assert run_closed_loop(sc, _escape(p, False), 20.0).outcome == "timeout"
+    # (the unreached sub-target's escape, route_tried_m, frees it too, a dead end later: off here)
+    bare = dataclasses.replace(p, controller=dataclasses.replace(p.controller, escape_turn=False, route_tried_m=0.0))
+    assert run_closed_loop(sc, bare, 20.0).outcome == "timeout"
     r = run_closed_loop(sc, p, 20.0)
     assert r.outcome == "reached" and r.min_clearance_m > 0.0
     s = r.summary()
@@ -369,3 +371,46 @@ def test_the_route_budget_is_checked():
         params_from_tables(controller={"route_work_per_s": 0.0})
     with pytest.raises(ConfigError, match="route_work_per_s"):
         params_from_tables(controller={"route_work_per_s": -5.0})
+
+
+# -- route memory: a detour a dead end left unreached --------------------------------------------
+
+def test_a_sub_target_near_one_a_dead_end_left_unreached_is_driven_to_by_attraction_alone():
+    """Box 4 at 20 Hz: the only way is a 0.54 m passage between a pillar and the arena's wall. The
+    route led into it three times; each time the two limit cycles pushed the robot back out, the
+    dead end 12 s later planned the same route again (an oscillation to the time limit). Remembering
+    the unreached sub-target, the second time it is driven through by attraction alone (the speed
+    caps the only guard, as for a dead end that held the robot in place) and the target is reached
+    without contact, every set-point-stable switch back under its bound in time."""
+    sc = world("box", 4)
+    p = controller_params(sc)
+    off = dataclasses.replace(p, controller=dataclasses.replace(p.controller, route_tried_m=0.0))
+    assert run_closed_loop(sc, off, 20.0).outcome == "timeout"
+    seen_tried: list[tuple] = []
+    r = run_closed_loop(sc, p, 20.0, observe=lambda ctrl: seen_tried.append(ctrl.state.tried))
+    assert r.outcome == "reached" and r.min_clearance_m > 0.0
+    tried = max(seen_tried, key=len)
+    assert tried and all(math.hypot(x - 8.65, y - 4.45) < 0.3 for x, y in tried)   # the passage's sub-target
+    s = r.summary()
+    limit = s["t_min_s"] + 1.0 / 20.0
+    stable = [sw for sw in s["switches"] if sw["recovered_in_s"] != 0.0 and not sw["saturated"]
+              and not sw["superseded"] and not sw["setpoint_moved"]]
+    assert stable and all(sw["recovered_in_s"] is not None and sw["recovered_in_s"] <= limit + 1e-9 for sw in stable)
+
+
+def test_the_unreached_sub_targets_are_bounded_and_a_new_goal_forgets_them():
+    from firmware_py.core import step as step_mod
+    from firmware_py.core.step import Inputs, Target, step
+    p = _with_route(Params(), True)
+    st = dataclasses.replace(_held_in_a_dead_end(p, 0.0), aim=(0.5, 1.5), prog_best=1.0,
+                             tried=tuple((float(i), 9.0) for i in range(step_mod.TRIED_MAX)))
+    r = _planned(p, st, Inputs(0, 0, None))
+    assert len(r.state.tried) == step_mod.TRIED_MAX and r.state.tried[-1] == (0.5, 1.5)
+    assert r.state.tried[0] == (1.0, 9.0)                       # the oldest let go
+    g = step(p, r.state, Inputs(0, 0, None, goal=Target(-3.0, 0.0, 0.1)), 0.01)
+    assert g.state.tried == ()
+    assert not step_mod._tried_near(((1.0, 1.0),), None, 0.5)
+    assert step_mod._tried_near(((1.0, 1.0),), (1.3, 1.3), 0.5)
+    assert not step_mod._tried_near(((1.0, 1.0),), (1.3, 1.3), 0.0)
+    with pytest.raises(ConfigError, match="route_tried_m"):
+        params_from_tables(controller={"route_tried_m": -1.0})

@@ -143,6 +143,13 @@ class ControllerState:
     #: motion is checked against (a beam cannot have passed through where a mover is said to have
     #: been; one beam sweeping with the robot's turn is no evidence of motion)
     rays_hist: tuple = ()
+    #: route memory: the sub-targets a dead end found unreached (the newest ``TRIED_MAX``), see
+    #: ``route_tried_m``
+    tried: tuple[tuple[float, float], ...] = ()
+
+
+#: the most unreached sub-targets the route memory keeps (bounded work per tick)
+TRIED_MAX = 8
 
 
 @frozen
@@ -172,7 +179,7 @@ def _stopped(state: ControllerState, mode: Mode, pose: Pose, ticks: tuple[int, i
                           V_prev=state.V_prev, V_bs=state.V_bs, V_target=state.V_target, obstacles=obstacles,
                           prog_best=state.prog_best, prog_tick=state.tick + 1, reverse=state.reverse,
                           seen=state.seen if seen is None else seen, aim=state.aim, prog_xy=(pose.x, pose.y),
-                          route_memory=state.route_memory)
+                          route_memory=state.route_memory, tried=state.tried)
     tel = Telemetry(state.tick, mode, -1, 0, Phase.NONE, 0.0, 0.0, state.k1, state.V_bs, Event.NONE, False, False,
                     d, 0.0, 0.0, pose.x, pose.y, pose.theta, len(tracks))
     return StepResult(new, ZERO, tel, work.parts() if work is not None else (0, 0, 0, 0, 0))
@@ -241,6 +248,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     prev_mode = Mode.IDLE if new_goal and state.mode == Mode.GOAL_REACHED else state.mode
     prog_best, prog_tick, reverse, prog_xy = state.prog_best, state.prog_tick, state.reverse, state.prog_xy
     aim = None if new_goal else state.aim
+    tried = () if new_goal else state.tried
     escape = state.escape and not new_goal
     if new_goal:
         prog_best, prog_tick, reverse, prog_xy = math.inf, k, False, (pose.x, pose.y)
@@ -261,7 +269,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         if done:
             aim, plan, plan_for = new_aim, None, PLAN_NONE
             aim_changed = True
-            escape = False
+            escape = _tried_near(tried, aim, c.route_tried_m)
             prog_best, prog_tick, prog_xy = math.inf, k, (pose.x, pose.y)
     ax, ay = (target.x_m, target.y_m) if aim is None else aim
     d_aim = d if aim is None else math.hypot(ax - pose.x, ay - pose.y)
@@ -309,12 +317,14 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         # mouth of a gap narrower than the robot).
         escape = False
         new_aim, found = answer
+        if aim is not None and c.route_tried_m > 0.0:
+            tried = (tried + (aim,))[-TRIED_MAX:]     # the sub-target this dead end left unreached
         if found and new_aim is not None:
             aim, aim_changed = new_aim, True
             ax, ay = aim
             d_aim = math.hypot(ax - pose.x, ay - pose.y)
             prog_best, prog_tick, prog_xy = d_aim, k, (pose.x, pose.y)
-            escape = c.escape_turn and plan_held
+            escape = (c.escape_turn and plan_held) or _tried_near(tried, aim, c.route_tried_m)
             beh = Behaviour(Mode.ATTRACTION) if escape else select(pose, ax, ay, obstacles, prev_beh, params,
                                                                     reverse)
         elif beh.mode in AVOIDING:
@@ -475,11 +485,21 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
                           recovering, void, tracks, next_id, (wl, wr), obstacles, sp_ref, moved, near,
                           prog_best, prog_tick, reverse, seen, aim, near_cells, free, prog_xy, escape,
                           plan, plan_for, plan_held, plan.units if plan is not None else 0, memory, conts, sup,
-                          rays_hist)
+                          rays_hist, tried)
     tel = Telemetry(k, beh.mode, beh.active, beh.a, beh.phase, theta_tilde, V, k1, V_bs, events, saturated, void, d,
                     v_out, omega_out, pose.x, pose.y, pose.theta, len(tracks), moved, sup.state, sup.ttc_s,
                     len(movers))
     return StepResult(new, WheelCommand(wl, wr), tel, work.parts())
+
+
+def _tried_near(tried: tuple[tuple[float, float], ...], aim: tuple[float, float] | None, reach_m: float) -> bool:
+    """``aim`` is within ``reach_m`` of a sub-target a dead end found unreached."""
+    if aim is None or reach_m <= 0.0:
+        return False
+    for x, y in tried:
+        if math.hypot(aim[0] - x, aim[1] - y) <= reach_m:
+            return True
+    return False
 
 
 def _route_tries(params: Params) -> tuple[tuple[float, ...], tuple[float, ...]]:
