@@ -91,6 +91,10 @@ class ControllerParams:
     perception: str = _f("ranges", choices=("ranges", "oracle"))
     detection_range_m: float = _f(2.0, 0.0, 100.0, doc="obstacles farther than this (edge) are ignored")
     obstacle_memory_s: float = _f(4.0, 0.0, 600.0, doc="how long an unseen obstacle is remembered")
+    refute_depth_m: float = _f(0.05, 0.0, 1.0, doc="free space refutes a fitted circle: a beam that saw free "
+                                                   "deeper than this (and a third of the radius) inside it, scan "
+                                                   "after scan (refute_scans), ends the track (0: never)")
+    refute_scans: int = _f(2, 1, 1000, doc="scans in a row with a beam through a circle's interior that end it")
     cluster_gap_m: float = _f(0.35, 1e-3, 10.0, doc="neighbouring hits closer than this are one obstacle")
     associate_gate_m: float = _f(0.12, 1e-3, 10.0, doc="hit within this of a track's circle belongs to it")
     obstacle_radius_min_m: float = _f(0.05, 1e-3, 10.0)

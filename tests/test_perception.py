@@ -226,3 +226,91 @@ def test_a_robot_started_in_a_corner_leaves_it():
     sc = hard("hard", 69)
     r = run_closed_loop(sc, controller_params(sc), 20.0)
     assert r.outcome == "reached" and r.min_clearance_m > 0.0
+
+
+# -- free space refutes a fitted circle (issue 31) -------------------------------------------------
+
+def _scan(world: World, pose: Pose) -> tuple[float, ...]:
+    from plant_sim.physics import Plant, PlantParams
+    return Plant(PlantParams(), world, pose.x, pose.y, pose.theta).ranges()
+
+
+def test_a_beam_through_a_circles_interior_is_a_deep_pass_and_one_ending_at_its_surface_or_grazing_is_not():
+    from firmware_py.core.perception import _deep_pass
+    c = Circle(1.0, 0.0, 0.3)
+    assert _deep_pass(c, ((0.0, 0.0, 1.0, 0.0, 2.0),), 0.05)              # straight through
+    assert not _deep_pass(c, ((0.0, 0.0, 1.0, 0.0, 0.68),), 0.05)         # ends at the surface
+    assert not _deep_pass(c, ((0.0, 0.25, 1.0, 0.0, 2.0),), 0.05)         # within a third of r of the rim
+    assert _deep_pass(c, ((0.0, 0.15, 1.0, 0.0, 2.0),), 0.05)
+    assert not _deep_pass(c, ((2.0, 0.0, 1.0, 0.0, 2.0),), 0.05)          # behind the mount: not seen
+    assert not _deep_pass(Circle(1.0, 0.0, 0.04), ((0.0, 0.0, 1.0, 0.0, 2.0),), 0.05)   # smaller than the depth
+
+
+def test_a_real_obstacle_is_never_refuted_from_anywhere_round_it_nor_a_fit_half_as_large_again():
+    """Free beams end at a real surface: whatever the pose, none passes inside the obstacle's true
+    circle, so none deeper than the refutation depth inside a concentric fit up to 1.5 times as large
+    (or refute_depth_m larger), which a fit on a short arc may be. Seen edge-on (beams grazing its rim)
+    it stays."""
+    from firmware_py.core.perception import _deep_pass, free_rays
+    import random
+    rng = random.Random(31)
+    for _ in range(300):
+        r = rng.uniform(0.05, 0.8)
+        world = World(obstacles=(Obstacle(0.0, 0.0, r),))
+        a, dist = rng.uniform(-math.pi, math.pi), rng.uniform(r + ROBOT.robot_radius_m + 0.01, 3.0)
+        pose = Pose(dist * math.cos(a), dist * math.sin(a), rng.uniform(-math.pi, math.pi))
+        rays = free_rays(pose, _scan(world, pose), ROBOT)
+        assert rays
+        for grown in (r, 0.999 * max(1.5 * r, r + C.refute_depth_m)):
+            assert not _deep_pass(Circle(0.0, 0.0, grown), rays, C.refute_depth_m), (r, grown, pose)
+
+
+def test_a_circle_bulging_into_free_space_is_dropped_after_refute_scans_scans_and_walls_never_are():
+    """A track fitted where nothing is (a wall's hits and an obstacle's joined into one circle, box
+    275): the beams see through it; after ``refute_scans`` scans in a row it is gone. A scan that does
+    not see through it resets the count. Walls (a beam along its line is no evidence) are kept."""
+    import dataclasses
+    from firmware_py.core.perception import Track, _refuted
+    arc = tuple((1.0 - 0.3 * math.cos(a), 0.3 * math.sin(a)) for a in (-0.6, -0.4, -0.2, 0.2, 0.4, 0.6))
+    phantom = Track(7, Circle(1.0, 0.0, 0.3), arc, 0)
+    wall = Track(8, Circle(1.0, 0.0, 0.0), ((0.9, 0.0), (1.1, 0.0)), 0, segment=(0.5, 0.0, 1.5, 0.0))
+    through = ((0.0, 0.0, 1.0, 0.0, 2.0),)
+    beside = ((0.0, 1.0, 1.0, 0.0, 2.0),)
+    c2 = dataclasses.replace(C, refute_scans=2)
+    first = _refuted([phantom, wall], (phantom, wall), through, c2, 5)
+    assert [t.id for t in first] == [7, 8] and first[0].refuted == 1 and first[1].refuted == 0
+    assert _refuted(list(first), tuple(first), through, c2, 6) == [first[1]]            # the second scan: gone
+    reset = _refuted(list(first), tuple(first), beside, c2, 6)
+    assert reset[0].refuted == 0                                                   # not seen through: reset
+    assert len(_refuted(list(reset), tuple(reset), through, c2, 7)) == 2              # counts again from 1
+    # a shape this scan's hits renewed, or one fitted to fewer hits (the prior's radius), is not tested
+    seen_now = _refuted([phantom], (phantom,), through, c2, 0)
+    assert seen_now[0].refuted == 0
+    few = dataclasses.replace(phantom, points=arc[:5], refuted=1)
+    assert _refuted([few], (few,), through, c2, 6)[0].refuted == 0
+
+
+def test_refutation_settings_are_checked():
+    from firmware_py.params import ConfigError, params_from_tables
+    with pytest.raises(ConfigError, match="refute_depth_m"):
+        params_from_tables(controller={"refute_depth_m": -0.1})
+    with pytest.raises(ConfigError, match="refute_scans"):
+        params_from_tables(controller={"refute_scans": 0})
+
+
+def test_a_phantom_where_a_wall_meets_an_obstacle_no_longer_holds_the_robot_in_box_275():
+    """Box 275 at 20 Hz: beside the arena's wall a circle of radius 0.34 m was fitted to the wall's
+    and a large obstacle's hits, over the only way on; the route's sub-target lay inside it and the
+    speed cap held the robot at v = 0 from 18 s to the time limit (81 s still), while the beams saw
+    through it. Refuted by free space it is dropped, and the target is reached without contact."""
+    import dataclasses
+    from hil.loop import controller_params, run_closed_loop
+    from hil.worlds import world
+    sc = world("box", 275)
+    p = controller_params(sc)
+    off = dataclasses.replace(p, controller=dataclasses.replace(p.controller, refute_depth_m=0.0))
+    held = run_closed_loop(sc, off, 20.0)
+    assert held.outcome == "timeout" and held.summary()["still_unexplained_s"] > 60.0
+    r = run_closed_loop(sc, p, 20.0)
+    assert r.outcome == "reached" and r.min_clearance_m > 0.0
+    assert r.summary()["still_unexplained_s"] < 5.0

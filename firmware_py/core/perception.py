@@ -25,6 +25,7 @@ keeps are only the most recent ``track_points_max``.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
@@ -74,6 +75,9 @@ class Track:
     #: (something came in: possibly a mover not yet known as one; the supervisor's brake zone
     #: treats it as one at ``mover_max_speed_m_s``); -1: never
     suspect_tick: int = -1
+    #: scans in a row in which a beam saw free deep inside this static circle (``refute_depth_m``):
+    #: evidence against the fit (a circle bulging into free space where a wall meets an obstacle)
+    refuted: int = 0
 
     @property
     def moving(self) -> bool:
@@ -608,6 +612,10 @@ def perceive(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tupl
         units += len(out) * len(started)
     units += len(out) * len(out) * 2                    # the merge's pair tests (at least one pass)
     out = _merge(out, c, keep, viewer)
+    if c.refute_depth_m > 0.0:
+        rays = free_rays(pose, ranges_m, robot)
+        units += len(out) * len(rays)
+        out = _refuted(out, tracks, rays, c, tick)
     if work is not None:
         work.perception += units
     memory_ticks = c.obstacle_memory_s / period_s
@@ -618,6 +626,59 @@ def perceive(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tupl
     static_hits = tuple((hx, hy) for i, hx, hy in hits if i not in mover_hits) if mover_hits else \
         tuple((hx, hy) for _, hx, hy in hits)
     return Perceived(kept, next_id, static_hits, tuple(gone))
+
+
+@cython.locals(d_in=cython.double, dx=cython.double, dy=cython.double, s=cython.double, ex=cython.double,
+               ey=cython.double, r=cython.double)
+def _deep_pass(circle: Circle, rays, depth_m: float) -> bool:
+    """A beam saw free closer to the circle's centre than its radius less the depth (the greater of
+    ``depth_m`` and a third of the radius: a fit a little too large is no contradiction)."""
+    r = circle.radius
+    d_in = r - max(depth_m, r / 3.0)
+    if d_in <= 0.0:
+        return False
+    for x, y, ux, uy, free in rays:
+        dx, dy = circle.x - x, circle.y - y
+        s = dx * ux + dy * uy
+        if s < 0.0:
+            s = 0.0
+        elif s > free:
+            s = free
+        ex, ey = dx - s * ux, dy - s * uy
+        if ex * ex + ey * ey < d_in * d_in:
+            return True
+    return False
+
+
+#: a circle fitted to fewer hits has the prior's radius (``obstacle_radius_default_m``), not the
+#: data's: a beam beside it says the radius is wrong, not that nothing is there
+REFUTE_MIN_POINTS = 6
+
+
+def _refuted(out: list[Track], before: tuple[Track, ...], rays, c: ControllerParams, tick: int) -> list[Track]:
+    """The tracks without the static circles free space has refuted for ``refute_scans`` scans in a
+    row; each one's count carried over (by id). Only a remembered shape is tested, one this scan's
+    hits did not renew, fitted to ``REFUTE_MIN_POINTS`` hits or more: a circle first fitted to a hit
+    or two on a short arc sits at the default radius behind them and the beams beside pass through
+    it, until more of the surface is seen (tried on every track: 8 more stalls in 1,000 hard worlds
+    and 6 mm least clearance). Walls and
+    movers are not tested: a beam along a wall's line is no evidence against it, and a mover is where
+    its estimate puts it. The hits stay in the near points and the route memory (the speed cap on
+    them still holds): only the fitted shape goes, and the next scans' hits make what they show."""
+    counts = {t.id: t.refuted for t in before if t.refuted}
+    kept: list[Track] = []
+    for t in out:
+        if t.segment is None and t.motion is None and t.last_seen_tick < tick and len(t.points) >= REFUTE_MIN_POINTS \
+                and _deep_pass(t.circle, rays, c.refute_depth_m):
+            n = counts.get(t.id, 0) + 1
+            if n >= c.refute_scans:
+                continue
+        else:
+            n = 0
+        if n != t.refuted:
+            t = dataclasses.replace(t, refuted=n)
+        kept.append(t)
+    return kept
 
 
 #: an established circle track takes hits this near its surface only (m); see ``_established``
