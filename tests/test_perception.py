@@ -288,6 +288,10 @@ def test_a_circle_bulging_into_free_space_is_dropped_after_refute_scans_scans_an
     assert seen_now[0].refuted == 0
     few = dataclasses.replace(phantom, points=arc[:5], refuted=1)
     assert _refuted([few], (few,), through, c2, 6)[0].refuted == 0
+    # nor a suspect (it came into free space: possibly a person not yet known to move, whose brake
+    # zone the supervisor keeps; a person walking off leaves free space where its track was)
+    suspect = dataclasses.replace(phantom, suspect_tick=3, refuted=1)
+    assert _refuted([suspect], (suspect,), through, c2, 6)[0].refuted == 0
 
 
 def test_refutation_settings_are_checked():

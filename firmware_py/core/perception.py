@@ -668,8 +668,8 @@ def _refuted(out: list[Track], before: tuple[Track, ...], rays, c: ControllerPar
     counts = {t.id: t.refuted for t in before if t.refuted}
     kept: list[Track] = []
     for t in out:
-        if t.segment is None and t.motion is None and t.last_seen_tick < tick and len(t.points) >= REFUTE_MIN_POINTS \
-                and _deep_pass(t.circle, rays, c.refute_depth_m):
+        if t.segment is None and t.motion is None and t.suspect_tick < 0 and t.last_seen_tick < tick \
+                and len(t.points) >= REFUTE_MIN_POINTS and _deep_pass(t.circle, rays, c.refute_depth_m):
             n = counts.get(t.id, 0) + 1
             if n >= c.refute_scans:
                 continue
