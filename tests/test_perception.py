@@ -267,8 +267,9 @@ def test_a_real_obstacle_is_never_refuted_from_anywhere_round_it_nor_a_fit_half_
 
 def test_a_circle_bulging_into_free_space_is_dropped_after_refute_scans_scans_and_walls_never_are():
     """A track fitted where nothing is (a wall's hits and an obstacle's joined into one circle, box
-    275): the beams see through it; after ``refute_scans`` scans in a row it is gone. A scan that does
-    not see through it resets the count. Walls (a beam along its line is no evidence) are kept."""
+    275), not renewed for REFUTE_AGE_S: the beams see through it; after ``refute_scans`` scans in a
+    row it is gone. A scan that does not see through it resets the count. Walls (a beam along its line
+    is no evidence) are kept."""
     import dataclasses
     from firmware_py.core.perception import Track, _refuted
     arc = tuple((1.0 - 0.3 * math.cos(a), 0.3 * math.sin(a)) for a in (-0.6, -0.4, -0.2, 0.2, 0.4, 0.6))
@@ -277,21 +278,21 @@ def test_a_circle_bulging_into_free_space_is_dropped_after_refute_scans_scans_an
     through = ((0.0, 0.0, 1.0, 0.0, 2.0),)
     beside = ((0.0, 1.0, 1.0, 0.0, 2.0),)
     c2 = dataclasses.replace(C, refute_scans=2)
-    first = _refuted([phantom, wall], (phantom, wall), through, c2, 5)
+    first = _refuted([phantom, wall], (phantom, wall), through, c2, 500, 0.01)
     assert [t.id for t in first] == [7, 8] and first[0].refuted == 1 and first[1].refuted == 0
-    assert _refuted(list(first), tuple(first), through, c2, 6) == [first[1]]            # the second scan: gone
-    reset = _refuted(list(first), tuple(first), beside, c2, 6)
+    assert _refuted(list(first), tuple(first), through, c2, 501, 0.01) == [first[1]]            # the second scan: gone
+    reset = _refuted(list(first), tuple(first), beside, c2, 501, 0.01)
     assert reset[0].refuted == 0                                                   # not seen through: reset
-    assert len(_refuted(list(reset), tuple(reset), through, c2, 7)) == 2              # counts again from 1
-    # a shape this scan's hits renewed, or one fitted to fewer hits (the prior's radius), is not tested
-    seen_now = _refuted([phantom], (phantom,), through, c2, 0)
+    assert len(_refuted(list(reset), tuple(reset), through, c2, 502, 0.01)) == 2              # counts again from 1
+    # a shape hits renewed within REFUTE_AGE_S, or one fitted to fewer hits (the prior's radius), is not tested
+    seen_now = _refuted([phantom], (phantom,), through, c2, 150, 0.01)
     assert seen_now[0].refuted == 0
     few = dataclasses.replace(phantom, points=arc[:5], refuted=1)
-    assert _refuted([few], (few,), through, c2, 6)[0].refuted == 0
+    assert _refuted([few], (few,), through, c2, 501, 0.01)[0].refuted == 0
     # nor a suspect (it came into free space: possibly a person not yet known to move, whose brake
     # zone the supervisor keeps; a person walking off leaves free space where its track was)
     suspect = dataclasses.replace(phantom, suspect_tick=3, refuted=1)
-    assert _refuted([suspect], (suspect,), through, c2, 6)[0].refuted == 0
+    assert _refuted([suspect], (suspect,), through, c2, 501, 0.01)[0].refuted == 0
 
 
 def test_refutation_settings_are_checked():

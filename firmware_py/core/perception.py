@@ -615,7 +615,7 @@ def perceive(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tupl
     if c.refute_depth_m > 0.0:
         rays = free_rays(pose, ranges_m, robot)
         units += len(out) * len(rays)
-        out = _refuted(out, tracks, rays, c, tick)
+        out = _refuted(out, tracks, rays, c, tick, period_s)
     if work is not None:
         work.perception += units
     memory_ticks = c.obstacle_memory_s / period_s
@@ -653,22 +653,30 @@ def _deep_pass(circle: Circle, rays, depth_m: float) -> bool:
 #: a circle fitted to fewer hits has the prior's radius (``obstacle_radius_default_m``), not the
 #: data's: a beam beside it says the radius is wrong, not that nothing is there
 REFUTE_MIN_POINTS = 6
+#: ... and one no hit has renewed for this long (s): a person who stood and walks on leaves free space
+#: where its track was, and the track's history is what the motion check needs
+REFUTE_AGE_S = 2.0
 
 
-def _refuted(out: list[Track], before: tuple[Track, ...], rays, c: ControllerParams, tick: int) -> list[Track]:
+def _refuted(out: list[Track], before: tuple[Track, ...], rays, c: ControllerParams, tick: int,
+             period_s: float) -> list[Track]:
     """The tracks without the static circles free space has refuted for ``refute_scans`` scans in a
-    row; each one's count carried over (by id). Only a remembered shape is tested, one this scan's
-    hits did not renew, fitted to ``REFUTE_MIN_POINTS`` hits or more: a circle first fitted to a hit
-    or two on a short arc sits at the default radius behind them and the beams beside pass through
-    it, until more of the surface is seen (tried on every track: 8 more stalls in 1,000 hard worlds
-    and 6 mm least clearance). Walls and
-    movers are not tested: a beam along a wall's line is no evidence against it, and a mover is where
-    its estimate puts it. The hits stay in the near points and the route memory (the speed cap on
-    them still holds): only the fitted shape goes, and the next scans' hits make what they show."""
+    row; each one's count carried over (by id). Only a remembered shape is tested: one no hit has
+    renewed for ``REFUTE_AGE_S``, fitted to ``REFUTE_MIN_POINTS`` hits or more, never a suspect.
+    A circle first fitted to a hit or two on a short arc sits at the default radius behind them and
+    the beams beside pass through it until more of the surface is seen (tried on every track: 8 more
+    stalls in 1,000 hard worlds and 6 mm least clearance). A person who stood and walks on leaves free
+    space where its track was: refuted at once, the track and the history the motion check needs went
+    with it (crowd 601 and 171 at 20 Hz: walked into the stopped robot), and a suspect's brake zone
+    with a suspect (crowd 176: a 1.33 m/s person met the robot braking at 2.1 cm/s). Walls and movers
+    are not tested: a beam along a wall's line is no evidence against it, and a mover is where its
+    estimate puts it. The hits stay in the near points and the route memory (the speed cap on them
+    still holds): only the fitted shape goes, and the next scans' hits make what they show."""
     counts = {t.id: t.refuted for t in before if t.refuted}
+    age = max(1, int(round(REFUTE_AGE_S / period_s)))
     kept: list[Track] = []
     for t in out:
-        if t.segment is None and t.motion is None and t.suspect_tick < 0 and t.last_seen_tick < tick \
+        if t.segment is None and t.motion is None and t.suspect_tick < 0 and t.last_seen_tick <= tick - age \
                 and len(t.points) >= REFUTE_MIN_POINTS and _deep_pass(t.circle, rays, c.refute_depth_m):
             n = counts.get(t.id, 0) + 1
             if n >= c.refute_scans:
