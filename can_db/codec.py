@@ -19,7 +19,7 @@ from dataclasses import dataclass, fields
 from typing import Any, Callable, ClassVar
 
 __all__ = ["Codec", "Frame", "FrameError", "Sync", "CtrlStatus", "CtrlTelem", "CtrlPose", "CtrlFault", "CtrlMovers",
-           "RangePart",
+           "CtrlProgress", "RangePart",
            "Goal", "Auth", "FvRequest", "FvSync", "ChallengeRequest", "Challenge", "WheelCmd", "Encoders", "BaseStatus", "ENCODER_BITS", "ENCODER_MASK", "FRAMES",
            "split_scan", "encode_range", "decode_range", "e2e_data_ids"]
 
@@ -91,6 +91,25 @@ class CtrlMovers(Frame):
     SIGNALS: ClassVar[dict[str, str]] = {"supervisor": "Supervisor", "movers": "Movers", "ttc_s": "Ttc",
                                          "mover": "Mover", "closing_m_s": "Closing", "cornered": "Cornered",
                                          "held_s": "Held"}
+
+
+@dataclass(frozen=True)
+class CtrlProgress(Frame):
+    """Liveness (issue 31): how long the robot has stood still with a goal, why (``Hold`` in
+    firmware_py.core.telemetry), what holds it, the dead ends and the route memory, and the stalls."""
+
+    still_s: float
+    hold: int
+    held_by: int = 255
+    dead_ends: int = 0
+    tried: int = 0
+    escape: int = 0
+    stalls: int = 0
+    longest_s: float = 0.0
+    MESSAGE: ClassVar[str] = "CTRL_PROGRESS"
+    SIGNALS: ClassVar[dict[str, str]] = {"still_s": "Still", "hold": "Hold", "held_by": "HeldBy",
+                                         "dead_ends": "DeadEnds", "tried": "Tried", "escape": "Escape",
+                                         "stalls": "Stalls", "longest_s": "Longest"}
 
 
 @dataclass(frozen=True)
@@ -198,7 +217,7 @@ class Challenge(Frame):
     SIGNALS: ClassVar[dict[str, str]] = {"challenge": "Challenge", "mac": "MAC"}
 
 
-OWN_FRAMES = (Sync, CtrlStatus, CtrlTelem, CtrlPose, CtrlFault, CtrlMovers, RangePart, Goal, Auth, FvRequest, FvSync,
+OWN_FRAMES = (Sync, CtrlStatus, CtrlTelem, CtrlPose, CtrlFault, CtrlMovers, CtrlProgress, RangePart, Goal, Auth, FvRequest, FvSync,
               ChallengeRequest, Challenge)
 #: every typed frame class a Codec knows, lcnav's and each base protocol's
 FRAMES = OWN_FRAMES + FRAME_CLASSES

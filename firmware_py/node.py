@@ -42,6 +42,7 @@ import can
 from can_db.bases import build_database
 from can_db import errframe
 from can_db.codec import (MAX_BEAMS, NO_ECHO_RAW_M, RANGE_FRAMES, Auth, Codec, CtrlFault, CtrlMovers, CtrlPose,
+                          CtrlProgress,
                           CtrlStatus, CtrlTelem, FrameError, Challenge, Goal, RangePart)
 from can_db.e2e import ACCEPTED, E2EStatus
 from can_db.secoc import Authenticator
@@ -57,7 +58,7 @@ from firmware_py.core.frozen import frozen
 from firmware_py.core.geometry import Circle, Pose
 from firmware_py.params import ConfigError, Params
 from firmware_py.core.step import ZERO, Inputs, StepResult, Target, initial_state, step
-from firmware_py.core.telemetry import Event, Mode
+from firmware_py.core.telemetry import Event, Hold, Mode
 from firmware_py.core.work import PARTS as WORK_PARTS
 
 __all__ = ["ControllerNode", "Record", "RECORD_COLUMNS", "bus_params", "FAULT_ENC_STALE", "FAULT_RANGE_STALE",
@@ -68,7 +69,13 @@ __all__ = ["ControllerNode", "Record", "RECORD_COLUMNS", "bus_params", "FAULT_EN
 RECORD_COLUMNS = ("tick", "mode", "V", "k1", "v_m_s", "omega_rad_s", "w_left_rad_s", "w_right_rad_s", "theta_tilde",
                   "active", "events", "saturated", "x_odom_m", "y_odom_m", "V_bs", "guarantee_void", "fault_bits",
                   "fault_source", "setpoint_moved") + tuple(f"work_{p}" for p in WORK_PARTS) + (
-                  "supervisor", "ttc_s", "movers")
+                  "supervisor", "ttc_s", "movers", "still_s", "hold")
+#: still this long with a goal and no tick of it excused (yielding, SAFE_STOP): a stall (issue 31;
+#: hil.failures counts the same from the trace)
+STALL_S = 5.0
+#: CTRL_PROGRESS is sent while the robot has been still this long (and once when that ends), this often
+PROGRESS_AFTER_S = 1.0
+PROGRESS_EVERY_S = 1.0
 
 #: CTRL_FAULT.Code of a rejected goal
 GOAL_NOT_FINITE, GOAL_RADIUS, GOAL_OUTSIDE, GOAL_TOO_FAR, GOAL_NOT_AUTHENTIC = range(1, 6)
@@ -81,7 +88,7 @@ ECHO_WINDOW_S = 1.0         #: a frame of ours that comes back (udp_multicast) w
 from firmware_py.core.supervisor import CORNERED as SUP_CORNERED  # noqa: E402
 
 GOAL_REQUESTS = 4   #: goal challenge requests answered per period (a flood of requests costs at most these MACs)
-REPORT_FRAMES = ("CTRL_STATUS", "CTRL_POSE", "CTRL_FAULT", "CTRL_TELEM", "CTRL_MOVERS")   #: the controller's own reports
+REPORT_FRAMES = ("CTRL_STATUS", "CTRL_POSE", "CTRL_FAULT", "CTRL_TELEM", "CTRL_MOVERS", "CTRL_PROGRESS")   #: the controller's own reports
 
 
 @frozen
@@ -111,6 +118,8 @@ class Record:
     supervisor: int = 0           #: the supervisor's decision (``firmware_py.core.supervisor``: go, yield, evade, cornered)
     ttc_s: float = math.inf       #: the predicted time to contact with a mover of the command the control law gave
     n_movers: int = 0             #: the movers the perception follows
+    still_s: float = 0.0          #: time within 5 cm of one place with a goal (the step's liveness report)
+    hold: int = 0                 #: why it does not move (``firmware_py.core.telemetry.Hold``)
 
     def csv(self) -> str:
         return ",".join((str(self.tick), self.mode.name, repr(self.V), repr(self.k1), repr(self.v_m_s),
@@ -119,7 +128,8 @@ class Record:
                          str(int(self.saturated)), repr(self.x_m), repr(self.y_m), repr(self.V_bs),
                          str(int(self.guarantee_void)), str(self.fault_bits), str(self.fault_source),
                          str(int(self.setpoint_moved)), *(str(w) for w in (self.work or (0,) * len(WORK_PARTS))),
-                         str(self.supervisor), repr(self.ttc_s), str(self.n_movers)))
+                         str(self.supervisor), repr(self.ttc_s), str(self.n_movers), repr(self.still_s),
+                         str(self.hold)))
 
     @classmethod
     def parse(cls, line: str) -> "Record":
@@ -129,7 +139,8 @@ class Record:
                    float(f[14]), f[15] == "1", int(f[16]), int(f[17]) if len(f) > 17 else 0,
                    len(f) > 18 and f[18] == "1", tuple(int(v) for v in f[19:19 + len(WORK_PARTS)]),
                    *((int(f[n]), float(f[n + 1]), int(f[n + 2])) if len(f) > (n := 19 + len(WORK_PARTS)) + 2
-                     else (0, math.inf, 0)))
+                     else (0, math.inf, 0)),
+                   *((float(f[n + 3]), int(f[n + 4])) if len(f) > n + 4 else (0.0, 0)))
 
 
 def _core_build() -> str:
@@ -226,6 +237,13 @@ class ControllerNode:
         self._sup_prev = 0
         self._cornered_k = -(1 << 30)
         self._movers_said = False
+        #: liveness: stalls (still >= STALL_S with a goal, no tick of it excused), the longest, and
+        #: whether the episode under way was excused (a fault, yielding) or counted already
+        self.stalls = 0
+        self.longest_stall_s = 0.0
+        self._still_excused = False
+        self._still_counted = False
+        self._progress_said = False
         self.foreign_ticks = 0           #: ticks in SAFE_STOP for a foreign sender
         self._tick_ks: collections.deque[int] = collections.deque()
         self._overload_window = max(1, round(self.params.runtime.overload_window_s / period_s))
@@ -324,6 +342,7 @@ class ControllerNode:
         self._fault_sent: tuple | None = None
         self._fault_count = 0
         self.fault_every = max(1, round(FAULT_EVERY_S / period_s))
+        self.progress_every = max(1, round(PROGRESS_EVERY_S / period_s))
         self._hold_ticks = max(1, round(FAULT_HOLD_S / period_s))
         self.last_fault_text = ""
         #: audit mode (fault campaigns): the frames each tick's inputs came from, appended at the tick
@@ -964,7 +983,7 @@ class ControllerNode:
                                        cmd.right_rad_s, t.theta_tilde, t.active_obstacle, t.events,
                                        t.saturated, t.x_m, t.y_m, t.V_bs, t.guarantee_void, faults,
                                        shown.source if shown is not None else SRC_NONE, t.setpoint_moved, res.work,
-                                       t.supervisor, t.ttc_s, t.n_movers))
+                                       t.supervisor, t.ttc_s, t.n_movers, t.still_s, t.hold))
         tick16 = k & 0xFFFF
         if k % rt.status_every == 0:
             # events and faults of skipped ticks are OR-ed into the next status sent, never lost
@@ -1003,6 +1022,24 @@ class ControllerNode:
                 _clamp(closing, -5.12, 5.11), self.cornered_events & 0xFF,
                 min(6553.5, self.held_ticks * self.period_s)), strict=False))
         self._sup_prev = t.supervisor
+        # liveness: counted always (the stats), reported while the robot has been still a while
+        if t.still_s == 0.0:
+            self._still_excused = self._still_counted = False
+        if t.hold == Hold.YIELD or t.hold == Hold.FAULT:
+            self._still_excused = True
+        if t.still_s >= STALL_S and not self._still_excused:
+            if not self._still_counted:
+                self.stalls += 1
+                self._still_counted = True
+            self.longest_stall_s = max(self.longest_stall_s, t.still_s)
+        still_now = t.still_s >= PROGRESS_AFTER_S
+        if self.telemetry and (still_now or self._progress_said) and k % self.progress_every == 0:
+            self._progress_said = still_now
+            st = self.last.state
+            out.append(self.codec.encode(CtrlProgress(
+                min(6553.5, t.still_s), t.hold, 255 if t.held_by < 0 else t.held_by % 255, t.dead_ends & 0xFF,
+                min(15, len(st.tried)), int(st.escape), self.stalls & 0xFF, min(6553.5, self.longest_stall_s)),
+                strict=False))
         if self.telemetry and k % rt.telemetry_every == 0:
             out.append(self.codec.encode(CtrlTelem(_clamp(t.theta_tilde, -3.1416, 3.1416), _clamp(t.k1, 0.0, 1310.7),
                                                    _clamp(t.V_bs, 0.0, 5.0)), strict=False))
@@ -1055,7 +1092,9 @@ class ControllerNode:
                 "overload_ticks": self.overload_ticks, "foreign_frames": self.foreign_frames,
                 "foreign_by_id": {f"0x{i:03X}": n for i, n in sorted(self.foreign_by_id.items())},
                 "foreign_ticks": self.foreign_ticks, "supervisor_held_s": round(self.held_ticks * self.period_s, 6),
-                "cornered_events": self.cornered_events, "receive_errors": dict(sorted(self.receive_errors.items())),
+                "cornered_events": self.cornered_events,
+                "stalls": self.stalls, "longest_stall_s": round(self.longest_stall_s, 6),
+                "receive_errors": dict(sorted(self.receive_errors.items())),
                 "bus": {"state": self.bus_state, "error_frames": dict(sorted(self.error_frames.items())),
                         "bus_off_events": self.bus_off_events, "passive_events": self.bus_passive_events,
                         "stopped_s": round(self.bus_state_ticks * self.period_s, 6)},

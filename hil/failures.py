@@ -123,3 +123,29 @@ def classify(rows: Sequence[tuple], outcome: str, supervisor: Sequence[int] | No
             failure = "wander"
     return {"failure": failure, "still_unexplained_s": round(still, 3), "returns": len(rets),
             "returns_enclosing": loops}
+
+
+def liveness(records, period_s: float) -> dict[str, Any]:
+    """The controller's own liveness report over a run (its records' ``still_s`` and ``hold``, the
+    step's view: firmware_py.core.telemetry.Hold): the stalls it counted (still >= STALL_S with a
+    goal, no tick of the episode yielding or in SAFE_STOP; the node's ``stalls`` counts the same),
+    the longest, and the time spent still for 1 s or more by the cause it gave. The trace's
+    ``still_unexplained_s`` is the ground truth; this says why."""
+    from firmware_py.core.telemetry import Hold
+    held: dict[str, float] = {}
+    stalls, longest, excused, counted = 0, 0.0, False, False
+    for r in records:
+        if r.still_s == 0.0:
+            excused = counted = False
+        if r.hold == Hold.YIELD or r.hold == Hold.FAULT:
+            excused = True
+        if r.still_s >= STALL_S and not excused:
+            if not counted:
+                stalls, counted = stalls + 1, True
+            longest = max(longest, r.still_s)
+        if r.still_s >= 1.0 and r.hold:
+            name = Hold(r.hold).name.lower()
+            held[name] = held.get(name, 0.0) + period_s
+    return {"stalls": stalls, "longest_stall_s": round(longest, 6),
+            "held_s": {k: round(v, 6) for k, v in sorted(held.items())}}
+

@@ -137,7 +137,7 @@ def make_summary(scenario: Scenario, params: Params, rate_hz: float, outcome: st
                  mover_gaps: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     last = rows[-1] if rows else None
     final_d = math.hypot(last[1] - scenario.target[0], last[2] - scenario.target[1]) if last else None
-    from hil.failures import classify
+    from hil.failures import classify, liveness
     sup = [r.supervisor for r in records] if records else None
     if sup is not None:
         sup = (sup + sup[-1:] * len(rows))[:len(rows)]   # a contact's extra row: the last decision
@@ -165,6 +165,8 @@ def make_summary(scenario: Scenario, params: Params, rate_hz: float, outcome: st
         "failure": progress["failure"],
         "still_unexplained_s": progress["still_unexplained_s"],
         "returns": progress["returns"],
+        #: the controller's own report of it (hil.failures.liveness): its stalls and their causes
+        "liveness": liveness(records, 1.0 / rate_hz) if records else None,
         "switches": switches,
     }
 

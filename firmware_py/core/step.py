@@ -39,7 +39,7 @@ from firmware_py.params import Params
 from firmware_py.core.perception import (SUSPECT_HOLD_S, Track, free_rays, hit_points, near_points, near_reach_m,
                                         oracle_tracks, outside_trails, perceive, predicted)
 from firmware_py.core.selection import AVOIDING, Behaviour, select
-from firmware_py.core.telemetry import Event, Mode, Phase, Telemetry
+from firmware_py.core.telemetry import Event, Hold, Mode, Phase, Telemetry
 from firmware_py.core.work import Work
 
 SWITCH_EVENTS = Event.CONTROLLER_SWITCH | Event.OBSTACLE_SWITCH | Event.PHASE_SWITCH
@@ -146,10 +146,21 @@ class ControllerState:
     #: route memory: the sub-targets a dead end found unreached (the newest ``TRIED_MAX``), see
     #: ``route_tried_m``
     tried: tuple[tuple[float, float], ...] = ()
+    #: liveness: where the robot has stayed within ``STILL_RADIUS_M`` of since tick ``still_tick``
+    #: (with a goal), and the dead ends met since the goal arrived
+    still_xy: tuple[float, float] = (0.0, 0.0)
+    still_tick: int = 0
+    dead_ends: int = 0
 
 
 #: the most unreached sub-targets the route memory keeps (bounded work per tick)
 TRIED_MAX = 8
+#: liveness: within this of one place the robot is still (the trace's stall class, hil.failures, uses
+#: the same), and a command at most this fast is no motion (a contact's ``robot_at_rest`` too)
+STILL_RADIUS_M = 0.05
+STILL_SPEED_M_S = 0.02
+#: turning on the spot: |omega| above this with v at rest (rad/s)
+STILL_TURN_RAD_S = 0.05
 
 
 @frozen
@@ -170,18 +181,33 @@ def initial_state(params: Params, pose: Pose = Pose(0.0, 0.0, 0.0), target: Targ
     return ControllerState(tick=0, pose=pose, target=target, k1=params.controller.k1_nominal)
 
 
+def _still(state: ControllerState, pose: Pose, k: int, goal: bool) -> tuple[tuple[float, float], int]:
+    """Where the robot has been still since, and since when: a new place once it is more than
+    ``STILL_RADIUS_M`` from the last one, or when there is no goal to be still with."""
+    sx, sy = state.still_xy
+    if not goal or (pose.x - sx) ** 2 + (pose.y - sy) ** 2 > STILL_RADIUS_M * STILL_RADIUS_M:
+        return (pose.x, pose.y), k
+    return state.still_xy, state.still_tick
+
+
 def _stopped(state: ControllerState, mode: Mode, pose: Pose, ticks: tuple[int, int], target: Target | None,
              tracks: tuple[Track, ...], next_id: int, d: float, obstacles: tuple[Obstacle, ...] = (),
-             seen: frozenset | None = None, work: Work | None = None) -> StepResult:
+             seen: frozenset | None = None, work: Work | None = None, period_s: float = 0.0) -> StepResult:
     # a stop is not a dead end: the progress window restarts when the robot moves again (and a
     # route plan under way is dropped: the next dead end asks again from where the robot is then)
-    new = ControllerState(state.tick + 1, pose, target, state.k1, ticks, mode, tracks=tracks, next_track_id=next_id,
+    k = state.tick
+    waiting = mode == Mode.SAFE_STOP and target is not None     # still with a goal: for a fault
+    still_xy, still_tick = _still(state, pose, k, waiting)
+    new = ControllerState(k + 1, pose, target, state.k1, ticks, mode, tracks=tracks, next_track_id=next_id,
                           V_prev=state.V_prev, V_bs=state.V_bs, V_target=state.V_target, obstacles=obstacles,
-                          prog_best=state.prog_best, prog_tick=state.tick + 1, reverse=state.reverse,
+                          prog_best=state.prog_best, prog_tick=k + 1, reverse=state.reverse,
                           seen=state.seen if seen is None else seen, aim=state.aim, prog_xy=(pose.x, pose.y),
-                          route_memory=state.route_memory, tried=state.tried)
-    tel = Telemetry(state.tick, mode, -1, 0, Phase.NONE, 0.0, 0.0, state.k1, state.V_bs, Event.NONE, False, False,
-                    d, 0.0, 0.0, pose.x, pose.y, pose.theta, len(tracks))
+                          route_memory=state.route_memory, tried=state.tried, still_xy=still_xy,
+                          still_tick=still_tick, dead_ends=state.dead_ends if waiting else 0)
+    tel = Telemetry(k, mode, -1, 0, Phase.NONE, 0.0, 0.0, state.k1, state.V_bs, Event.NONE, False, False,
+                    d, 0.0, 0.0, pose.x, pose.y, pose.theta, len(tracks),
+                    still_s=(k - still_tick) * period_s, hold=Hold.FAULT if waiting else Hold.NONE,
+                    dead_ends=state.dead_ends if waiting else 0)
     return StepResult(new, ZERO, tel, work.parts() if work is not None else (0, 0, 0, 0, 0))
 
 
@@ -201,7 +227,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
 
     if inputs.fault:
         return _stopped(state, Mode.SAFE_STOP, pose, ticks, target, state.tracks, state.next_track_id, 0.0,
-                        state.obstacles)
+                        state.obstacles, period_s=period_s)
 
     avoiding = state.mode in AVOIDING
     obstacles = state.obstacles
@@ -249,6 +275,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     prog_best, prog_tick, reverse, prog_xy = state.prog_best, state.prog_tick, state.reverse, state.prog_xy
     aim = None if new_goal else state.aim
     tried = () if new_goal else state.tried
+    dead_ends = 0 if new_goal else state.dead_ends
     escape = state.escape and not new_goal
     if new_goal:
         prog_best, prog_tick, reverse, prog_xy = math.inf, k, False, (pose.x, pose.y)
@@ -316,6 +343,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         # the sub-target engaged the obstacle beside it again (hard 12987 at 20 Hz: wedged at the
         # mouth of a gap narrower than the robot).
         escape = False
+        dead_ends += 1
         new_aim, found = answer
         if aim is not None and c.route_tried_m > 0.0:
             tried = (tried + (aim,))[-TRIED_MAX:]     # the sub-target this dead end left unreached
@@ -342,6 +370,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     work.caps += len(tracks)
     v_cap = control_law.clearance_speed_cap(pose.x, pose.y, pose.theta, [t.shape for t in tracks],
                                             robot.robot_radius_m, c.epsilon_m, c.v_max_m_s)
+    shape_cap, point_cap = v_cap, math.inf
     near, near_cells = state.near, state.near_cells
     movers = [t for t in tracks if t.motion is not None] if c.movers else []
     # tracks that came into free space: possibly movers not known as such yet (their brake zone is a
@@ -480,16 +509,44 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     if saturated and recovering:
         void = True
     v_out, omega_out = kinematics.from_wheels(wl, wr, robot)
+    still_xy, still_tick = _still(state, pose, k, True)
+    hold, held_by = Hold.NONE, -1
+    if abs(v_out) <= STILL_SPEED_M_S:
+        # why it does not move (the liveness report): the first that applies
+        # (a cap before a turn: the stall turn and an escape's alignment turn because a cap holds v)
+        if sup.state == supervisor.YIELD or sup.state == supervisor.CORNERED:
+            hold = Hold.YIELD
+        elif point_cap <= STILL_SPEED_M_S and point_cap <= shape_cap:
+            hold = Hold.HITS
+        elif shape_cap <= STILL_SPEED_M_S:
+            hold, held_by = Hold.SHAPE, _holding_track(pose, tracks, params, work)
+        elif abs(omega_out) > STILL_TURN_RAD_S:
+            hold = Hold.TURN
+        else:
+            hold = Hold.LAW
 
     new = ControllerState(k + 1, pose, target, k1, ticks, beh.mode, beh.active, beh.a, beh.phase, V, V_bs, V_target,
                           recovering, void, tracks, next_id, (wl, wr), obstacles, sp_ref, moved, near,
                           prog_best, prog_tick, reverse, seen, aim, near_cells, free, prog_xy, escape,
                           plan, plan_for, plan_held, plan.units if plan is not None else 0, memory, conts, sup,
-                          rays_hist, tried)
+                          rays_hist, tried, still_xy, still_tick, dead_ends)
     tel = Telemetry(k, beh.mode, beh.active, beh.a, beh.phase, theta_tilde, V, k1, V_bs, events, saturated, void, d,
                     v_out, omega_out, pose.x, pose.y, pose.theta, len(tracks), moved, sup.state, sup.ttc_s,
-                    len(movers))
+                    len(movers), (k - still_tick) * period_s, hold, held_by, dead_ends)
     return StepResult(new, WheelCommand(wl, wr), tel, work.parts())
+
+
+def _holding_track(pose: Pose, tracks: tuple[Track, ...], params: Params, work: Work) -> int:
+    """The track whose shape gives the least speed cap (the one holding the robot), -1 if none."""
+    robot, c = params.robot, params.controller
+    best, best_id = math.inf, -1
+    work.caps += len(tracks)
+    for t in tracks:
+        cap = control_law.clearance_speed_cap(pose.x, pose.y, pose.theta, [t.shape], robot.robot_radius_m,
+                                              c.epsilon_m, c.v_max_m_s)
+        if cap < best:
+            best, best_id = cap, t.id
+    return best_id
 
 
 def _tried_near(tried: tuple[tuple[float, float], ...], aim: tuple[float, float] | None, reach_m: float) -> bool:

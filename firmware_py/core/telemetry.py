@@ -35,6 +35,21 @@ class Event(enum.IntFlag):
     RECOVERED = 8           #: V back under max(V(t_bs), V_min) after the last switch
 
 
+class Hold(enum.IntEnum):
+    """Why the robot stands still with a goal, as the step sees it (CTRL_PROGRESS ``Hold``): the
+    liveness report of issue 31. The first that applies, in the order FAULT, YIELD, HITS, SHAPE,
+    TURN, LAW (a cap comes before a turn: the stall turn and an escape's alignment turn because a cap
+    holds v at 0)."""
+
+    NONE = 0      #: moving (or no goal)
+    FAULT = 1     #: SAFE_STOP: stale or invalid inputs
+    YIELD = 2     #: the supervisor: yielding to a mover, or cornered
+    TURN = 3      #: turning on the spot, no cap holding (an escape's alignment, the law's v = 0 at a large theta_tilde)
+    HITS = 4      #: the speed cap on the raw hits (a surface the model misses, a wall end's continuation)
+    SHAPE = 5     #: the speed cap on a fitted shape (``held_by``: its track)
+    LAW = 6       #: the control law itself commands (almost) no speed, no cap binding
+
+
 @frozen
 class Telemetry:
     """One tick's report. Angles in rad, V dimensionless (rad^2), speeds in m/s, rad/s."""
@@ -67,3 +82,10 @@ class Telemetry:
     supervisor: int = 0
     ttc_s: float = float("inf")
     n_movers: int = 0
+    #: liveness (issue 31): how long the robot has stayed within ``STILL_RADIUS_M`` of one place with
+    #: a goal (s), why it does not move this tick (``Hold``), the track whose shape holds it (-1: none),
+    #: and the dead ends met since the goal arrived
+    still_s: float = 0.0
+    hold: int = 0
+    held_by: int = -1
+    dead_ends: int = 0

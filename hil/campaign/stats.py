@@ -114,8 +114,21 @@ def report(results: list[dict[str, Any]], first: int, count: int, overrides: dic
         "failures_by_feature": {k: dict(v) for k, v in sorted(fail_by_tag.items())},
         #: runs still for more than STALL_S with a goal and no cause (reached or not): (s, seed, outcome)
         "stalls": [(round(t, 3), seed, o) for t, seed, o in stalled],
+        #: the controller's own causes of those runs' still time (s, hil.failures.liveness)
+        "stall_causes": _stall_causes(results, {seed for _, seed, _ in stalled}),
         "results": results,
     }
+
+
+def _stall_causes(results: list[dict[str, Any]], seeds: set[int]) -> dict[str, float]:
+    """Seconds still (1 s or more into a still time) by the controller's cause, over the stalled runs."""
+    out: dict[str, float] = {}
+    for r in results:
+        live = r.get("liveness")
+        if r["seed"] in seeds and live:
+            for k, v in live["held_s"].items():
+                out[k] = out.get(k, 0.0) + v
+    return {k: round(v, 3) for k, v in sorted(out.items(), key=lambda kv: -kv[1])}
 
 
 #: the mover speeds (m/s) the closest approaches are binned by
@@ -219,6 +232,10 @@ def format_report(rep: dict[str, Any]) -> str:
         lines.append(f"  still > 5 s with a goal and no cause (yield, fault): {len(st)} runs"
                      + (f" ({sum(1 for x in st if x[2] == 'reached')} reached), longest {st[0][0]} s (seed {st[0][1]})"
                         if st else ""))
+        causes = rep.get("stall_causes")
+        if st and causes:
+            lines.append("    the controller's cause of their still time (CTRL_PROGRESS Hold): "
+                         + ", ".join(f"{k} {v:.1f} s" for k, v in causes.items()))
     if rep.get("family") in ("hard", "box", "crowd"):
         fbf = rep.get("failures_by_feature") or {}
         for tag, c in rep["by_feature"].items():
