@@ -43,18 +43,18 @@ def test_a_robot_driving_freely_is_never_still_and_nothing_holds_it():
 
 
 def test_a_stall_is_reported_with_its_cause_and_the_controller_agrees_with_the_trace():
-    """Box 511 at 20 Hz: beside a wall's end the speed cap on the raw hits (the end's assumed
-    continuation) holds the robot at v = 0 while its escape faces the sub-target, for 66 s (not
-    solved: see docs/hard_worlds.md). The controller says so: one stall, its length what the trace's
-    ground truth says to within a tick, its cause the hits' cap; the node counts the same."""
-    sc = world("box", 511)
+    """Hard 10109 at 20 Hz: the speed cap on the raw hits holds the robot at v = 0 for 29.65 s (not
+    solved: see docs/hard_worlds.md, "Route memory"). The controller says so: its longest stall is
+    what the trace's ground truth says to within a tick, its main cause the hits' cap; the node
+    counts the same stalls as the summary."""
+    sc = world("hard", 10109)
     nodes = []
     r = run_closed_loop(sc, controller_params(sc), 20.0, observe=lambda c: nodes.append(c) if not nodes else None)
     s = r.summary()
     live = s["liveness"]
-    assert s["failure"] == "stall" and s["still_unexplained_s"] > 30.0
+    assert s["failure"] == "stall" and s["still_unexplained_s"] > 20.0
     assert live["stalls"] >= 1 and abs(live["longest_stall_s"] - s["still_unexplained_s"]) <= 1.0 / 20.0 + 1e-9
-    assert max(live["held_s"], key=live["held_s"].get) == "hits" and live["held_s"]["hits"] > 30.0
+    assert max(live["held_s"], key=live["held_s"].get) == "hits" and live["held_s"]["hits"] > 20.0
     ctrl = nodes[0]
     assert ctrl.stalls == live["stalls"] and ctrl.longest_stall_s == pytest.approx(live["longest_stall_s"])
     assert ctrl.summary()["stalls"] == live["stalls"]

@@ -293,6 +293,10 @@ def test_a_circle_bulging_into_free_space_is_dropped_after_refute_scans_scans_an
     # zone the supervisor keeps; a person walking off leaves free space where its track was)
     suspect = dataclasses.replace(phantom, suspect_tick=3, refuted=1)
     assert _refuted([suspect], (suspect,), through, c2, 501, 0.01)[0].refuted == 0
+    # nor one out of the speed cap's reach of the robot (it holds nothing): within it, it is
+    reach = ROBOT.robot_radius_m + C.epsilon_m
+    assert _refuted([phantom], (phantom,), through, c2, 501, 0.01, Pose(0.0, 0.0, 0.0), reach)[0].refuted == 0
+    assert _refuted([phantom], (phantom,), through, c2, 501, 0.01, Pose(0.5, 0.0, 0.0), reach)[0].refuted == 1
 
 
 def test_refutation_settings_are_checked():

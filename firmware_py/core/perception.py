@@ -615,7 +615,7 @@ def perceive(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tupl
     if c.refute_depth_m > 0.0:
         rays = free_rays(pose, ranges_m, robot)
         units += len(out) * len(rays)
-        out = _refuted(out, tracks, rays, c, tick, period_s)
+        out = _refuted(out, tracks, rays, c, tick, period_s, pose, robot.robot_radius_m + c.epsilon_m)
     if work is not None:
         work.perception += units
     memory_ticks = c.obstacle_memory_s / period_s
@@ -658,11 +658,19 @@ REFUTE_MIN_POINTS = 6
 REFUTE_AGE_S = 2.0
 
 
+def _within(circle: Circle, pose: Pose | None, reach_m: float) -> bool:
+    """The circle's surface is within ``reach_m`` of the robot's centre (None: anywhere)."""
+    return pose is None or math.hypot(circle.x - pose.x, circle.y - pose.y) - circle.radius < reach_m
+
+
 def _refuted(out: list[Track], before: tuple[Track, ...], rays, c: ControllerParams, tick: int,
-             period_s: float) -> list[Track]:
+             period_s: float, pose: Pose | None = None, reach_m: float = math.inf) -> list[Track]:
     """The tracks without the static circles free space has refuted for ``refute_scans`` scans in a
-    row; each one's count carried over (by id). Only a remembered shape is tested: one no hit has
-    renewed for ``REFUTE_AGE_S``, fitted to ``REFUTE_MIN_POINTS`` hits or more, never a suspect.
+    row; each one's count carried over (by id). Only a remembered shape that could hold the robot
+    is tested: its surface within ``reach_m`` of the robot (R_r + epsilon: where the speed cap acts),
+    no hit has renewed it for ``REFUTE_AGE_S``, fitted to ``REFUTE_MIN_POINTS`` hits or more, never a
+    suspect. Anywhere in the beams' reach, it also dropped the ghosts people leave as they walk and
+    changed how the robot met them (crowd 559 at 20 Hz: a contact at 4 cm/s with a 0.79 m/s person).
     A circle first fitted to a hit or two on a short arc sits at the default radius behind them and
     the beams beside pass through it until more of the surface is seen (tried on every track: 8 more
     stalls in 1,000 hard worlds and 6 mm least clearance). A person who stood and walks on leaves free
@@ -677,7 +685,8 @@ def _refuted(out: list[Track], before: tuple[Track, ...], rays, c: ControllerPar
     kept: list[Track] = []
     for t in out:
         if t.segment is None and t.motion is None and t.suspect_tick < 0 and t.last_seen_tick <= tick - age \
-                and len(t.points) >= REFUTE_MIN_POINTS and _deep_pass(t.circle, rays, c.refute_depth_m):
+                and len(t.points) >= REFUTE_MIN_POINTS and _within(t.circle, pose, reach_m) \
+                and _deep_pass(t.circle, rays, c.refute_depth_m):
             n = counts.get(t.id, 0) + 1
             if n >= c.refute_scans:
                 continue
