@@ -323,3 +323,21 @@ def test_a_phantom_where_a_wall_meets_an_obstacle_no_longer_holds_the_robot_in_b
     r = run_closed_loop(sc, p, 20.0)
     assert r.outcome == "reached" and r.min_clearance_m > 0.0
     assert r.summary()["still_unexplained_s"] < 5.0
+
+
+def test_no_shape_is_refuted_while_a_mover_is_followed():
+    """Beside people free space through a shape is no evidence that nothing was there (a person
+    stood there): a phantom beside a robot in an empty room goes, and stays while a mover is followed."""
+    import dataclasses
+    from firmware_py.core.motion import Motion
+    from firmware_py.core.perception import Track, perceive
+    c1 = dataclasses.replace(C, refute_scans=1)
+    pose = Pose(0.0, 0.0, 0.0)
+    empty = _scan(World(), pose)
+    arc = tuple((0.6 - 0.3 * math.cos(a), 0.3 * math.sin(a)) for a in (-0.6, -0.4, -0.2, 0.2, 0.4, 0.6))
+    phantom = Track(7, Circle(0.6, 0.0, 0.3), arc, 0)
+    assert all(t.id != 7 for t in perceive((phantom,), 8, pose, empty, ROBOT, c1, 100, 0.05).tracks)
+    mover = Track(9, Circle(3.0, 2.0, 0.25), ((2.75, 2.0),), 99,
+                  motion=Motion(3.0, 2.0, 0.5, 0.0, 0.25, (0.0,) * 15, 99, 3.0, 2.0, 90))
+    kept = perceive((phantom, mover), 10, pose, empty, ROBOT, c1, 100, 0.05).tracks
+    assert any(t.id == 7 for t in kept) and any(t.id == 9 and t.moving for t in kept)

@@ -612,7 +612,7 @@ def perceive(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tupl
         units += len(out) * len(started)
     units += len(out) * len(out) * 2                    # the merge's pair tests (at least one pass)
     out = _merge(out, c, keep, viewer)
-    if c.refute_depth_m > 0.0:
+    if c.refute_depth_m > 0.0 and not any(t.motion is not None for t in out):
         rays = free_rays(pose, ranges_m, robot)
         units += len(out) * len(rays)
         out = _refuted(out, tracks, rays, c, tick, period_s, pose, robot.robot_radius_m + c.epsilon_m)
@@ -669,8 +669,11 @@ def _refuted(out: list[Track], before: tuple[Track, ...], rays, c: ControllerPar
     row; each one's count carried over (by id). Only a remembered shape that could hold the robot
     is tested: its surface within ``reach_m`` of the robot (R_r + epsilon: where the speed cap acts),
     no hit has renewed it for ``REFUTE_AGE_S``, fitted to ``REFUTE_MIN_POINTS`` hits or more, never a
-    suspect. Anywhere in the beams' reach, it also dropped the ghosts people leave as they walk and
-    changed how the robot met them (crowd 559 at 20 Hz: a contact at 4 cm/s with a 0.79 m/s person).
+    suspect; and none while a mover is followed (``perceive``: near people, free space through a
+    shape is no evidence that nothing was there). Anywhere in the beams' reach, it also dropped the
+    ghosts people leave as they walk and changed how the robot met them (crowd 559 at 20 Hz: a
+    contact at 4 cm/s with a 0.79 m/s person; crowd 271, refuting beside people: one at 5.7 cm/s with
+    a 1.2 m/s person).
     A circle first fitted to a hit or two on a short arc sits at the default radius behind them and
     the beams beside pass through it until more of the surface is seen (tried on every track: 8 more
     stalls in 1,000 hard worlds and 6 mm least clearance). A person who stood and walks on leaves free
