@@ -289,8 +289,12 @@ def test_a_robot_held_in_a_rooms_corner_gets_out_at_20_hz():
     assert run_closed_loop(sc, bare, 20.0).outcome == "timeout"
     r = run_closed_loop(sc, p, 20.0)
     assert r.outcome == "reached" and r.min_clearance_m > 0.0
-    s = r.summary()
-    limit = s["t_min_s"] + 1.0 / 20.0
+    _every_stable_switch_in_time(r.summary(), 20.0)
+
+
+def _every_stable_switch_in_time(s: dict, rate_hz: float) -> None:
+    """Every unsaturated, not superseded, set-point-stable switch back under its bound within t_min + T."""
+    limit = s["t_min_s"] + 1.0 / rate_hz
     stable = [sw for sw in s["switches"] if sw["recovered_in_s"] != 0.0 and not sw["saturated"]
               and not sw["superseded"] and not sw["setpoint_moved"]]
     assert stable and all(sw["recovered_in_s"] is not None and sw["recovered_in_s"] <= limit + 1e-9 for sw in stable)
@@ -391,11 +395,7 @@ def test_a_sub_target_near_one_a_dead_end_left_unreached_is_driven_to_by_attract
     assert r.outcome == "reached" and r.min_clearance_m > 0.0
     tried = max(seen_tried, key=len)
     assert tried and all(math.hypot(x - 8.65, y - 4.45) < 0.3 for x, y in tried)   # the passage's sub-target
-    s = r.summary()
-    limit = s["t_min_s"] + 1.0 / 20.0
-    stable = [sw for sw in s["switches"] if sw["recovered_in_s"] != 0.0 and not sw["saturated"]
-              and not sw["superseded"] and not sw["setpoint_moved"]]
-    assert stable and all(sw["recovered_in_s"] is not None and sw["recovered_in_s"] <= limit + 1e-9 for sw in stable)
+    _every_stable_switch_in_time(r.summary(), 20.0)
 
 
 def test_the_unreached_sub_targets_are_bounded_and_a_new_goal_forgets_them():
