@@ -482,13 +482,14 @@ class Perceived:
 
 def perceive(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tuple[float, ...],
              robot: RobotGeometry, c: ControllerParams, tick: int, period_s: float,
-             keep_id: int | tuple[int, ...] = -1, work=None, history=()) -> Perceived:
+             keep_id: int | tuple[int, ...] = -1, work=None, history=(), rays=None) -> Perceived:
     """One perception update: associate hits to tracks (a mover's at its predicted place, first),
     follow the movers, start tracks from new clusters, test static circle tracks for motion (a
     mover found drops the static fragments of its trail), merge, expire. ``keep_id``: the track(s)
     being orbited (a group's members), never forgotten. ``history``: the recent scans' beams (a
     motion must agree with them: ``motion.contradictions``). With ``c.movers`` off nothing of the motion
-    runs and the static perception is what it always was."""
+    runs and the static perception is what it always was. ``rays``: this scan's ``free_rays`` when
+    the caller has them (the step does), else made here for the refutation."""
     keep = (keep_id,) if isinstance(keep_id, int) else keep_id
     hits = hit_points(pose, ranges_m, robot)
     movers_on = c.movers
@@ -613,7 +614,8 @@ def perceive(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tupl
     units += len(out) * len(out) * 2                    # the merge's pair tests (at least one pass)
     out = _merge(out, c, keep, viewer)
     if c.refute_depth_m > 0.0 and not any(t.motion is not None for t in out):
-        rays = free_rays(pose, ranges_m, robot)
+        if rays is None:
+            rays = free_rays(pose, ranges_m, robot)
         units += len(out) * len(rays)
         out = _refuted(out, tracks, rays, c, tick, period_s, pose, robot.robot_radius_m + c.epsilon_m)
     if work is not None:

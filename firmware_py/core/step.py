@@ -248,7 +248,8 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     else:
         active = obstacles_mod.find(obstacles, state.active) if avoiding else None
         per = perceive(state.tracks, state.next_track_id, pose, inputs.ranges_m, robot, c, k, period_s,
-                       keep_id=active.members if active is not None else -1, work=work, history=rays_hist)
+                       keep_id=active.members if active is not None else -1, work=work, history=rays_hist,
+                       rays=rays)
         tracks, next_id, static_hits, vacated = per.tracks, per.next_id, per.static_hits, per.vacated
     seen = frozenset() if new_goal else state.seen   # the memory is a goal's: bounded by one exploration
     free = state.free
