@@ -273,7 +273,7 @@ def test_in_a_slower_mover_s_brake_zone_the_robot_backs_away_where_it_can_and_st
     assert d.state == supervisor.EVADE and d.reverse and abs(abs(d.heading) - math.pi) < 1e-9 and d.mover == 1
     wall = tuple((-0.3, y / 10) for y in range(-10, 11))
     assert _in_zone((0.56, 0.0, 0.45, -0.3, 0.0, 1), wall).state == supervisor.CORNERED
-    assert _in_zone((0.53, 0.0, 0.45, -0.3, 0.0, 1)).state == supervisor.CORNERED     # in the standing zone
+    assert _in_zone((0.53, 0.0, 0.45, -0.3, 0.0, 1)).state == supervisor.CORNERED     # in the standing zone, driving at it
     assert _in_zone((0.56, 0.0, 0.45, -0.5, 0.0, 1)).state == supervisor.CORNERED     # faster than the robot
     assert _in_zone((0.56, 0.0, 0.45, 0.3, 0.0, 1)).state == supervisor.CORNERED      # walking away: it waits
 
@@ -289,6 +289,58 @@ def test_an_escape_that_leads_away_from_a_near_mover_is_judged_by_what_it_closes
     d = supervisor.decide(0.0, 0.0, 0.0, 0.0, 0.0, 1.0, (m,), supervisor.Decision(), 2.0, 0.05, 0.3, 0.4, 2.0,
                           0.2, (), lambda x, y: math.inf, 0.6, None, 0.0, 0.18)
     assert d.state == supervisor.EVADE and math.sin(d.heading) < -0.49, d
+
+
+def test_a_free_run_beside_an_obstacle_the_robot_brushes_may_go_along_it_not_into_it():
+    """Crowd 658 (20 Hz): the robot stood 0.04 m above a post, nearer than the run's margin, so every
+    way that passed along the post was blocked at once, the only free one led into the person's
+    path, and the person walked into the robot at rest. A way may not bring the robot nearer than it
+    is; it may go along."""
+    post = ((0.0, -0.24), (0.05, -0.245), (-0.05, -0.245))
+    none = (lambda x, y: math.inf)
+    assert supervisor.free_run(0.0, 0.0, 0.0, 1.0, 0.2, 0.05, post, none) > 0.9           # along it
+    assert supervisor.free_run(0.0, 0.0, math.pi, 1.0, 0.2, 0.05, post, none) > 0.9       # along it, back
+    assert supervisor.free_run(0.0, 0.0, -0.5 * math.pi, 1.0, 0.2, 0.05, post, none) < 0.01   # into it
+    # a way that bends towards it still ends where the gap would shrink
+    assert supervisor.free_run(0.0, 0.0, -0.3, 1.0, 0.2, 0.05, post, none) < 0.2
+    # from outside the margin nothing changes: the margin holds in full
+    far = ((0.0, -0.30),)
+    assert supervisor.free_run(0.0, 0.0, 0.0, 1.0, 0.2, 0.05, far, none) == 1.0
+    assert supervisor.free_run(0.0, 0.0, -0.5 * math.pi, 1.0, 0.2, 0.05, far, none) == pytest.approx(0.05)
+    # a shape the robot already stands nearer than the margin to: the same rule
+    wall = (lambda x, y: 0.22 - y)              # a wall along y = 0.22, the robot's centre 0.22 m off it
+    assert supervisor.free_run(0.0, 0.0, 0.0, 1.0, 0.2, 0.05, (), wall) >= 0.95
+    assert supervisor.free_run(0.0, 0.0, 0.5 * math.pi, 1.0, 0.2, 0.05, (), wall) == 0.0
+
+
+def test_a_way_out_of_a_margin_already_entered_is_judged_by_what_it_loses_of_the_gap():
+    """Inside a mover's margin every path meets the margin at t = 0: with ``keep`` a path is a contact
+    only where it loses more than that share of the gap left (or touches)."""
+    m = (0.55, 0.0, 0.45, -0.2, 0.0, 1)          # 0.10 m clear, coming at 0.2 m/s; margin 0.15 m
+    away = dict(turn_first=True, omega_turn=2.0)
+    assert supervisor.contact_time(0.0, 0.0, 0.0, math.pi, -0.4, 1.0, m, 2.0, 0.15, 0.0) == 0.0
+    assert supervisor.contact_time(0.0, 0.0, 0.0, 0.0, -0.4, 1.0, m, 2.0, 0.15, 0.0, keep=0.5, **away) == math.inf
+    # standing still it walks in: a contact once half the gap is gone (0.05 m at 0.2 m/s: 0.25 s)
+    t = supervisor.contact_time(0.0, 0.0, 0.0, 0.0, 0.0, 1.0, m, 2.0, 0.15, 0.0, keep=0.5)
+    assert 0.2 <= t <= 0.3 + 1e-9
+    # touching already: a contact now, whatever the way
+    assert supervisor.contact_time(0.0, 0.0, 0.0, 0.0, -0.4, 1.0, (0.44, 0.0, 0.45, 0.0, 0.0, 1), 2.0, 0.15,
+                                   0.0, keep=0.5) == 0.0
+
+
+def test_inside_a_slower_mover_s_own_brake_gap_a_robot_at_rest_backs_away_and_one_driving_at_it_stops():
+    """Crowd 4 (20 Hz): a person at 0.26 m/s came up behind the robot, inside what it could close while
+    the robot stopped; the robot stopped there and was walked into at rest. A robot not travelling
+    towards a slower person backs away while the gap is more than the person closes while it reacts
+    (crowd 144: from 0.03 m the back-away met the person with the robot still braking)."""
+    m = (0.53, 0.0, 0.45, -0.3, 0.0, 1)          # 0.08 m clear: the standing zone is 0.086 m at 0.12 s
+    at_rest = supervisor.decide(0.0, 0.0, 0.0, 0.0, 0.0, 1.0, (m,), supervisor.Decision(), 2.0, 0.05, 0.3, 0.4,
+                                2.0, 0.2, (), lambda x, y: math.inf, 0.6, None, 0.0, 0.12)
+    assert at_rest.state == supervisor.EVADE and math.cos(at_rest.heading) < -0.49, at_rest
+    assert _in_zone(m).state == supervisor.CORNERED                  # driving at it at 0.4 m/s: stop first
+    near = (0.48, 0.0, 0.45, -0.3, 0.0, 1)       # 0.03 m: less than 0.3 m/s x 0.12 s + 0.02 m
+    assert supervisor.decide(0.0, 0.0, 0.0, 0.0, 0.0, 1.0, (near,), supervisor.Decision(), 2.0, 0.05, 0.3, 0.4,
+                             2.0, 0.2, (), lambda x, y: math.inf, 0.6, None, 0.0, 0.12).state == supervisor.CORNERED
 
 
 def test_a_suspect_is_where_its_newest_hits_are_when_they_are_nearer_than_its_circle():
@@ -314,6 +366,17 @@ def test_slow_crowd_worlds_whose_person_walked_into_the_stopped_robot_are_now_co
     assert max(m.speed_at(0.0) for m in sc.world.movers) <= 0.3
     run = run_closed_loop(sc, controller_params(sc), 20.0)
     assert run.collision is None, run.collision
+
+
+@pytest.mark.parametrize("seed", [4, 484, 658])
+def test_slow_crowd_worlds_where_the_robot_stood_beside_a_post_or_before_a_person_now_reach_untouched(seed):
+    """Slow crowd worlds (20 Hz) whose person walked into the robot at rest at the start of
+    2026-12-24's second session: held beside a post by a margin it had already entered (658), or
+    stopped inside a slower person's own brake gap (4): now each reaches its target untouched."""
+    sc = crowd_world(seed)
+    assert max(m.speed_at(0.0) for m in sc.world.movers) <= 0.3
+    run = run_closed_loop(sc, controller_params(sc), 20.0)
+    assert run.collision is None and run.outcome == "reached", (run.outcome, run.collision)
 
 
 @pytest.mark.parametrize("seed", [125, 171, 305])

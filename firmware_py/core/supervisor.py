@@ -58,6 +58,17 @@ BACK_AWAY_MIN_RUN_M = 0.3
 GROWTH_MAX_M = 0.1
 #: the candidate directions of an escape: this many round the robot
 ESCAPE_DIRECTIONS = 12
+#: a free run from nearer than its margin to a static surface may bring the robot this much nearer
+#: (m), and never within the floor of it (m)
+FREE_RUN_SLACK_M = 0.005
+FREE_RUN_FLOOR_M = 0.01
+#: a way out from inside a mover's margin may lose at most this share of the gap left
+INNER_KEEP = 0.5
+#: inside a slow mover's own brake gap the robot backs away only if it does not travel towards
+#: the mover faster than this now (m/s); else it stops first
+INNER_TOWARD_M_S = 0.02
+#: ... and only with at least this gap (m) beyond what the mover closes while the robot reacts
+INNER_FLOOR_M = 0.02
 
 
 @frozen
@@ -76,17 +87,26 @@ class Decision:
                theta_tilde=cython.double, v=cython.double, k1=cython.double, horizon=cython.double,
                margin=cython.double, accel=cython.double, mx=cython.double, my=cython.double,
                wx=cython.double, wy=cython.double, reach=cython.double, t=cython.double, h=cython.double,
-               dx=cython.double, dy=cython.double, grow=cython.double, px=cython.double, py=cython.double,
+               dx=cython.double, dy=cython.double, grow=cython.double, g0=cython.double, keep=cython.double, px=cython.double, py=cython.double,
                turn_left=cython.double, omega=cython.double, dth=cython.double, decay=cython.double,
                travelled=cython.double, step=cython.double, sgn=cython.double, n=cython.Py_ssize_t)
 def contact_time(x: float, y: float, theta: float, theta_tilde: float, v: float, k1: float, mover,
                  horizon: float, margin: float, accel: float, turn_first: bool = False,
-                 omega_turn: float = 0.0, stop_at: float = math.inf) -> float:
+                 omega_turn: float = 0.0, stop_at: float = math.inf, keep: float = 1.0) -> float:
     """The first predicted time (s) the robot comes within reach of ``mover`` (x, y, radius + R_r, vx,
-    vy, id), or inf within ``horizon``. The robot's heading turns from theta onto theta + theta_tilde
-    (at k1, or first on the spot at ``omega_turn`` when ``turn_first``), at speed v (signed: < 0
-    backwards), stopping after ``stop_at`` metres."""
+    vy, id) plus ``margin`` (growing with the prediction's age), or inf within ``horizon``. The
+    robot's heading turns from theta onto theta + theta_tilde (at k1, or first on the spot at
+    ``omega_turn`` when ``turn_first``), at speed v (signed: < 0 backwards), stopping after
+    ``stop_at`` metres. ``keep`` < 1: where the gap now is already under the margin, the margin is
+    that fraction of the gap (a way out of a margin entered cannot start outside it; it may not
+    lose more of what is left than that)."""
     mx, my, reach, wx, wy = mover[0], mover[1], mover[2], mover[3], mover[4]
+    if keep < 1.0:
+        g0 = sqrt((x - mx) * (x - mx) + (y - my) * (y - my)) - reach
+        if g0 <= 0.0:
+            return 0.0
+        if g0 < margin:
+            margin = keep * g0
     theta_d = theta + theta_tilde
     px, py = x, y
     travelled = 0.0
@@ -131,25 +151,37 @@ def free_run(x: float, y: float, heading: float, length: float, robot_radius_m: 
              points, shapes_dist) -> float:
     """How far (m, up to ``length``) the robot can travel along ``heading`` before its disc comes
     within ``margin`` of a static hit in ``points`` or a static shape (``shapes_dist(x, y)``: the
-    distance from the robot's centre to the nearest static surface)."""
+    distance from the robot's centre to the nearest static surface). Where the robot already stands
+    nearer than that to the hits (or to the shapes), the margin is what is left of it (less
+    ``FREE_RUN_SLACK_M``, never under ``FREE_RUN_FLOOR_M``): the way may not bring it nearer than it
+    is, and beside an obstacle it brushed, a way along its side is free (crowd 658: every way but
+    one blocked, a slow person walked into the robot at rest). The work: 2 x len(points)."""
     ux, uy = math.cos(heading), math.sin(heading)
     reach = robot_radius_m + margin
+    floor = robot_radius_m + FREE_RUN_FLOOR_M
     best = length
+    d2min = reach * reach
+    for px, py in points:
+        d2 = (px - x) * (px - x) + (py - y) * (py - y)
+        if d2 < d2min:
+            d2min = d2
+    r = reach if d2min >= reach * reach else max(floor, math.sqrt(d2min) - FREE_RUN_SLACK_M)
     for px, py in points:
         qx, qy = px - x, py - y
         along = qx * ux + qy * uy
         if along <= 0.0:
             continue
         lat2 = qx * qx + qy * qy - along * along
-        if lat2 >= reach * reach:
+        if lat2 >= r * r:
             continue
-        s = along - math.sqrt(reach * reach - lat2)
+        s = along - math.sqrt(r * r - lat2)
         if s < best:
             best = max(0.0, s)
+    r = min(reach, max(floor, shapes_dist(x, y) - FREE_RUN_SLACK_M))
     s = 0.0
     step = 0.05
     while s < best:
-        if shapes_dist(x + ux * s, y + uy * s) < reach:
+        if shapes_dist(x + ux * s, y + uy * s) < r:
             return max(0.0, s - step)
         s += step
     return best
@@ -203,7 +235,7 @@ def _back_away(x: float, y: float, theta: float, k1: float, movers, zone, prev: 
         if not away:
             continue
         run = free_run(x, y, psi, v_max * horizon, robot_radius_m, margin, points, shapes_dist)
-        units += len(points) + 10
+        units += 2 * len(points) + 10
         if run < BACK_AWAY_MIN_RUN_M:
             continue
         heading = psi if not rev else wrap_angle(psi + math.pi)
@@ -213,7 +245,7 @@ def _back_away(x: float, y: float, theta: float, k1: float, movers, zone, prev: 
             t = contact_time(x, y, theta, turn, -v_max if rev else v_max, k1, m, horizon,
                              brake_gap(math.hypot(m[3], m[4]), _toward(x, y, psi, v_max, m), react_s, margin),
                              accel,
-                             turn_first=True, omega_turn=omega_turn, stop_at=run)
+                             turn_first=True, omega_turn=omega_turn, stop_at=run, keep=INNER_KEEP)
             units += n_steps
             worst = min(worst, t)
         if worst < horizon:
@@ -262,7 +294,16 @@ def decide(x: float, y: float, theta: float, theta_tilde: float, v: float, k1: f
         gap = math.hypot(x - m[0], y - m[1]) - m[2]
         if gap < brake_gap(w, v_zone, react_s, margin) + hold:
             closing = closing_speed(x, y, v_now * math.cos(theta), v_now * math.sin(theta), m)
-            if gap < brake_gap(w, 0.0, react_s, margin) or w >= v_max or closing_speed(x, y, 0.0, 0.0, m) <= 0.0:
+            if w >= v_max or closing_speed(x, y, 0.0, 0.0, m) <= 0.0:
+                return Decision(CORNERED, 0.0, m[5], closing_m_s=closing)
+            # inside its own brake gap a slower mover that comes on is still left behind by a robot
+            # that is not travelling towards it (crowd 4 at 20 Hz: a person 0.26 m/s behind the
+            # robot, which stopped and was walked into); one travelling towards it stops first
+            # what it can close while the robot reacts must be left, or a back-away that the next
+            # tick finds blocked ends in a contact with the robot still braking (crowd 144)
+            if gap < brake_gap(w, 0.0, react_s, margin) and (
+                    gap < w * react_s + INNER_FLOOR_M or
+                    _toward(x, y, theta if v_now >= 0.0 else theta + math.pi, abs(v_now), m) > INNER_TOWARD_M_S):
                 return Decision(CORNERED, 0.0, m[5], closing_m_s=closing)
             zone.append(m)
     if zone:
@@ -313,13 +354,13 @@ def decide(x: float, y: float, theta: float, theta_tilde: float, v: float, k1: f
             heading = psi if not rev else wrap_angle(psi + math.pi)   # the robot's heading while it travels psi
             turn = wrap_angle(heading - theta)
             run = free_run(x, y, psi, v_max * far, robot_radius_m, margin, points, shapes_dist)
-            units += len(points) + 10
+            units += 2 * len(points) + 10
             worst = math.inf
             for m in movers:
                 t = contact_time(x, y, theta, turn, -v_max if rev else v_max, k1, m, far,
                                  brake_gap(math.hypot(m[3], m[4]), _toward(x, y, psi, v_max, m), react_s, margin),
                                  accel,
-                                 turn_first=True, omega_turn=omega_turn, stop_at=run)
+                                 turn_first=True, omega_turn=omega_turn, stop_at=run, keep=INNER_KEEP)
                 units += n_steps
                 worst = min(worst, t)
             key = (min(worst, far), run, -abs(turn))
