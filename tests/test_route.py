@@ -176,6 +176,40 @@ def test_a_gap_both_inflations_close_on_the_grid_is_searched_with_the_robot_radi
     assert found and aim is not None and aim[0] > 0.0 and abs(aim[1]) < 0.35   # towards the gap
 
 
+def _walled_gap(half_m: float) -> frozenset:
+    """A wall x = 1 with a gap |y| < half_m, closed at both ends by walls back to x = -1."""
+    n = int(round(half_m * 20))
+    pts = [(1.0, y / 20) for y in range(-60, -n + 1)] + [(1.0, y / 20) for y in range(n, 61)]
+    pts += [(x / 20, -3.0) for x in range(-20, 21)] + [(x / 20, 3.0) for x in range(-20, 21)]
+    pts += [(-1.0, y / 20) for y in range(-60, 61)]
+    return route.remember(frozenset(), pts, CELL)
+
+
+def test_a_last_try_searches_at_the_robot_s_radius_less_half_a_cell_and_still_closes_a_narrower_gap():
+    """A hit is remembered by its cell and a cell is closed within the inflation plus half a cell's
+    diagonal of it, so the try at the robot's radius closes cells up to 0.27 m from a hit's cell:
+    box 86 at 20 Hz found no way out of a pocket whose exit, a 0.58 m passage between two posts,
+    the robot fits (below). The last try takes that half diagonal off; a gap narrower than the robot
+    stays closed in every try."""
+    from firmware_py.core.geometry import Pose
+    from firmware_py.core.step import Target, _route_aim, _route_tries
+    p = Params()
+    tries, _ = _route_tries(p)
+    assert len(tries) == 4
+    assert tries[:3] == (0.4, 0.25, p.robot.robot_radius_m) and tries[3] == pytest.approx(0.2 - 0.05 * math.sqrt(2))
+    # a gap narrower than the robot (0.3 m) stays closed in every try
+    assert _route_aim(_walled_gap(0.15), Pose(0.0, 0.0, 0.0), Target(2.5, 0.0, 0.1), p) == (None, False)
+
+
+def test_box_86_leaves_its_pocket_through_the_passage_the_robot_fits():
+    """Box 86 (20 Hz) timed out shuttling between two dead ends, every plan from the pocket without a
+    route; with the last try it is reached."""
+    from hil.worlds import load_source
+    sc = load_source("box:86")
+    run = run_closed_loop(sc, controller_params(sc), 20.0)
+    assert run.outcome == "reached", run.outcome
+
+
 def test_the_start_is_opened_only_as_far_as_the_robot_is_from_the_hits():
     """A robot stopped 2 cm from two obstacles at the mouth of a gap narrower than itself: the cells
     round it that are nearer the hits than it is stay closed (the whole disc opened the gap's cells),

@@ -560,12 +560,20 @@ def _tried_near(tried: tuple[tuple[float, float], ...], aim: tuple[float, float]
     return False
 
 
+#: the last try's inflation is the robot's radius less this many cells (half a cell's diagonal)
+ROUTE_QUANT = 0.5 * math.sqrt(2.0)
+
+
 def _route_tries(params: Params) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """The inflations a plan searches with, in turn, and the goal's open radius for each: the full
     one first; when that closes every way (a pocket whose exits are narrower than the limit cycles
-    like), the narrower one, then the robot's radius."""
+    like), the narrower one, then the robot's radius, then the robot's radius less the memory's
+    quantisation (half a cell's diagonal: a hit is remembered by its cell, so a gap the robot fits
+    through by up to that much on each side is closed at its radius; box 86 at 20 Hz: a 0.58 m
+    passage between two obstacles, the only way out of a pocket, shuttled in until the limit)."""
     c = params.controller
-    tries = (c.route_inflate_m, c.route_inflate_narrow_m, params.robot.robot_radius_m) \
+    r = params.robot.robot_radius_m
+    tries = (c.route_inflate_m, c.route_inflate_narrow_m, r, r - ROUTE_QUANT * c.route_cell_m) \
         if c.route_inflate_narrow_m > 0.0 else (c.route_inflate_m,)
     return tries, tuple(max(c.route_cell_m, inf + c.route_cell_m) for inf in tries)
 
