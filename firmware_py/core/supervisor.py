@@ -147,24 +147,33 @@ def closing_speed(x: float, y: float, vx_r: float, vy_r: float, mover) -> float:
     return ((mover[3] - vx_r) * -dx + (mover[4] - vy_r) * -dy) / d
 
 
+def nearest2(x: float, y: float, points) -> float:
+    """The squared distance (m^2) from (x, y) to the nearest of ``points`` (inf: none): what
+    ``free_run`` needs once per position, not once per direction."""
+    best = math.inf
+    for px, py in points:
+        d2 = (px - x) * (px - x) + (py - y) * (py - y)
+        if d2 < best:
+            best = d2
+    return best
+
+
 def free_run(x: float, y: float, heading: float, length: float, robot_radius_m: float, margin: float,
-             points, shapes_dist) -> float:
+             points, shapes_dist, near2: float = -1.0, shape0: float = -1.0) -> float:
     """How far (m, up to ``length``) the robot can travel along ``heading`` before its disc comes
     within ``margin`` of a static hit in ``points`` or a static shape (``shapes_dist(x, y)``: the
     distance from the robot's centre to the nearest static surface). Where the robot already stands
     nearer than that to the hits (or to the shapes), the margin is what is left of it (less
     ``FREE_RUN_SLACK_M``, never under ``FREE_RUN_FLOOR_M``): the way may not bring it nearer than it
     is, and beside an obstacle it brushed, a way along its side is free (crowd 658: every way but
-    one blocked, a slow person walked into the robot at rest). The work: 2 x len(points)."""
+    one blocked, a slow person walked into the robot at rest). ``near2`` (``nearest2`` of the
+    points) and ``shape0`` (``shapes_dist(x, y)``), when given (>= 0), save recomputing them for
+    each direction from one position."""
     ux, uy = math.cos(heading), math.sin(heading)
     reach = robot_radius_m + margin
     floor = robot_radius_m + FREE_RUN_FLOOR_M
     best = length
-    d2min = reach * reach
-    for px, py in points:
-        d2 = (px - x) * (px - x) + (py - y) * (py - y)
-        if d2 < d2min:
-            d2min = d2
+    d2min = nearest2(x, y, points) if near2 < 0.0 else near2
     r = reach if d2min >= reach * reach else max(floor, math.sqrt(d2min) - FREE_RUN_SLACK_M)
     for px, py in points:
         qx, qy = px - x, py - y
@@ -177,7 +186,7 @@ def free_run(x: float, y: float, heading: float, length: float, robot_radius_m: 
         s = along - math.sqrt(r * r - lat2)
         if s < best:
             best = max(0.0, s)
-    r = min(reach, max(floor, shapes_dist(x, y) - FREE_RUN_SLACK_M))
+    r = min(reach, max(floor, (shapes_dist(x, y) if shape0 < 0.0 else shape0) - FREE_RUN_SLACK_M))
     s = 0.0
     step = 0.05
     while s < best:
@@ -214,9 +223,10 @@ def _back_away(x: float, y: float, theta: float, k1: float, movers, zone, prev: 
     out of every mover's standing zone over ``horizon``: moving away, it closes on none of them faster
     than standing still would, and if one comes on after all, the gap reaches that standing zone,
     where the robot stops (passive safety holds: at rest at a contact). Else CORNERED."""
-    units = 0
+    units = len(points) + 1
     n_steps = int(horizon / STEP_S) + 1
     best = None
+    near2, shape0 = nearest2(x, y, points), shapes_dist(x, y)
     for i in range(ESCAPE_DIRECTIONS + 1):
         if i == ESCAPE_DIRECTIONS:
             if prev.state != EVADE:
@@ -234,8 +244,8 @@ def _back_away(x: float, y: float, theta: float, k1: float, movers, zone, prev: 
                 break
         if not away:
             continue
-        run = free_run(x, y, psi, v_max * horizon, robot_radius_m, margin, points, shapes_dist)
-        units += 2 * len(points) + 10
+        run = free_run(x, y, psi, v_max * horizon, robot_radius_m, margin, points, shapes_dist, near2, shape0)
+        units += len(points) + 10
         if run < BACK_AWAY_MIN_RUN_M:
             continue
         heading = psi if not rev else wrap_angle(psi + math.pi)
@@ -350,11 +360,13 @@ def decide(x: float, y: float, theta: float, theta_tilde: float, v: float, k1: f
             psi = wrap_angle(theta + 2.0 * math.pi * i / ESCAPE_DIRECTIONS)
             fwd = abs(wrap_angle(psi - theta))
             cands.append((psi, fwd > 0.5 * math.pi + 1e-9))
+        near2, shape0 = nearest2(x, y, points), shapes_dist(x, y)
+        units += len(points) + 1
         for psi, rev in cands:
             heading = psi if not rev else wrap_angle(psi + math.pi)   # the robot's heading while it travels psi
             turn = wrap_angle(heading - theta)
-            run = free_run(x, y, psi, v_max * far, robot_radius_m, margin, points, shapes_dist)
-            units += 2 * len(points) + 10
+            run = free_run(x, y, psi, v_max * far, robot_radius_m, margin, points, shapes_dist, near2, shape0)
+            units += len(points) + 10
             worst = math.inf
             for m in movers:
                 t = contact_time(x, y, theta, turn, -v_max if rev else v_max, k1, m, far,
