@@ -93,16 +93,16 @@ def test_box_worlds_are_hard_rooms_closed_by_an_arena_and_hard_worlds_are_unchan
 
 
 def test_the_classes_of_known_hard_worlds_at_20_hz():
-    """From the traces of real runs: hard 10107 at 20 Hz is held at v = 0 beside obstacle 19 for
-    about 12 s (until the dead-end timer, trap_time_s) and later times out held again: a stall;
-    hard 10407 goes round and round: a loop; hard 10000 is reached with no long stop."""
+    """From the traces of real runs: hard 10109 at 20 Hz is held still for 29.65 s with no cause and
+    times out held: a stall (10107 was one until the route's fourth try took it out of its pocket,
+    2026-12-24); hard 10407 goes round and round: a loop; hard 10000 is reached with no long stop."""
     from hil.loop import controller_params, run_closed_loop
     from hil.worlds import world
     got = {}
-    for seed in (10107, 10407, 10000):
+    for seed in (10109, 10407, 10000):
         sc = world("hard", seed)
         got[seed] = run_closed_loop(sc, controller_params(sc), 20.0).summary()
-    assert got[10107]["failure"] == "stall" and got[10107]["still_unexplained_s"] > 12.0
+    assert got[10109]["failure"] == "stall" and got[10109]["still_unexplained_s"] > 12.0
     assert got[10407]["failure"] == "loop" and got[10407]["returns"] >= 2
     assert got[10000]["outcome"] == "reached" and got[10000]["failure"] is None
     assert got[10000]["still_unexplained_s"] < STALL_S
