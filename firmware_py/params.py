@@ -131,7 +131,9 @@ class ControllerParams:
     route_inflate_m: float = _f(0.4, 0.0, 5.0, doc="route: cells this near a remembered hit are closed (passages "
                                                    "narrower than twice this are not routed through)")
     route_inflate_narrow_m: float = _f(0.25, 0.0, 5.0, doc="route: when no route is found with route_inflate_m, "
-                                                         "search again with this inflation (0: do not)")
+                                                         "search again with this inflation, then with the robot's "
+                                                         "radius, then with it less half a cell's diagonal (0: "
+                                                         "none of these)")
     route_tried_m: float = _f(1.0, 0.0, 10.0, doc="route memory: a sub-target this near one that a dead end found "
                                                  "unreached is driven to by attraction alone (the avoidance of the "
                                                  "passage it is in held the robot back there once; 0: never)")
