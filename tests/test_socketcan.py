@@ -86,15 +86,33 @@ def test_plant_filters_drop_frames_it_does_not_consume_in_the_kernel():
     assert got == [0x100]
 
 
-def _wait_for_driving(frame_id: int, timeout_s: float) -> bool:
-    """True once the controller's command frames are on vcan0 (whatever the machine's start-up took)."""
+def _wait_for_driving(frame_id: int, timeout_s: float, *also: int) -> bool:
+    """True once the controller's command frames (and every ID in ``also``) are on vcan0, whatever the
+    machine's start-up took."""
+    want = {frame_id, *also}
     with can.Bus(interface="socketcan", channel="vcan0") as bus:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             m = bus.recv(0.5)
-            if m is not None and m.arbitration_id == frame_id:
-                return True
+            if m is not None:
+                want.discard(m.arbitration_id)
+                if not want:
+                    return True
     return False
+
+
+def _what_the_controller_saw(s: dict) -> str:
+    """A run's outcome with what explains it: the summary's failure class, the controller's faults,
+    overload and stall counters and its link, for a failure in CI where the run's files are gone."""
+    c = s.get("sil", {}).get("controller_stats", {})
+    keys = ("ticks", "overruns", "skipped", "overload_ticks", "missed_deadlines", "stale_samples", "faults_raised",
+            "last_fault", "watchdog_ticks", "stalls", "longest_stall_s", "supervisor_held_s", "cornered_events",
+            "end_reason", "link")
+    return json.dumps({"outcome": s.get("outcome"), "time_s": s.get("time_s"), "final_distance_m": s.get("final_distance_m"),
+                       "failure": s.get("failure"), "liveness": s.get("liveness"),
+                       "real_time_factor": s.get("sil", {}).get("real_time_factor"),
+                       "plant_late_periods": s.get("sil", {}).get("plant_late_periods"),
+                       "controller": {k: c.get(k) for k in keys}}, default=str)
 
 
 def test_both_processes_survive_the_interface_going_down_and_reach_the_goal(tmp_path):
@@ -104,10 +122,17 @@ def test_both_processes_survive_the_interface_going_down_and_reach_the_goal(tmp_
     start-up once outlasted a fixed 8 s, the outage fell before the nodes were on the bus and none was
     seen; the outage comes 2 s after the first command frame. The time limit is generous for the
     same reason: a realtime run on a starved CPU loses periods, and what is asserted is surviving
-    the outage, not the time to the goal."""
+    the outage, not the time to the goal.
+
+    At 20 Hz, like the forwarder's test: once in CI (2026-12-24, a host slower than this one) the run at
+    100 Hz ended in a timeout that the four tries here since (two with the host's cores busy) did not
+    repeat; the one vCPU runs both nodes, and what is tested is the link's recovery, not the rate. A
+    failure now says what the controller saw (faults, overload, stalls, link) instead of the outcome
+    alone."""
     out = tmp_path / "down"
     proc = subprocess.Popen([sys.executable, "-m", "hil.sil", str(ROOT / "hil" / "scenarios" / "paper.toml"),
-                             "--bus", "vcan0", "--mode", "realtime", "--time-limit", "300", "--out", str(out)],
+                             "--bus", "vcan0", "--mode", "realtime", "--rate", "20", "--time-limit", "300",
+                             "--out", str(out)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert _wait_for_driving(Codec().frame_id("WHEEL_CMD"), 240.0), "no WHEEL_CMD on vcan0 within 240 s"
@@ -122,7 +147,7 @@ def test_both_processes_survive_the_interface_going_down_and_reach_the_goal(tmp_
             proc.kill()
     assert proc.returncode == 0, stdout + stderr
     s = json.loads((out / "summary.json").read_text())
-    assert s["outcome"] == "reached", s["outcome"]
+    assert s["outcome"] == "reached", _what_the_controller_saw(s)
     assert s["sil"]["controller_rc"] == 0 and s["sil"]["plant_rc"] == 0
     cl = s["sil"]["controller_stats"]["link"]
     pl = json.loads((out / "plant" / "summary.json").read_text())["link"]
@@ -141,7 +166,7 @@ def test_sil_through_the_fault_forwarder_vcan0_to_vcan1(tmp_path):
                        cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     s = json.loads((out / "summary.json").read_text())
-    assert s["outcome"] == "reached"
+    assert s["outcome"] == "reached", _what_the_controller_saw(s)
     assert s["sil"]["faults"]["counts"]["dropped"] > 300
     assert s["sil"]["controller_stats"]["lost_frames"] > 0
     assert s["sil"]["controller_stats"]["foreign_frames"] == 0   # the forwarder never echoes ours back
@@ -152,7 +177,11 @@ def test_a_flood_on_id_0x000_does_not_starve_either_loop(tmp_path):
     said RUNNING. Now both nodes filter in the kernel (the flood never reaches their sockets) and
     drain at most 256 frames a tick. What is asserted is the mechanism, not a rate: the base's loop
     follows the wall clock (it integrates every period that passed), so how many frames it sends in a
-    starved VM is the machine's figure, not the flood's."""
+    starved VM is the machine's figure, not the flood's.
+
+    The flood starts once both nodes are sending (their filters are set before their loops start).
+    It started at a fixed 5 s before: in a loaded VM one flood frame once reached the controller's
+    socket between its bind and its filters, before it sent anything."""
     import shutil
     if shutil.which("cangen") is None:
         pytest.skip("cangen (can-utils) not installed")
@@ -160,7 +189,9 @@ def test_a_flood_on_id_0x000_does_not_starve_either_loop(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "hil.sil", str(ROOT / "hil" / "scenarios" / "paper.toml"),
                              "--bus", "vcan0", "--mode", "realtime", "--out", str(out)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(5.0)
+    codec = Codec()
+    assert _wait_for_driving(codec.frame_id("WHEEL_CMD"), 240.0, codec.frame_id("ENCODERS")), \
+        "no WHEEL_CMD and ENCODERS on vcan0 within 240 s"
     flood = subprocess.Popen(["cangen", "vcan0", "-I", "000", "-L", "8", "-D", "r", "-g", "0.5"])
     try:
         time.sleep(6.0)
@@ -170,7 +201,7 @@ def test_a_flood_on_id_0x000_does_not_starve_either_loop(tmp_path):
     stdout, stderr = proc.communicate(timeout=600)
     assert proc.returncode == 0, stdout + stderr
     s = json.loads((out / "summary.json").read_text())
-    assert s["outcome"] == "reached"
+    assert s["outcome"] == "reached", _what_the_controller_saw(s)
     plant = json.loads((out / "plant" / "summary.json").read_text())["link"]
     ctrl = s["sil"]["controller_stats"]["link"]
     assert "0x000" not in plant["rx_by_id"] and "0x000" not in ctrl["rx_by_id"]   # filtered in the kernel
