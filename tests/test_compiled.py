@@ -122,3 +122,36 @@ def test_no_closure_in_the_core_reads_a_name_its_function_types():
     for path in sorted((ROOT / "firmware_py" / "core").rglob("*.py")):
         bad += [f"{path.relative_to(ROOT)}:{b}" for b in _closure_reads_of_typed_names(ast.parse(path.read_text()))]
     assert bad == []
+
+
+def _typed_names_not_in_their_function(tree: ast.AST) -> list[str]:
+    """Names a ``@cython.locals`` types that its function neither takes nor uses: a decorator left
+    above the wrong function. Cython accepts it silently and the function it was written for runs on
+    Python objects (cv_fit's Gauss-Newton loop did, for as long as centroid_velocity stood between it
+    and its decorator: same bytes, about twice the instructions)."""
+    found = []
+    for fn in ast.walk(tree):
+        if not isinstance(fn, ast.FunctionDef):
+            continue
+        typed: set[str] = set()
+        for d in fn.decorator_list:
+            if isinstance(d, ast.Call) and ast.unparse(d.func) == "cython.locals":
+                typed |= {k.arg for k in d.keywords if k.arg}
+        if not typed:
+            continue
+        used = {n.id for n in ast.walk(fn) if isinstance(n, ast.Name)} | {a.arg for a in ast.walk(fn.args)
+                                                                       if isinstance(a, ast.arg)}
+        found += [f"{fn.name}:{fn.lineno} types {name}" for name in sorted(typed - used)]
+    return found
+
+
+def test_the_guard_sees_a_decorator_above_the_wrong_function():
+    src = "@cython.locals(a00=cython.double)\ndef first(xs):\n    return xs\n\ndef second(a00):\n    return a00\n"
+    assert _typed_names_not_in_their_function(ast.parse(src)) == ["first:2 types a00"]
+
+
+def test_every_name_a_cython_locals_types_is_its_functions():
+    bad = []
+    for path in sorted((ROOT / "firmware_py" / "core").rglob("*.py")):
+        bad += [f"{path.relative_to(ROOT)}:{b}" for b in _typed_names_not_in_their_function(ast.parse(path.read_text()))]
+    assert bad == []

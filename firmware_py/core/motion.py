@@ -186,15 +186,6 @@ def _solve(A: list[list[float]], b: list[float]) -> list[float] | None:
     return out
 
 
-@cython.locals(cx=cython.double, cy=cython.double, vx=cython.double, vy=cython.double, r=cython.double,
-               r0=cython.double, w_v=cython.double, w_r=cython.double, px=cython.double, py=cython.double,
-               tau=cython.double, dx=cython.double, dy=cython.double, rho=cython.double, ex=cython.double,
-               ey=cython.double, res=cython.double, sse=cython.double, i=cython.Py_ssize_t, n=cython.Py_ssize_t,
-               it=cython.Py_ssize_t, j2=cython.double, j3=cython.double,
-               a00=cython.double, a01=cython.double, a02=cython.double, a03=cython.double, a04=cython.double,
-               a11=cython.double, a12=cython.double, a13=cython.double, a14=cython.double, a22=cython.double,
-               a23=cython.double, a24=cython.double, a33=cython.double, a34=cython.double, a44=cython.double,
-               b0=cython.double, b1=cython.double, b2=cython.double, b3=cython.double, b4=cython.double)
 def centroid_velocity(points, taus) -> tuple[float, float]:
     """A first guess of a mover's velocity: the least-squares rate of the centroid of each time's hits
     (the centroid of the hits one scan sees moves with the surface they lie on)."""
@@ -222,6 +213,15 @@ W_V, W_R = (0.005 / 1.0) ** 2, (0.005 / 0.1) ** 2
 W_R_MOVER = (0.005 / 0.05) ** 2
 
 
+@cython.locals(cx=cython.double, cy=cython.double, vx=cython.double, vy=cython.double, r=cython.double,
+               r0=cython.double, w_v=cython.double, w_r=cython.double, px=cython.double, py=cython.double,
+               tau=cython.double, dx=cython.double, dy=cython.double, rho=cython.double, ex=cython.double,
+               ey=cython.double, res=cython.double, sse=cython.double, i=cython.Py_ssize_t, n=cython.Py_ssize_t,
+               it=cython.Py_ssize_t, j2=cython.double, j3=cython.double,
+               a00=cython.double, a01=cython.double, a02=cython.double, a03=cython.double, a04=cython.double,
+               a11=cython.double, a12=cython.double, a13=cython.double, a14=cython.double, a22=cython.double,
+               a23=cython.double, a24=cython.double, a33=cython.double, a34=cython.double, a44=cython.double,
+               b0=cython.double, b1=cython.double, b2=cython.double, b3=cython.double, b4=cython.double)
 def cv_fit(points, taus, cx: float, cy: float, r: float, w_v: float = W_V, w_r: float = W_R,
            iterations: int = CV_ITERATIONS, v0: tuple[float, float] = (0.0, 0.0)
            ) -> tuple[float, float, float, float, float, float] | None:

@@ -88,7 +88,7 @@ class Decision:
                margin=cython.double, accel=cython.double, mx=cython.double, my=cython.double,
                wx=cython.double, wy=cython.double, reach=cython.double, t=cython.double, h=cython.double,
                dx=cython.double, dy=cython.double, grow=cython.double, g0=cython.double, keep=cython.double, px=cython.double, py=cython.double,
-               turn_left=cython.double, omega=cython.double, dth=cython.double, decay=cython.double,
+               turn_left=cython.double, dth=cython.double, decay=cython.double,
                travelled=cython.double, step=cython.double, sgn=cython.double, n=cython.Py_ssize_t)
 def contact_time(x: float, y: float, theta: float, theta_tilde: float, v: float, k1: float, mover,
                  horizon: float, margin: float, accel: float, turn_first: bool = False,
