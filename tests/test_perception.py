@@ -289,10 +289,17 @@ def test_a_circle_bulging_into_free_space_is_dropped_after_refute_scans_scans_an
     assert seen_now[0].refuted == 0
     few = dataclasses.replace(phantom, points=arc[:5], refuted=1)
     assert _refuted([few], (few,), through, c2, 501, 0.01)[0].refuted == 0
-    # nor a suspect (it came into free space: possibly a person not yet known to move, whose brake
-    # zone the supervisor keeps; a person walking off leaves free space where its track was)
-    suspect = dataclasses.replace(phantom, suspect_tick=3, refuted=1)
+    # nor a suspect of late (it came into free space: possibly a person not yet known to move, whose
+    # brake zone the supervisor keeps for SUSPECT_HOLD_S; a person walking off leaves free space
+    # where its track was) ...
+    suspect = dataclasses.replace(phantom, suspect_tick=480, refuted=1)
     assert _refuted([suspect], (suspect,), through, c2, 501, 0.01)[0].refuted == 0
+    # ... but one marked long ago is no suspect now: tested once no hit has renewed it for
+    # REFUTE_SUSPECT_AGE_S (a person who stood there and walked off leaves free space for a while;
+    # hard 11810: one marked at the run's start was kept for good and held the robot for 122.7 s)
+    once = dataclasses.replace(phantom, suspect_tick=3, refuted=1)
+    assert _refuted([once], (once,), through, c2, 501, 0.01)[0].refuted == 0        # 5 s: not yet
+    assert _refuted([once], (once,), through, c2, 1001, 0.01) == []                 # 10 s: gone
     # nor one out of the speed cap's reach of the robot (it holds nothing): within it, it is
     reach = ROBOT.robot_radius_m + C.epsilon_m
     assert _refuted([phantom], (phantom,), through, c2, 501, 0.01, Pose(0.0, 0.0, 0.0), reach)[0].refuted == 0
@@ -323,6 +330,20 @@ def test_a_phantom_where_a_wall_meets_an_obstacle_no_longer_holds_the_robot_in_b
     r = run_closed_loop(sc, p, 20.0)
     assert r.outcome == "reached" and r.min_clearance_m > 0.0
     assert r.summary()["still_unexplained_s"] < 5.0
+
+
+def test_a_circle_between_two_posts_once_a_suspect_no_longer_holds_the_robot_in_hard_11810():
+    """Hard 11810 at 20 Hz: one track took the hits of two posts 0.7 m apart and its circle sat in
+    the gap, over the robot's way; marked a suspect as the run started (its new hits came into free
+    space), it was never refuted, and its shape's speed cap held the robot at v = 0 from 9 s to the
+    time limit (122.7 s still, turning on the spot between the two). Now it is refuted once no hit
+    has renewed it for REFUTE_SUSPECT_AGE_S (10 s): reached, without contact, still for 10.5 s."""
+    from hil.loop import controller_params, run_closed_loop
+    from hil.worlds import world
+    sc = world("hard", 11810)
+    r = run_closed_loop(sc, controller_params(sc), 20.0)
+    assert r.outcome == "reached" and r.min_clearance_m > 0.0
+    assert r.summary()["still_unexplained_s"] < 15.0
 
 
 def test_no_shape_is_refuted_while_a_mover_is_followed():

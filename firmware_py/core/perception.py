@@ -658,6 +658,13 @@ REFUTE_MIN_POINTS = 6
 #: ... and one no hit has renewed for this long (s): a person who stood and walks on leaves free space
 #: where its track was, and the track's history is what the motion check needs
 REFUTE_AGE_S = 2.0
+#: ... and for a track once a suspect (a person, perhaps, who stood there), this long (s)
+REFUTE_SUSPECT_AGE_S = 10.0
+
+
+def suspect_of_late(t: Track, tick: int, period_s: float) -> bool:
+    """Marked a suspect within ``SUSPECT_HOLD_S``: what the supervisor treats as a possible mover."""
+    return t.suspect_tick >= 0 and (tick - t.suspect_tick) * period_s <= SUSPECT_HOLD_S
 
 
 def _within(circle: Circle, pose: Pose | None, reach_m: float) -> bool:
@@ -670,8 +677,13 @@ def _refuted(out: list[Track], before: tuple[Track, ...], rays, c: ControllerPar
     """The tracks without the static circles free space has refuted for ``refute_scans`` scans in a
     row; each one's count carried over (by id). Only a remembered shape that could hold the robot
     is tested: its surface within ``reach_m`` of the robot (R_r + epsilon: where the speed cap acts),
-    no hit has renewed it for ``REFUTE_AGE_S``, fitted to ``REFUTE_MIN_POINTS`` hits or more, never a
-    suspect; and none while a mover is followed (``perceive``: near people, free space through a
+    no hit has renewed it for ``REFUTE_AGE_S`` (``REFUTE_SUSPECT_AGE_S`` if it was ever a suspect),
+    fitted to ``REFUTE_MIN_POINTS`` hits or more, not a suspect of late (``SUSPECT_HOLD_S``: while
+    the supervisor keeps its brake zone). A track once a suspect was kept from refutation for good
+    before: hard 11810, a circle fitted between two posts and marked a suspect at the run's start,
+    the robot inside its margin, held at v = 0 for 122.7 s while the beams saw through it; with the
+    2 s age of the others instead, 5 of 1,000 crowd worlds changed and 3 fewer were reached. And
+    none while a mover is followed (``perceive``: near people, free space through a
     shape is no evidence that nothing was there). Anywhere in the beams' reach, it also dropped the
     ghosts people leave as they walk and changed how the robot met them (crowd 559 at 20 Hz: a
     contact at 4 cm/s with a 0.79 m/s person; crowd 271, refuting beside people: one at 5.7 cm/s with
@@ -687,9 +699,11 @@ def _refuted(out: list[Track], before: tuple[Track, ...], rays, c: ControllerPar
     still holds): only the fitted shape goes, and the next scans' hits make what they show."""
     counts = {t.id: t.refuted for t in before if t.refuted}
     age = max(1, int(round(REFUTE_AGE_S / period_s)))
+    once_age = max(1, int(round(REFUTE_SUSPECT_AGE_S / period_s)))
     kept: list[Track] = []
     for t in out:
-        if t.segment is None and t.motion is None and t.suspect_tick < 0 and t.last_seen_tick <= tick - age \
+        if t.segment is None and t.motion is None and not suspect_of_late(t, tick, period_s) \
+                and t.last_seen_tick <= tick - (age if t.suspect_tick < 0 else once_age) \
                 and len(t.points) >= REFUTE_MIN_POINTS and _within(t.circle, pose, reach_m) \
                 and _deep_pass(t.circle, rays, c.refute_depth_m):
             n = counts.get(t.id, 0) + 1
@@ -953,7 +967,7 @@ def _suspected(t: Track, tick: int, period_s: float, history, sensor_frames) -> 
         return t
     # a suspect of late stays one while its new hits keep coming into free space, however old and
     # many its points (a mover that walked into a static obstacle's track merges with it)
-    recent = t.suspect_tick >= 0 and (tick - t.suspect_tick) * period_s <= SUSPECT_HOLD_S
+    recent = suspect_of_late(t, tick, period_s)
     if not recent and (len(t.points) > SUSPECT_MAX_POINTS or (tick - min(t.ticks)) * period_s >= SUSPECT_AGE_S):
         return t
     idx = [i for i, k in enumerate(t.ticks) if k == tick]

@@ -36,8 +36,8 @@ from firmware_py.core.frozen import frozen
 from firmware_py.core.geometry import Circle, Pose, wrap_angle
 from firmware_py.core.odometry import integrate_arc, update_odometry
 from firmware_py.params import Params
-from firmware_py.core.perception import (SUSPECT_HOLD_S, Track, free_rays, hit_points, near_points, near_reach_m,
-                                        oracle_tracks, outside_trails, perceive, predicted)
+from firmware_py.core.perception import (Track, free_rays, hit_points, near_points, near_reach_m, oracle_tracks,
+                                        outside_trails, perceive, predicted, suspect_of_late)
 from firmware_py.core.selection import AVOIDING, Behaviour, select
 from firmware_py.core.telemetry import Event, Hold, Mode, Phase, Telemetry
 from firmware_py.core.work import Work
@@ -376,7 +376,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     movers = [t for t in tracks if t.motion is not None] if c.movers else []
     # tracks that came into free space: possibly movers not known as such yet (their brake zone is a
     # fast mover's), for SUSPECT_HOLD_S after the last hits that did
-    suspects = [t for t in tracks if t.suspect_tick >= 0 and (k - t.suspect_tick) * period_s <= SUSPECT_HOLD_S] \
+    suspects = [t for t in tracks if suspect_of_late(t, k, period_s)] \
         if c.movers else []
     if tracks is not state.tracks and (scanned or c.perception == "oracle"):
         # the speed cap's evidence: static hits only (a mover is the supervisor's), and none of
