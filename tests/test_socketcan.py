@@ -181,13 +181,19 @@ def test_a_flood_on_id_0x000_does_not_starve_either_loop(tmp_path):
 
     The flood starts once both nodes are sending (their filters are set before their loops start).
     It started at a fixed 5 s before: in a loaded VM one flood frame once reached the controller's
-    socket between its bind and its filters, before it sent anything."""
+    socket between its bind and its filters, before it sent anything.
+
+    At 20 Hz, like the other realtime runs of this tier: in CI (2026-12-24, a host about 2.8x slower
+    per step than this one) the one vCPU did not fit both nodes' 100 Hz periods for the whole run,
+    not only during the 6 s flood (5,162 overruns in 6,913 ticks, held by the overload fault for
+    62.8 s, a timeout); what is tested is the kernel filter, not the rate."""
     import shutil
     if shutil.which("cangen") is None:
         pytest.skip("cangen (can-utils) not installed")
     out = tmp_path / "flood"
     proc = subprocess.Popen([sys.executable, "-m", "hil.sil", str(ROOT / "hil" / "scenarios" / "paper.toml"),
-                             "--bus", "vcan0", "--mode", "realtime", "--out", str(out)], cwd=ROOT,
+                             "--bus", "vcan0", "--mode", "realtime", "--rate", "20", "--time-limit", "300",
+                             "--out", str(out)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     codec = Codec()
     assert _wait_for_driving(codec.frame_id("WHEEL_CMD"), 240.0, codec.frame_id("ENCODERS")), \
