@@ -156,7 +156,10 @@ def test_realtime_sil_reaches_the_target(tmp_path, bus):
 
 @pytest.mark.parametrize("bus", [UDP, VCAN])
 def test_plant_stops_when_the_controller_is_killed(tmp_path, bus):
-    s, out = sil(tmp_path, "paper", bus, "--mode", "realtime", "--time-limit", "6", "--kill-controller-after", "3")
+    """The kill is 5 s of wall time after the plant started, the run 10 simulated s: with 3 s of 6, the
+    one-vCPU VM beside two busy cores (real-time factor 0.63) had not started driving when the
+    controller died, and the robot's not having moved failed the test, not the plant's reaction."""
+    s, out = sil(tmp_path, "paper", bus, "--mode", "realtime", "--time-limit", "10", "--kill-controller-after", "5")
     assert s["outcome"] == "timeout" and s["sil"]["cmd_timeouts"] >= 1
     rows = list(csv.DictReader((out / "truth.csv").open()))
     tail = rows[-100:]   # the last simulated second: the wheels are stopped, the robot does not move
