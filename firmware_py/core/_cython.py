@@ -38,3 +38,11 @@ def boundscheck(_flag):
 
 
 wraparound = cdivision = boundscheck
+
+
+def cclass(c):
+    return c
+
+
+class dataclasses:  # noqa: N801 - Cython's ``cython.dataclasses``: the standard library's here
+    from dataclasses import dataclass, field

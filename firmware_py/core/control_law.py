@@ -22,7 +22,7 @@ import math
 try:
     import cython
 except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
-    from firmware_py.core import _cython as cython
+    from firmware_py.core import _cython as cython  # type: ignore[no-redef]
 if cython.compiled:
     from cython.cimports.libc.math import sqrt
 else:

@@ -1,6 +1,10 @@
 """``@frozen``: ``@dataclass(frozen=True)`` with a constructor that costs what a plain one does.
 
-The step builds a new state, telemetry and several small values every tick. A frozen dataclass's
+For the frozen values built each tick outside the compiled core (the node's). The core's own values
+(its state, tracks, poses, telemetry) are Cython extension types instead (``@cython.dataclasses.dataclass``
+over ``@cython.cclass``; ``tests/test_value_types.py``), which no decorator applied at run time can make.
+
+A tick builds a new state, telemetry and several small values. A frozen dataclass's
 generated ``__init__`` assigns each field through ``object.__setattr__`` (to get past the frozen
 ``__setattr__``), ~0.1 µs a field: ~2 µs for ``ControllerState`` alone, about a quarter of a tick
 between scans. ``@frozen`` keeps everything ``dataclass(frozen=True)`` generates (eq, hash, repr,

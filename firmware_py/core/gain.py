@@ -33,13 +33,18 @@ and designs k1 for that first period too; with omega_w = omega_r (or tau = 0) it
 
 from __future__ import annotations
 
+try:
+    import cython
+except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
+    from firmware_py.core import _cython as cython  # type: ignore[no-redef]
+
 import math
 
-from firmware_py.core.frozen import frozen
 from firmware_py.params import ControllerParams
 
 
-@frozen
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
 class Adaptation:
     k1: float
     V_target: float       #: max(V(t_bs), V_min): what V must get back under

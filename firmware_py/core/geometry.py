@@ -7,13 +7,12 @@ import math
 try:
     import cython
 except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
-    from firmware_py.core import _cython as cython
+    from firmware_py.core import _cython as cython  # type: ignore[no-redef]
 if cython.compiled:
     from cython.cimports.libc.math import sqrt
 else:
     from math import sqrt
 
-from firmware_py.core.frozen import frozen
 
 TWO_PI = 2.0 * math.pi
 
@@ -29,7 +28,8 @@ def wrap_angle(angle_rad: float) -> float:
     return a
 
 
-@frozen
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
 class Pose:
     """Robot pose in the world frame: axle centre O_m (metres) and heading theta (rad)."""
 
@@ -38,7 +38,8 @@ class Pose:
     theta: float
 
 
-@frozen
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
 class Circle:
     """An obstacle as the paper models it: centre (metres) and radius R_o (metres)."""
 

@@ -24,13 +24,12 @@ import math
 try:
     import cython
 except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
-    from firmware_py.core import _cython as cython
+    from firmware_py.core import _cython as cython  # type: ignore[no-redef]
 if cython.compiled:
     from cython.cimports.libc.math import sqrt
 else:
     from math import sqrt
 
-from firmware_py.core.frozen import frozen
 
 #: a beam counts as having crossed a surface (not grazed it) when |cos| of the angle between the
 #: beam and the surface's normal at the point is at least this (30 degrees off the surface or more)
@@ -56,7 +55,8 @@ def _at(P, i: int, j: int) -> float:
     return P[_IDX[(i, j) if i <= j else (j, i)]]
 
 
-@frozen
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
 class Motion:
     """A mover's constant-velocity estimate: centre (m), velocity (m/s) and radius (m) at ``tick``,
     with the covariance P (the upper triangle of the 5x5 over x, y, vx, vy, r, row by row), where it

@@ -26,13 +26,12 @@ keeps are only the most recent ``track_points_max``.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 
 try:
     import cython
 except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
-    from firmware_py.core import _cython as cython
+    from firmware_py.core import _cython as cython  # type: ignore[no-redef]
 if cython.compiled:
     from cython.cimports.libc.math import sqrt
 else:
@@ -40,7 +39,6 @@ else:
 
 from firmware_py.core import motion as motion_mod
 from firmware_py.core.avoidance.shapes import Shape
-from firmware_py.core.frozen import frozen
 from firmware_py.core.motion import Motion
 from firmware_py.core.geometry import Circle, Pose, wrap_angle
 from firmware_py.params import ControllerParams, RobotGeometry
@@ -52,7 +50,8 @@ _ALGEBRAIC_MIN_POINTS = 8   # below this the geometric fit is cheap anyway
 _GN_TOL_M = 1e-6     # stop when the update is below a micrometre
 
 
-@frozen
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
 class Track:
     id: int
     circle: Circle
@@ -78,6 +77,10 @@ class Track:
     #: scans in a row in which a beam saw free deep inside this static circle (``refute_depth_m``):
     #: evidence against the fit (a circle bulging into free space where a wall meets an obstacle)
     refuted: int = 0
+    #: ``shape``'s cache: not state (eq, hash and replace() ignore it; ``hash=False`` said, since
+    #: Cython's dataclass hashes a compare=False field where the standard library's does not)
+    _shape: Circle | Shape | None = cython.dataclasses.field(default=None, init=False, compare=False, hash=False,
+                                                             repr=False)
 
     @property
     def moving(self) -> bool:
@@ -90,13 +93,20 @@ class Track:
         m = self.motion
         return (0.0, 0.0) if m is None else (m.vx, m.vy)
 
-    @functools.cached_property
+    @property
     def shape(self) -> Circle | Shape:
         """What avoidance goes around: the circle, or the capsule of radius 0 around the segment
-        (made once per track: cached_property fills the instance's dict, which frozen allows; not a
-        field, so eq, hash and replace() ignore it)."""
-        s = self.segment
-        return self.circle if s is None else Shape(((s[0], s[1]), (s[2], s[3])), 0.0)
+        (made once per track and kept in ``_shape``: compiled, the class's own code may write its
+        frozen field; as plain Python, object.__setattr__ gets past the frozen __setattr__)."""
+        sh = self._shape
+        if sh is None:
+            s = self.segment
+            sh = self.circle if s is None else Shape(((s[0], s[1]), (s[2], s[3])), 0.0)
+            if cython.compiled:
+                self._shape = sh     # type: ignore[misc]  # the class's own C code may write its field
+            else:
+                object.__setattr__(self, "_shape", sh)
+        return sh
 
 
 def find_track(tracks: tuple[Track, ...], track_id: int) -> Track | None:
@@ -468,7 +478,8 @@ def update_tracks(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m:
     return p.tracks, p.next_id
 
 
-@frozen
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
 class Perceived:
     """What one scan made of the world: the tracks, the next track id, the hits that belong to no
     mover (what the route memory may keep: a mover's hits are no lasting obstacle), and the points

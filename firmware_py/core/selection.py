@@ -19,12 +19,16 @@ active obstacle to a nearer one, so a robot on a boundary does not chatter betwe
 
 from __future__ import annotations
 
+try:
+    import cython
+except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
+    from firmware_py.core import _cython as cython  # type: ignore[no-redef]
+
 import math
 
 from firmware_py.core.avoidance import limit_cycle, shapes
 from firmware_py.core.avoidance import obstacles as obstacles_mod
 from firmware_py.core.avoidance.obstacles import Obstacle
-from firmware_py.core.frozen import frozen
 from firmware_py.core.geometry import Circle, Pose
 from firmware_py.params import Params
 from firmware_py.core.telemetry import Event, Mode, Phase
@@ -32,7 +36,8 @@ from firmware_py.core.telemetry import Event, Mode, Phase
 AVOIDING = (Mode.AVOIDANCE_ATTRACTIVE, Mode.AVOIDANCE_REPULSIVE)
 
 
-@frozen
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
 class Behaviour:
     mode: Mode
     active: int = -1

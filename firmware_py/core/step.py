@@ -24,6 +24,11 @@ Sampled-data choices (the paper is continuous-time):
 
 from __future__ import annotations
 
+try:
+    import cython
+except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
+    from firmware_py.core import _cython as cython  # type: ignore[no-redef]
+
 import dataclasses
 import math
 
@@ -32,7 +37,6 @@ from firmware_py.core.attraction import omega_r_attraction, target_distance, the
 from firmware_py.core.avoidance import limit_cycle
 from firmware_py.core.avoidance import obstacles as obstacles_mod
 from firmware_py.core.avoidance.obstacles import Obstacle
-from firmware_py.core.frozen import frozen
 from firmware_py.core.geometry import Circle, Pose, wrap_angle
 from firmware_py.core.odometry import integrate_arc, update_odometry
 from firmware_py.params import Params
@@ -46,7 +50,8 @@ SWITCH_EVENTS = Event.CONTROLLER_SWITCH | Event.OBSTACLE_SWITCH | Event.PHASE_SW
 _SWITCH_MASK = int(SWITCH_EVENTS)   # tested as a plain int: IntFlag's & runs Python code each tick
 
 
-@frozen
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
 class Target:
     """The goal: centre (x_T, y_T) and radius R_T, metres."""
 
@@ -55,7 +60,8 @@ class Target:
     radius_m: float
 
 
-@frozen
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
 class Inputs:
     """Everything sampled at tick k. Ranges >= the beam's max range mean 'no echo'; ``ranges_m = None``
     means no new scan arrived since the last tick (range sensors are often slower than the loop)."""
@@ -72,7 +78,8 @@ class Inputs:
     ticks_valid: bool = True
 
 
-@frozen
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
 class WheelCommand:
     left_rad_s: float
     right_rad_s: float
@@ -81,7 +88,8 @@ class WheelCommand:
 ZERO = WheelCommand(0.0, 0.0)
 
 
-@frozen
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
 class ControllerState:
     tick: int
     pose: Pose
@@ -96,7 +104,7 @@ class ControllerState:
     V_bs: float = 0.0        #: V(t_bs) of the latest switch
     V_target: float = 0.0    #: max(V(t_bs), V_min) the latest switch must get back under
     recovering: bool = False
-    void: bool = False       #: the latest switch's guarantee no longer holds
+    guarantee_void: bool = False   #: the latest switch's guarantee no longer holds
     tracks: tuple[Track, ...] = ()
     next_track_id: int = 0
     wheels: tuple[float, float] = (0.0, 0.0)
@@ -129,14 +137,15 @@ class ControllerState:
     #: the route plan under way (``route.RouteJob``, worked off ``route_work_per_s`` x T a tick), what it
     #: is for (``PLAN_DEAD_END`` / ``PLAN_NEXT``), whether that dead end held the robot, and the units
     #: of search done (the job's progress as this state knows it: see ``route.resume``)
-    plan: route.RouteJob | None = dataclasses.field(default=None, compare=False)
+    #: (``hash=False`` on each field out of eq: Cython's dataclass would hash it, the standard library's not)
+    plan: route.RouteJob | None = cython.dataclasses.field(default=None, compare=False, hash=False)
     plan_for: int = 0
     plan_held: bool = False
     plan_units: int = 0
     #: the closed cells derived from ``seen`` (``route.RouteMemory`` per inflation): a cache, not state
-    route_memory: tuple | None = dataclasses.field(default=None, compare=False, repr=False)
+    route_memory: tuple | None = cython.dataclasses.field(default=None, compare=False, hash=False, repr=False)
     #: the straight-run continuations of ``near`` (``control_law.Continuations``): a cache, not state
-    conts: control_law.Continuations | None = dataclasses.field(default=None, compare=False, repr=False)
+    conts: control_law.Continuations | None = cython.dataclasses.field(default=None, compare=False, hash=False, repr=False)
     #: the supervisor's last decision (``supervisor.Decision``): go on, yield, evade, cornered
     sup: supervisor.Decision = supervisor.Decision()
     #: the beams of the scans of the last ``mover_window_s`` as (tick, heading, free_rays): what a
@@ -163,7 +172,8 @@ STILL_SPEED_M_S = 0.02
 STILL_TURN_RAD_S = 0.05
 
 
-@frozen
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
 class StepResult:
     state: ControllerState
     command: WheelCommand
@@ -258,7 +268,8 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     if c.route and scanned:
         # what the route remembers: the hits of no mover (a person's are no lasting obstacle), less
         # the hits free space has refuted since
-        hits = static_hits if static_hits is not None else [(x, y) for _, x, y in hit_points(pose, inputs.ranges_m, robot)]
+        hits = static_hits if static_hits is not None else \
+            [(x, y) for _, x, y in hit_points(pose, inputs.ranges_m, robot)]  # type: ignore[arg-type]  # scanned
         seen = route.remember(seen, hits, c.route_cell_m)
         if vacated:
             seen = route.forget(seen, vacated, c.route_cell_m)
@@ -455,7 +466,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     V = 0.5 * theta_tilde * theta_tilde
 
     events = beh.events
-    k1, V_bs, V_target, recovering, void = state.k1, state.V_bs, state.V_target, state.recovering, state.void
+    k1, V_bs, V_target, recovering, void = state.k1, state.V_bs, state.V_target, state.recovering, state.guarantee_void
     sp_ref, moved = state.sp_ref, state.moved
     if int(events) & _SWITCH_MASK:
         # A switch during the recovery of the previous one inherits its pending target, so a chain

@@ -35,13 +35,12 @@ import math
 try:
     import cython
 except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
-    from firmware_py.core import _cython as cython
+    from firmware_py.core import _cython as cython  # type: ignore[no-redef]
 if cython.compiled:
     from cython.cimports.libc.math import sqrt
 else:
     from math import sqrt
 
-from firmware_py.core.frozen import frozen
 from firmware_py.core.geometry import wrap_angle
 
 GO, YIELD, EVADE, CORNERED = 0, 1, 2, 3
@@ -71,7 +70,8 @@ INNER_TOWARD_M_S = 0.02
 INNER_FLOOR_M = 0.02
 
 
-@frozen
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
 class Decision:
     """What the supervisor decided this tick, and why."""
 

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+try:
+    import cython
+except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
+    from firmware_py.core import _cython as cython  # type: ignore[no-redef]
+
 import enum
 
-from firmware_py.core.frozen import frozen
 
 
 class Mode(enum.IntEnum):
@@ -50,7 +54,8 @@ class Hold(enum.IntEnum):
     LAW = 6       #: the control law itself commands (almost) no speed, no cap binding
 
 
-@frozen
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
 class Telemetry:
     """One tick's report. Angles in rad, V dimensionless (rad^2), speeds in m/s, rad/s."""
 

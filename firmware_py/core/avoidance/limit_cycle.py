@@ -39,7 +39,7 @@ import math
 try:
     import cython
 except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
-    from firmware_py.core import _cython as cython
+    from firmware_py.core import _cython as cython  # type: ignore[no-redef]
 
 from firmware_py.core.avoidance import shapes
 from firmware_py.core.avoidance.shapes import Shape

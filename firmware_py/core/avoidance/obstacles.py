@@ -34,7 +34,7 @@ import math
 try:
     import cython
 except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
-    from firmware_py.core import _cython as cython
+    from firmware_py.core import _cython as cython  # type: ignore[no-redef]
 if cython.compiled:
     from cython.cimports.libc.math import sqrt
 else:
@@ -42,14 +42,14 @@ else:
 
 from firmware_py.core.avoidance import shapes
 from firmware_py.core.avoidance.shapes import Shape
-from firmware_py.core.frozen import frozen
 from firmware_py.core.geometry import Circle
 
 #: a group's id: this plus its smallest member's track id (ids below it are tracks)
 GROUP_ID_BASE = 1 << 20
 
 
-@frozen
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
 class Obstacle:
     """One thing to go around: ``shape`` (a Circle for a plain circle track: the fast path)."""
 
@@ -148,8 +148,8 @@ def build(tracks, robot_radius_m: float, epsilon_m: float, xi_m: float, terminal
     if movers:
         statics = build([t for t in tracks if getattr(t, "motion", None) is None], robot_radius_m, epsilon_m, xi_m,
                         terminal_clearance_m, target)
-        eps = epsilon_m if mover_epsilon_m is None else mover_epsilon_m
-        moving = tuple(Obstacle(t.id, t.shape, t.circle.radius + robot_radius_m + eps, eps, (t.id,), -1, False,
+        eps_mover = epsilon_m if mover_epsilon_m is None else mover_epsilon_m
+        moving = tuple(Obstacle(t.id, t.shape, t.circle.radius + robot_radius_m + eps_mover, eps_mover, (t.id,), -1, False,
                                 t.motion.vx, t.motion.vy) for t in movers)
         n = sum(1 for o in statics if o.id < GROUP_ID_BASE)
         return statics[:n] + moving + statics[n:]

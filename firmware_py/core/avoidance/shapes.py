@@ -17,19 +17,19 @@ import math
 try:
     import cython
 except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
-    from firmware_py.core import _cython as cython
+    from firmware_py.core import _cython as cython  # type: ignore[no-redef]
 if cython.compiled:
     from cython.cimports.libc.math import sqrt
 else:
     from math import sqrt
 
-from firmware_py.core.frozen import frozen
 from firmware_py.core.geometry import Circle
 
 Point = tuple[float, float]
 
 
-@frozen
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
 class Shape:
     """Points within ``radius_m`` of the convex polygon ``vertices`` (counter-clockwise; 1 vertex:
     a disc, 2: a capsule around a segment)."""
