@@ -26,7 +26,8 @@ MANIFEST = CORE / "_compiled.json"
 #: Cython's behaviour: Python semantics everywhere (division, overflow, bounds), so a compiled
 #: module gives the same bytes as the source run as Python; annotations are for mypy, the C types
 #: are only where ``cython.locals`` / ``cython.declare`` ask for them
-DIRECTIVES = {"language_level": 3, "annotation_typing": False, "binding": True, "embedsignature": False}
+DIRECTIVES = {"language_level": 3, "annotation_typing": False, "binding": True, "embedsignature": False,
+              "nonecheck": True}
 
 
 def _modules() -> list[Path]:

@@ -9,7 +9,6 @@ import math
 
 import pytest
 
-import firmware_py.core as core
 from firmware_py.core.geometry import Circle, Pose
 from firmware_py.core.perception import Track
 from firmware_py.core.telemetry import Mode
@@ -34,7 +33,9 @@ def _cls(mod: str, name: str) -> type:
 
 
 def _compiled(mod: str) -> bool:
-    return f"firmware_py.core.{mod}" in core.build()["compiled"]
+    """Whether the module in use is the compiled one (its file, not ``core.build()``'s record, which
+    another test's finder calls may have changed)."""
+    return not str(importlib.import_module(f"firmware_py.core.{mod}").__file__).endswith(".py")
 
 
 @pytest.mark.parametrize("mod,name,args", TYPES, ids=[t[1] for t in TYPES])

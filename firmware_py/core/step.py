@@ -221,6 +221,7 @@ def _stopped(state: ControllerState, mode: Mode, pose: Pose, ticks: tuple[int, i
     return StepResult(new, ZERO, tel, work.parts() if work is not None else (0, 0, 0, 0, 0))
 
 
+@cython.locals(state=ControllerState, inputs=Inputs, target=Target)
 def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float) -> StepResult:
     """One control period. See the module docstring for the order of operations."""
     robot, c = params.robot, params.controller
