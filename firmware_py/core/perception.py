@@ -830,6 +830,35 @@ def _follow(t: Track, m: Motion, new_h, tick: int, c: ControllerParams, period_s
     return Track(t.id, circle, pts_t, tick, cells, sums, None, ticks, m, t.checked_tick, beams)
 
 
+@cython.locals(j=cython.Py_ssize_t, n=cython.Py_ssize_t, k=cython.long, k_min=cython.long, now=cython.long,
+               T=cython.double, window=cython.double)
+def _window(ticks: tuple[int, ...], tick: int, period_s: float, window_s: float) -> tuple[list[int], int]:
+    """The indices of the ticks within ``window_s`` (s) of ``tick``, and the oldest of those ticks
+    (``tick`` when none is): the motion test's window, as a loop the compiled build runs in C (every
+    static circle track is tested, a long-seen one with hundreds of hits)."""
+    idx: list[int] = []
+    now, T, window = tick, period_s, window_s
+    k_min = now
+    n = len(ticks)
+    for j in range(n):
+        k = ticks[j]
+        if (now - k) * T <= window:
+            idx.append(j)
+            if k < k_min:
+                k_min = k
+    return idx, k_min
+
+
+@cython.locals(s=cython.double, d=cython.double, cx=cython.double, cy=cython.double, r=cython.double)
+def _circle_sq_error(pts: list[tuple[float, float]], cx: float, cy: float, r: float) -> float:
+    """The sum of the squared distances of ``pts`` from the circle (cx, cy, r), m^2."""
+    s = 0.0
+    for p in pts:
+        d = math.hypot(p[0] - cx, p[1] - cy) - r
+        s += d ** 2      # pow(d, 2), as Python's float ** does: d * d differs in the last bit at times
+    return s
+
+
 def _motion_check(t: Track, tick: int, c: ControllerParams, period_s: float,
                   viewer: tuple[float, float] = (0.0, 0.0), history=(), sensor_frames=None) -> Track:
     """A static circle track tested for motion: its hits of the last ``mover_window_s`` fitted by a
@@ -842,20 +871,19 @@ def _motion_check(t: Track, tick: int, c: ControllerParams, period_s: float,
                  t.suspect_tick)   # a test that finds no motion does not clear a suspect
     if len(t.ticks) != len(t.points):
         return same
-    idx = [i for i, k in enumerate(t.ticks) if (tick - k) * period_s <= c.mover_window_s]
+    idx, k_min = _window(t.ticks, tick, period_s, c.mover_window_s)
     if len(idx) < MOVER_MIN_POINTS:
         return same
-    taus = [(t.ticks[i] - tick) * period_s for i in idx]
-    tau0 = min(taus)
+    tau0 = (k_min - tick) * period_s       # the oldest hit's: (k - tick) T grows with k
     if -tau0 < MOVER_MIN_SPAN_S:
         return same
     pts = [t.points[i] for i in idx]
     # first the cheap test: a circle that fits the window's hits to MOVER_STATIC_EXCESS_M already
     # (the track's own) leaves no room for a motion to explain them markedly better
-    cx0, cy0, r00 = t.circle.x, t.circle.y, t.circle.radius
-    if sum((math.hypot(px - cx0, py - cy0) - r00) ** 2 for px, py in pts) < \
+    if _circle_sq_error(pts, t.circle.x, t.circle.y, t.circle.radius) < \
             len(pts) * MOVER_STATIC_EXCESS_M * MOVER_STATIC_EXCESS_M:
         return same
+    taus = [(t.ticks[i] - tick) * period_s for i in idx]
     if len(t.beams) == len(t.points) and len({t.beams[i] for i in idx}) == 1 and history:
         # one beam's hits: a motion only if that beam kept its direction (a turning robot sweeps one
         # beam along standing surfaces, which looks like a surface sliding along the beam)
