@@ -375,7 +375,7 @@ class ControllerNode:
 
     def _offer_goal(self, frame: Goal) -> None:
         g = Target(frame.x_m, frame.y_m, frame.radius_m)
-        why = self._goal_problem(g, self.state.pose)
+        why = self._goal_problem(g, self.state.odometry.pose)
         if why:
             code = (GOAL_NOT_FINITE if why == "not finite" else GOAL_RADIUS if why.startswith("R_T") else
                     GOAL_OUTSIDE if why.startswith("outside") else GOAL_TOO_FAR)
@@ -1035,7 +1035,7 @@ class ControllerNode:
         still_now = t.still_s >= PROGRESS_AFTER_S
         if self.telemetry and (still_now or self._progress_said) and k % self.progress_every == 0:
             self._progress_said = still_now
-            st = self.last.state
+            st = self.last.state.route
             out.append(self.codec.encode(CtrlProgress(
                 min(6553.5, t.still_s), t.hold, 255 if t.held_by < 0 else t.held_by % 255, t.dead_ends & 0xFF,
                 min(15, len(st.tried)), int(st.escape), self.stalls & 0xFF, min(6553.5, self.longest_stall_s)),

@@ -477,7 +477,7 @@ def test_the_kept_continuations_are_the_ones_found_afresh():
     checked = [0]
 
     def observe(ctrl) -> None:
-        st = ctrl.state
+        st = ctrl.state.perception
         conts = st.conts
         if conts is None or not conts._ends:
             return

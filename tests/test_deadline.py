@@ -310,14 +310,14 @@ def test_odometry_starts_at_the_first_sample_not_at_placeholder_ticks(base):
     plant.plant.state.angle_left, plant.plant.state.angle_right = 937.0, 412.0   # rad: the base drove before
     for _ in range(5):                   # no frame yet (the base's first cycle has not come)
         ctrl.tick()
-    assert ctrl.state.pose == Pose(*SC.start)
+    assert ctrl.state.odometry.pose == Pose(*SC.start)
     for _ in range(30):
         for f in plant.frames():
             ctrl.receive(f)
         for f in ctrl.tick():
             plant.receive(f)
         plant.advance()
-    p, true = ctrl.state.pose, plant.plant.state     # odometry follows the robot from where it stood
+    p, true = ctrl.state.odometry.pose, plant.plant.state     # odometry follows the robot from where it stood
     assert abs(p.x - true.x) < 0.02 and abs(p.y - true.y) < 0.02 and abs(p.theta - true.theta) < 0.05, (p, true)
 
 

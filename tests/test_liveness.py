@@ -8,7 +8,7 @@ import pytest
 
 from can_db.codec import Codec, CtrlProgress
 from firmware_py.core.geometry import Pose
-from firmware_py.core.step import STILL_RADIUS_M, Inputs, Target, initial_state, step
+from firmware_py.core.step import STILL_RADIUS_M, Inputs, Target, initial_state, step, with_parts
 from firmware_py.core.telemetry import Hold, Mode
 from firmware_py.params import Params
 from hil.loop import controller_params, run_closed_loop
@@ -26,7 +26,7 @@ def test_the_step_counts_still_time_with_a_goal_and_says_a_fault_holds_it():
         assert r.telemetry.mode == Mode.SAFE_STOP and r.telemetry.hold == Hold.FAULT
         assert r.telemetry.still_s == pytest.approx((n - 1) * T)
     # moved beyond STILL_RADIUS_M: a new place, the count starts again
-    moved = dataclasses.replace(st, pose=Pose(STILL_RADIUS_M * 1.5, 0.0, 0.0))
+    moved = with_parts(st, odometry=dict(pose=Pose(STILL_RADIUS_M * 1.5, 0.0, 0.0)))
     r = step(p, moved, Inputs(0, 0, (), fault=True), T)
     assert r.telemetry.still_s == 0.0
     # no goal: nothing to be still with

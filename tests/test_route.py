@@ -5,6 +5,7 @@ import dataclasses
 import math
 
 from firmware_py.core import route
+from firmware_py.core.step import with_parts
 from firmware_py.params import ConfigError, Params, params_from_tables
 from firmware_py.core.telemetry import Event, Mode
 from hil.loop import controller_params, run_closed_loop
@@ -80,12 +81,12 @@ def _planned(p: Params, st, inputs, period_s: float = 0.01, limit: int = 500):
     from firmware_py.core.step import step
     r = step(p, st, inputs, period_s)
     n = 1
-    while r.state.plan is not None and n < limit:
+    while r.state.route.plan is not None and n < limit:
         assert r.telemetry.mode == st.mode or r.telemetry.mode in (Mode.ATTRACTION, Mode.AVOIDANCE_ATTRACTIVE,
                                                                     Mode.AVOIDANCE_REPULSIVE)
         r = step(p, r.state, inputs, period_s)
         n += 1
-    assert r.state.plan is None, f"the plan was not done in {limit} ticks"
+    assert r.state.route.plan is None, f"the plan was not done in {limit} ticks"
     return r
 
 
@@ -103,7 +104,7 @@ def test_a_trap_the_reversal_rule_does_not_leave_is_left_by_the_route_and_every_
     aims = []
 
     def observe(ctrl) -> None:
-        aims.append(ctrl.state.aim)
+        aims.append(ctrl.state.route.aim)
 
     r = run_closed_loop(sc, _with_route(p, True), 20.0, observe=observe)
     assert r.outcome == "reached" and r.min_clearance_m > 0.0
@@ -134,12 +135,12 @@ def test_a_new_goal_starts_a_new_memory_and_drops_the_sub_target():
     from firmware_py.core.geometry import Pose
     from firmware_py.core.step import Inputs, Target, initial_state, step
     p = _with_route(Params(), True)
-    st = dataclasses.replace(initial_state(p, Pose(0.0, 0.0, 0.0), Target(3.0, 0.0, 0.1)),
-                             seen=frozenset({(10, 0), (10, 1)}), aim=(1.0, 1.0), last_ticks=(0, 0))
+    st = with_parts(initial_state(p, Pose(0.0, 0.0, 0.0), Target(3.0, 0.0, 0.1)),
+                    route=dict(seen=frozenset({(10, 0), (10, 1)}), aim=(1.0, 1.0)), odometry=dict(last_ticks=(0, 0)))
     kept = step(p, st, Inputs(0, 0, None), 0.01).state
-    assert kept.seen == st.seen and kept.aim == (1.0, 1.0)
+    assert kept.route.seen == st.route.seen and kept.route.aim == (1.0, 1.0)
     new = step(p, st, Inputs(0, 0, None, goal=Target(0.0, 3.0, 0.1)), 0.01).state
-    assert new.seen == frozenset() and new.aim is None and new.target == Target(0.0, 3.0, 0.1)
+    assert new.route.seen == frozenset() and new.route.aim is None and new.target == Target(0.0, 3.0, 0.1)
 
 
 def test_a_gap_the_full_inflation_closes_is_searched_again_with_the_narrow_one():
@@ -237,19 +238,19 @@ def test_a_robot_without_progress_in_attraction_is_routed_too():
     from firmware_py.core.geometry import Pose
     from firmware_py.core.step import Inputs, Target, initial_state, step
     p = _with_route(Params(), True)
-    st = dataclasses.replace(initial_state(p, Pose(0.0, 0.0, 0.0), Target(3.0, 0.0, 0.1)),
-                             seen=_wall(1.0, -1.0, 1.0), last_ticks=(0, 0), mode=Mode.ATTRACTION,
-                             tick=2000, prog_tick=0, prog_best=2.0)
+    st = with_parts(initial_state(p, Pose(0.0, 0.0, 0.0), Target(3.0, 0.0, 0.1)),
+                    route=dict(seen=_wall(1.0, -1.0, 1.0)), odometry=dict(last_ticks=(0, 0)), mode=Mode.ATTRACTION,
+                    tick=2000, progress=dict(window_tick=0, best_m=2.0))
     r = _planned(p, st, Inputs(0, 0, None))
-    assert r.telemetry.mode == Mode.ATTRACTION and r.state.aim is not None
-    assert abs(r.state.aim[1]) > 0.5                      # round the wall's end, not through it
+    assert r.telemetry.mode == Mode.ATTRACTION and r.state.route.aim is not None
+    assert abs(r.state.route.aim[1]) > 0.5                      # round the wall's end, not through it
     assert int(r.telemetry.events) & int(Event.CONTROLLER_SWITCH)
     # progress within trap_time_s: nothing asked
-    recent = dataclasses.replace(st, prog_tick=1990)
-    assert step(p, recent, Inputs(0, 0, None), 0.01).state.aim is None
+    recent = with_parts(st, progress=dict(window_tick=1990))
+    assert step(p, recent, Inputs(0, 0, None), 0.01).state.route.aim is None
     # without the route, attraction has no direction to reverse: nothing changes
     off = step(_with_route(p, False), st, Inputs(0, 0, None), 0.01)
-    assert off.state.aim is None and not int(off.telemetry.events) & int(Event.CONTROLLER_SWITCH)
+    assert off.state.route.aim is None and not int(off.telemetry.events) & int(Event.CONTROLLER_SWITCH)
 
 
 # -- the escape turn: a dead end that held the robot in place ------------------------------------
@@ -259,9 +260,10 @@ def _held_in_a_dead_end(p: Params, heading: float):
     fires on the next tick and the route gives a sub-target round the wall's end."""
     from firmware_py.core.geometry import Pose
     from firmware_py.core.step import Target, initial_state
-    return dataclasses.replace(initial_state(p, Pose(0.0, 0.0, heading), Target(3.0, 0.0, 0.1)),
-                               seen=_wall(1.0, -1.0, 1.0), last_ticks=(0, 0), mode=Mode.AVOIDANCE_REPULSIVE,
-                               tick=2000, prog_tick=0, prog_best=2.0, prog_xy=(0.05, 0.0))
+    return with_parts(initial_state(p, Pose(0.0, 0.0, heading), Target(3.0, 0.0, 0.1)),
+                      route=dict(seen=_wall(1.0, -1.0, 1.0)), odometry=dict(last_ticks=(0, 0)),
+                      mode=Mode.AVOIDANCE_REPULSIVE, tick=2000,
+                      progress=dict(window_tick=0, best_m=2.0, window_xy=(0.05, 0.0)))
 
 
 def _escape(p: Params, on: bool) -> Params:
@@ -278,8 +280,8 @@ def test_a_dead_end_that_held_the_robot_in_place_turns_it_towards_the_sub_target
     p = _with_route(Params(), True)
     st = _held_in_a_dead_end(p, math.pi)                  # facing away from the way out
     r = _planned(p, st, Inputs(0, 0, None))
-    aim = r.state.aim
-    assert aim is not None and r.state.escape
+    aim = r.state.route.aim
+    assert aim is not None and r.state.route.escape
     assert r.telemetry.mode == Mode.ATTRACTION and r.telemetry.v_m_s == 0.0
     assert int(r.telemetry.events) & int(Event.CONTROLLER_SWITCH)
     tt = theta_tilde_attraction(Pose(0.0, 0.0, math.pi), *aim)
@@ -287,29 +289,29 @@ def test_a_dead_end_that_held_the_robot_in_place_turns_it_towards_the_sub_target
     assert r.telemetry.omega_rad_s != 0.0 and math.copysign(1.0, r.telemetry.omega_rad_s) == math.copysign(1.0, tt)
     # still turning: v stays 0, no new switch
     r2 = step(p, r.state, Inputs(0, 0, None), 0.01)
-    assert r2.state.escape and r2.telemetry.v_m_s == 0.0 and not int(r2.telemetry.events) & _SWITCHES
+    assert r2.state.route.escape and r2.telemetry.v_m_s == 0.0 and not int(r2.telemetry.events) & _SWITCHES
     # facing the sub-target: it drives there, still attracted to it alone
     facing = math.atan2(aim[1], aim[0])
-    r3 = step(p, dataclasses.replace(r2.state, pose=Pose(0.0, 0.0, facing)), Inputs(0, 0, None), 0.01)
-    assert r3.state.escape and r3.telemetry.mode == Mode.ATTRACTION and r3.telemetry.v_m_s > 0.0
+    r3 = step(p, with_parts(r2.state, odometry=dict(pose=Pose(0.0, 0.0, facing))), Inputs(0, 0, None), 0.01)
+    assert r3.state.route.escape and r3.telemetry.mode == Mode.ATTRACTION and r3.telemetry.v_m_s > 0.0
     # the sub-target reached: the escape ends (the selection runs again)
-    there = step(p, dataclasses.replace(r3.state, pose=Pose(aim[0], aim[1], facing)), Inputs(0, 0, None), 0.01)
-    assert not there.state.escape
+    there = step(p, with_parts(r3.state, odometry=dict(pose=Pose(aim[0], aim[1], facing))), Inputs(0, 0, None), 0.01)
+    assert not there.state.route.escape
 
 
 def test_no_escape_where_the_robot_moved_or_it_is_off_and_facing_the_sub_target_it_drives_at_once():
     from firmware_py.core.step import Inputs, step
     p = _with_route(Params(), True)
     st = _held_in_a_dead_end(p, math.pi)
-    moved = dataclasses.replace(st, prog_xy=(0.0, -p.controller.stuck_radius_m - 0.05))
+    moved = with_parts(st, progress=dict(window_xy=(0.0, -p.controller.stuck_radius_m - 0.05)))
     r = _planned(p, moved, Inputs(0, 0, None))
-    assert r.state.aim is not None and not r.state.escape          # routed, not turned
+    assert r.state.route.aim is not None and not r.state.route.escape          # routed, not turned
     off = _planned(_escape(p, False), st, Inputs(0, 0, None))
-    assert off.state.aim is not None and not off.state.escape
-    aim = _planned(p, st, Inputs(0, 0, None)).state.aim
+    assert off.state.route.aim is not None and not off.state.route.escape
+    aim = _planned(p, st, Inputs(0, 0, None)).state.route.aim
     assert aim is not None
     facing = _planned(p, _held_in_a_dead_end(p, math.atan2(aim[1], aim[0])), Inputs(0, 0, None))
-    assert facing.state.aim == aim and facing.state.escape and facing.telemetry.v_m_s > 0.0
+    assert facing.state.route.aim == aim and facing.state.route.escape and facing.telemetry.v_m_s > 0.0
 
 
 def test_a_robot_held_in_a_rooms_corner_gets_out_at_20_hz():
@@ -354,9 +356,9 @@ def _maze_memory():
 def _maze_state(p: Params):
     from firmware_py.core.geometry import Pose
     from firmware_py.core.step import Target, initial_state
-    return dataclasses.replace(initial_state(p, Pose(0.0, 0.0, 0.0), Target(4.0, 0.0, 0.1)),
-                               seen=_maze_memory(), last_ticks=(0, 0), mode=Mode.AVOIDANCE_ATTRACTIVE,
-                               tick=2000, prog_tick=0, prog_best=4.0, prog_xy=(0.5, 0.5))
+    return with_parts(initial_state(p, Pose(0.0, 0.0, 0.0), Target(4.0, 0.0, 0.1)),
+                      route=dict(seen=_maze_memory()), odometry=dict(last_ticks=(0, 0)), mode=Mode.AVOIDANCE_ATTRACTIVE,
+                      tick=2000, progress=dict(window_tick=0, best_m=4.0, window_xy=(0.5, 0.5)))
 
 
 def test_a_large_plan_is_worked_off_its_budget_tick_by_tick_and_gives_the_unbudgeted_answer():
@@ -369,16 +371,16 @@ def test_a_large_plan_is_worked_off_its_budget_tick_by_tick_and_gives_the_unbudg
     st = _maze_state(p)
     r = step(p, st, Inputs(0, 0, None), 0.01)
     ticks, worst = 1, r.work[PARTS.index("route")]
-    while r.state.plan is not None:
+    while r.state.route.plan is not None:
         # meanwhile, what the selection gives without a plan (nothing tracked here: attraction)
-        assert r.state.aim is None and r.telemetry.mode == Mode.ATTRACTION
+        assert r.state.route.aim is None and r.telemetry.mode == Mode.ATTRACTION
         r = step(p, r.state, Inputs(0, 0, None), 0.01)
         ticks += 1
         worst = max(worst, r.work[PARTS.index("route")])
     assert ticks > 5, "not a large plan"
     assert worst <= budget + largest_step
-    assert r.state.aim is not None and int(r.telemetry.events) & int(Event.CONTROLLER_SWITCH)
-    assert r.state.aim == _route_aim(st.seen, Pose(0.0, 0.0, 0.0), Target(4.0, 0.0, 0.1), p)[0]
+    assert r.state.route.aim is not None and int(r.telemetry.events) & int(Event.CONTROLLER_SWITCH)
+    assert r.state.route.aim == _route_aim(st.route.seen, Pose(0.0, 0.0, 0.0), Target(4.0, 0.0, 0.1), p)[0]
 
 
 def test_a_state_stepped_again_mid_plan_gives_the_same_result():
@@ -395,13 +397,13 @@ def test_a_state_stepped_again_mid_plan_gives_the_same_result():
     for _ in range(5):                     # the shared search moves on
         ahead = step(p, ahead.state, Inputs(0, 0, None), 0.01)
     again = step(p, mid, Inputs(0, 0, None), 0.01)
-    assert again == first and again.state.plan_units == first.state.plan_units
+    assert again == first and again.state.route.plan_units == first.state.route.plan_units
     a, b = again, first
-    while a.state.plan is not None:
+    while a.state.route.plan is not None:
         a = step(p, a.state, Inputs(0, 0, None), 0.01)
-    while b.state.plan is not None:
+    while b.state.route.plan is not None:
         b = step(p, b.state, Inputs(0, 0, None), 0.01)
-    assert a.state.aim == b.state.aim and a.state.aim is not None
+    assert a.state.route.aim == b.state.route.aim and a.state.route.aim is not None
 
 
 def test_the_route_budget_is_checked():
@@ -425,7 +427,7 @@ def test_a_sub_target_near_one_a_dead_end_left_unreached_is_driven_to_by_attract
     off = dataclasses.replace(p, controller=dataclasses.replace(p.controller, route_tried_m=0.0))
     assert run_closed_loop(sc, off, 20.0).outcome == "timeout"
     seen_tried: list[tuple] = []
-    r = run_closed_loop(sc, p, 20.0, observe=lambda ctrl: seen_tried.append(ctrl.state.tried))
+    r = run_closed_loop(sc, p, 20.0, observe=lambda ctrl: seen_tried.append(ctrl.state.route.tried))
     assert r.outcome == "reached" and r.min_clearance_m > 0.0
     tried = max(seen_tried, key=len)
     assert tried and all(math.hypot(x - 8.65, y - 4.45) < 0.3 for x, y in tried)   # the passage's sub-target
@@ -436,13 +438,13 @@ def test_the_unreached_sub_targets_are_bounded_and_a_new_goal_forgets_them():
     from firmware_py.core import step as step_mod
     from firmware_py.core.step import Inputs, Target, step
     p = _with_route(Params(), True)
-    st = dataclasses.replace(_held_in_a_dead_end(p, 0.0), aim=(0.5, 1.5), prog_best=1.0,
-                             tried=tuple((float(i), 9.0) for i in range(step_mod.TRIED_MAX)))
+    st = with_parts(_held_in_a_dead_end(p, 0.0), progress=dict(best_m=1.0),
+                    route=dict(aim=(0.5, 1.5), tried=tuple((float(i), 9.0) for i in range(step_mod.TRIED_MAX))))
     r = _planned(p, st, Inputs(0, 0, None))
-    assert len(r.state.tried) == step_mod.TRIED_MAX and r.state.tried[-1] == (0.5, 1.5)
-    assert r.state.tried[0] == (1.0, 9.0)                       # the oldest let go
+    assert len(r.state.route.tried) == step_mod.TRIED_MAX and r.state.route.tried[-1] == (0.5, 1.5)
+    assert r.state.route.tried[0] == (1.0, 9.0)                       # the oldest let go
     g = step(p, r.state, Inputs(0, 0, None, goal=Target(-3.0, 0.0, 0.1)), 0.01)
-    assert g.state.tried == ()
+    assert g.state.route.tried == ()
     assert not step_mod._tried_near(((1.0, 1.0),), None, 0.5)
     assert step_mod._tried_near(((1.0, 1.0),), (1.3, 1.3), 0.5)
     assert not step_mod._tried_near(((1.0, 1.0),), (1.3, 1.3), 0.0)

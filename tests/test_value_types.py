@@ -25,6 +25,12 @@ TYPES = [
     ("gain", "Adaptation", (1.5, 0.2, True)),
     ("avoidance.shapes", "Shape", (((0.0, 0.0), (1.0, 0.0)), 0.0)),
     ("motion", "Motion", (0.0, 0.0, 0.1, 0.0, 0.25, (1.0,) * 15, 3, 0.0, 0.0, 1)),
+    # the parts of the controller's state, each owned by the module that updates it
+    ("odometry", "Odometry", (Pose(0.0, 0.0, 0.0),)),
+    ("gain", "GainState", (1.5,)),
+    ("perception", "PerceptionState", ()),
+    ("route", "RouteState", ()),
+    ("step", "Progress", ()),
 ]
 
 
@@ -54,12 +60,17 @@ def test_a_value_type_is_a_frozen_dataclass_in_either_build(mod, name, args):
 
 
 def test_the_controller_state_keeps_its_defaults_and_its_caches_out_of_eq():
+    from firmware_py.core.gain import GainState
+    from firmware_py.core.odometry import Odometry
     from firmware_py.core.step import ControllerState
-    s = ControllerState(0, Pose(0.0, 0.0, 0.0), None, 1.0)
-    assert s.prog_best == math.inf and s.tracks == () and not s.guarantee_void and s.plan is None
-    cached = dataclasses.replace(s, route_memory=("cache",), conts=("cache",))
+    s = ControllerState(0, Odometry(Pose(0.0, 0.0, 0.0)), None, GainState(1.0))
+    assert s.progress.best_m == math.inf and s.perception.tracks == () and not s.gain.guarantee_void
+    assert s.route.plan is None and s.odometry.last_ticks is None and s.gain.k1 == 1.0
+    cached = dataclasses.replace(s, route=dataclasses.replace(s.route, memory=("cache",)),
+                                 perception=dataclasses.replace(s.perception, conts=("cache",)))
     assert cached == s and hash(cached) == hash(s)                  # caches, not state
     assert dataclasses.replace(s, tick=1) != s
+    assert dataclasses.replace(s, gain=GainState(1.0, V_bs=0.5)) != s   # a part's field is state
 
 
 def test_a_tracks_shape_is_made_once_and_is_no_part_of_its_value():

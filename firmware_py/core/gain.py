@@ -45,6 +45,23 @@ from firmware_py.params import ControllerParams
 
 @cython.dataclasses.dataclass(frozen=True)
 @cython.cclass
+class GainState:
+    """The Lyapunov bookkeeping of the switches (``ControllerState.gain``): the gain in force and the
+    latest switch's pending guarantee."""
+
+    k1: float
+    V_prev: float = 0.0      #: V at the previous tick
+    V_bs: float = 0.0        #: V(t_bs) of the latest switch
+    V_target: float = 0.0    #: max(V(t_bs), V_min) the latest switch must get back under
+    recovering: bool = False
+    guarantee_void: bool = False   #: the latest switch's guarantee no longer holds
+    #: the latest switch's set-point: (shape, R_c, a) of its obstacle, or None for the target
+    sp_ref: tuple | None = None
+    moved: bool = False      #: the latest switch's set-point moved after t_s
+
+
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
 class Adaptation:
     k1: float
     V_target: float       #: max(V(t_bs), V_min): what V must get back under

@@ -8,12 +8,39 @@ otherwise. This is exact for constant wheel speeds, unlike Euler integration.
 
 from __future__ import annotations
 
+try:
+    import cython
+except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
+    from firmware_py.core import _cython as cython  # type: ignore[no-redef]
+
 import math
 
 from firmware_py.core.geometry import Pose, wrap_angle
 from firmware_py.params import RobotGeometry
 
 COUNTER_MODULUS = 1 << 32
+
+
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
+class Odometry:
+    """The controller's state of dead reckoning (``ControllerState.odometry``; ``sample`` updates it)."""
+
+    pose: Pose
+    #: the counters of the last accepted sample, modulo the base's counter width; None until the
+    #: first real sample (the start pose is where the robot is then)
+    last_ticks: tuple[int, int] | None = None
+
+
+def sample(odo: Odometry, ticks_left: int, ticks_right: int, valid: bool, robot: RobotGeometry) -> Odometry:
+    """``odo`` after an encoder sample: the pose moved by the arc since the last one (``valid`` False:
+    the ticks are placeholders, nothing moves)."""
+    if not valid:
+        return odo
+    m = 1 << robot.encoder_counter_bits
+    ticks = (ticks_left % m, ticks_right % m)
+    pose = odo.pose if odo.last_ticks is None else update_odometry(odo.pose, odo.last_ticks, ticks, robot)[0]
+    return Odometry(pose, ticks)
 
 
 def tick_delta(new: int, old: int, modulus: int = COUNTER_MODULUS) -> int:

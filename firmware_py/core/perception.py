@@ -37,11 +37,16 @@ if cython.compiled:
 else:
     from math import sqrt
 
+from typing import TYPE_CHECKING
+
 from firmware_py.core import motion as motion_mod
 from firmware_py.core.avoidance.shapes import Shape
 from firmware_py.core.motion import Motion
 from firmware_py.core.geometry import Circle, Pose, wrap_angle
 from firmware_py.params import ControllerParams, RobotGeometry
+
+if TYPE_CHECKING:
+    from firmware_py.core.control_law import Continuations
 
 _PRIOR_WEIGHT = 1e-3   # in units of "one hit point"; regularises only the degenerate short-arc case
 _DEDUP_M = 0.005       # a new hit this close to a stored one adds nothing
@@ -107,6 +112,29 @@ class Track:
             else:
                 object.__setattr__(self, "_shape", sh)
         return sh
+
+
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
+class PerceptionState:
+    """What the perception keeps between ticks (``ControllerState.perception``)."""
+
+    tracks: tuple[Track, ...] = ()
+    next_track_id: int = 0
+    #: the hits near the robot (``near_points``, refreshed with each scan): the speed cap's raw
+    #: evidence, kept while in reach even when their track has let them go
+    near: tuple[tuple[float, float], ...] = ()
+    near_cells: tuple[tuple[int, int], ...] = ()   #: the 5 mm cell of each of ``near`` (de-duplication)
+    #: the beams of the last two scans (``free_rays``): where both saw through a straight run's
+    #: assumed continuation, the speed cap's ``unseen_end_m`` stops there
+    free: tuple = ()
+    #: the beams of the scans of the last ``mover_window_s`` as (tick, heading, free_rays): what a
+    #: motion is checked against (a beam cannot have passed through where a mover is said to have
+    #: been; one beam sweeping with the robot's turn is no evidence of motion)
+    rays_hist: tuple = ()
+    #: the straight-run continuations of ``near`` (``control_law.Continuations``): a cache, not state
+    #: (``hash=False`` on each field out of eq: Cython's dataclass would hash it, the standard library's not)
+    conts: Continuations | None = cython.dataclasses.field(default=None, compare=False, hash=False, repr=False)
 
 
 def find_track(tracks: tuple[Track, ...], track_id: int) -> Track | None:

@@ -34,6 +34,11 @@ gives no route: the dead-end rule acts alone).
 
 from __future__ import annotations
 
+try:
+    import cython
+except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
+    from firmware_py.core import _cython as cython  # type: ignore[no-redef]
+
 import heapq
 import math
 from typing import Iterable
@@ -386,3 +391,33 @@ def subtarget(path: list[Cell], closed, cell_m: float, lookahead_m: float,
             best = n
     best = min(max(best, first_far), len(path) - 1)
     return centre(path[best], cell_m), best == len(path) - 1
+
+
+#: what a plan under way is for (``RouteState.plan_for``)
+PLAN_NONE, PLAN_DEAD_END, PLAN_NEXT = 0, 1, 2
+
+
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
+class RouteState:
+    """The route's part of the controller's state (``ControllerState.route``): what the hits showed,
+    the sub-target, the plan under way and what earlier plans left unreached. A goal's: a new goal
+    starts it afresh."""
+
+    #: the cells of every range hit so far (``remember``/``forget``)
+    seen: frozenset = frozenset()
+    aim: tuple[float, float] | None = None   #: the sub-target being driven to (None: the target itself)
+    #: the plan under way (a ``RouteJob``, worked off ``route_work_per_s`` x T a tick), what it is for
+    #: (``PLAN_DEAD_END`` / ``PLAN_NEXT``), whether that dead end held the robot, and the units of
+    #: search done (the job's progress as this state knows it: see ``resume``)
+    plan: RouteJob | None = cython.dataclasses.field(default=None, compare=False, hash=False)
+    plan_for: int = 0
+    plan_held: bool = False
+    plan_units: int = 0
+    #: the closed cells derived from ``seen`` (``RouteMemory`` per inflation): a cache, not state
+    memory: tuple | None = cython.dataclasses.field(default=None, compare=False, hash=False, repr=False)
+    #: the sub-targets a dead end found unreached (the newest ``TRIED_MAX`` of the step), see ``route_tried_m``
+    tried: tuple[tuple[float, float], ...] = ()
+    #: after a dead end that held the robot (``escape_turn``): attraction to ``aim`` alone until it
+    #: is reached (on the spot while |theta_tilde| > escape_align_rad)
+    escape: bool = False

@@ -38,9 +38,11 @@ from firmware_py.core.avoidance import limit_cycle
 from firmware_py.core.avoidance import obstacles as obstacles_mod
 from firmware_py.core.avoidance.obstacles import Obstacle
 from firmware_py.core.geometry import Circle, Pose, wrap_angle
-from firmware_py.core.odometry import integrate_arc, update_odometry
+from firmware_py.core.gain import GainState
+from firmware_py.core.odometry import Odometry, integrate_arc, sample
+from firmware_py.core.route import PLAN_DEAD_END, PLAN_NEXT, PLAN_NONE, RouteState
 from firmware_py.params import Params
-from firmware_py.core.perception import (Track, free_rays, hit_points, near_points, near_reach_m, oracle_tracks,
+from firmware_py.core.perception import (PerceptionState, Track, free_rays, hit_points, near_points, near_reach_m, oracle_tracks,
                                         outside_trails, perceive, predicted, suspect_of_late)
 from firmware_py.core.selection import AVOIDING, Behaviour, select
 from firmware_py.core.telemetry import Event, Hold, Mode, Phase, Telemetry
@@ -90,76 +92,47 @@ ZERO = WheelCommand(0.0, 0.0)
 
 @cython.dataclasses.dataclass(frozen=True)
 @cython.cclass
-class ControllerState:
-    tick: int
-    pose: Pose
-    target: Target | None
-    k1: float
-    last_ticks: tuple[int, int] | None = None
-    mode: Mode = Mode.IDLE
-    active: int = -1
-    a: int = 0
-    phase: Phase = Phase.NONE
-    V_prev: float = 0.0      #: V at the previous tick
-    V_bs: float = 0.0        #: V(t_bs) of the latest switch
-    V_target: float = 0.0    #: max(V(t_bs), V_min) the latest switch must get back under
-    recovering: bool = False
-    guarantee_void: bool = False   #: the latest switch's guarantee no longer holds
-    tracks: tuple[Track, ...] = ()
-    next_track_id: int = 0
-    wheels: tuple[float, float] = (0.0, 0.0)
-    obstacles: tuple[Obstacle, ...] = ()   #: the tracks as avoidance sees them (groups, margins)
-    #: the latest switch's set-point: (shape, R_c, a) of its obstacle, or None for the target
-    sp_ref: tuple | None = None
-    moved: bool = False      #: the latest switch's set-point moved after t_s
-    #: the hits near the robot (perception.near_points, refreshed with each scan): the speed cap's
-    #: raw evidence, kept while in reach even when their track has let them go
-    near: tuple[tuple[float, float], ...] = ()
-    #: dead-end detection: the nearest the robot has come to the target since ``prog_tick``, and
-    #: whether the direction rule is reversed (toggled at each dead end, reset by a new goal)
-    prog_best: float = math.inf
-    prog_tick: int = 0
+class Progress:
+    """Progress towards the goal (``ControllerState.progress``; the step updates it): the dead-end
+    window and the liveness record."""
+
+    #: dead-end detection: the nearest the robot has come to the aim since ``window_tick``, and
+    #: where it stood then (a dead end within ``stuck_radius_m`` of it held the robot in place)
+    best_m: float = math.inf
+    window_tick: int = 0
+    window_xy: tuple[float, float] = (0.0, 0.0)
+    #: the direction rule reversed (toggled at each dead end, reset by a new goal)
     reverse: bool = False
-    #: ``route`` on: the cells of every range hit so far, and the sub-target being driven to (None:
-    #: the target itself); see ``route.py``
-    seen: frozenset = frozenset()
-    aim: tuple[float, float] | None = None
-    near_cells: tuple[tuple[int, int], ...] = ()   #: the 5 mm cell of each of ``near`` (de-duplication)
-    #: the beams of the last two scans (perception.free_rays): where both saw through a straight
-    #: run's assumed continuation, the speed cap's ``unseen_end_m`` stops there
-    free: tuple = ()
-    #: where the robot stood when the progress window began (``prog_tick``): a dead end within
-    #: ``stuck_radius_m`` of it held the robot in place
-    prog_xy: tuple[float, float] = (0.0, 0.0)
-    #: after a dead end that held the robot in place (``escape_turn``): attraction to ``aim`` alone
-    #: until it is reached (on the spot while |theta_tilde| > escape_align_rad)
-    escape: bool = False
-    #: the route plan under way (``route.RouteJob``, worked off ``route_work_per_s`` x T a tick), what it
-    #: is for (``PLAN_DEAD_END`` / ``PLAN_NEXT``), whether that dead end held the robot, and the units
-    #: of search done (the job's progress as this state knows it: see ``route.resume``)
-    #: (``hash=False`` on each field out of eq: Cython's dataclass would hash it, the standard library's not)
-    plan: route.RouteJob | None = cython.dataclasses.field(default=None, compare=False, hash=False)
-    plan_for: int = 0
-    plan_held: bool = False
-    plan_units: int = 0
-    #: the closed cells derived from ``seen`` (``route.RouteMemory`` per inflation): a cache, not state
-    route_memory: tuple | None = cython.dataclasses.field(default=None, compare=False, hash=False, repr=False)
-    #: the straight-run continuations of ``near`` (``control_law.Continuations``): a cache, not state
-    conts: control_law.Continuations | None = cython.dataclasses.field(default=None, compare=False, hash=False, repr=False)
-    #: the supervisor's last decision (``supervisor.Decision``): go on, yield, evade, cornered
-    sup: supervisor.Decision = supervisor.Decision()
-    #: the beams of the scans of the last ``mover_window_s`` as (tick, heading, free_rays): what a
-    #: motion is checked against (a beam cannot have passed through where a mover is said to have
-    #: been; one beam sweeping with the robot's turn is no evidence of motion)
-    rays_hist: tuple = ()
-    #: route memory: the sub-targets a dead end found unreached (the newest ``TRIED_MAX``), see
-    #: ``route_tried_m``
-    tried: tuple[tuple[float, float], ...] = ()
     #: liveness: where the robot has stayed within ``STILL_RADIUS_M`` of since tick ``still_tick``
     #: (with a goal), and the dead ends met since the goal arrived
     still_xy: tuple[float, float] = (0.0, 0.0)
     still_tick: int = 0
     dead_ends: int = 0
+
+
+@cython.dataclasses.dataclass(frozen=True)
+@cython.cclass
+class ControllerState:
+    """Everything the step carries from one tick to the next, by concern: each part is owned by the
+    module that updates it (``odometry``, ``gain``, ``perception``, ``route``; ``progress`` and the
+    behaviour by the step itself)."""
+
+    tick: int
+    odometry: Odometry
+    target: Target | None
+    gain: GainState
+    #: the behaviour run at the last tick (action selection: ``selection.select``) and the command sent
+    mode: Mode = Mode.IDLE
+    active: int = -1
+    a: int = 0
+    phase: Phase = Phase.NONE
+    wheels: tuple[float, float] = (0.0, 0.0)
+    obstacles: tuple[Obstacle, ...] = ()   #: the tracks as avoidance sees them (groups, margins)
+    #: the supervisor's last decision (``supervisor.Decision``): go on, yield, evade, cornered
+    sup: supervisor.Decision = supervisor.Decision()
+    perception: PerceptionState = PerceptionState()
+    route: RouteState = RouteState()
+    progress: Progress = Progress()
 
 
 #: the most unreached sub-targets the route memory keeps (bounded work per tick)
@@ -183,41 +156,61 @@ class StepResult:
 
 
 #: what a route plan is for: the way out of a dead end, or the next sub-target after one was reached
-PLAN_NONE, PLAN_DEAD_END, PLAN_NEXT = 0, 1, 2
 
 
 def initial_state(params: Params, pose: Pose = Pose(0.0, 0.0, 0.0), target: Target | None = None) -> ControllerState:
     """State before the first tick: the pose odometry starts from, and the goal if known."""
-    return ControllerState(tick=0, pose=pose, target=target, k1=params.controller.k1_nominal)
+    return ControllerState(0, Odometry(pose), target, GainState(params.controller.k1_nominal))
 
 
-def _still(state: ControllerState, pose: Pose, k: int, goal: bool) -> tuple[tuple[float, float], int]:
+def with_parts(state: ControllerState, **changes) -> ControllerState:
+    """``state`` with fields replaced, a part's as a dict of its own fields (for tests and tools that
+    set a state up: ``with_parts(st, route=dict(aim=(1.0, 0.0)), tick=5)``)."""
+    parts = {k: dataclasses.replace(getattr(state, k), **v) for k, v in changes.items() if isinstance(v, dict)}
+    return dataclasses.replace(state, **{**changes, **parts})
+
+
+def _still(prog: Progress, pose: Pose, k: int, goal: bool) -> tuple[tuple[float, float], int]:
     """Where the robot has been still since, and since when: a new place once it is more than
     ``STILL_RADIUS_M`` from the last one, or when there is no goal to be still with."""
-    sx, sy = state.still_xy
+    sx, sy = prog.still_xy
     if not goal or (pose.x - sx) ** 2 + (pose.y - sy) ** 2 > STILL_RADIUS_M * STILL_RADIUS_M:
         return (pose.x, pose.y), k
-    return state.still_xy, state.still_tick
+    return prog.still_xy, prog.still_tick
 
 
-def _stopped(state: ControllerState, mode: Mode, pose: Pose, ticks: tuple[int, int], target: Target | None,
+def _stopped(state: ControllerState, mode: Mode, odo: Odometry, target: Target | None,
              tracks: tuple[Track, ...], next_id: int, d: float, obstacles: tuple[Obstacle, ...] = (),
              seen: frozenset | None = None, work: Work | None = None, period_s: float = 0.0) -> StepResult:
     # a stop is not a dead end: the progress window restarts when the robot moves again (and a
-    # route plan under way is dropped: the next dead end asks again from where the robot is then)
+    # route plan under way is dropped: the next dead end asks again from where the robot is then);
+    # the switch's pending guarantee, the near hits and the scans' history are let go
     k = state.tick
+    pose = odo.pose
+    g, rs, prog = state.gain, state.route, state.progress
     waiting = mode == Mode.SAFE_STOP and target is not None     # still with a goal: for a fault
-    still_xy, still_tick = _still(state, pose, k, waiting)
-    new = ControllerState(k + 1, pose, target, state.k1, ticks, mode, tracks=tracks, next_track_id=next_id,
-                          V_prev=state.V_prev, V_bs=state.V_bs, V_target=state.V_target, obstacles=obstacles,
-                          prog_best=state.prog_best, prog_tick=k + 1, reverse=state.reverse,
-                          seen=state.seen if seen is None else seen, aim=state.aim, prog_xy=(pose.x, pose.y),
-                          route_memory=state.route_memory, tried=state.tried, still_xy=still_xy,
-                          still_tick=still_tick, dead_ends=state.dead_ends if waiting else 0)
-    tel = Telemetry(k, mode, -1, 0, Phase.NONE, 0.0, 0.0, state.k1, state.V_bs, Event.NONE, False, False,
+    still_xy, still_tick = _still(prog, pose, k, waiting)
+    dead_ends = prog.dead_ends if waiting else 0
+    ps = state.perception
+    seen = rs.seen if seen is None else seen
+    # a part already as the stop leaves it is kept (the same values, one object fewer a tick)
+    new = ControllerState(k + 1, odo, target,
+                          g if not (g.recovering or g.guarantee_void or g.moved) and g.sp_ref is None
+                          else GainState(g.k1, g.V_prev, g.V_bs, g.V_target), mode,
+                          obstacles=obstacles,
+                          perception=ps if (tracks is ps.tracks and next_id == ps.next_track_id and not ps.near
+                                            and not ps.near_cells and not ps.free and not ps.rays_hist
+                                            and ps.conts is None)
+                          else PerceptionState(tracks, next_id),
+                          route=rs if (seen is rs.seen and rs.plan is None and rs.plan_for == PLAN_NONE
+                                       and not rs.plan_held and rs.plan_units == 0 and not rs.escape)
+                          else RouteState(seen, rs.aim, memory=rs.memory, tried=rs.tried),
+                          progress=Progress(prog.best_m, k + 1, (pose.x, pose.y), prog.reverse, still_xy,
+                                            still_tick, dead_ends))
+    tel = Telemetry(k, mode, -1, 0, Phase.NONE, 0.0, 0.0, g.k1, g.V_bs, Event.NONE, False, False,
                     d, 0.0, 0.0, pose.x, pose.y, pose.theta, len(tracks),
                     still_s=(k - still_tick) * period_s, hold=Hold.FAULT if waiting else Hold.NONE,
-                    dead_ends=state.dead_ends if waiting else 0)
+                    dead_ends=dead_ends)
     return StepResult(new, ZERO, tel, work.parts() if work is not None else (0, 0, 0, 0, 0))
 
 
@@ -227,17 +220,14 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     robot, c = params.robot, params.controller
     k = state.tick
     work = Work()
-    modulus = 1 << robot.encoder_counter_bits
-    if inputs.ticks_valid:
-        ticks = (inputs.ticks_left % modulus, inputs.ticks_right % modulus)
-        pose = state.pose if state.last_ticks is None else update_odometry(state.pose, state.last_ticks, ticks, robot)[0]
-    else:
-        ticks, pose = state.last_ticks, state.pose     # type: ignore[assignment]  # None until the first sample
+    ps, rs, prog = state.perception, state.route, state.progress
+    odo = sample(state.odometry, inputs.ticks_left, inputs.ticks_right, inputs.ticks_valid, robot)
+    pose = odo.pose
     new_goal = inputs.goal is not None and inputs.goal != state.target
     target = inputs.goal if inputs.goal is not None else state.target
 
     if inputs.fault:
-        return _stopped(state, Mode.SAFE_STOP, pose, ticks, target, state.tracks, state.next_track_id, 0.0,
+        return _stopped(state, Mode.SAFE_STOP, odo, target, ps.tracks, ps.next_track_id, 0.0,
                         state.obstacles, period_s=period_s)
 
     avoiding = state.mode in AVOIDING
@@ -245,25 +235,25 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     scanned = c.perception == "ranges" and inputs.ranges_m is not None
     rays = free_rays(pose, inputs.ranges_m, robot) \
         if scanned and inputs.ranges_m and (c.unseen_end_m > 0.0 or c.movers) else None
-    rays_hist = state.rays_hist
+    rays_hist = ps.rays_hist
     if rays is not None and c.movers:
         keep_after = k - c.mover_window_s / period_s
         rays_hist = tuple(e for e in rays_hist if e[0] >= keep_after) + ((k, pose.theta, rays),)
     static_hits: tuple | None = None
     vacated: tuple = ()
     if c.perception == "oracle":
-        tracks, next_id = oracle_tracks(inputs.obstacles, k), state.next_track_id
+        tracks, next_id = oracle_tracks(inputs.obstacles, k), ps.next_track_id
     elif inputs.ranges_m is None:
         # between scans: each mover where its estimate puts it now (the static tracks as they were)
-        tracks, next_id = predicted(state.tracks, k, period_s), state.next_track_id
+        tracks, next_id = predicted(ps.tracks, k, period_s), ps.next_track_id
     else:
         active = obstacles_mod.find(obstacles, state.active) if avoiding else None
-        per = perceive(state.tracks, state.next_track_id, pose, inputs.ranges_m, robot, c, k, period_s,
+        per = perceive(ps.tracks, ps.next_track_id, pose, inputs.ranges_m, robot, c, k, period_s,
                        keep_id=active.members if active is not None else -1, work=work, history=rays_hist,
                        rays=rays)
         tracks, next_id, static_hits, vacated = per.tracks, per.next_id, per.static_hits, per.vacated
-    seen = frozenset() if new_goal else state.seen   # the memory is a goal's: bounded by one exploration
-    free = state.free
+    seen = frozenset() if new_goal else rs.seen   # the memory is a goal's: bounded by one exploration
+    free = ps.free
     if rays is not None and c.unseen_end_m > 0.0:
         free = free[-1:] + (rays,)
     if c.route and scanned:
@@ -275,21 +265,21 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         if vacated:
             seen = route.forget(seen, vacated, c.route_cell_m)
     if target is None:
-        return _stopped(state, Mode.IDLE, pose, ticks, None, tracks, next_id, 0.0, obstacles, seen, work)
-    if tracks is not state.tracks or new_goal or target != state.target or (tracks and not obstacles):
+        return _stopped(state, Mode.IDLE, odo, None, tracks, next_id, 0.0, obstacles, seen, work)
+    if tracks is not ps.tracks or new_goal or target != state.target or (tracks and not obstacles):
         obstacles = obstacles_mod.build(tracks, robot.robot_radius_m, c.epsilon_m, c.xi_m, c.terminal_clearance_m,
                                         (target.x_m, target.y_m), c.mover_epsilon_m)
         work.obstacles += len(tracks) * (len(tracks) + 1) // 2
     d = target_distance(pose, target.x_m, target.y_m)
     if d <= target.radius_m or (state.mode == Mode.GOAL_REACHED and not new_goal):
-        return _stopped(state, Mode.GOAL_REACHED, pose, ticks, target, tracks, next_id, d, obstacles, seen, work)
+        return _stopped(state, Mode.GOAL_REACHED, odo, target, tracks, next_id, d, obstacles, seen, work)
 
     prev_mode = Mode.IDLE if new_goal and state.mode == Mode.GOAL_REACHED else state.mode
-    prog_best, prog_tick, reverse, prog_xy = state.prog_best, state.prog_tick, state.reverse, state.prog_xy
-    aim = None if new_goal else state.aim
-    tried = () if new_goal else state.tried
-    dead_ends = 0 if new_goal else state.dead_ends
-    escape = state.escape and not new_goal
+    prog_best, prog_tick, reverse, prog_xy = prog.best_m, prog.window_tick, prog.reverse, prog.window_xy
+    aim = None if new_goal else rs.aim
+    tried = () if new_goal else rs.tried
+    dead_ends = 0 if new_goal else prog.dead_ends
+    escape = rs.escape and not new_goal
     if new_goal:
         prog_best, prog_tick, reverse, prog_xy = math.inf, k, False, (pose.x, pose.y)
     aim_changed = False
@@ -297,8 +287,8 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     if new_goal:
         plan, plan_for, plan_held = None, PLAN_NONE, False
     else:
-        plan, plan_for, plan_held = route.resume(state.plan, state.plan_units), state.plan_for, state.plan_held
-    memory = state.route_memory
+        plan, plan_for, plan_held = route.resume(rs.plan, rs.plan_units), rs.plan_for, rs.plan_held
+    memory = rs.memory
     if aim is not None and plan is None and seen and math.hypot(pose.x - aim[0], pose.y - aim[1]) <= c.route_reach_m:
         # a sub-target reached: the next one on a route planned from here (None: the target is in
         # sight); until the plan is done (most take one tick) the robot keeps to the reached one
@@ -384,13 +374,13 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     v_cap = control_law.clearance_speed_cap(pose.x, pose.y, pose.theta, [t.shape for t in tracks],
                                             robot.robot_radius_m, c.epsilon_m, c.v_max_m_s)
     shape_cap, point_cap = v_cap, math.inf
-    near, near_cells = state.near, state.near_cells
+    near, near_cells = ps.near, ps.near_cells
     movers = [t for t in tracks if t.motion is not None] if c.movers else []
     # tracks that came into free space: possibly movers not known as such yet (their brake zone is a
     # fast mover's), for SUSPECT_HOLD_S after the last hits that did
     suspects = [t for t in tracks if suspect_of_late(t, k, period_s)] \
         if c.movers else []
-    if tracks is not state.tracks and (scanned or c.perception == "oracle"):
+    if tracks is not ps.tracks and (scanned or c.perception == "oracle"):
         # the speed cap's evidence: static hits only (a mover is the supervisor's), and none of
         # what a mover left where it has walked since it was first seen to move
         if movers:
@@ -402,7 +392,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     point_stop = False
     conts = None
     if near:
-        conts = control_law.Continuations.follow(state.conts, near, free, c.unseen_end_m, work)
+        conts = control_law.Continuations.follow(ps.conts, near, free, c.unseen_end_m, work)
         point_cap = control_law.point_speed_cap(pose.x, pose.y, pose.theta, near, robot.robot_radius_m,
                                                 c.epsilon_m, c.v_max_m_s, c.unseen_margin_m, c.unseen_end_m, free,
                                                 conts, work)
@@ -467,12 +457,13 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     V = 0.5 * theta_tilde * theta_tilde
 
     events = beh.events
-    k1, V_bs, V_target, recovering, void = state.k1, state.V_bs, state.V_target, state.recovering, state.guarantee_void
-    sp_ref, moved = state.sp_ref, state.moved
+    g = state.gain
+    k1, V_bs, V_target, recovering, void = g.k1, g.V_bs, g.V_target, g.recovering, g.guarantee_void
+    sp_ref, moved = g.sp_ref, g.moved
     if int(events) & _SWITCH_MASK:
         # A switch during the recovery of the previous one inherits its pending target, so a chain
         # of switches cannot ratchet the reference V(t_bs) upwards.
-        V_bs = min(state.V_prev, state.V_target) if recovering else state.V_prev
+        V_bs = min(g.V_prev, g.V_target) if recovering else g.V_prev
         # the wheels still turn at the previous command's rate for part of the coming period
         # (gain.py: the carry-over); the command sent last tick is the best estimate of that rate
         omega_w = kinematics.from_wheels(state.wheels[0], state.wheels[1], robot)[1]
@@ -522,7 +513,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     if saturated and recovering:
         void = True
     v_out, omega_out = kinematics.from_wheels(wl, wr, robot)
-    still_xy, still_tick = _still(state, pose, k, True)
+    still_xy, still_tick = _still(prog, pose, k, True)
     hold, held_by = Hold.NONE, -1
     if abs(v_out) <= STILL_SPEED_M_S:
         # why it does not move (the liveness report): the first that applies
@@ -538,11 +529,24 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         else:
             hold = Hold.LAW
 
-    new = ControllerState(k + 1, pose, target, k1, ticks, beh.mode, beh.active, beh.a, beh.phase, V, V_bs, V_target,
-                          recovering, void, tracks, next_id, (wl, wr), obstacles, sp_ref, moved, near,
-                          prog_best, prog_tick, reverse, seen, aim, near_cells, free, prog_xy, escape,
-                          plan, plan_for, plan_held, plan.units if plan is not None else 0, memory, conts, sup,
-                          rays_hist, tried, still_xy, still_tick, dead_ends)
+    # a part nothing changed in is the same object (most ticks between scans change only the
+    # odometry and the gain's V): fewer objects a tick, the same values
+    plan_units = plan.units if plan is not None else 0
+    new = ControllerState(k + 1, odo, target, GainState(k1, V, V_bs, V_target, recovering, void, sp_ref, moved),
+                          beh.mode, beh.active, beh.a, beh.phase, (wl, wr), obstacles, sup,
+                          ps if (tracks is ps.tracks and next_id == ps.next_track_id and near is ps.near
+                                 and near_cells is ps.near_cells and free is ps.free and rays_hist is ps.rays_hist
+                                 and conts is ps.conts)
+                          else PerceptionState(tracks, next_id, near, near_cells, free, rays_hist, conts),
+                          rs if (seen is rs.seen and aim is rs.aim and plan is rs.plan and plan_for == rs.plan_for
+                                 and plan_held == rs.plan_held and plan_units == rs.plan_units and memory is rs.memory
+                                 and tried is rs.tried and escape == rs.escape)
+                          else RouteState(seen, aim, plan, plan_for, plan_held, plan_units, memory, tried, escape),
+                          prog if (prog_best == prog.best_m and prog_tick == prog.window_tick
+                                   and prog_xy is prog.window_xy and reverse == prog.reverse
+                                   and still_xy is prog.still_xy and still_tick == prog.still_tick
+                                   and dead_ends == prog.dead_ends)
+                          else Progress(prog_best, prog_tick, prog_xy, reverse, still_xy, still_tick, dead_ends))
     tel = Telemetry(k, beh.mode, beh.active, beh.a, beh.phase, theta_tilde, V, k1, V_bs, events, saturated, void, d,
                     v_out, omega_out, pose.x, pose.y, pose.theta, len(tracks), moved, sup.state, sup.ttc_s,
                     len(movers), (k - still_tick) * period_s, hold, held_by, dead_ends)
@@ -692,7 +696,7 @@ def _supervise(pose: Pose, theta_tilde: float, v: float, state: ControllerState,
     v_now = kinematics.from_wheels(state.wheels[0], state.wheels[1], robot)[0]
     ramp = max(abs(v_now), abs(v)) / (robot.max_wheel_accel_rad_s2 * robot.wheel_radius_m)
     react = 2.0 * period_s + 0.02 + ramp + c.wheel_lag_s
-    return supervisor.decide(pose.x, pose.y, pose.theta, theta_tilde, v, max(state.k1, c.k1_nominal), ms, state.sup,
+    return supervisor.decide(pose.x, pose.y, pose.theta, theta_tilde, v, max(state.gain.k1, c.k1_nominal), ms, state.sup,
                              c.yield_horizon_s, c.yield_margin_m, c.yield_accel_m_s2, c.v_max_m_s, omega_turn,
                              robot.robot_radius_m, near, _static_distance(tracks), c.yield_safe_s, work, v_now, react,
                              sus)
