@@ -4,9 +4,11 @@ The Python source is the only source: Cython compiles the same ``.py`` files (it
 mode: type hints for hot loops through the ``cython`` shadow module, which plain Python ignores).
 Without a compiler, or with ``LCNAV_BUILD=pure``, nothing is compiled and the same files run as
 plain Python. Each compiled module is recorded with the hash of the source it was built from
-(``firmware_py/core/_compiled.json``); ``firmware_py.core`` imports a compiled module only while
-its source is unchanged, so an edited ``.py`` in an editable install is never shadowed by a stale
-build. Everything else (metadata, dependencies) is in ``pyproject.toml``.
+(``firmware_py/core/_compiled.json``: the hash of its ``.py`` and ``.pxd``, and the core modules
+its ``.pxd`` cimports); ``firmware_py.core`` imports a compiled module only while its source is
+unchanged and every module it cimports runs compiled too (a compiled module reads the values of the
+modules it cimports from their C struct), so an edited ``.py`` in an editable install is never
+shadowed by a stale build. Everything else (metadata, dependencies) is in ``pyproject.toml``.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -39,7 +42,19 @@ def _name(p: Path) -> str:
 
 
 def _digest(p: Path) -> str:
-    return hashlib.sha256(p.read_bytes()).hexdigest()
+    """The hash a build is recorded with: the module's ``.py`` and its ``.pxd`` (what it declares to
+    the modules that cimport it); ``firmware_py.core``'s finder computes the same."""
+    pxd = p.with_suffix(".pxd")
+    return hashlib.sha256(p.read_bytes() + (pxd.read_bytes() if pxd.is_file() else b"")).hexdigest()
+
+
+def _cimports(p: Path) -> list[str]:
+    """The core modules a module's ``.pxd`` cimports (``from firmware_py.core.x cimport ...``)."""
+    pxd = p.with_suffix(".pxd")
+    if not pxd.is_file():
+        return []
+    found = re.findall(r"^\s*from\s+(firmware_py\.core\.[\w.]+)\s+cimport\b", pxd.read_text(encoding="utf-8"), re.M)
+    return sorted(set(found))
 
 
 class OptionalBuildExt(build_ext):
@@ -51,7 +66,7 @@ class OptionalBuildExt(build_ext):
             self.parallel = os.cpu_count() or 1
 
     def run(self) -> None:
-        built: dict[str, str] = {}
+        built: dict[str, dict[str, object]] = {}
         self._built = built
         try:
             super().run()
@@ -70,7 +85,7 @@ class OptionalBuildExt(build_ext):
             print(f"lcnav: {ext.name} not compiled ({e}); it runs as plain Python", file=sys.stderr)
             return
         src = ROOT / Path(*ext.name.split(".")).with_suffix(".py")
-        self._built[ext.name] = _digest(src)
+        self._built[ext.name] = {"digest": _digest(src), "cimports": _cimports(src)}
 
 
 def _extensions() -> list:

@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
@@ -68,17 +69,76 @@ def test_the_compiled_core_gives_the_same_bytes_as_its_source():
     assert {o for o, _, _ in source["runs"].values()} >= {"reached"}
 
 
+def _finder():
+    return next(f for f in sys.meta_path if isinstance(f, core._CoreFinder))
+
+
 def test_a_build_older_than_its_source_is_not_used(monkeypatch):
-    finder = next(f for f in sys.meta_path if isinstance(f, core._CoreFinder))
+    monkeypatch.setattr(core, "_PURE", False)                   # also under LCNAV_PURE=1
+    monkeypatch.setattr(core, "_PURE_MODULES", frozenset())
+    finder = _finder()
     name = "firmware_py.core.gain"
-    monkeypatch.setattr(core, "_BUILT", {name: hashlib.sha256(b"another source").hexdigest()})
+    monkeypatch.setattr(core, "_BUILT", {name: {"digest": hashlib.sha256(b"another source").hexdigest(),
+                                                "cimports": []}})
     with pytest.warns(RuntimeWarning, match="source changed since it was compiled"):
         spec = finder.find_spec(name, None)
     assert spec is not None and spec.origin.endswith("gain.py")
+    # a manifest of before the cimports (a plain digest per module) is still read
+    monkeypatch.setattr(core, "_BUILT", {name: hashlib.sha256(b"another source").hexdigest()})
+    assert core.why_source(name) == "stale"
     monkeypatch.setattr(core, "_BUILT", {})
     assert finder.find_spec(name, None).origin.endswith("gain.py")        # never built: the source
     assert finder.find_spec("firmware_py.core.avoidance", None) is None    # a package: the usual way
     assert finder.find_spec("firmware_py.node", None) is None              # not the core's
+
+
+def test_a_pxd_is_part_of_what_a_build_is_of():
+    """A module's .pxd declares its values' C layout to the modules that cimport it: a changed .pxd
+    makes the build stale as a changed .py does."""
+    src = ROOT / "firmware_py" / "core" / "geometry.py"
+    pxd = src.with_suffix(".pxd")
+    assert pxd.is_file()
+    assert core._source_digest(src) == hashlib.sha256(src.read_bytes() + pxd.read_bytes()).hexdigest()
+    assert core._source_digest(src) != hashlib.sha256(src.read_bytes()).hexdigest()
+
+
+def test_a_module_runs_from_source_when_a_module_it_cimports_does(monkeypatch):
+    """The compiled step reads the parts of the state from their C structs (step.pxd cimports
+    them): beside a perception run from source it could not even be imported, so it runs from
+    source too, and says why."""
+    if "firmware_py.core.step" not in _compiled_modules():
+        pytest.skip("no compiled core here")
+    monkeypatch.setattr(core, "_PURE", False)                   # also under LCNAV_PURE=1
+    monkeypatch.setattr(core, "_PURE_MODULES", frozenset())
+    step_cimports = core._entry("firmware_py.core.step")[1]
+    assert "firmware_py.core.perception" in step_cimports and "firmware_py.core.geometry" in step_cimports
+    assert core.why_source("firmware_py.core.step") is None
+    stale = dict(core._BUILT)
+    stale["firmware_py.core.perception"] = {"digest": hashlib.sha256(b"edited").hexdigest(), "cimports": []}
+    monkeypatch.setattr(core, "_BUILT", stale)
+    assert core.why_source("firmware_py.core.perception") == "stale"
+    assert core.why_source("firmware_py.core.step") == "cimports firmware_py.core.perception"
+    with pytest.warns(RuntimeWarning, match="cimports firmware_py.core.perception, which runs from source"):
+        spec = _finder().find_spec("firmware_py.core.step", None)
+    assert spec.origin.endswith("step.py")
+    assert core.why_source("firmware_py.core.attraction") in (None, "forced")   # cimports nothing of it
+    # asked for (LCNAV_PURE=perception): the step follows, without a warning
+    monkeypatch.setattr(core, "_BUILT", dict(core._manifest()))
+    monkeypatch.setattr(core, "_PURE_MODULES", frozenset({"firmware_py.core.perception"}))
+    assert core.why_source("firmware_py.core.step") == "cimports firmware_py.core.perception"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert _finder().find_spec("firmware_py.core.step", None).origin.endswith("step.py")
+
+
+def test_every_cimport_of_a_pxd_is_recorded_by_the_build():
+    """setup.py reads the cimports from the .pxd files: the manifest names them all."""
+    import re
+    for name in _compiled_modules():
+        pxd = core._source_of(name).with_suffix(".pxd")
+        if pxd.is_file():
+            want = set(re.findall(r"^\s*from\s+(firmware_py\.core\.[\w.]+)\s+cimport\b", pxd.read_text(), re.M))
+            assert set(core._entry(name)[1]) == want, name
 
 
 def test_build_says_how_the_core_runs():

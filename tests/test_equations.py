@@ -178,3 +178,36 @@ def test_saturation_keeps_curvature():
 def test_t_min():
     p = Params(controller=ControllerParams(epsilon_m=0.2, v_max_m_s=0.5))
     assert p.t_min_s == pytest.approx(0.4)
+
+
+def test_wrap_angle_is_python_fmod_wrapping_in_either_build():
+    """Compiled, wrap_angle uses the C library's fmod and the odometry its sin and cos (what
+    Python's math calls): the same values bit for bit, and an infinite angle raises as math.fmod
+    does, NaN passing through."""
+    import math
+    import random
+
+    from firmware_py.core.geometry import wrap_angle
+    from firmware_py.core.odometry import integrate_arc
+
+    def reference(a: float) -> float:
+        r = math.fmod(a, 2.0 * math.pi)
+        return r + 2.0 * math.pi if r <= -math.pi else r - 2.0 * math.pi if r > math.pi else r
+
+    rng = random.Random(33)
+    angles = [rng.uniform(-50.0, 50.0) for _ in range(2000)] + [math.pi, -math.pi, 0.0, -0.0, 3 * math.pi, 1e300]
+    assert all(wrap_angle(a) == reference(a) for a in angles)
+    assert math.isnan(wrap_angle(math.nan))
+    for bad in (math.inf, -math.inf):
+        with pytest.raises(ValueError):
+            wrap_angle(bad)
+    p = Pose(1.0, -2.0, 0.3)
+    for ds, dth in ((0.01, 0.0), (0.01, 1e-12), (0.02, 0.3), (-0.01, -0.2)):
+        q = integrate_arc(p, ds, dth)
+        if abs(dth) < 1e-9:
+            mid = 0.3 + 0.5 * dth
+            want = (1.0 + ds * math.cos(mid), -2.0 + ds * math.sin(mid))
+        else:
+            r = ds / dth
+            want = (1.0 + r * (math.sin(0.3 + dth) - math.sin(0.3)), -2.0 - r * (math.cos(0.3 + dth) - math.cos(0.3)))
+        assert (q.x, q.y) == want and q.theta == reference(0.3 + dth)

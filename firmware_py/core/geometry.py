@@ -9,22 +9,28 @@ try:
 except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
     from firmware_py.core import _cython as cython  # type: ignore[no-redef]
 if cython.compiled:
-    from cython.cimports.libc.math import sqrt
+    from cython.cimports.libc.math import fmod, sqrt
 else:
-    from math import sqrt
+    from math import fmod, sqrt
 
 
 TWO_PI = 2.0 * math.pi
+_PI = math.pi
+_INF = math.inf
 
 
-@cython.locals(angle_rad=cython.double, a=cython.double)
+@cython.locals(angle_rad=cython.double, a=cython.double, two_pi=cython.double, pi=cython.double, inf=cython.double)
 def wrap_angle(angle_rad: float) -> float:
-    """Wrap an angle into ]-pi, pi], the interval the paper uses for theta_tilde (eq. 4)."""
-    a = math.fmod(angle_rad, TWO_PI)
-    if a <= -math.pi:
-        a += TWO_PI
-    elif a > math.pi:
-        a -= TWO_PI
+    """Wrap an angle into ]-pi, pi], the interval the paper uses for theta_tilde (eq. 4). An infinite
+    angle raises as Python's ``math.fmod`` does (the C library's, compiled, would give NaN)."""
+    two_pi, pi, inf = TWO_PI, _PI, _INF
+    if angle_rad == inf or angle_rad == -inf:
+        raise ValueError("math domain error")
+    a = fmod(angle_rad, two_pi)
+    if a <= -pi:
+        a += two_pi
+    elif a > pi:
+        a -= two_pi
     return a
 
 

@@ -13,6 +13,10 @@ try:
 except ImportError:  # without Cython: its pure-Python mode's names, doing nothing
     from firmware_py.core import _cython as cython  # type: ignore[no-redef]
 
+if cython.compiled:     # the C library's, as Python's math calls them (for the finite values here)
+    from cython.cimports.libc.math import cos, sin
+else:
+    from math import cos, sin
 import math
 
 from firmware_py.core.geometry import Pose, wrap_angle
@@ -32,6 +36,7 @@ class Odometry:
     last_ticks: tuple[int, int] | None = None
 
 
+@cython.locals(odo=Odometry)
 def sample(odo: Odometry, ticks_left: int, ticks_right: int, valid: bool, robot: RobotGeometry) -> Odometry:
     """``odo`` after an encoder sample: the pose moved by the arc since the last one (``valid`` False:
     the ticks are placeholders, nothing moves)."""
@@ -49,17 +54,19 @@ def tick_delta(new: int, old: int, modulus: int = COUNTER_MODULUS) -> int:
     return d - modulus if d >= modulus >> 1 else d
 
 
+@cython.locals(pose=Pose, ds_m=cython.double, dtheta_rad=cython.double, th=cython.double, mid=cython.double,
+               r=cython.double, th1=cython.double)
 def integrate_arc(pose: Pose, ds_m: float, dtheta_rad: float) -> Pose:
     """Advance ``pose`` by arc length ``ds_m`` while turning by ``dtheta_rad`` (exact for a circle arc)."""
     th = pose.theta
     if abs(dtheta_rad) < 1e-9:
         # Second-order expansion of the arc; exact in the limit and free of 0/0.
         mid = th + 0.5 * dtheta_rad
-        return Pose(pose.x + ds_m * math.cos(mid), pose.y + ds_m * math.sin(mid), wrap_angle(th + dtheta_rad))
+        return Pose(pose.x + ds_m * cos(mid), pose.y + ds_m * sin(mid), wrap_angle(th + dtheta_rad))
     r = ds_m / dtheta_rad
     th1 = th + dtheta_rad
-    return Pose(pose.x + r * (math.sin(th1) - math.sin(th)),
-                pose.y - r * (math.cos(th1) - math.cos(th)),
+    return Pose(pose.x + r * (sin(th1) - sin(th)),
+                pose.y - r * (cos(th1) - cos(th)),
                 wrap_angle(th1))
 
 
@@ -70,6 +77,7 @@ def wheel_travel(ticks_left: int, ticks_right: int, robot: RobotGeometry) -> tup
     return 0.5 * (dl + dr), (dr - dl) / robot.track_width_m
 
 
+@cython.locals(pose=Pose)
 def update_odometry(pose: Pose, last_ticks: tuple[int, int], ticks: tuple[int, int],
                     robot: RobotGeometry) -> tuple[Pose, float, float]:
     """New pose and the (ds_m, dtheta_rad) travelled since the previous encoder sample."""

@@ -137,6 +137,7 @@ class PerceptionState:
     conts: Continuations | None = cython.dataclasses.field(default=None, compare=False, hash=False, repr=False)
 
 
+@cython.locals(t=Track)
 def find_track(tracks: tuple[Track, ...], track_id: int) -> Track | None:
     """The track with ``track_id``, or None (a plain loop: this runs every tick)."""
     for t in tracks:
@@ -147,7 +148,7 @@ def find_track(tracks: tuple[Track, ...], track_id: int) -> Track | None:
 
 @cython.locals(c=cython.double, s=cython.double, r_max=cython.double, rng=cython.double, mx=cython.double,
                my=cython.double, cy=cython.double, sy=cython.double, ux=cython.double, uy=cython.double,
-               x=cython.double, y=cython.double)
+               x=cython.double, y=cython.double, pose=Pose)
 def hit_points(pose: Pose, ranges_m: tuple[float, ...], robot: RobotGeometry) -> list[tuple[int, float, float]]:
     """(beam index, x, y) in the world frame for every beam that reports an echo (< max range)."""
     c, s = math.cos(pose.theta), math.sin(pose.theta)
@@ -169,7 +170,7 @@ FREE_MARGIN_M = 0.02
 
 @cython.locals(c=cython.double, s=cython.double, r_max=cython.double, rng=cython.double, mx=cython.double,
                my=cython.double, cy=cython.double, sy=cython.double, free=cython.double, x=cython.double,
-               y=cython.double)
+               y=cython.double, pose=Pose)
 def free_rays(pose: Pose, ranges_m: tuple[float, ...], robot: RobotGeometry
               ) -> tuple[tuple[float, float, float, float, float], ...]:
     """Each beam of a scan as (x, y, ux, uy, free_m) in the world frame: its mount point, its
@@ -398,7 +399,7 @@ def near_reach_m(robot: RobotGeometry, c: ControllerParams) -> float:
 NEAR_POINTS_MAX = 512
 
 
-@cython.locals(x=cython.double, y=cython.double, reach=cython.double, px=cython.double, py=cython.double)
+@cython.locals(x=cython.double, y=cython.double, reach=cython.double, px=cython.double, py=cython.double, t=Track)
 def near_points(prev: tuple[tuple[float, float], ...], prev_cells: tuple[tuple[int, int], ...],
                 tracks: tuple[Track, ...], x: float, y: float,
                 reach: float, work=None) -> tuple[tuple[tuple[float, float], ...], tuple[tuple[int, int], ...]]:
@@ -701,6 +702,7 @@ REFUTE_AGE_S = 2.0
 REFUTE_SUSPECT_AGE_S = 10.0
 
 
+@cython.locals(t=Track)
 def suspect_of_late(t: Track, tick: int, period_s: float) -> bool:
     """Marked a suspect within ``SUSPECT_HOLD_S``: what the supervisor treats as a possible mover."""
     return t.suspect_tick >= 0 and (tick - t.suspect_tick) * period_s <= SUSPECT_HOLD_S
@@ -760,6 +762,7 @@ def _refuted(out: list[Track], before: tuple[Track, ...], rays, c: ControllerPar
 ESTABLISHED_GATE_M = 0.03
 
 
+@cython.locals(circle=Circle)
 def _residual(circle: Circle, x: float, y: float) -> float:
     return abs(math.hypot(x - circle.x, y - circle.y) - circle.radius)
 
@@ -1026,6 +1029,7 @@ def _hit_dirs(t: Track, idx, history, sensor_frames) -> tuple[list[int], list[tu
     return sel, dirs
 
 
+@cython.locals(t=Track)
 def _suspected(t: Track, tick: int, period_s: float, history, sensor_frames) -> Track:
     """``t`` marked a suspect (``suspect_tick``) when it is a young static track (a circle, or a wall:
     a mover swept by a turning robot's beams lines up like one) whose hits of this scan lie where a
@@ -1085,6 +1089,7 @@ def predicted(tracks: tuple[Track, ...], tick: int, period_s: float) -> tuple[Tr
     return tuple(out)
 
 
+@cython.locals(a=Track, b=Track)
 def _same(a: Track, b: Track, c: ControllerParams) -> bool:
     """Do two tracks describe one obstacle? Circles: a centre inside the other circle. A wall and
     another track: all the other's points on the wall's line, within a closed gap of its extent."""
@@ -1280,9 +1285,13 @@ def _along_one_beam(pts, sums, beams: tuple[int, ...], viewer: tuple[float, floa
     return n > 0.0 and abs(ux * dx + uy * dy) / n >= math.cos(ALONG_BEAM_RAD)
 
 
+@cython.locals(t=Track, cc=Circle)
 def _round(t: Track, viewer: tuple[float, float]) -> bool:
     """Is this track a circle with the robot's centre inside? (No obstacle can be: the robot is there.)"""
-    return t.segment is None and math.hypot(t.circle.x - viewer[0], t.circle.y - viewer[1]) < t.circle.radius
+    if t.segment is not None:
+        return False
+    cc = t.circle
+    return math.hypot(cc.x - viewer[0], cc.y - viewer[1]) < cc.radius
 
 
 def _split_at_farthest(cluster: list[tuple[float, float]],

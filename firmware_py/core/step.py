@@ -38,7 +38,7 @@ from firmware_py.core.avoidance import limit_cycle
 from firmware_py.core.avoidance import obstacles as obstacles_mod
 from firmware_py.core.avoidance.obstacles import Obstacle
 from firmware_py.core.geometry import Circle, Pose, wrap_angle
-from firmware_py.core.gain import GainState
+from firmware_py.core.gain import Adaptation, GainState
 from firmware_py.core.odometry import Odometry, integrate_arc, sample
 from firmware_py.core.route import PLAN_DEAD_END, PLAN_NEXT, PLAN_NONE, RouteState
 from firmware_py.params import Params
@@ -170,6 +170,7 @@ def with_parts(state: ControllerState, **changes) -> ControllerState:
     return dataclasses.replace(state, **{**changes, **parts})
 
 
+@cython.locals(prog=Progress, pose=Pose)
 def _still(prog: Progress, pose: Pose, k: int, goal: bool) -> tuple[tuple[float, float], int]:
     """Where the robot has been still since, and since when: a new place once it is more than
     ``STILL_RADIUS_M`` from the last one, or when there is no goal to be still with."""
@@ -179,6 +180,8 @@ def _still(prog: Progress, pose: Pose, k: int, goal: bool) -> tuple[tuple[float,
     return prog.still_xy, prog.still_tick
 
 
+@cython.locals(state=ControllerState, odo=Odometry, pose=Pose, g=GainState, rs=RouteState, prog=Progress,
+               ps=PerceptionState)
 def _stopped(state: ControllerState, mode: Mode, odo: Odometry, target: Target | None,
              tracks: tuple[Track, ...], next_id: int, d: float, obstacles: tuple[Obstacle, ...] = (),
              seen: frozenset | None = None, work: Work | None = None, period_s: float = 0.0) -> StepResult:
@@ -214,7 +217,8 @@ def _stopped(state: ControllerState, mode: Mode, odo: Odometry, target: Target |
     return StepResult(new, ZERO, tel, work.parts() if work is not None else (0, 0, 0, 0, 0))
 
 
-@cython.locals(state=ControllerState, inputs=Inputs, target=Target)
+@cython.locals(state=ControllerState, inputs=Inputs, target=Target, odo=Odometry, pose=Pose, ps=PerceptionState,
+               rs=RouteState, prog=Progress, g=GainState, ad=Adaptation)
 def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float) -> StepResult:
     """One control period. See the module docstring for the order of operations."""
     robot, c = params.robot, params.controller
