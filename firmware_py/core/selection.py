@@ -29,6 +29,7 @@ import math
 from firmware_py.core.avoidance import limit_cycle, shapes
 from firmware_py.core.avoidance import obstacles as obstacles_mod
 from firmware_py.core.avoidance.obstacles import Obstacle
+from firmware_py.core.avoidance.shapes import Shape
 from firmware_py.core.geometry import Circle, Pose
 from firmware_py.params import Params
 from firmware_py.core.telemetry import Event, Mode, Phase
@@ -46,6 +47,7 @@ class Behaviour:
     events: Event = Event.NONE
 
 
+@cython.locals(o=Obstacle)
 def candidates(obstacles: tuple[Obstacle, ...], x: float, y: float, target: tuple[float, float],
                robot_radius_m: float) -> list[Obstacle]:
     """The obstacles to choose from here: a usable group instead of its members, else the members."""
@@ -65,13 +67,17 @@ def choose_direction(pose: Pose, x_t: float, y_t: float, o: Obstacle) -> int:
     return limit_cycle.direction_from_extent(pose, x_t, y_t, o.shape.vertices, o.r_cl)
 
 
+@cython.locals(o=Obstacle, cc=Circle, sh=Shape)
 def _edge(o: Obstacle, x: float, y: float) -> float:
     s = o.shape
     if isinstance(s, Circle):
-        return math.hypot(s.x - x, s.y - y) - s.radius
-    return shapes.distance(s.vertices, x, y) - s.radius_m
+        cc = s
+        return math.hypot(cc.x - x, cc.y - y) - cc.radius
+    sh = s
+    return shapes.distance(sh.vertices, x, y) - sh.radius_m
 
 
+@cython.locals(o=Obstacle, pose=Pose)
 def frame_target(o: Obstacle, pose: Pose, x_t: float, y_t: float, params: Params) -> tuple[float, float]:
     """The target as ``o`` sees it: itself for a static obstacle, ``limit_cycle.relative_target`` for
     a mover (every test of the line robot -> target is then made in the mover's frame)."""
@@ -81,6 +87,7 @@ def frame_target(o: Obstacle, pose: Pose, x_t: float, y_t: float, params: Params
     return limit_cycle.relative_target(pose.x, pose.y, x_t, y_t, o.vx, o.vy, c.v_max_m_s, c.mover_horizon_s)
 
 
+@cython.locals(o=Obstacle, pose=Pose)
 def _intrudes(o: Obstacle, pose: Pose, r_cl_m: float, v_ref: float) -> bool:
     """``limit_cycle.intrudes``; for a mover, with the velocity relative to it (at ``v_ref``)."""
     if not o.moving:
@@ -92,6 +99,7 @@ def _intrudes(o: Obstacle, pose: Pose, r_cl_m: float, v_ref: float) -> bool:
         dx * (v_ref * math.cos(pose.theta) - o.vx) + dy * (v_ref * math.sin(pose.theta) - o.vy) > 0.0
 
 
+@cython.locals(o=Obstacle)
 def _avoid(o: Obstacle, a: int, pose: Pose, x_t: float, y_t: float, events: Event,
            params: Params | None = None) -> Behaviour:
     if params is not None:
@@ -101,6 +109,7 @@ def _avoid(o: Obstacle, a: int, pose: Pose, x_t: float, y_t: float, events: Even
     return Behaviour(Mode.AVOIDANCE_ATTRACTIVE, o.id, a, Phase.ATTRACTIVE, events)
 
 
+@cython.locals(pose=Pose, o=Obstacle, prev=Behaviour)
 def select(pose: Pose, x_t: float, y_t: float, obstacles: tuple[Obstacle, ...], prev: Behaviour,
            params: Params, reverse: bool = False) -> Behaviour:
     """The behaviour for this tick, with the switch events it implies relative to ``prev``.

@@ -61,7 +61,7 @@ def field(xn: float, yn: float, a: int) -> tuple[float, float]:
                ey=cython.double, px=cython.double, py=cython.double, theta=cython.double, xn=cython.double,
                yn=cython.double, s=cython.double, f=cython.double, g=cython.double, theta_d=cython.double,
                ct=cython.double, st=cython.double, dot=cython.double, xd=cython.double, yd=cython.double,
-               fd=cython.double, gd=cython.double, n2=cython.double, omega_r_per_v=cython.double)
+               fd=cython.double, gd=cython.double, n2=cython.double, omega_r_per_v=cython.double, pose=Pose)
 def setpoint(pose: Pose, obstacle: Circle | Shape, r_c: float, a: int) -> tuple[float, float, float]:
     """(theta_d, theta_tilde, omega_r per unit v) for following the limit cycle at ``r_c``.
 
@@ -95,6 +95,7 @@ def setpoint(pose: Pose, obstacle: Circle | Shape, r_c: float, a: int) -> tuple[
     return theta_d, wrap_angle(theta_d - theta), omega_r_per_v
 
 
+@cython.locals(pose=Pose)
 def hinders(pose: Pose, x_t: float, y_t: float, obstacle: Circle | Shape, r_cl_m: float,
             margin_m: float = 0.0) -> bool:
     """Does ``obstacle`` hinder the straight path robot -> target?
@@ -111,6 +112,7 @@ def hinders(pose: Pose, x_t: float, y_t: float, obstacle: Circle | Shape, r_cl_m
     return t > 0.0 and dist < r_cl_m - margin_m
 
 
+@cython.locals(pose=Pose)
 def intrudes(pose: Pose, obstacle: Circle | Shape, r_cl_m: float) -> bool:
     """The robot is inside R_cl and heading towards the obstacle (its nearest skeleton point).
 
@@ -129,6 +131,7 @@ def intrudes(pose: Pose, obstacle: Circle | Shape, r_cl_m: float) -> bool:
     return math.hypot(dx, dy) < r_cl_m and dx * math.cos(pose.theta) + dy * math.sin(pose.theta) > 0.0
 
 
+@cython.locals(pose=Pose)
 def direction_from_side(pose: Pose, x_t: float, y_t: float, obstacle: Circle) -> int:
     """a = +/-1 from the side of the line robot -> target the obstacle centre lies on.
 
@@ -153,6 +156,7 @@ def direction_from_extent(pose: Pose, x_t: float, y_t: float, vertices, r_cl_m: 
     return 1 if left < right else -1
 
 
+@cython.locals(pose=Pose)
 def passed_axis(pose: Pose, x_t: float, y_t: float, obstacle: Circle | Shape) -> bool:
     """True once the robot is past the obstacle's axis perpendicular to the obstacle -> target line
     (for a shape, through its skeleton point nearest the target)."""

@@ -1,0 +1,2 @@
+# See ../geometry.pxd.
+from firmware_py.core.geometry cimport Pose
