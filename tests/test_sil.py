@@ -144,9 +144,16 @@ def test_a_recorder_that_cannot_keep_up_is_reported_and_the_run_does_not_depend_
     assert buslog_main(["check", str(out)]) == 1   # the stand-alone check agrees
 
 
+#: realtime on vcan0 runs in the one-vCPU VM: both nodes on one CPU at 100 Hz did not fit a host
+#: 2.3x slower than 4 hours before (2026-12-24: realtime paper step p50 312 us against 135 us; the
+#: controller held by its overload fault, a timeout in 141.5 s). What these cases test is the
+#: SocketCAN path, not the rate: 20 Hz there, as the flood test (test_filters_flood)
+VM_RATE = ("--rate", "20")
+
+
 @pytest.mark.parametrize("bus", [UDP, VCAN])
 def test_realtime_sil_reaches_the_target(tmp_path, bus):
-    s, out = sil(tmp_path, "paper", bus, "--mode", "realtime")
+    s, out = sil(tmp_path, "paper", bus, "--mode", "realtime", *(VM_RATE if bus == VCAN else ()))
     assert s["outcome"] == "reached"
     # issue 26 #4: a run of 21 s simulated (>= 21 s wall in real time) says how far it is every 10 s
     lines = [ln for ln in (out / "hil_sil.stderr").read_text().splitlines() if ln.startswith("sil: running, ")]
@@ -159,10 +166,13 @@ def test_plant_stops_when_the_controller_is_killed(tmp_path, bus):
     """The kill is 5 s of wall time after the plant started, the run 10 simulated s: with 3 s of 6, the
     one-vCPU VM beside two busy cores (real-time factor 0.63) had not started driving when the
     controller died, and the robot's not having moved failed the test, not the plant's reaction."""
-    s, out = sil(tmp_path, "paper", bus, "--mode", "realtime", "--time-limit", "10", "--kill-controller-after", "5")
+    s, out = sil(tmp_path, "paper", bus, "--mode", "realtime", "--time-limit", "10", "--kill-controller-after", "5",
+                 *(VM_RATE if bus == VCAN else ()))
     assert s["outcome"] == "timeout" and s["sil"]["cmd_timeouts"] >= 1
     rows = list(csv.DictReader((out / "truth.csv").open()))
-    tail = rows[-100:]   # the last simulated second: the wheels are stopped, the robot does not move
+    end = float(rows[-1]["t_s"])
+    tail = [r for r in rows if float(r["t_s"]) >= end - 1.0]   # the last simulated second: the wheels are
+    # stopped, the robot does not move
     assert max(float(r["x_m"]) for r in tail) - min(float(r["x_m"]) for r in tail) < 1e-3
     assert max(float(r["y_m"]) for r in tail) - min(float(r["y_m"]) for r in tail) < 1e-3
     moved = ((float(rows[-1]["x_m"]) - float(rows[0]["x_m"])) ** 2 + (float(rows[-1]["y_m"]) - float(rows[0]["y_m"])) ** 2)
