@@ -151,9 +151,16 @@ def test_a_recorder_that_cannot_keep_up_is_reported_and_the_run_does_not_depend_
 VM_RATE = ("--rate", "20")
 
 
+def _vm_rate(bus: str) -> tuple[str, ...]:
+    """The rate flags for ``bus`` (a test receives the string, not the ``pytest.param`` VCAN: comparing
+    with VCAN was never true, and the CI run of 068e5f1 ran vcan0 at 100 Hz again)."""
+    return VM_RATE if bus == "vcan0" else ()
+
+
 @pytest.mark.parametrize("bus", [UDP, VCAN])
 def test_realtime_sil_reaches_the_target(tmp_path, bus):
-    s, out = sil(tmp_path, "paper", bus, "--mode", "realtime", *(VM_RATE if bus == VCAN else ()))
+    s, out = sil(tmp_path, "paper", bus, "--mode", "realtime", *_vm_rate(bus))
+    assert s["rate_hz"] == (20.0 if bus == "vcan0" else 100.0), s["rate_hz"]
     assert s["outcome"] == "reached"
     # issue 26 #4: a run of 21 s simulated (>= 21 s wall in real time) says how far it is every 10 s
     lines = [ln for ln in (out / "hil_sil.stderr").read_text().splitlines() if ln.startswith("sil: running, ")]
@@ -167,7 +174,7 @@ def test_plant_stops_when_the_controller_is_killed(tmp_path, bus):
     one-vCPU VM beside two busy cores (real-time factor 0.63) had not started driving when the
     controller died, and the robot's not having moved failed the test, not the plant's reaction."""
     s, out = sil(tmp_path, "paper", bus, "--mode", "realtime", "--time-limit", "10", "--kill-controller-after", "5",
-                 *(VM_RATE if bus == VCAN else ()))
+                 *_vm_rate(bus))
     assert s["outcome"] == "timeout" and s["sil"]["cmd_timeouts"] >= 1
     rows = list(csv.DictReader((out / "truth.csv").open()))
     end = float(rows[-1]["t_s"])
