@@ -111,6 +111,12 @@ class ControllerParams:
                                                "(below 2 R_r + 2 * 0.05: a gap the robot could not use)")
     wall_extend_m: float = _f(0.3, 0.0, 10.0, doc="a hit on a wall's line this far beyond its seen end belongs to it")
     hinder_hysteresis_m: float = _f(0.02, 0.0, 1.0, doc="an obstacle must hinder by this much to be engaged")
+    turn_latch: bool = _f(False, doc="while the robot turns on the spot, only the engaged obstacle's intrusion counts "
+                                     "(selection.select: a heading sweeping past a neighbour is no way into it); off: "
+                                     "it left more robots still > 5 s (docs/hard_worlds.md)")
+    concave_split: bool = _f(False, doc="hits that would turn a circle track's arc concave towards the robot are "
+                                        "another surface and start their own track (perception); off: a crowd "
+                                        "world met a wall's unseen end (docs/hard_worlds.md)")
     terminal_clearance_m: float = _f(0.02, 0.0, 1.0, doc="a target inside an obstacle's R_cl: the margin shrinks, "
                                                         "never below this physical clearance (+ xi)")
     trap_time_s: float = _f(12.0, 0.0, 1e4, doc="avoiding (or, with route, attracted) without getting trap_progress_m "

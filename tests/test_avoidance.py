@@ -492,3 +492,26 @@ def test_the_kept_continuations_are_the_ones_found_afresh():
 
     run_closed_loop(sc, controller_params(sc), 100.0, 8.0, observe=observe)
     assert checked[0] > 500
+
+
+def test_turning_on_the_spot_a_neighbour_in_the_heading_does_not_take_the_engagement():
+    """Hard 10297 at 20 Hz: between two posts, the robot turning on the spot towards one's set-point
+    faced the other, whose intrusion took the engagement and turned it back: 12 s of switches at
+    v = 0. Intrusion counts along the heading only while the robot drives (``in_place`` false)."""
+    from firmware_py import Params
+    from firmware_py.core.selection import Behaviour, select
+    from firmware_py.core.telemetry import Mode, Phase
+    p = Params()
+    c = p.controller
+    o = obstacles.build([_T(0, Circle(1.3, 0.0, 0.3)), _T(1, Circle(0.0, 0.45, 0.1))], p.robot.robot_radius_m,
+                        c.epsilon_m, c.xi_m, c.terminal_clearance_m, (4.0, 0.0))
+    assert len(o) == 2                                  # no group: the robot may pass between them
+    pose = Pose(0.0, 0.0, math.pi / 2)                  # facing the small post, inside its R_cl
+    prev = select(Pose(0.0, 0.0, 0.0), 4.0, 0.0, o, Behaviour(Mode.ATTRACTION), p)
+    assert prev.active == 0 and prev.mode == Mode.AVOIDANCE_ATTRACTIVE and prev.phase == Phase.ATTRACTIVE
+    driving = select(pose, 4.0, 0.0, o, prev, p)
+    assert driving.active == 1                          # about to hit it: it ranks first
+    turning = select(pose, 4.0, 0.0, o, prev, p, in_place=True)
+    assert turning.active == 0 and turning.a == prev.a and turning.mode == prev.mode
+    # not avoiding yet: an intrusion engages as before, turning or not
+    assert select(pose, 4.0, 0.0, o, Behaviour(Mode.ATTRACTION), p, in_place=True).active == 1

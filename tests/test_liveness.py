@@ -43,13 +43,16 @@ def test_a_robot_driving_freely_is_never_still_and_nothing_holds_it():
 
 
 def test_a_stall_is_reported_with_its_cause_and_the_controller_agrees_with_the_trace():
-    """Hard 10109 at 20 Hz: the speed cap on the raw hits holds the robot at v = 0 for 29.65 s (not
-    solved: see docs/hard_worlds.md, "Route memory"). The controller says so: its longest stall is
-    what the trace's ground truth says to within a tick, its main cause the hits' cap; the node
-    counts the same stalls as the summary."""
+    """Hard 10109 at 20 Hz without the turn latch: the speed cap on the raw hits holds the robot at
+    v = 0 for 29.65 s (the latch solves it: reached in 19.4 s). The controller says so: its longest
+    stall is what the trace's ground truth says to within a tick, its main cause the hits' cap; the
+    node counts the same stalls as the summary."""
+    import dataclasses
     sc = world("hard", 10109)
     nodes = []
-    r = run_closed_loop(sc, controller_params(sc), 20.0, observe=lambda c: nodes.append(c) if not nodes else None)
+    p = controller_params(sc)
+    p = dataclasses.replace(p, controller=dataclasses.replace(p.controller, turn_latch=False))
+    r = run_closed_loop(sc, p, 20.0, observe=lambda c: nodes.append(c) if not nodes else None)
     s = r.summary()
     live = s["liveness"]
     assert s["failure"] == "stall" and s["still_unexplained_s"] > 20.0

@@ -318,7 +318,9 @@ def test_a_phantom_where_a_wall_meets_an_obstacle_no_longer_holds_the_robot_in_b
     """Box 275 at 20 Hz: beside the arena's wall a circle of radius 0.34 m was fitted to the wall's
     and a large obstacle's hits, over the only way on; the route's sub-target lay inside it and the
     speed cap held the robot at v = 0 from 18 s to the time limit (81 s still), while the beams saw
-    through it. Refuted by free space it is dropped, and the target is reached without contact."""
+    through it. Refuted by free space it is dropped, and the target is reached without contact.
+    With the concave split (``controller.concave_split``, off by default; the next test) the circle
+    is not even fitted: the wall's and the obstacle's hits made an arc concave towards the robot."""
     import dataclasses
     from hil.loop import controller_params, run_closed_loop
     from hil.worlds import world
@@ -327,7 +329,37 @@ def test_a_phantom_where_a_wall_meets_an_obstacle_no_longer_holds_the_robot_in_b
     off = dataclasses.replace(p, controller=dataclasses.replace(p.controller, refute_depth_m=0.0))
     held = run_closed_loop(sc, off, 20.0)
     assert held.outcome == "timeout" and held.summary()["still_unexplained_s"] > 60.0
-    r = run_closed_loop(sc, p, 20.0)
+    split = dataclasses.replace(off, controller=dataclasses.replace(off.controller, concave_split=True))
+    for params in (p, split):
+        r = run_closed_loop(sc, params, 20.0)
+        assert r.outcome == "reached" and r.min_clearance_m > 0.0
+        assert r.summary()["still_unexplained_s"] < 5.0
+
+
+def test_hits_that_turn_a_circle_concave_towards_the_robot_are_another_surface():
+    """A surface a beam meets curves away from the beam. Hard 10940 at 20 Hz: a post's hits and a
+    larger obstacle's behind it, 0.5 m apart, fitted as one track whose 8th hit flipped the circle
+    to the robot's side (0.7-1.0 m, round the target); its speed cap held the robot at its edge
+    for 70 s to the time limit (with the turn latch, which brings the robot there; without it the
+    robot went another way). With ``controller.concave_split`` (off by default) hits that would turn
+    a track's arc concave towards the robot start their own track, and the run is reached."""
+    import dataclasses
+    from firmware_py.core.perception import _facing, point_sums
+    from hil.loop import controller_params, run_closed_loop
+    from hil.worlds import load_source
+    near_side = [(math.cos(a), math.sin(a)) for a in [math.pi + 0.1 * i for i in range(-4, 5)]]   # 9 hits
+    s = point_sums(near_side, near_side[0])
+    assert not _facing(Circle(0.0, 0.0, 1.0), s, (-3.0, 0.0))     # seen from outside, the near side
+    assert _facing(Circle(0.0, 0.0, 1.0), s, (3.0, 0.0))          # the same arc seen through the circle
+    assert not _facing(Circle(0.0, 0.0, 1.0), point_sums(near_side[:7], near_side[0]), (3.0, 0.0))  # too few
+    assert not _facing(Circle(0.0, 0.0, 1.0), (), (3.0, 0.0))
+    sc = load_source("hard:10940")
+    p = controller_params(sc)
+    held = run_closed_loop(sc, dataclasses.replace(p, controller=dataclasses.replace(
+        p.controller, concave_split=False, turn_latch=True)), 20.0)
+    assert held.outcome == "timeout" and held.summary()["still_unexplained_s"] > 60.0
+    r = run_closed_loop(sc, dataclasses.replace(p, controller=dataclasses.replace(p.controller, turn_latch=True,
+                                                                                  concave_split=True)), 20.0)
     assert r.outcome == "reached" and r.min_clearance_m > 0.0
     assert r.summary()["still_unexplained_s"] < 5.0
 

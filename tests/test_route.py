@@ -317,15 +317,20 @@ def test_no_escape_where_the_robot_moved_or_it_is_off_and_facing_the_sub_target_
 def test_a_robot_held_in_a_rooms_corner_gets_out_at_20_hz():
     """Hard 12878 at 20 Hz: in the arena's corner the bottom wall's cycle led into the left wall's
     and back, at v = 0, for 90 s; the route's sub-target alone changed nothing. With the escape turn
-    it is reached, without contact, and every set-point-stable switch recovers within t_min + T."""
+    it is reached, without contact, and every set-point-stable switch recovers within t_min + T.
+    The turn latch (`controller.turn_latch`, off by default; selection.select: the two walls'
+    intrusions no longer take the engagement from each other while the robot turns on the spot)
+    frees it without the escape."""
     sc = world("hard", 12878)
     p = controller_params(sc)
     # (the unreached sub-target's escape, route_tried_m, frees it too, a dead end later: off here)
-    bare = dataclasses.replace(p, controller=dataclasses.replace(p.controller, escape_turn=False, route_tried_m=0.0))
+    bare = dataclasses.replace(p, controller=dataclasses.replace(p.controller, escape_turn=False, route_tried_m=0.0,
+                                                                 turn_latch=False))
     assert run_closed_loop(sc, bare, 20.0).outcome == "timeout"
-    r = run_closed_loop(sc, p, 20.0)
-    assert r.outcome == "reached" and r.min_clearance_m > 0.0
-    _every_stable_switch_in_time(r.summary(), 20.0)
+    for on in (dict(turn_latch=False), dict(escape_turn=False, route_tried_m=0.0, turn_latch=True)):
+        r = run_closed_loop(sc, dataclasses.replace(p, controller=dataclasses.replace(p.controller, **on)), 20.0)
+        assert r.outcome == "reached" and r.min_clearance_m > 0.0, on
+        _every_stable_switch_in_time(r.summary(), 20.0)
 
 
 def _every_stable_switch_in_time(s: dict, rate_hz: float) -> None:
@@ -421,9 +426,11 @@ def test_a_sub_target_near_one_a_dead_end_left_unreached_is_driven_to_by_attract
     dead end 12 s later planned the same route again (an oscillation to the time limit). Remembering
     the unreached sub-target, the second time it is driven through by attraction alone (the speed
     caps the only guard, as for a dead end that held the robot in place) and the target is reached
-    without contact, every set-point-stable switch back under its bound in time."""
+    without contact, every set-point-stable switch back under its bound in time. (With the concave
+    split, perception's, the passage is seen as two surfaces and taken the first time: off here.)"""
     sc = world("box", 4)
-    p = controller_params(sc)
+    p = dataclasses.replace(controller_params(sc), controller=dataclasses.replace(controller_params(sc).controller,
+                                                                                  concave_split=False))
     off = dataclasses.replace(p, controller=dataclasses.replace(p.controller, route_tried_m=0.0))
     assert run_closed_loop(sc, off, 20.0).outcome == "timeout"
     seen_tried: list[tuple] = []

@@ -590,9 +590,15 @@ def perceive(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tupl
             sums = add_sums(add_sums(t.sums, added, 1.0), evicted, -1.0) if t.sums else point_sums(pts, pts[0])
             fit = _refit(t.id, pts, cells, sums, t, tick, c, viewer, ticks, beams=beams)
             units += len(pts) * _GN_ITERATIONS       # a refit: at most a fit's iterations over its points
-            if _round(fit, viewer) and not _round(t, viewer):
-                # these hits would bend the track's circle round the robot: they are another
-                # surface (start their own tracks); the track keeps its fit
+            if (_round(fit, viewer) and not _round(t, viewer)) or \
+                    (c.concave_split and fit.segment is None and _facing(fit.circle, sums, viewer) and
+                     not (t.segment is None and _facing(t.circle, t.sums, viewer))):
+                # these hits would bend the track's circle round the robot, or turn its arc towards
+                # the robot: they are another surface (start their own tracks); the track keeps its
+                # fit. The concave arc is two surfaces side by side (a post before a larger
+                # obstacle, hard 10940 at 20 Hz: fitted as one, a 0.7 m circle round the target
+                # that covered the free space the beams crossed, and whose cap held the robot at
+                # its edge for 70 s): a surface a beam meets curves away from it.
                 free.extend(new_h)
                 out.append(Track(t.id, t.circle, t.points, tick, t.cells, t.sums, t.segment, t.ticks, None,
                                  t.checked_tick, t.beams, t.suspect_tick))
@@ -1263,6 +1269,20 @@ def _refit(tid: int, pts, cells, sums, prev: Track, tick: int, c: ControllerPara
     guess = prev.circle if prev.segment is None else initial_circle(pts, viewer, c.obstacle_radius_default_m)
     return Track(tid, fit_circle(pts, guess, c, sums), pts, tick, cells, sums, None, ticks, None, cf, beams,
                  prev.suspect_tick)
+
+
+@cython.locals(cc=Circle)
+def _facing(cc: Circle, sums: tuple[float, ...], viewer: tuple[float, float]) -> bool:
+    """Is the circle's centre on the viewer's side of its points' centroid (their arc concave towards
+    the viewer)? Not for hits on the near side of a convex obstacle; it can be for one the robot has
+    gone round (hits on its far side, seen from before), never for a fit of 7 hits or fewer."""
+    if not sums:
+        return False
+    n = sums[2]
+    if n < _ALGEBRAIC_MIN_POINTS:
+        return False
+    mx, my = sums[0] + sums[3] / n, sums[1] + sums[4] / n
+    return (cc.x - mx) * (mx - viewer[0]) + (cc.y - my) * (my - viewer[1]) < 0.0
 
 
 #: one beam's hits on a line within this angle of the beam's direction (rad) are not a wall

@@ -111,13 +111,23 @@ def _avoid(o: Obstacle, a: int, pose: Pose, x_t: float, y_t: float, events: Even
 
 @cython.locals(pose=Pose, o=Obstacle, prev=Behaviour)
 def select(pose: Pose, x_t: float, y_t: float, obstacles: tuple[Obstacle, ...], prev: Behaviour,
-           params: Params, reverse: bool = False) -> Behaviour:
+           params: Params, reverse: bool = False, in_place: bool = False) -> Behaviour:
     """The behaviour for this tick, with the switch events it implies relative to ``prev``.
     ``reverse``: after a dead end, a newly engaged obstacle is gone round the other way.
+    ``in_place``: the robot is turning on the spot (the last command's v at rest); while avoiding,
+    another obstacle's intrusion does not take the engagement then (see below).
 
     Candidates are the obstacles that hinder the path to the target and those the robot intrudes
     on (see ``limit_cycle.intrudes``). Intruded-on obstacles rank first: they are the ones the robot
     is about to hit, whatever the line to the target says. Then the nearest by edge distance.
+
+    Intrusion is judged along the heading, which is where the robot goes only while it drives. A
+    robot turning on the spot towards the engaged obstacle's set-point sweeps nothing; its heading
+    passing a neighbour said "intrudes" and took the engagement, whose set-point turned it back,
+    where the first one's did the same: a chatter of switches at v = 0 (hard 10297 at 20 Hz: 12 s
+    of it, 3 ticks each way, between two posts 1 m apart). So while it turns in place only the
+    engaged obstacle's own intrusion counts; a neighbour still engages by hindering the path, and by
+    intrusion from the first tick the robot drives.
     """
     c = params.controller
     avoiding = prev.mode in AVOIDING
@@ -132,7 +142,7 @@ def select(pose: Pose, x_t: float, y_t: float, obstacles: tuple[Obstacle, ...], 
             continue
         is_active = avoiding and o.id == prev.active
         margin = 0.0 if is_active else hysteresis
-        intr = _intrudes(o, pose, o.r_cl + c.xi_m, c.v_max_m_s)
+        intr = (is_active or not (in_place and avoiding)) and _intrudes(o, pose, o.r_cl + c.xi_m, c.v_max_m_s)
         ox, oy = frame_target(o, pose, x_t, y_t, params)
         if intr or limit_cycle.hinders(pose, ox, oy, o.shape, o.r_cl, margin):
             key = (not intr, edge, o.id)

@@ -310,12 +310,17 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     if d_aim < prog_best - c.trap_progress_m:
         prog_best, prog_tick, prog_xy = d_aim, k, (pose.x, pose.y)
     prev_beh = Behaviour(prev_mode, state.active, state.a, state.phase)
+    # turning on the spot: the command sent last tick had v at rest and turned (selection.select)
+    in_place = False
+    if c.turn_latch:
+        v_sent, omega_sent = kinematics.from_wheels(state.wheels[0], state.wheels[1], robot)
+        in_place = abs(v_sent) <= STILL_SPEED_M_S and abs(omega_sent) > STILL_TURN_RAD_S
     if escape and aim is not None:
         # on the way out of a dead end that held the robot (see below): attraction to the sub-target
         beh = Behaviour(Mode.ATTRACTION)
     else:
         escape = False
-        beh = select(pose, ax, ay, obstacles, prev_beh, params, reverse)
+        beh = select(pose, ax, ay, obstacles, prev_beh, params, reverse, in_place)
         work.obstacles += len(obstacles)
     dead_end = (c.trap_time_s > 0.0 and (k - prog_tick) * period_s >= c.trap_time_s
                 and (beh.mode in AVOIDING or c.route) and plan is None)
@@ -361,7 +366,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
             prog_best, prog_tick, prog_xy = d_aim, k, (pose.x, pose.y)
             escape = (c.escape_turn and plan_held) or _tried_near(tried, aim, c.route_tried_m)
             beh = Behaviour(Mode.ATTRACTION) if escape else select(pose, ax, ay, obstacles, prev_beh, params,
-                                                                    reverse)
+                                                                    reverse, in_place)
         elif beh.mode in AVOIDING:
             reverse = not reverse
             prog_best, prog_tick, prog_xy = d_aim, k, (pose.x, pose.y)
