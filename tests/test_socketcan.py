@@ -116,7 +116,7 @@ def _what_the_controller_saw(s: dict) -> str:
 
 
 def test_both_processes_survive_the_interface_going_down_and_reach_the_goal(tmp_path):
-    """`ip link set vcan0 down; sleep 1; ip link set vcan0 up` during a realtime run.
+    """`ip link set vcan0 down; sleep 3; ip link set vcan0 up` during a realtime run.
 
     Not on a fixed wall-clock schedule: on a loaded machine (the one-vCPU VM beside other work) the
     start-up once outlasted a fixed 8 s, the outage fell before the nodes were on the bus and none was
@@ -138,7 +138,7 @@ def test_both_processes_survive_the_interface_going_down_and_reach_the_goal(tmp_
         assert _wait_for_driving(Codec().frame_id("WHEEL_CMD"), 240.0), "no WHEEL_CMD on vcan0 within 240 s"
         time.sleep(2.0)   # a few seconds of driving
         subprocess.run(["ip", "link", "set", "vcan0", "down"], check=True)
-        time.sleep(1.0)
+        time.sleep(3.0)   # 1 s once fell, in CI, while the starved plant was not scheduled: no outage seen
         subprocess.run(["ip", "link", "set", "vcan0", "up"], check=True)
         stdout, stderr = proc.communicate(timeout=600)
     finally:
@@ -159,10 +159,14 @@ def test_both_processes_survive_the_interface_going_down_and_reach_the_goal(tmp_
 def test_sil_through_the_fault_forwarder_vcan0_to_vcan1(tmp_path):
     """At 20 Hz: in the one-vCPU VM the controller, the plant and the Python forwarder between them do
     not all fit 100 Hz periods; the controller then stops for overload (it says so) and the run
-    times out. 20 Hz leaves the forwarder room, which is what is tested here, not the rate."""
+    times out. 20 Hz leaves the forwarder room, which is what is tested here, not the rate. The time
+    limit is generous as in the outage test: in CI (2026-12-25, the host 1.5x slower than that
+    morning) the starved VM missed 344 of 2,612 periods even at 20 Hz, the controller stopped for the
+    stale inputs (it said so, 117 s held by faults) and the default 141.5 s ran out."""
     out = tmp_path / "fwd"
     r = subprocess.run([sys.executable, "-m", "hil.sil", str(ROOT / "hil" / "scenarios" / "paper.toml"), "--bus", "vcan0",
-                        "--mode", "realtime", "--rate", "20", "--faults", "drop:p=0.2;seed=1", "--out", str(out)],
+                        "--mode", "realtime", "--rate", "20", "--time-limit", "300", "--faults", "drop:p=0.2;seed=1",
+                        "--out", str(out)],
                        cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     s = json.loads((out / "summary.json").read_text())
