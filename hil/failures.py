@@ -5,8 +5,9 @@ each run is classed from the ground truth of its trace (the plant's pose per tic
 controller's record (its mode and the supervisor's decision), never from the controller's belief:
 
 - **stall**: the robot stays within ``STILL_RADIUS_M`` of one place for more than ``STALL_S``
-  with a goal and no cause: not yielding to a mover (supervisor GO) and not in SAFE_STOP (a fault
-  stops it for a reason it reports). Counted for every run, reached or not (``still_unexplained_s``
+  with a goal and no cause: not yielding to a mover (supervisor not GO, with a real mover within
+  ``YIELD_CAUSE_M``: yielding to a phantom in a room without people is no cause) and not in
+  SAFE_STOP (a fault stops it for a reason it reports). Counted for every run, reached or not (``still_unexplained_s``
   is the longest such time): a robot held still by a phantom and freed later is still a defect.
 - **loop**: the robot comes back, ``RETURN_AFTER_S`` or more later, within ``RETURN_RADIUS_M`` of
   where it was after going ``RETURN_AWAY_M`` away, at least ``RETURNS`` times, and the path between
@@ -35,6 +36,9 @@ RETURNS = 2               #: this many returns make a loop or an oscillation
 LOOP_AREA_RATIO = 0.02    #: enclosed area / path length^2 above this: a loop (encloses), else retracing
 
 CLASSES = ("stall", "loop", "oscillation", "wander")
+#: yielding explains a still tick only with a real mover's centre this near the robot's (m): the
+#: beams' 2 m reach, both radii and what a person walks before the supervisor lets go
+YIELD_CAUSE_M = 3.0
 
 
 def still_unexplained_s(t: Sequence[float], x: Sequence[float], y: Sequence[float],
@@ -101,6 +105,14 @@ def returns(t: Sequence[float], x: Sequence[float], y: Sequence[float]) -> list[
     return out
 
 
+def _mover_near(row: tuple) -> bool:
+    """A real mover within YIELD_CAUSE_M of the robot (the trace row's true poses: the robot's at
+    1-2, the movers' (x, y) pairs after the controller's 17 columns)."""
+    x, y = row[1], row[2]
+    m = row[17:]
+    return any(math.hypot(m[i] - x, m[i + 1] - y) <= YIELD_CAUSE_M for i in range(0, len(m) - 1, 2))
+
+
 def classify(rows: Sequence[tuple], outcome: str, supervisor: Sequence[int] | None = None) -> dict[str, Any]:
     """The run's progress figures and, unless it reached its target or collided, its failure class.
     ``rows``: trace rows (t, x, y, theta, mode name, ...) of ``hil.loop.trace_row``; ``supervisor``:
@@ -109,7 +121,8 @@ def classify(rows: Sequence[tuple], outcome: str, supervisor: Sequence[int] | No
     x = [r[1] for r in rows]
     y = [r[2] for r in rows]
     sup = supervisor if supervisor is not None else [0] * len(rows)
-    explained = [r[4] in ("SAFE_STOP", "GOAL_REACHED", "IDLE") or s != 0 for r, s in zip(rows, sup)]
+    explained = [r[4] in ("SAFE_STOP", "GOAL_REACHED", "IDLE") or (s != 0 and _mover_near(r))
+                 for r, s in zip(rows, sup)]
     still = still_unexplained_s(t, x, y, explained)
     rets = returns(t, x, y) if outcome == "timeout" else []
     loops = sum(1 for r in rets if r[2] > LOOP_AREA_RATIO)

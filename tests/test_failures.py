@@ -11,8 +11,19 @@ from hil.failures import STALL_S, classify, still_unexplained_s
 T = 0.05   # 20 Hz
 
 
-def _row(t: float, x: float, y: float, mode: str = "AVOIDANCE_ATTRACTIVE") -> tuple:
-    return (t, x, y, 0.0, mode)
+def _row(t: float, x: float, y: float, mode: str = "AVOIDANCE_ATTRACTIVE", movers: tuple = ()) -> tuple:
+    """A trace row as hil.loop.trace_row makes it: the robot's true pose, the controller's 13 columns
+    (only the mode read here), then each mover's true (x, y)."""
+    return (t, x, y, 0.0, mode) + (0.0,) * 12 + tuple(movers)
+
+
+def test_the_rows_movers_are_where_the_trace_puts_them():
+    from hil.failures import _mover_near
+    from hil.loop import TRACE_COLUMNS
+    assert len(_row(0.0, 0.0, 0.0)) == len(TRACE_COLUMNS)
+    assert _mover_near(_row(0.0, 0.0, 0.0, movers=(9.0, 9.0, 2.0, 2.0)))
+    assert not _mover_near(_row(0.0, 0.0, 0.0, movers=(9.0, 9.0, 3.0, 3.0)))
+    assert not _mover_near(_row(0.0, 0.0, 0.0))
 
 
 def _trace(points: list[tuple[float, float]], mode: str = "AVOIDANCE_ATTRACTIVE") -> list[tuple]:
@@ -37,7 +48,12 @@ def test_a_robot_still_with_a_goal_and_no_cause_is_a_stall_and_a_cause_explains_
     # the same stop while the supervisor yields to a mover (or in SAFE_STOP) is explained
     n0, n1 = int(4.0 / T), int(10.0 / T)
     sup = [1 if n0 <= i < n1 else 0 for i in range(len(rows))]
-    assert classify(rows, "timeout", sup)["still_unexplained_s"] < 0.5   # the moving parts: a tick or two
+    with_mover = [(*r, 2.0 + 1.5, 0.5) for r in rows]          # a person 1.6 m away throughout
+    assert classify(with_mover, "timeout", sup)["still_unexplained_s"] < 0.5   # the moving parts: a tick or two
+    # ... but not yielding with no real mover near: a phantom (box 68 at 20 Hz: 62 s "cornered")
+    assert classify(rows, "timeout", sup)["failure"] == "stall"
+    far = [(*r, 2.0 + 3.5, 0.0) for r in rows]
+    assert classify(far, "timeout", sup)["failure"] == "stall"
     stopped = [r if not n0 <= i < n1 else (*r[:4], "SAFE_STOP") for i, r in enumerate(rows)]
     assert classify(stopped, "timeout")["failure"] != "stall"
     # counted for a reached run too, without a failure class
