@@ -157,7 +157,8 @@ class ControllerParams:
                                 "get a velocity (motion.py); false: every obstacle is taken as static")
     mover_min_speed_m_s: float = _f(0.12, 0.0, 10.0, lo_open=True, doc="a track with evidence of motion is a mover "
                                                                        "when its fitted speed is at least this")
-    mover_still_m_s: float = _f(0.05, 0.0, 10.0, doc="a mover slower than this for mover_still_s is static again")
+    mover_still_m_s: float = _f(0.05, 0.0, 10.0, doc="a mover slower than this (or whose centre went no farther "
+                                                      "than this speed allows) for mover_still_s is static again")
     mover_still_s: float = _f(1.0, 0.0, 600.0, doc="see mover_still_m_s")
     mover_accel_m_s2: float = _f(1.5, 0.0, 100.0, lo_open=True, doc="a mover's filter: the accelerations it "
                                                                       "allows (process noise sigma, m/s^2)")

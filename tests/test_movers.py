@@ -166,6 +166,39 @@ def test_a_standing_obstacle_passed_by_a_driving_robot_never_becomes_a_mover():
     assert not any(t.moving for t in _perceive(world, poses))
 
 
+def _follow_flickering(surface_x_m_s: float, seconds: float) -> list[bool]:
+    """A mover track followed at 20 Hz whose speed estimate flickers about mover_still_m_s (0.03 and
+    0.11 m/s every other scan) while its surface, hit by one beam, moves at ``surface_x_m_s``: is
+    it still a mover after each scan?"""
+    from firmware_py.core.perception import Track, _follow
+    c, T = ControllerParams(), 0.05
+    m = motion.Motion(2.0, 0.0, 0.0, 0.0, 0.25, motion.initial_P(0.02, 0.2, 0.01), 0, 2.0, 0.0, 0)
+    t = Track(7, Circle(2.0, 0.0, 0.25), ((1.75, 0.0),), 0, ((350, 0),), (), None, (0,), m, 0, (0,))
+    moving = []
+    for k in range(1, int(seconds / T) + 1):
+        m = t.motion
+        m = motion.Motion(m.x, m.y, 0.03 if k % 2 else 0.11, 0.0, m.r, m.P, k, m.x0, m.y0, m.since_tick,
+                          m.still_tick, m.still_x, m.still_y)
+        nt = _follow(t, m, [(0, 1.75 + surface_x_m_s * k * T, 0.0)], k, c, T)
+        assert nt is not None
+        moving.append(nt.motion is not None)
+        if nt.motion is None:
+            break
+        t = nt
+    return moving
+
+
+def test_a_mover_whose_centre_stays_put_is_static_again_though_its_speed_flickers():
+    """Box 68 at 20 Hz: a "mover" fitted to a standing obstacle's edge, its estimate 0.03-0.11 m/s,
+    its centre within 4 cm for 60 s, held the robot cornered to the time limit: the speed alone never
+    stayed under mover_still_m_s for mover_still_s. Its centre's stay decides now; a person walking
+    at 0.1 m/s (10 cm in a second, beyond what 0.05 m/s covers) stays a mover."""
+    standing = _follow_flickering(0.0, 3.0)
+    assert not standing[-1] and 1.0 <= len(standing) * 0.05 <= 1.3
+    walking = _follow_flickering(0.1, 3.0)
+    assert all(walking) and len(walking) == 60
+
+
 def test_the_kalman_update_moves_the_estimate_onto_the_hit_along_its_direction():
     m = motion.Motion(1.0, 0.0, 0.0, 0.0, 0.25, motion.initial_P(0.05, 0.2, 0.01), 0, 1.0, 0.0, 0)
     u = motion.update(m, 0.70, 0.0, 0.01)          # a hit 5 cm nearer than the surface predicted

@@ -60,8 +60,9 @@ def _at(P, i: int, j: int) -> float:
 class Motion:
     """A mover's constant-velocity estimate: centre (m), velocity (m/s) and radius (m) at ``tick``,
     with the covariance P (the upper triangle of the 5x5 over x, y, vx, vy, r, row by row), where it
-    was when it was first seen to move (its trail starts there), when that was, and since when it
-    has been slower than ``mover_still_m_s`` (-1: it is moving)."""
+    was when it was first seen to move (its trail starts there), when that was, since when it has
+    been still (-1: it is moving) and where its centre was then (``still_x``, ``still_y``: a still
+    stretch lasts while the centre stays near there, ``perception._follow``)."""
 
     x: float
     y: float
@@ -74,6 +75,8 @@ class Motion:
     y0: float
     since_tick: int
     still_tick: int = -1
+    still_x: float = 0.0
+    still_y: float = 0.0
 
     @property
     def speed(self) -> float:
@@ -111,7 +114,7 @@ def predict(m: Motion, tick: int, period_s: float, sigma_a: float) -> Motion:
     P[2][2] += q2
     P[3][3] += q2
     return Motion(m.x + m.vx * dt, m.y + m.vy * dt, m.vx, m.vy, m.r, tuple(P[i][j] for i, j in _UT),
-                  tick, m.x0, m.y0, m.since_tick, m.still_tick)
+                  tick, m.x0, m.y0, m.since_tick, m.still_tick, m.still_x, m.still_y)
 
 
 def update(m: Motion, hx: float, hy: float, sigma_m: float, gate: float = 2.5) -> Motion | None:
@@ -133,7 +136,7 @@ def update(m: Motion, hx: float, hy: float, sigma_m: float, gate: float = 2.5) -
     P = tuple(_at(m.P, i, j) - K[i] * PH[j] for i, j in _UT)
     r = m.r + K[4] * y
     return Motion(m.x + K[0] * y, m.y + K[1] * y, m.vx + K[2] * y, m.vy + K[3] * y, r, P, m.tick, m.x0, m.y0,
-                  m.since_tick, m.still_tick)
+                  m.since_tick, m.still_tick, m.still_x, m.still_y)
 
 
 def position_sigma(m: Motion) -> float:
@@ -156,7 +159,7 @@ def widened(m: Motion, pos_sigma_m: float, vel_sigma_m_s: float) -> Motion:
     turned or stopped where the constant velocity said it would not)."""
     add = (pos_sigma_m ** 2, pos_sigma_m ** 2, vel_sigma_m_s ** 2, vel_sigma_m_s ** 2, 0.0)
     P = tuple(p + (add[i] if i == j else 0.0) for p, (i, j) in zip(m.P, _UT))
-    return Motion(m.x, m.y, m.vx, m.vy, m.r, P, m.tick, m.x0, m.y0, m.since_tick, m.still_tick)
+    return Motion(m.x, m.y, m.vx, m.vy, m.r, P, m.tick, m.x0, m.y0, m.since_tick, m.still_tick, m.still_x, m.still_y)
 
 
 def speed_sigma(m: Motion) -> float:

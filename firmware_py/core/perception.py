@@ -820,7 +820,8 @@ MOVER_RADIUS_MIN_M, MOVER_RADIUS_MAX_M = 0.2, 0.6
 
 def _follow(t: Track, m: Motion, new_h, tick: int, c: ControllerParams, period_s: float) -> Track | None:
     """A mover's track after this scan: its estimate updated by each hit (the prediction when none
-    fits), static again after ``mover_still_s`` slower than ``mover_still_m_s``."""
+    fits), static again after ``mover_still_s`` still (slower than ``mover_still_m_s``, or gone no
+    farther than that speed allows)."""
     used: list[tuple[float, float]] = []
     rejected = []
     for _, hx, hy in new_h or ():
@@ -842,15 +843,20 @@ def _follow(t: Track, m: Motion, new_h, tick: int, c: ControllerParams, period_s
                 used.append((hx, hy))
     if m.r < MOVER_RADIUS_MIN_M or m.r > MOVER_RADIUS_MAX_M:
         m = Motion(m.x, m.y, m.vx, m.vy, min(max(m.r, MOVER_RADIUS_MIN_M), MOVER_RADIUS_MAX_M), m.P, m.tick,
-                   m.x0, m.y0, m.since_tick, m.still_tick)
+                   m.x0, m.y0, m.since_tick, m.still_tick, m.still_x, m.still_y)
     r = m.r
     if not used:
         return Track(t.id, Circle(m.x, m.y, r), t.points, t.last_seen_tick, t.cells, t.sums, None, t.ticks, m,
                      t.checked_tick, t.beams)
-    still = m.still_tick
+    # still: slower than mover_still_m_s, or, once still, its centre within what that speed covers in
+    # mover_still_s of where the stretch began. The estimate's speed alone flickers about the threshold
+    # on a phantom (box 68 at 20 Hz: a "mover" fitted to a standing obstacle's edge beside the robot,
+    # 0.03-0.11 m/s, its centre within 4 cm for 60 s; the robot stood cornered by it to the time limit)
+    still, sx, sy = m.still_tick, m.still_x, m.still_y
     if m.speed < c.mover_still_m_s:
-        still = tick if still < 0 else still
-    else:
+        if still < 0:
+            still, sx, sy = tick, m.x, m.y
+    elif still < 0 or math.hypot(m.x - sx, m.y - sy) > c.mover_still_m_s * c.mover_still_s:
         still = -1
     keep_t = tick - MOVER_POINTS_S / period_s
     keep_i = [i for i, k in enumerate(t.ticks) if k >= keep_t]
@@ -863,7 +869,7 @@ def _follow(t: Track, m: Motion, new_h, tick: int, c: ControllerParams, period_s
     circle = Circle(m.x, m.y, r)
     if still >= 0 and (tick - still) * period_s >= c.mover_still_s:
         return Track(t.id, circle, pts_t, tick, cells, sums, None, ticks, None, tick, beams)   # it stopped
-    m = Motion(m.x, m.y, m.vx, m.vy, m.r, m.P, m.tick, m.x0, m.y0, m.since_tick, still)
+    m = Motion(m.x, m.y, m.vx, m.vy, m.r, m.P, m.tick, m.x0, m.y0, m.since_tick, still, sx, sy)
     return Track(t.id, circle, pts_t, tick, cells, sums, None, ticks, m, t.checked_tick, beams)
 
 
