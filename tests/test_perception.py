@@ -265,6 +265,31 @@ def test_a_real_obstacle_is_never_refuted_from_anywhere_round_it_nor_a_fit_half_
             assert not _deep_pass(Circle(0.0, 0.0, grown), rays, C.refute_depth_m), (r, grown, pose)
 
 
+def test_a_few_hit_circle_the_beams_see_through_goes_behind_its_hits_and_one_behind_them_stays():
+    """Box 148 at 20 Hz: two hits on a 0.63 m obstacle's surface, 0.5 m apart, held by a circle of the
+    default radius centred between them (made from a grazing beam), bulging 0.25 m into free space
+    beside the robot; its shape cap held the robot at v = 0 for 50 s. Too few hits to refute it: it
+    goes behind them, as seen from where the robot is. A few-hit circle already behind its hits (a
+    post seen by one or two beams, the beams beside passing through the prior's radius) stays."""
+    from firmware_py.core.perception import Track, _refuted
+    hits = ((1.0, -0.25), (1.0, 0.25))
+    pose = Pose(0.5, 0.0, 0.0)
+    bulging = Track(7, Circle(1.0, 0.0, 0.25), hits, 0)
+    through = ((0.5, 0.0, 1.0, 0.0, 0.5),)       # a beam that ended at the surface, through the bulge
+    out = _refuted([bulging], (bulging,), through, C, 500, 0.05, pose)
+    assert len(out) == 1 and out[0].id == 7 and out[0].points == hits
+    assert out[0].circle == Circle(1.25, 0.0, 0.25)          # behind: its centre beyond the hits
+    assert out[0].refuted == 0
+    behind = out[0]
+    assert _refuted([behind], (behind,), ((0.5, 0.3, 1.0, 0.0, 2.0),), C, 501, 0.05, pose)[0] is behind
+    assert _refuted([behind], (behind,), ((0.5, 0.1, 1.0, 0.0, 2.0),), C, 501, 0.05, pose)[0].circle == \
+        behind.circle                                        # seen through, but already behind: stays
+    # renewed by a hit of late, or beyond the speed cap's reach: left as it is
+    assert _refuted([bulging], (bulging,), through, C, 10, 0.05, pose)[0].circle == bulging.circle
+    assert _refuted([bulging], (bulging,), through, C, 500, 0.05, Pose(-3.0, 0.0, 0.0), 0.35)[0].circle == \
+        bulging.circle
+
+
 def test_a_circle_bulging_into_free_space_is_dropped_after_refute_scans_scans_and_walls_never_are():
     """A track fitted where nothing is (a wall's hits and an obstacle's joined into one circle, box
     275), not renewed for REFUTE_AGE_S: the beams see through it; after ``refute_scans`` scans in a

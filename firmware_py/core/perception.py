@@ -743,7 +743,8 @@ def _refuted(out: list[Track], before: tuple[Track, ...], rays, c: ControllerPar
     with a suspect (crowd 176: a 1.33 m/s person met the robot braking at 2.1 cm/s). Walls and movers
     are not tested: a beam along a wall's line is no evidence against it, and a mover is where its
     estimate puts it. The hits stay in the near points and the route memory (the speed cap on them
-    still holds): only the fitted shape goes, and the next scans' hits make what they show."""
+    still holds): only the fitted shape goes, and the next scans' hits make what they show. A circle
+    of fewer hits that the beams see through is not dropped but put behind its hits (``_behind``)."""
     counts = {t.id: t.refuted for t in before if t.refuted}
     age = max(1, int(round(REFUTE_AGE_S / period_s)))
     once_age = max(1, int(round(REFUTE_SUSPECT_AGE_S / period_s)))
@@ -751,17 +752,47 @@ def _refuted(out: list[Track], before: tuple[Track, ...], rays, c: ControllerPar
     for t in out:
         if t.segment is None and t.motion is None and not suspect_of_late(t, tick, period_s) \
                 and t.last_seen_tick <= tick - (age if t.suspect_tick < 0 else once_age) \
-                and len(t.points) >= REFUTE_MIN_POINTS and _within(t.circle, pose, reach_m) \
-                and _deep_pass(t.circle, rays, c.refute_depth_m):
-            n = counts.get(t.id, 0) + 1
-            if n >= c.refute_scans:
-                continue
+                and _within(t.circle, pose, reach_m) and _deep_pass(t.circle, rays, c.refute_depth_m):
+            if len(t.points) < REFUTE_MIN_POINTS:
+                # too few hits to judge the fit: the circle goes behind them instead (as seen now)
+                n = 0
+                behind = _behind(t, pose)
+                if behind is not None:
+                    t = dataclasses.replace(t, circle=behind)
+            else:
+                n = counts.get(t.id, 0) + 1
+                if n >= c.refute_scans:
+                    continue
         else:
             n = 0
         if n != t.refuted:
             t = dataclasses.replace(t, refuted=n)
         kept.append(t)
     return kept
+
+
+def _behind(t: Track, pose: Pose | None) -> Circle | None:
+    """A few-hit track's circle, placed behind its hits as seen from ``pose`` (its radius kept, its
+    centre that far beyond the hits' centroid along the line of sight), when its centre is not at
+    least half a radius behind them now; else None. A circle at the default radius made from a hit
+    or two sits where the beam that made it pointed: a grazing beam put it along a surface, not
+    behind it (box 148 at 20 Hz: a 0.25 m circle centred on a 0.63 m obstacle's surface, its two
+    hits, bulging 0.25 m into free space next to the robot, whose shape cap held it at v = 0 for 50 s
+    while the beams saw through it; too few hits to be refuted)."""
+    if pose is None or not t.points:
+        return None
+    n = len(t.points)
+    mx = sum(p[0] for p in t.points) / n
+    my = sum(p[1] for p in t.points) / n
+    lx, ly = mx - pose.x, my - pose.y
+    d = math.hypot(lx, ly)
+    if d < 1e-9:
+        return None
+    ux, uy = lx / d, ly / d
+    c = t.circle
+    if (c.x - mx) * ux + (c.y - my) * uy >= 0.5 * c.radius:
+        return None
+    return Circle(mx + c.radius * ux, my + c.radius * uy, c.radius)
 
 
 #: an established circle track takes hits this near its surface only (m); see ``_established``
