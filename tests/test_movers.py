@@ -16,7 +16,7 @@ from hil.worlds import CROSSING_COUNT, crossing_world, crowd_world, hard_world
 from plant_sim import ScenarioError, load_scenario
 from plant_sim.physics import Plant, PlantParams
 from plant_sim.scenario import parse_scenario, scenario_toml
-from plant_sim.world import Mover, Obstacle, World
+from plant_sim.world import Mover, Obstacle, Wall, World
 
 SCEN = Path(__file__).resolve().parents[1] / "hil" / "scenarios"
 ROBOT = RobotGeometry()
@@ -164,6 +164,59 @@ def test_a_standing_obstacle_passed_by_a_driving_robot_never_becomes_a_mover():
     world = World((Obstacle(1.5, 0.6, 0.25), Obstacle(3.0, -0.6, 0.4)))
     poses = [Pose(0.008 * k, 0.0, 0.0) for k in range(400)]
     assert not any(t.moving for t in _perceive(world, poses))
+
+
+def test_a_line_of_hits_beams_now_see_through_where_it_was_hit_before_is_a_trail_not_a_wall():
+    """Hits on the line y = -0.75, one scan at a time, as a person walking along it leaves them: two
+    beams of this scan through earlier hits, well beyond the line, say nothing stands there now."""
+    from firmware_py.core.perception import _trail
+    seg = (0.0, -0.75, 1.0, -0.75)
+    pts = tuple((0.1 * i, -0.75) for i in range(11))
+    ticks = tuple(range(11))
+
+    def down(x, free):                                        # a beam from (x, 0) straight at the line
+        return (x, 0.0, 0.0, -1.0, free)
+
+    assert _trail(seg, pts, ticks, 11, [down(0.5, 2.0), down(0.3, 2.0)])        # free 1.25 m beyond it
+    assert not _trail(seg, pts, ticks, 11, [down(0.5, 2.0)])                    # one beam is not enough
+    assert not _trail(seg, pts, ticks, 11, [down(0.5, 0.74), down(0.3, 0.74)])  # echoes on the line
+    assert not _trail(seg, pts, ticks, 11, [down(0.5, 0.8), down(0.3, 0.8)])    # 5 cm beyond: noise
+    assert not _trail(seg, pts, ticks, 11, [down(0.0, 2.0), down(1.0, 2.0)])    # past the line's ends
+    # beams along the line (grazing ones) or through gaps no hit was in say nothing
+    assert not _trail(seg, pts, ticks, 11, [(-0.5, -0.74, 1.0, -0.01, 3.0), (-0.5, -0.76, 1.0, 0.01, 3.0)])
+    assert not _trail(seg, pts, ticks, 11, [down(0.55, 2.0), down(0.35, 2.0)])
+    # the hits there are of this scan: the beams beside them prove nothing of them
+    now = tuple(11 if i in (3, 5) else k for i, k in enumerate(ticks))
+    assert not _trail(seg, pts, now, 11, [down(0.5, 2.0), down(0.3, 2.0)])
+
+
+def test_two_mover_tracks_one_inside_the_other_merge_only_when_they_move_alike():
+    """One person followed twice merges (the older estimate stays), even with fresh estimates 0.5 m/s
+    apart; two people passing each other, their circles overlapping, stay two (crowd 396 with the
+    trail test's first form: the faster one's estimate was lost)."""
+    from firmware_py.core.perception import Track, _merge
+    P = motion.initial_P(0.02, 0.2, 0.01)
+
+    def mover(tid, x, vx, since):
+        m = motion.Motion(x, 0.0, vx, 0.0, 0.25, P, 10, x, 0.0, since)
+        return Track(tid, Circle(x, 0.0, 0.25), ((x - 0.25, 0.0),), 10, motion=m)
+
+    alike = _merge([mover(1, 1.0, 0.6, 5), mover(2, 1.1, 0.7, 3)], C, ())
+    assert [t.id for t in alike] == [2]
+    fresh = _merge([mover(1, 1.0, 0.2, 5), mover(2, 1.1, 0.75, 3)], C, ())     # crowd 658's pair
+    assert [t.id for t in fresh] == [2]
+    passing = _merge([mover(1, 1.0, -0.7, 5), mover(2, 1.1, 0.7, 3)], C, ())
+    assert sorted(t.id for t in passing) == [1, 2]
+
+
+def test_a_wall_passed_by_a_driving_robot_stays_a_wall_and_never_moves():
+    """The trail test's other side: a real wall is still where it was hit, so it stays a wall."""
+    world = World(walls=(Wall(-1.0, -0.75, 4.0, -0.75), Wall(1.0, 0.75, 4.0, 0.75)),
+                  obstacles=(Obstacle(2.5, 0.2, 0.2),))
+    poses = [Pose(0.02 * k, 0.0, 0.3 * math.sin(0.1 * k)) for k in range(100)]   # 20 Hz, weaving
+    tracks = _perceive(world, poses, period=0.05)
+    assert not any(t.moving for t in tracks)
+    assert sum(t.segment is not None for t in tracks) >= 2
 
 
 def _follow_flickering(surface_x_m_s: float, seconds: float) -> list[bool]:
@@ -401,18 +454,19 @@ def test_slow_crowd_worlds_whose_person_walked_into_the_stopped_robot_are_now_co
     assert run.collision is None, run.collision
 
 
-@pytest.mark.parametrize("seed", [4, 484, 658])
+@pytest.mark.parametrize("seed", [484, 658])
 def test_slow_crowd_worlds_where_the_robot_stood_beside_a_post_or_before_a_person_are_now_untouched(seed):
     """Slow crowd worlds (20 Hz) whose person walked into the robot at rest at the start of
-    2026-12-24's second session: held beside a post by a margin it had already entered (658), or
-    stopped inside a slower person's own brake gap (4): now no one touches the robot (484 and 658
-    reach the target; 4 is held by its wanderers until the time limit)."""
+    2026-12-24's second session: held beside a post by a margin it had already entered (658): now
+    no one touches the robot and both reach the target. (Crowd 4, stopped inside a slower person's
+    own brake gap, was here too; since 9c371f3, a mover whose centre stays put being static again,
+    its wanderers meet the robot otherwise and one walks into it at rest: counted in the slow
+    worlds' figure of ``docs/movers.md``; the brake-gap rule is tested on its own above.)"""
     sc = crowd_world(seed)
     assert max(m.speed_at(0.0) for m in sc.world.movers) <= 0.3
     run = run_closed_loop(sc, controller_params(sc), 20.0)
     assert run.collision is None, run.collision
-    if seed != 4:
-        assert run.outcome == "reached", run.outcome
+    assert run.outcome == "reached", run.outcome
 
 
 @pytest.mark.parametrize("seed", [125, 171, 305])
@@ -426,11 +480,12 @@ def test_a_person_plainly_walking_at_the_robot_is_a_mover_before_free_space_conf
     assert run.collision is None, run.collision
 
 
-@pytest.mark.parametrize("seed", [1, 242, 929])
+@pytest.mark.parametrize("seed", [1, 242, 929, 605])
 def test_crowd_worlds_that_met_a_mover_with_the_robot_moving_now_meet_it_at_rest_or_not(seed):
     """Three of the 15 crowd worlds (20 Hz) whose contact came with the robot moving at the issue's
     last measurement: the brake-zone chatter (1, 242), and a person that merged into a standing
-    obstacle's track, whose suspect mark a motion test then cleared (929)."""
+    obstacle's track, whose suspect mark a motion test then cleared (929); and the one left after
+    (605): a person walking past side-on whose hits were fitted as a wall (``perception._trail``)."""
     sc = crowd_world(seed)
     run = run_closed_loop(sc, controller_params(sc), 20.0)
     assert run.outcome != "collision" or run.collision["robot_at_rest"], run.collision

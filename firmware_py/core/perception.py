@@ -533,6 +533,8 @@ def perceive(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tupl
     keep = (keep_id,) if isinstance(keep_id, int) else keep_id
     hits = hit_points(pose, ranges_m, robot)
     movers_on = c.movers
+    if movers_on and rays is None:
+        rays = free_rays(pose, ranges_m, robot)
     assigned: dict[int, list[tuple[int, float, float]]] = {}
     free: list[tuple[int, float, float]] = []
     preds: dict[int, Motion] = {}
@@ -588,8 +590,11 @@ def perceive(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tupl
                                  t.checked_tick, t.beams, t.suspect_tick))
                 continue
             sums = add_sums(add_sums(t.sums, added, 1.0), evicted, -1.0) if t.sums else point_sums(pts, pts[0])
-            fit = _refit(t.id, pts, cells, sums, t, tick, c, viewer, ticks, beams=beams)
+            fit = _refit(t.id, pts, cells, sums, t, tick, c, viewer, ticks, beams=beams,
+                         rays=rays if movers_on else ())
             units += len(pts) * _GN_ITERATIONS       # a refit: at most a fit's iterations over its points
+            if movers_on and rays:
+                units += len(rays)                   # the trail test of a line fit
             if (_round(fit, viewer) and not _round(t, viewer)) or \
                     (c.concave_split and fit.segment is None and _facing(fit.circle, sums, viewer) and
                      not (t.segment is None and _facing(t.circle, t.sums, viewer))):
@@ -1138,6 +1143,12 @@ def _same(a: Track, b: Track, c: ControllerParams) -> bool:
     another track: all the other's points on the wall's line, within a closed gap of its extent."""
     if (a.motion is None) != (b.motion is None):
         return False     # a mover passing a static obstacle is not part of it
+    if a.motion is not None and b.motion is not None and \
+            math.hypot(a.motion.vx - b.motion.vx, a.motion.vy - b.motion.vy) > MERGE_MOVER_DV_M_S:
+        # two people passing each other, not one followed twice: merged, the faster one's estimate
+        # went (crowd 396 at 20 Hz: a 1.38 m/s person the robot stood cornered by became part of a
+        # 0.7 m/s one beside it; the robot, no longer cornered, set off and was walked into)
+        return False
     if a.segment is None and b.segment is None:
         return math.hypot(a.circle.x - b.circle.x, a.circle.y - b.circle.y) < max(a.circle.radius, b.circle.radius)
     w, o = (a, b) if a.segment is not None else (b, a)
@@ -1147,6 +1158,8 @@ def _same(a: Track, b: Track, c: ControllerParams) -> bool:
                for px, py in o.points)
 
 
+#: two mover tracks whose velocities differ by more than this (m/s) are two movers, never merged
+MERGE_MOVER_DV_M_S = 1.0
 #: two circle tracks are not merged when the merged circle fits their points this much worse (RMS, m)
 MERGE_RMS_EXCESS_M = 0.02
 
@@ -1286,17 +1299,26 @@ def _mid(seg: tuple[float, float, float, float]) -> Circle:
 
 def _refit(tid: int, pts, cells, sums, prev: Track, tick: int, c: ControllerParams,
            viewer: tuple[float, float], ticks: tuple[int, ...] = (), checked: int | None = None,
-           beams: tuple[int, ...] = ()) -> Track:
-    """A track's new fit: a wall when its points line up (keeping the extent seen), else a circle."""
+           beams: tuple[int, ...] = (), rays=()) -> Track:
+    """A track's new fit: a wall when its points line up (keeping the extent seen), else a circle.
+    ``rays``: this scan's free rays; a line that one of them passes through where it was hit before
+    is a mover's trail, not a wall (``_trail``), and is fitted as a circle (tested for motion)."""
     cf = prev.checked_tick if checked is None else checked
-    seg = None if (c.movers and _along_one_beam(pts, sums, beams, viewer)) else \
-        _as_wall(pts, sums, c, viewer, prev.segment is not None)
+    trail = False
+    if c.movers and _along_one_beam(pts, sums, beams, viewer):
+        seg = None
+        trail = True
+    else:
+        seg = _as_wall(pts, sums, c, viewer, prev.segment is not None)
+        if seg is not None and rays and _trail(seg, pts, ticks, tick, rays):
+            seg = None
+            trail = True
     if seg is not None:
         if prev.segment is not None:
             seg = _union(seg, prev.segment)
         return Track(tid, _mid(seg), pts, tick, cells, sums, seg, ticks, None, -1, beams,   # walls never move
                      prev.suspect_tick)
-    if prev.segment is not None and len(pts) >= 3 and not (c.movers and _along_one_beam(pts, sums, beams, viewer)):
+    if prev.segment is not None and len(pts) >= 3 and not trail:
         # it was a wall; its newest points no longer line up (a corner, a post beside it): keep
         # the wall while the old extent explains most of the points, else become a circle
         fit = _line_fit(sums)
@@ -1306,6 +1328,55 @@ def _refit(tid: int, pts, cells, sums, prev: Track, tick: int, c: ControllerPara
     guess = prev.circle if prev.segment is None else initial_circle(pts, viewer, c.obstacle_radius_default_m)
     return Track(tid, fit_circle(pts, guess, c, sums), pts, tick, cells, sums, None, ticks, None, cf, beams,
                  prev.suspect_tick)
+
+
+#: a beam that shows a line's trail: it crosses the line at this angle or more (rad), sees free this
+#: far beyond it (m), within this distance (m) of one of its earlier hits, and this far (m) or more
+#: from the line's ends (a beam past a wall's end is no evidence); this many such beams
+TRAIL_ANGLE_RAD = math.radians(20.0)
+TRAIL_DEPTH_M = 0.1
+TRAIL_NEAR_M = 0.02
+TRAIL_END_M = 0.1
+TRAIL_BEAMS = 2
+
+
+@cython.locals(x1=cython.double, y1=cython.double, dx=cython.double, dy=cython.double, n=cython.double,
+               den=cython.double, wx=cython.double, wy=cython.double, s=cython.double, q=cython.double,
+               cx=cython.double, cy=cython.double, i=cython.Py_ssize_t)
+def _trail(seg: tuple[float, float, float, float], pts, ticks: tuple[int, ...], tick: int, rays) -> bool:
+    """Is this line of hits a trail (something that moved along it, hit a scan at a time) rather
+    than a wall? Two beams of this scan pass through the line, well beyond it, each through a hit
+    of an earlier scan, away from the line's ends: a wall is still where it was hit. Crowd 605 at 20 Hz: a person walking past
+    the robot at 0.95 m/s, seen side-on, left hits on a straight line that were fitted as a wall
+    (walls never move); when the person turned towards the robot its hits went on that wall and the
+    robot drove into the person at 0.4 m/s."""
+    if len(ticks) != len(pts):
+        return False
+    x1, y1 = seg[0], seg[1]
+    dx, dy = seg[2] - x1, seg[3] - y1
+    n = math.hypot(dx, dy)
+    if n <= 0.0:
+        return False
+    dx, dy = dx / n, dy / n
+    sin_min = math.sin(TRAIL_ANGLE_RAD)
+    found = 0
+    for rx, ry, ux, uy, free in rays:
+        den = ux * dy - uy * dx
+        if abs(den) < sin_min:
+            continue
+        wx, wy = x1 - rx, y1 - ry
+        s = (wx * dy - wy * dx) / den          # along the beam to the line
+        q = (wx * uy - wy * ux) / den          # along the line from its first end
+        if s <= 0.0 or s + TRAIL_DEPTH_M > free or q < TRAIL_END_M or q > n - TRAIL_END_M:
+            continue
+        cx, cy = x1 + q * dx, y1 + q * dy
+        for i in range(len(pts)):
+            if ticks[i] < tick and (pts[i][0] - cx) ** 2 + (pts[i][1] - cy) ** 2 < TRAIL_NEAR_M * TRAIL_NEAR_M:
+                found += 1
+                if found >= TRAIL_BEAMS:
+                    return True
+                break
+    return False
 
 
 @cython.locals(cc=Circle)
