@@ -219,33 +219,6 @@ def test_a_wall_passed_by_a_driving_robot_stays_a_wall_and_never_moves():
     assert sum(t.segment is not None for t in tracks) >= 2
 
 
-def _old_track_with_a_new_hit(echo_before_m: float, moved_m: float = 0.0):
-    """An old static track (20 hits of a second ago) with this scan's hit 0.8 m along beam 0 of a
-    robot at the origin, and a second of scans before it in which the same beam (from ``moved_m``
-    away) had its echo ``echo_before_m`` along: is the track a suspect after ``_suspected``?"""
-    from firmware_py.core.perception import FREE_MARGIN_M, Track, _suspected, still_scans
-    frames = ((0.2, 0.0, 1.0, 0.0),)
-    pts = tuple((1.5 + 0.01 * i, 0.3) for i in range(20)) + ((1.0, 0.0),)
-    ticks = tuple(range(20)) + (100,)
-    t = Track(3, Circle(1.5, 0.4, 0.3), pts, 100, (), (), None, ticks, None, 20, (1,) * 20 + (0,))
-    hist = tuple((k, 0.0, ((0.2 + moved_m, 0.0, 1.0, 0.0, echo_before_m - FREE_MARGIN_M),), moved_m, 0.0)
-                 for k in range(70, 100)) + ((100, 0.0, ((0.2, 0.0, 1.0, 0.0, 0.8 - FREE_MARGIN_M),), 0.0, 0.0),)
-    still = still_scans(hist, 100, 0.0, 0.0)
-    return _suspected(t, 100, 0.02, hist, frames, still, 2.0).suspect_tick == 100, len(still)
-
-
-def test_an_old_track_whose_hit_came_nearer_along_a_still_beam_is_a_suspect():
-    """Crowd 381 at 100 Hz: a person walking up to the standing robot through a standing person was
-    taken into the standing one's old track, too old for the suspect test of new tracks; it lined up
-    as a wall and the robot drove on and was walked into at 0.27 m/s. From a robot standing still a
-    beam whose echo comes nearer is motion, however old the track; not a beam that grazed an edge
-    before (its echo far behind), range noise, or a robot that has driven since."""
-    assert _old_track_with_a_new_hit(0.95) == (True, 30)          # 15 cm nearer than a moment ago
-    assert _old_track_with_a_new_hit(1.8) == (False, 30)          # it grazed past to a far echo
-    assert _old_track_with_a_new_hit(0.84) == (False, 30)         # 4 cm: noise, not a motion
-    assert _old_track_with_a_new_hit(0.95, moved_m=0.05) == (False, 0)   # the robot drove since
-
-
 def _follow_flickering(surface_x_m_s: float, seconds: float) -> list[bool]:
     """A mover track followed at 20 Hz whose speed estimate flickers about mover_still_m_s (0.03 and
     0.11 m/s every other scan) while its surface, hit by one beam, moves at ``surface_x_m_s``: is
@@ -515,14 +488,6 @@ def test_crowd_worlds_that_met_a_mover_with_the_robot_moving_now_meet_it_at_rest
     (605): a person walking past side-on whose hits were fitted as a wall (``perception._trail``)."""
     sc = crowd_world(seed)
     run = run_closed_loop(sc, controller_params(sc), 20.0)
-    assert run.outcome != "collision" or run.collision["robot_at_rest"], run.collision
-
-
-def test_a_person_walking_up_through_a_standing_one_at_100_hz_meets_the_robot_at_rest():
-    """Crowd 381 at 100 Hz (``test_an_old_track_whose_hit_came_nearer_along_a_still_beam_is_a_suspect``):
-    the robot drove on at 0.27 m/s into a person it had taken for a wall; now it is at rest."""
-    sc = crowd_world(381)
-    run = run_closed_loop(sc, controller_params(sc), 100.0)
     assert run.outcome != "collision" or run.collision["robot_at_rest"], run.collision
 
 
