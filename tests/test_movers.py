@@ -135,7 +135,7 @@ def _perceive(world: World, poses, period: float = 0.02):
     for k, pose in enumerate(poses):
         r = _ranges(world, pose, k * period)
         rays = free_rays(pose, r, ROBOT)
-        hist = tuple(e for e in hist if e[0] >= k - C.mover_window_s / period) + ((k, pose.theta, rays, pose.x, pose.y),)
+        hist = tuple(e for e in hist if e[0] >= k - C.mover_window_s / period) + ((k, pose.theta, rays),)
         p = perceive(tracks, nid, pose, r, ROBOT, C, k, period, history=hist)
         tracks, nid = p.tracks, p.next_id
     return tracks

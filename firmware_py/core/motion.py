@@ -321,7 +321,7 @@ def passes_through(px: float, py: float, nx: float, ny: float, rays) -> bool:
 
 def contradictions(cx: float, cy: float, vx: float, vy: float, r: float, now: int, period_s: float, history,
                    depth_m: float = 0.03, limit: int = 2) -> int:
-    """How many beams of the recent scans (``history``: (tick, heading, rays, x, y), rays as
+    """How many beams of the recent scans (``history``: (tick, heading, rays), rays as
     ``perception.free_rays``) passed freely through the disc a mover at (cx, cy) now, moving at
     (vx, vy), with radius r would have filled when they were taken (deeper than ``depth_m`` inside
     it): a beam cannot pass through a body. Stops counting at ``limit``."""
@@ -329,8 +329,7 @@ def contradictions(cx: float, cy: float, vx: float, vy: float, r: float, now: in
     rin = r - depth_m
     if rin <= 0.0:
         return 0
-    for e in history:
-        tk, rays = e[0], e[2]
+    for tk, _, rays in history:
         tau = (tk - now) * period_s
         px, py = cx + vx * tau, cy + vy * tau
         for ox, oy, ux, uy, free in rays:
@@ -355,12 +354,11 @@ SAME_VIEW_COS = math.cos(math.radians(30.0))
 def conflicts(points, ticks, dirs, history, limit: int = 1) -> int:
     """Evidence of motion in free space: how many of ``points`` (hit at ``ticks`` by beams of world
     directions ``dirs``) lie where a beam looking the same way passed freely at another time of
-    ``history`` ((tick, heading, free_rays, x, y)): before the hit, something came in (occupied); after
+    ``history`` ((tick, heading, free_rays)): before the hit, something came in (occupied); after
     it, what was hit has gone (vacated). A standing surface gives neither. Stops at ``limit``."""
     n = 0
     for (px, py), tk, (hx, hy) in zip(points, ticks, dirs):
-        for e in history:
-            tr, rays = e[0], e[2]
+        for tr, _, rays in history:
             if tr == tk:
                 continue
             for ox, oy, ux, uy, free in rays:

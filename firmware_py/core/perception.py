@@ -128,7 +128,7 @@ class PerceptionState:
     #: the beams of the last two scans (``free_rays``): where both saw through a straight run's
     #: assumed continuation, the speed cap's ``unseen_end_m`` stops there
     free: tuple = ()
-    #: the beams of the scans of the last ``mover_window_s`` as (tick, heading, free_rays, x, y): what a
+    #: the beams of the scans of the last ``mover_window_s`` as (tick, heading, free_rays): what a
     #: motion is checked against (a beam cannot have passed through where a mover is said to have
     #: been; one beam sweeping with the robot's turn is no evidence of motion)
     rays_hist: tuple = ()
@@ -611,7 +611,7 @@ def perceive(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tupl
             young = len(fit.ticks) == len(fit.points) and fit.ticks and (tick - min(fit.ticks)) * period_s < 1.0
             if movers_on and fit.segment is None and (young or (tick - fit.checked_tick) * period_s >= MOTION_CHECK_S):
                 mv = _motion_check(fit, tick, c, period_s, viewer, history, robot.sensor_frames)
-                units += len(fit.points) * motion_mod.CV_ITERATIONS * 2 + sum(len(e[2]) for e in history)
+                units += len(fit.points) * motion_mod.CV_ITERATIONS * 2 + sum(len(r) for _, _, r in history)
                 if mv.motion is not None:
                     mover_hits.update(h[0] for h in new_h)
                     gone.extend(p for p in fit.points if p not in mv.points)
@@ -655,11 +655,7 @@ def perceive(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tupl
         out.append(Track(next_id, circle, pts, tick, cells, sums, seg, ticks, None, tick, beams))
         next_id += 1
     if movers_on and history:
-        still = still_scans(history, tick, pose.x, pose.y)
-        tested = [0]
-        out = [_suspected(t, tick, period_s, history, robot.sensor_frames, still, robot.beam_max_range_m, tested)
-               for t in out]
-        units += tested[0]                               # an older track's hits against the still beams
+        out = [_suspected(t, tick, period_s, history, robot.sensor_frames) for t in out]
     if started:
         # the static fragments of a new mover's trail (its hits that started tracks of their own
         # before it was known to move) go with it
@@ -970,7 +966,7 @@ def _motion_check(t: Track, tick: int, c: ControllerParams, period_s: float,
     if len(t.beams) == len(t.points) and len({t.beams[i] for i in idx}) == 1 and history:
         # one beam's hits: a motion only if that beam kept its direction (a turning robot sweeps one
         # beam along standing surfaces, which looks like a surface sliding along the beam)
-        heads = {e[0]: e[1] for e in history}
+        heads = {tk: th for tk, th, _ in history}
         seen = [heads[t.ticks[i]] for i in idx if t.ticks[i] in heads]
         if seen and max(abs(wrap_angle(a - seen[0])) for a in seen) > ONE_BEAM_TURN_RAD:
             return same
@@ -1067,7 +1063,7 @@ def _young_suspect_near(tracks: list[Track], circle: Circle, tick: int, period_s
 
 def _hit_dirs(t: Track, idx, history, sensor_frames) -> tuple[list[int], list[tuple[float, float]]]:
     """The points of ``idx`` whose beam direction the history knows, and those directions (world)."""
-    heads = {e[0]: e[1] for e in history}
+    heads = {tk: th for tk, th, _ in history}
     sel, dirs = [], []
     for i in idx:
         th = heads.get(t.ticks[i])
@@ -1081,81 +1077,21 @@ def _hit_dirs(t: Track, idx, history, sensor_frames) -> tuple[list[int], list[tu
     return sel, dirs
 
 
-#: an older track's hits are tested for motion only against scans taken from where the robot is now
-#: (its centre moved no more than ``STILL_MOVE_M``, m; it may have turned on the spot): a hit came
-#: nearer if a beam looking the same way (within ``STILL_VIEW_RAD``) passed within
-#: ``motion.VACATE_LATERAL_M`` of it, saw free ``APPROACH_M`` (m) or more beyond it, and had its echo
-#: no more than ``APPROACH_MAX_M`` (m) beyond it: a surface that moved nearer along the beam. From one
-#: place a standing surface never does that; a beam that grazed its edge before and meets it now
-#: had its echo far beyond, on what lies behind (crowd 601, a post's edge swept by the turning robot)
-STILL_MOVE_M = 0.005
-STILL_VIEW_RAD = math.radians(5.0)
-APPROACH_M = 0.05
-APPROACH_MAX_M = 0.3
-
-
-def still_scans(history, tick: int, x: float, y: float) -> tuple:
-    """The scans of ``history`` before this tick's taken with the robot's centre where it is now,
-    (x, y) (it has not driven since; turning on the spot is allowed), newest first."""
-    out = []
-    for i in range(len(history) - 1, -1, -1):
-        e = history[i]
-        if e[0] == tick:
-            continue
-        if len(e) < 5 or math.hypot(e[3] - x, e[4] - y) > STILL_MOVE_M:
-            break
-        out.append(e)
-    return tuple(out)
-
-
-def _came_nearer(points, dirs, still, r_max: float) -> bool:
-    """Did one of ``points`` (hit by beams looking along ``dirs``) come nearer than a beam looking the
-    same way from the same place saw before (``still``: ``still_scans``)? See ``APPROACH_M``."""
-    cos_view = math.cos(STILL_VIEW_RAD)
-    lat = motion_mod.VACATE_LATERAL_M
-    for (px, py), (hx, hy) in zip(points, dirs):
-        for e in still:
-            for ox, oy, ux, uy, free in e[2]:
-                if ux * hx + uy * hy < cos_view:
-                    continue
-                qx, qy = px - ox, py - oy
-                along = qx * ux + qy * uy
-                lateral = qx * uy - qy * ux
-                if -lat < lateral < lat and along + APPROACH_M <= free < r_max and \
-                        free + FREE_MARGIN_M - along <= APPROACH_MAX_M:
-                    return True
-    return False
-
-
 @cython.locals(t=Track)
-def _suspected(t: Track, tick: int, period_s: float, history, sensor_frames, still=(),
-               r_max: float = math.inf, tested=None) -> Track:
+def _suspected(t: Track, tick: int, period_s: float, history, sensor_frames) -> Track:
     """``t`` marked a suspect (``suspect_tick``) when it is a young static track (a circle, or a wall:
     a mover swept by a turning robot's beams lines up like one) whose hits of this scan lie where a
-    beam looking the same way passed freely before: something came in. An older or larger track is
-    one only on the narrower evidence of a robot standing still (``still``: ``still_scans``): a hit
-    nearer than a beam from the same place saw free before (crowd 381 at 100 Hz: a person
-    walking up to the robot through a standing one was taken into the standing one's old track,
-    which lined up as a wall; the robot drove on along it and was walked into at 0.27 m/s).
-    ``tested``: a one-item list the still test's work (hits times beams compared) is added to."""
+    beam looking the same way passed freely before: something came in."""
     if t.motion is not None or len(t.ticks) != len(t.points) or not t.ticks or t.last_seen_tick != tick:
         return t
     # a suspect of late stays one while its new hits keep coming into free space, however old and
     # many its points (a mover that walked into a static obstacle's track merges with it)
     recent = suspect_of_late(t, tick, period_s)
-    old = not recent and (len(t.points) > SUSPECT_MAX_POINTS or (tick - min(t.ticks)) * period_s >= SUSPECT_AGE_S)
-    if old and not still:
+    if not recent and (len(t.points) > SUSPECT_MAX_POINTS or (tick - min(t.ticks)) * period_s >= SUSPECT_AGE_S):
         return t
     idx = [i for i, k in enumerate(t.ticks) if k == tick]
     sel, dirs = _hit_dirs(t, idx, history, sensor_frames)
-    if not sel:
-        return t
-    if old:
-        if tested is not None:
-            tested[0] += len(sel) * sum(len(e[2]) for e in still)
-        if not _came_nearer([t.points[i] for i in sel], dirs, still, r_max):
-            return t
-    elif motion_mod.conflicts([t.points[i] for i in sel], [t.ticks[i] for i in sel], dirs, history) < 1:
+    if not sel or motion_mod.conflicts([t.points[i] for i in sel], [t.ticks[i] for i in sel], dirs, history) < 1:
         return t
     return Track(t.id, t.circle, t.points, t.last_seen_tick, t.cells, t.sums, t.segment, t.ticks, None,
                  t.checked_tick, t.beams, tick)

@@ -242,7 +242,7 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     rays_hist = ps.rays_hist
     if rays is not None and c.movers:
         keep_after = k - c.mover_window_s / period_s
-        rays_hist = tuple(e for e in rays_hist if e[0] >= keep_after) + ((k, pose.theta, rays, pose.x, pose.y),)
+        rays_hist = tuple(e for e in rays_hist if e[0] >= keep_after) + ((k, pose.theta, rays),)
     static_hits: tuple | None = None
     vacated: tuple = ()
     if c.perception == "oracle":
