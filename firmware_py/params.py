@@ -119,6 +119,10 @@ class ControllerParams:
                                         "world met a wall's unseen end (docs/hard_worlds.md)")
     terminal_clearance_m: float = _f(0.02, 0.0, 1.0, doc="a target inside an obstacle's R_cl: the margin shrinks, "
                                                         "never below this physical clearance (+ xi)")
+    near_aim_m: float = _f(0.5, 0.0, 100.0, doc="within this of the point attracted to (the target, or the route's "
+                                               "sub-target) an obstacle is engaged only by hindering the straight "
+                                               "way to it, not by the heading's intrusion on its R_cl "
+                                               "(selection.select; 0: off)")
     trap_time_s: float = _f(12.0, 0.0, 1e4, doc="avoiding (or, with route, attracted) without getting trap_progress_m "
                                                 "nearer the target for this long: a dead end, route or reverse a (0: never)")
     trap_progress_m: float = _f(0.05, 0.0, 100.0, doc="what counts as progress for trap_time_s")

@@ -515,3 +515,30 @@ def test_turning_on_the_spot_a_neighbour_in_the_heading_does_not_take_the_engage
     assert turning.active == 0 and turning.a == prev.a and turning.mode == prev.mode
     # not avoiding yet: an intrusion engages as before, turning or not
     assert select(pose, 4.0, 0.0, o, Behaviour(Mode.ATTRACTION), p, in_place=True).active == 1
+
+
+def test_near_the_point_attracted_to_only_what_hinders_the_straight_way_there_engages_a_static_obstacle():
+    """Box 834 at 20 Hz: 0.18 m from a target with 0.02 m of clearance from an obstacle, the robot
+    turning to it swept its heading over a neighbouring group's R_cl, whose cycle turned it away
+    again: 75 s of it, to the time limit. Within ``near_aim_m`` of the point it is attracted to, a
+    static obstacle the heading intrudes on but that does not hinder the straight way is not
+    engaged; a mover still is, and what hinders the way still is."""
+    from firmware_py import Params
+    from firmware_py.core.avoidance.obstacles import Obstacle
+    from firmware_py.core.selection import Behaviour, select
+    from firmware_py.core.telemetry import Mode
+    p = Params()
+    c = p.controller
+    post = Circle(0.0, 0.45, 0.1)
+    r_cl = post.radius + p.robot.robot_radius_m + c.epsilon_m
+    static = (Obstacle(0, post, r_cl, c.epsilon_m, (0,)),)
+    mover = (Obstacle(0, post, r_cl, c.epsilon_m, (0,), -1, False, 0.0, -0.3),)
+    pose = Pose(0.0, 0.0, math.pi / 2)                  # facing the post, inside its R_cl + xi
+    start = Behaviour(Mode.ATTRACTION)
+    assert select(pose, 0.4, 0.0, static, start, p).active == 0                   # the intrusion engages it
+    assert select(pose, 0.4, 0.0, static, start, p, near_goal=True).mode == Mode.ATTRACTION
+    assert select(pose, 0.4, 0.0, mover, start, p, near_goal=True).active == 0    # a person still does
+    assert select(pose, 0.0, 1.0, static, start, p, near_goal=True).active == 0   # and one in the way
+    from firmware_py.params import ConfigError, params_from_tables
+    with pytest.raises(ConfigError, match="near_aim_m"):
+        params_from_tables(controller={"near_aim_m": -1.0})

@@ -431,8 +431,13 @@ def test_a_sub_target_near_one_a_dead_end_left_unreached_is_driven_to_by_attract
     sc = world("box", 4)
     p = dataclasses.replace(controller_params(sc), controller=dataclasses.replace(controller_params(sc).controller,
                                                                                   concave_split=False))
+    # ``near_aim_m`` (selection: near the sub-target only what hinders the way engages) gets it
+    # through too; the memory of the tried sub-target is measured without it
+    p = dataclasses.replace(p, controller=dataclasses.replace(p.controller, near_aim_m=0.0))
     off = dataclasses.replace(p, controller=dataclasses.replace(p.controller, route_tried_m=0.0))
     assert run_closed_loop(sc, off, 20.0).outcome == "timeout"
+    near = dataclasses.replace(off, controller=dataclasses.replace(off.controller, near_aim_m=0.5))
+    assert run_closed_loop(sc, near, 20.0).outcome == "reached"
     seen_tried: list[tuple] = []
     r = run_closed_loop(sc, p, 20.0, observe=lambda ctrl: seen_tried.append(ctrl.state.route.tried))
     assert r.outcome == "reached" and r.min_clearance_m > 0.0

@@ -111,7 +111,7 @@ def _avoid(o: Obstacle, a: int, pose: Pose, x_t: float, y_t: float, events: Even
 
 @cython.locals(pose=Pose, o=Obstacle, prev=Behaviour)
 def select(pose: Pose, x_t: float, y_t: float, obstacles: tuple[Obstacle, ...], prev: Behaviour,
-           params: Params, reverse: bool = False, in_place: bool = False) -> Behaviour:
+           params: Params, reverse: bool = False, in_place: bool = False, near_goal: bool = False) -> Behaviour:
     """The behaviour for this tick, with the switch events it implies relative to ``prev``.
     ``reverse``: after a dead end, a newly engaged obstacle is gone round the other way.
     ``in_place``: the robot is turning on the spot (the last command's v at rest); while avoiding,
@@ -128,6 +128,15 @@ def select(pose: Pose, x_t: float, y_t: float, obstacles: tuple[Obstacle, ...], 
     of it, 3 ticks each way, between two posts 1 m apart). So while it turns in place only the
     engaged obstacle's own intrusion counts; a neighbour still engages by hindering the path, and by
     intrusion from the first tick the robot drives.
+
+    ``near_goal``: the robot is within ``near_aim_m`` of (x_t, y_t), the target or a route
+    sub-target; then intrusion on a static obstacle engages nothing (a mover's still does) and only
+    what hinders the straight way there does.
+    Near a point beside obstacles the heading sweeps over their R_cl as the robot turns to it, and
+    the intruded-on obstacle's cycle turned it away again: box 834 at 20 Hz, 0.18 m from a target
+    with 0.02 m of clearance from an obstacle, held by the cycle of a group beside it for 75 s; box
+    893, at the mouth of the gap a sub-target led into, for 35 s. The speed caps guard every
+    approach as before, and the straight way is still tested against every R_cl.
     """
     c = params.controller
     avoiding = prev.mode in AVOIDING
@@ -142,7 +151,8 @@ def select(pose: Pose, x_t: float, y_t: float, obstacles: tuple[Obstacle, ...], 
             continue
         is_active = avoiding and o.id == prev.active
         margin = 0.0 if is_active else hysteresis
-        intr = (is_active or not (in_place and avoiding)) and _intrudes(o, pose, o.r_cl + c.xi_m, c.v_max_m_s)
+        intr = (is_active or not (in_place and avoiding)) and (o.moving or not near_goal) and \
+            _intrudes(o, pose, o.r_cl + c.xi_m, c.v_max_m_s)
         ox, oy = frame_target(o, pose, x_t, y_t, params)
         if intr or limit_cycle.hinders(pose, ox, oy, o.shape, o.r_cl, margin):
             key = (not intr, edge, o.id)

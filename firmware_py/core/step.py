@@ -315,12 +315,14 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     if c.turn_latch:
         v_sent, omega_sent = kinematics.from_wheels(state.wheels[0], state.wheels[1], robot)
         in_place = abs(v_sent) <= STILL_SPEED_M_S and abs(omega_sent) > STILL_TURN_RAD_S
+    # within near_aim_m of the point attracted to: only what hinders the straight way there engages
+    near_goal = c.near_aim_m > 0.0 and d_aim <= c.near_aim_m
     if escape and aim is not None:
         # on the way out of a dead end that held the robot (see below): attraction to the sub-target
         beh = Behaviour(Mode.ATTRACTION)
     else:
         escape = False
-        beh = select(pose, ax, ay, obstacles, prev_beh, params, reverse, in_place)
+        beh = select(pose, ax, ay, obstacles, prev_beh, params, reverse, in_place, near_goal)
         work.obstacles += len(obstacles)
     dead_end = (c.trap_time_s > 0.0 and (k - prog_tick) * period_s >= c.trap_time_s
                 and (beh.mode in AVOIDING or c.route) and plan is None)
