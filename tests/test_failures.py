@@ -109,16 +109,17 @@ def test_box_worlds_are_hard_rooms_closed_by_an_arena_and_hard_worlds_are_unchan
 
 
 def test_the_classes_of_known_hard_worlds_at_20_hz():
-    """From the traces of real runs: hard 10109 at 20 Hz is held still for 29.65 s with no cause and
-    times out held: a stall (10107 was one until the route's fourth try took it out of its pocket,
-    2026-12-24); hard 10407 goes round and round: a loop; hard 10000 is reached with no long stop."""
+    """From the traces of real runs: hard 10248 at 20 Hz is held still for 43.55 s with no cause and
+    times out held: a stall; box 400 goes round and round: a loop; hard 10000 is reached with no
+    long stop. (Hard 10109 and 10407 were the stall and the loop here until ``near_aim_m``,
+    2026-12-25, took them to the target; 10107 was a stall until the route's fourth try.)"""
     from hil.loop import controller_params, run_closed_loop
     from hil.worlds import world
     got = {}
-    for seed in (10109, 10407, 10000):
-        sc = world("hard", seed)
+    for fam, seed in (("hard", 10248), ("box", 400), ("hard", 10000)):
+        sc = world(fam, seed)
         got[seed] = run_closed_loop(sc, controller_params(sc), 20.0).summary()
-    assert got[10109]["failure"] == "stall" and got[10109]["still_unexplained_s"] > 12.0
-    assert got[10407]["failure"] == "loop" and got[10407]["returns"] >= 2
+    assert got[10248]["failure"] == "stall" and got[10248]["still_unexplained_s"] > 12.0
+    assert got[400]["failure"] == "loop" and got[400]["returns"] >= 2
     assert got[10000]["outcome"] == "reached" and got[10000]["failure"] is None
     assert got[10000]["still_unexplained_s"] < STALL_S
