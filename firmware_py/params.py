@@ -126,6 +126,9 @@ class ControllerParams:
     trap_time_s: float = _f(12.0, 0.0, 1e4, doc="avoiding (or, with route, attracted) without getting trap_progress_m "
                                                 "nearer the target for this long: a dead end, route or reverse a (0: never)")
     trap_progress_m: float = _f(0.05, 0.0, 100.0, doc="what counts as progress for trap_time_s")
+    stall_time_s: float = _f(2.0, 0.0, 1e4, doc="held still (within 5 cm of one place) this long with a goal, "
+                                                "no progress and nothing to yield to: a dead end at once, not "
+                                                "after trap_time_s (the liveness rule; 0: off)")
     stall_turn: bool = _f(True, doc="held at v = 0 by a hit ahead that the model misses: turn on the spot until it "
                                     "is behind abeam (control_law.stall_turn), then the control law again")
     stall_slack_m: float = _f(0.01, 0.0, 0.1, doc="stall_turn also for hits up to this beyond R_r + unseen_margin_m "
@@ -134,6 +137,8 @@ class ControllerParams:
                                                    "progress window began held it in place (see escape_turn)")
     escape_turn: bool = _f(True, doc="a dead end that held the robot in place, with a route: attraction to the "
                                      "route's sub-target alone until reached, turning on the spot first")
+    free_heading: bool = _f(True, doc="escape_turn: while the speed caps hold the way to the sub-target shut, head "
+                                      "the nearest way they leave open (step._free_heading), then the sub-target")
     escape_align_rad: float = _f(0.3, 0.0, 3.2, doc="escape_turn: on the spot until the sub-target is this near ahead")
     route: bool = _f(True, doc="at a dead end, route round what the range hits showed (route.py) instead of only "
                                 "reversing the direction")

@@ -345,17 +345,23 @@ def test_after_the_stall_turn_the_point_cap_lets_the_robot_move(pts, theta):
 
 def test_a_robot_held_by_hits_its_model_misses_turns_free_at_20_hz():
     """Hard world 12111 at 20 Hz: held at v = 0 beside a wall's end for 100 s without the stall
-    turn (the limit cycle's heading had the end's continuation just ahead)."""
+    turn (the limit cycle's heading had the end's continuation just ahead). Without the stall turn
+    the liveness rule (``stall_time_s``, then the escape's free heading) gets it out too, later."""
     import dataclasses
 
     from hil.loop import controller_params, run_closed_loop
     from hil.worlds import world
     sc = world("hard", 12111)
     p = controller_params(sc)
-    assert run_closed_loop(sc, p, 20.0).outcome == "reached"
-    off = dataclasses.replace(p, controller=dataclasses.replace(p.controller, stall_turn=False))
+    on = run_closed_loop(sc, p, 20.0)
+    assert on.outcome == "reached"
+    off = dataclasses.replace(p, controller=dataclasses.replace(p.controller, stall_turn=False, stall_time_s=0.0,
+                                                                free_heading=False))
     r = run_closed_loop(sc, off, 20.0)
     assert r.outcome == "timeout" and r.summary()["path_length_m"] < 3.0
+    late = run_closed_loop(sc, dataclasses.replace(p, controller=dataclasses.replace(p.controller, stall_turn=False)),
+                           20.0)
+    assert late.outcome == "reached" and late.time_s > on.time_s
 
 
 def test_no_stall_turn_while_a_switch_recovers_nor_one_the_control_law_would_undo():
@@ -451,11 +457,12 @@ def test_a_dead_end_is_left_by_going_round_the_other_way():
     side rule leads into the corner, where the robot chattered until the time limit. With dead-end
     detection it turns back after trap_time_s without progress and reaches the target; the
     reversal is a switch like any other (the gain adapts). Route off: the reversal is what a dead
-    end falls back on when the route finds no way (test_route.py covers the route)."""
+    end falls back on when the route finds no way (test_route.py covers the route). "Without" is
+    without both timers: held still in the corner, the robot is at a dead end by ``stall_time_s`` too."""
     from hil.loop import controller_params, run_closed_loop
     from hil.worlds import hard_world
     sc = hard_world(20)
-    without = run_closed_loop(sc, controller_params(sc, {"trap_time_s": 0.0, "route": False}))
+    without = run_closed_loop(sc, controller_params(sc, {"trap_time_s": 0.0, "stall_time_s": 0.0, "route": False}))
     assert without.outcome == "timeout"
     run = run_closed_loop(sc, controller_params(sc, {"route": False}))
     assert run.outcome == "reached" and run.min_clearance_m > 0.0

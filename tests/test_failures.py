@@ -112,13 +112,15 @@ def test_the_classes_of_known_hard_worlds_at_20_hz():
     """From the traces of real runs: hard 10248 at 20 Hz is held still for 43.55 s with no cause and
     times out held: a stall; box 400 goes round and round: a loop; hard 10000 is reached with no
     long stop. (Hard 10109 and 10407 were the stall and the loop here until ``near_aim_m``,
-    2026-12-25, took them to the target; 10107 was a stall until the route's fourth try.)"""
+    2026-12-25, took them to the target; 10107 was a stall until the route's fourth try. 10248 is
+    run without the liveness rule and the free heading, which take it to the target.)"""
     from hil.loop import controller_params, run_closed_loop
     from hil.worlds import world
     got = {}
     for fam, seed in (("hard", 10248), ("box", 400), ("hard", 10000)):
         sc = world(fam, seed)
-        got[seed] = run_closed_loop(sc, controller_params(sc), 20.0).summary()
+        off = {"stall_time_s": 0.0, "free_heading": False} if seed == 10248 else {}
+        got[seed] = run_closed_loop(sc, controller_params(sc, off), 20.0).summary()
     assert got[10248]["failure"] == "stall" and got[10248]["still_unexplained_s"] > 12.0
     assert got[400]["failure"] == "loop" and got[400]["returns"] >= 2
     assert got[10000]["outcome"] == "reached" and got[10000]["failure"] is None

@@ -47,12 +47,15 @@ def test_a_stall_is_reported_with_its_cause_and_the_controller_agrees_with_the_t
     v = 0 for 29.65 s (the latch solves it: reached in 19.4 s). The controller says so: its longest
     stall is what the trace's ground truth says to within a tick, its main cause the hits' cap; the
     node counts the same stalls as the summary. (Without ``near_aim_m`` too: near its sub-target the
-    robot there is now engaged only by what hinders its way, and reaches the target.)"""
+    robot there is now engaged only by what hinders its way, and reaches the target. Without the
+    liveness rule, ``stall_time_s``, and the escape's free heading too: they route the robot out
+    after 2 s still.)"""
     import dataclasses
     sc = world("hard", 10109)
     nodes = []
     p = controller_params(sc)
-    p = dataclasses.replace(p, controller=dataclasses.replace(p.controller, turn_latch=False, near_aim_m=0.0))
+    p = dataclasses.replace(p, controller=dataclasses.replace(p.controller, turn_latch=False, near_aim_m=0.0,
+                                                                    stall_time_s=0.0, free_heading=False))
     r = run_closed_loop(sc, p, 20.0, observe=lambda c: nodes.append(c) if not nodes else None)
     s = r.summary()
     live = s["liveness"]

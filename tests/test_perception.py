@@ -351,7 +351,10 @@ def test_a_phantom_where_a_wall_meets_an_obstacle_no_longer_holds_the_robot_in_b
     from hil.worlds import world
     sc = world("box", 275)
     p = controller_params(sc)
-    off = dataclasses.replace(p, controller=dataclasses.replace(p.controller, refute_depth_m=0.0))
+    # (the liveness rule and the free heading off too: they route a held robot out, wherever a
+    # phantom holds it; this is about the phantom)
+    off = dataclasses.replace(p, controller=dataclasses.replace(p.controller, refute_depth_m=0.0, stall_time_s=0.0,
+                                                                free_heading=False))
     held = run_closed_loop(sc, off, 20.0)
     assert held.outcome == "timeout" and held.summary()["still_unexplained_s"] > 60.0
     split = dataclasses.replace(off, controller=dataclasses.replace(off.controller, concave_split=True))
@@ -367,7 +370,8 @@ def test_hits_that_turn_a_circle_concave_towards_the_robot_are_another_surface()
     to the robot's side (0.7-1.0 m, round the target); its speed cap held the robot at its edge
     for 70 s to the time limit (with the turn latch, which brings the robot there; without it the
     robot went another way). With ``controller.concave_split`` (off by default) hits that would turn
-    a track's arc concave towards the robot start their own track, and the run is reached."""
+    a track's arc concave towards the robot start their own track, and the run is reached. (Held
+    is run without the liveness rule and the free heading, which get the robot out anyway.)"""
     import dataclasses
     from firmware_py.core.perception import _facing, point_sums
     from hil.loop import controller_params, run_closed_loop
@@ -381,7 +385,7 @@ def test_hits_that_turn_a_circle_concave_towards_the_robot_are_another_surface()
     sc = load_source("hard:10940")
     p = controller_params(sc)
     held = run_closed_loop(sc, dataclasses.replace(p, controller=dataclasses.replace(
-        p.controller, concave_split=False, turn_latch=True)), 20.0)
+        p.controller, concave_split=False, turn_latch=True, stall_time_s=0.0, free_heading=False)), 20.0)
     assert held.outcome == "timeout" and held.summary()["still_unexplained_s"] > 60.0
     r = run_closed_loop(sc, dataclasses.replace(p, controller=dataclasses.replace(p.controller, turn_latch=True,
                                                                                   concave_split=True)), 20.0)

@@ -303,7 +303,8 @@ def test_no_escape_where_the_robot_moved_or_it_is_off_and_facing_the_sub_target_
     from firmware_py.core.step import Inputs, step
     p = _with_route(Params(), True)
     st = _held_in_a_dead_end(p, math.pi)
-    moved = with_parts(st, progress=dict(window_xy=(0.0, -p.controller.stuck_radius_m - 0.05)))
+    # moved since the window began, and not still now (the liveness rule's anchor is recent)
+    moved = with_parts(st, progress=dict(window_xy=(0.0, -p.controller.stuck_radius_m - 0.05), still_tick=1990))
     r = _planned(p, moved, Inputs(0, 0, None))
     assert r.state.route.aim is not None and not r.state.route.escape          # routed, not turned
     off = _planned(_escape(p, False), st, Inputs(0, 0, None))
@@ -462,3 +463,84 @@ def test_the_unreached_sub_targets_are_bounded_and_a_new_goal_forgets_them():
     assert not step_mod._tried_near(((1.0, 1.0),), (1.3, 1.3), 0.0)
     with pytest.raises(ConfigError, match="route_tried_m"):
         params_from_tables(controller={"route_tried_m": -1.0})
+
+
+# -- the liveness rule: held still for stall_time_s is a dead end at once --------------------------
+
+def test_held_still_for_stall_time_s_is_a_dead_end_before_trap_time_s():
+    """The progress window waits trap_time_s (12 s) for a robot that moves without getting nearer;
+    one held still (within 5 cm) with no progress and nothing to yield to is at a dead end after
+    stall_time_s (2 s): 31 hard and 40 box runs of 1,000 at 20 Hz stood 5-23 s, most until the
+    window ended. Routed out, and held in place, it escapes (turning to the sub-target first)."""
+    from firmware_py.core.geometry import Pose
+    from firmware_py.core.step import Inputs, Target, initial_state, step
+    p = _with_route(Params(), True)
+    assert p.controller.stall_time_s < p.controller.trap_time_s
+    held = with_parts(initial_state(p, Pose(0.0, 0.0, 0.0), Target(3.0, 0.0, 0.1)),
+                      route=dict(seen=_wall(1.0, -1.0, 1.0)), odometry=dict(last_ticks=(0, 0)),
+                      mode=Mode.ATTRACTION, tick=2000,
+                      progress=dict(window_tick=1650, best_m=2.0, window_xy=(0.0, 0.0), still_tick=1650))
+    r = _planned(p, held, Inputs(0, 0, None))           # 3.5 s still: the route is asked
+    assert r.state.route.aim is not None and r.state.route.escape and r.state.progress.dead_ends == 1
+    assert int(r.telemetry.events) & int(Event.CONTROLLER_SWITCH)
+    # still for less than stall_time_s, or moving (a recent still anchor): nothing asked
+    for prog in (dict(window_tick=1650, still_tick=1850), dict(window_tick=1850, still_tick=1650)):
+        r = step(p, with_parts(held, progress=prog), Inputs(0, 0, None), 0.01)
+        assert r.state.route.aim is None and r.state.route.plan is None and r.state.progress.dead_ends == 0
+    # the rule off: only the window's trap_time_s
+    off = dataclasses.replace(p, controller=dataclasses.replace(p.controller, stall_time_s=0.0))
+    r = step(off, held, Inputs(0, 0, None), 0.01)
+    assert r.state.route.aim is None and r.state.route.plan is None
+
+
+def test_a_bad_stall_time_s_is_a_config_error():
+    for bad in (-1.0, math.nan, math.inf):
+        with pytest.raises(ConfigError, match="stall_time_s"):
+            params_from_tables(controller={"stall_time_s": bad})
+
+
+# -- the free heading: an escape the caps hold shut heads the nearest open way ---------------------
+
+def _arc(cx: float, cy: float, r: float, a0: float, a1: float, n: int = 40) -> tuple:
+    return tuple((cx + r * math.cos(a0 + (a1 - a0) * i / (n - 1)), cy + r * math.sin(a0 + (a1 - a0) * i / (n - 1)))
+                 for i in range(n))
+
+
+def test_free_heading_is_the_nearest_open_way_when_the_caps_hold_the_sub_target_shut():
+    """Hard 10477 at 20 Hz: facing a sub-target 0.46 m off, an obstacle's surface at the robot's
+    margin (R_r + unseen_margin_m) at 70-90 degrees to the left; every way with a component towards it is capped to 0.
+    The free heading is the grid's nearest to the sub-target's direction that the caps leave open,
+    to the right here; none when the way is open, or when every way is shut."""
+    from firmware_py.core.geometry import Pose
+    from firmware_py.core.step import FREE_HEADING_STEP_RAD, FREE_SPEED_RATIO, _free_heading, _travel_cap
+    from firmware_py.core.work import Work
+    p = Params()
+    R = p.robot.robot_radius_m + p.controller.unseen_margin_m
+    pose = Pose(0.0, 0.0, 0.0)
+    aim = (0.46, 0.0)
+    # a surface 2 mm beyond the margin, spanning 30-150 degrees to the left (a wall above)
+    wall = tuple((x * 0.01, R + 0.002) for x in range(-38, 39))
+    h = _free_heading(pose, *aim, (), wall, (), None, p, Work())
+    assert h is not None and h < 0.0                       # to the right, away from the wall
+    want = p.controller.v_max_m_s * FREE_SPEED_RATIO
+    assert _travel_cap(pose, h, (), wall, (), None, p, Work()) >= want
+    assert _travel_cap(pose, 0.0, (), wall, (), None, p, Work()) < want
+    # the nearest such: the grid step before it (towards the aim) is shut
+    assert _travel_cap(pose, h + FREE_HEADING_STEP_RAD, (), wall, (), None, p, Work()) < want
+    # the way to the aim open: none
+    assert _free_heading(pose, *aim, (), (), (), None, p, Work()) is None
+    assert _free_heading(pose, 0.0, -0.46, (), wall, (), None, p, Work()) is None   # aim to the right: open
+    # hemmed in on every side at the margin: none (the robot waits for the next dead end)
+    ring = _arc(0.0, 0.0, R + 0.005, 0.0, 2.0 * math.pi, 240)
+    assert _free_heading(pose, *aim, (), ring, (), None, p, Work()) is None
+
+
+def test_free_heading_gets_hard_10477_out():
+    """Hard 10477 at 20 Hz: held 70 s at v = 0 between two obstacles, the stall rule re-planning to
+    the same sub-target every few seconds; heading the open way first, it is reached with no contact, and no
+    still stretch of 5 s."""
+    sc = world("hard", 10477)
+    on = run_closed_loop(sc, controller_params(sc, {}), 20.0).summary()
+    assert on["outcome"] == "reached" and on["still_unexplained_s"] < 5.0
+    off = run_closed_loop(sc, controller_params(sc, {"free_heading": False}), 20.0).summary()
+    assert off["still_unexplained_s"] > 20.0

@@ -143,6 +143,12 @@ STILL_RADIUS_M = 0.05
 STILL_SPEED_M_S = 0.02
 #: turning on the spot: |omega| above this with v at rest (rad/s)
 STILL_TURN_RAD_S = 0.05
+#: an escape held by the caps towards its sub-target heads the nearest way (in steps of this, rad,
+#: on a fixed grid so the set-point stays put while the robot turns) that the caps let it go at
+#: least FREE_SPEED_RATIO v_max; and back towards the sub-target once that way is as free
+FREE_HEADING_STEP_RAD = math.pi / 12.0
+FREE_HEADING_STEPS = 6
+FREE_SPEED_RATIO = 0.25
 
 
 @cython.dataclasses.dataclass(frozen=True)
@@ -324,13 +330,17 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
         escape = False
         beh = select(pose, ax, ay, obstacles, prev_beh, params, reverse, in_place, near_goal)
         work.obstacles += len(obstacles)
-    dead_end = (c.trap_time_s > 0.0 and (k - prog_tick) * period_s >= c.trap_time_s
-                and (beh.mode in AVOIDING or c.route) and plan is None)
+    # held still with no progress and nothing to yield to (yielding restarts the window) for
+    # stall_time_s: a dead end now, where the window would wait trap_time_s (the liveness rule:
+    # 31 hard and 40 box runs of 1,000 at 20 Hz stood 5-23 s, mostly until the 12 s window ended)
+    held = (c.stall_time_s > 0.0 and (k - max(prog_tick, prog.still_tick)) * period_s >= c.stall_time_s)
+    dead_end = (((c.trap_time_s > 0.0 and (k - prog_tick) * period_s >= c.trap_time_s
+                  and (beh.mode in AVOIDING or c.route)) or held) and plan is None)
     if dead_end and c.route and seen:
         # the plan comes first: worked from this tick on, its answer acted on when it is done
         plan, plan_for = _new_plan(seen, pose, target, params, memory), PLAN_DEAD_END
         memory = plan.memory
-        plan_held = math.hypot(pose.x - prog_xy[0], pose.y - prog_xy[1]) <= c.stuck_radius_m
+        plan_held = held or math.hypot(pose.x - prog_xy[0], pose.y - prog_xy[1]) <= c.stuck_radius_m
     answer = None
     if plan is not None and plan_for == PLAN_DEAD_END:
         done, new_aim, found = _work_plan(plan, budget, work, params)
@@ -416,12 +426,32 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
     moving_sp = False
     if beh.mode == Mode.ATTRACTION:
         theta_tilde = theta_tilde_attraction(pose, ax, ay)
-        if escape and abs(theta_tilde) > c.escape_align_rad:
+        sp: tuple = ("t", ax, ay)
+        if escape and c.free_heading:
+            ref = state.gain.sp_ref
+            h = _free_heading(pose, ax, ay, tracks, near, free, conts, params, work,
+                              ref[1] if ref is not None and ref[0] == "e" else None)
+            if h is not None:
+                # the caps hold the way to the sub-target shut (hits beside the robot it faces past):
+                # the nearest way they leave open first (hard 10477 at 20 Hz: 70 s at v = 0 facing
+                # a sub-target 0.46 m off, between two obstacles 2 cm from its margin)
+                theta_tilde, sp = wrap_angle(h - pose.theta), ("e", h)
+        if sp[0] == "e":
+            # on the spot until the way the robot faces is open, then along it (the caps shift as
+            # it turns: it need not face the grid's heading exactly)
+            if v_cap < c.v_max_m_s * FREE_SPEED_RATIO or abs(theta_tilde) > 0.5 * math.pi:
+                v, turning = 0.0, True
+            else:
+                v = min(control_law.linear_velocity(theta_tilde, d, c), v_cap)
+        elif escape and abs(theta_tilde) > c.escape_align_rad:
             v, turning = 0.0, True        # turning on the spot towards the sub-target first
         else:
             v = min(control_law.linear_velocity(theta_tilde, d, c), v_cap)
-        omega_r = omega_r_attraction(v, theta_tilde, d_aim)
-        sp: tuple = ("t", ax, ay)
+        omega_r = omega_r_attraction(v, theta_tilde, d_aim) if sp[0] == "t" else 0.0
+        if escape and sp != state.gain.sp_ref and (sp[0] == "e" or (state.gain.sp_ref is not None
+                                                                    and state.gain.sp_ref[0] == "e")) \
+                and not int(beh.events) & _SWITCH_MASK:
+            beh = Behaviour(beh.mode, beh.active, beh.a, beh.phase, beh.events | Event.CONTROLLER_SWITCH)
     else:
         o = obstacles_mod.find(obstacles, beh.active)
         assert o is not None   # select chose it from obstacles
@@ -734,6 +764,36 @@ def _suspect_disc(t: Track, pose: Pose, robot_radius_m: float, speed: float) -> 
     l2 = ex * ex + ey * ey
     u = 0.0 if l2 <= 0.0 else max(0.0, min(1.0, ((pose.x - x1) * ex + (pose.y - y1) * ey) / l2))
     return (x1 + u * ex, y1 + u * ey, robot_radius_m, speed, t.id)
+
+
+def _free_heading(pose: Pose, ax: float, ay: float, tracks: tuple[Track, ...], near, free, conts,
+                  params: Params, work: Work, prev: float | None = None) -> float | None:
+    """An escape's way out when the caps hold the way to its sub-target shut: None if that way lets
+    the robot go at least FREE_SPEED_RATIO v_max (or nothing nearer does), else the heading on the
+    FREE_HEADING_STEP_RAD grid nearest to it, at most FREE_HEADING_STEPS steps to either side
+    (left first at a tie), that does. ``prev``: the way taken so far, kept while it is open, and
+    left for the sub-target only once that is open twice as much (hard 12111 at 20 Hz: the caps
+    depend on the scans, which turn with the robot, and a way chosen afresh each tick flipped
+    between the two for 100 s)."""
+    c = params.controller
+    want = c.v_max_m_s * FREE_SPEED_RATIO
+    aim_dir = math.atan2(ay - pose.y, ax - pose.x)
+    if _travel_cap(pose, aim_dir, tracks, near, free, conts, params, work) >= (want if prev is None else 2.0 * want):
+        return None
+    if prev is not None and _travel_cap(pose, prev, tracks, near, free, conts, params, work) >= want:
+        return prev
+    base = round(aim_dir / FREE_HEADING_STEP_RAD)
+    off = aim_dir / FREE_HEADING_STEP_RAD - base     # the grid's nearest heading first, then outwards
+    side = -1 if off < 0.0 else 1
+    order = [0]
+    for j in range(1, FREE_HEADING_STEPS + 1):
+        order.append(side * j)
+        order.append(-side * j)
+    for j in order:
+        h = wrap_angle((base + j) * FREE_HEADING_STEP_RAD)
+        if _travel_cap(pose, h, tracks, near, free, conts, params, work) >= want:
+            return h
+    return None
 
 
 def _travel_cap(pose: Pose, heading: float, tracks: tuple[Track, ...], near, free, conts, params: Params,
