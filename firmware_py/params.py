@@ -169,6 +169,10 @@ class ControllerParams:
     mover_still_m_s: float = _f(0.05, 0.0, 10.0, doc="a mover slower than this (or whose centre went no farther "
                                                       "than this speed allows) for mover_still_s is static again")
     mover_still_s: float = _f(1.0, 0.0, 600.0, doc="see mover_still_m_s")
+    mover_standing_s: float = _f(1.5, 0.0, 600.0, doc="a mover whose recent hits a standing circle explains as "
+                                                       "well as its motion does, with no beam passing freely where "
+                                                       "they are, for this long (s) is static again "
+                                                       "(perception._standing); 0: never")
     mover_accel_m_s2: float = _f(1.5, 0.0, 100.0, lo_open=True, doc="a mover's filter: the accelerations it "
                                                                       "allows (process noise sigma, m/s^2)")
     mover_sigma_m: float = _f(0.015, 0.0, 1.0, lo_open=True, doc="a mover's filter: one hit's error on its surface")

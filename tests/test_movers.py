@@ -252,6 +252,57 @@ def test_a_mover_whose_centre_stays_put_is_static_again_though_its_speed_flicker
     assert all(walking) and len(walking) == 60
 
 
+def _history(world: World, pose: Pose, ticks: int, period: float):
+    """The scans' history (as the step keeps it) of a robot standing at ``pose`` for ``ticks`` scans."""
+    from firmware_py.core.perception import free_rays
+    hist = ()
+    for k in range(ticks):
+        rays = free_rays(pose, _ranges(world, pose, k * period), ROBOT)
+        hist = tuple(e for e in hist if e[0] >= k - C.mover_window_s / period) + ((k, pose.theta, rays),)
+    return hist
+
+
+def test_a_mover_whose_hits_stand_is_found_standing_and_a_walking_one_is_not():
+    """Hard 10801 at 20 Hz: a standing obstacle seen edge-on by one to three beams of the robot at
+    rest was a "mover" whose filter kept drifting across the beams at 0.05-0.2 m/s; the robot yielded
+    to it for 8.75 s. The hits of the last scans stand: a standing circle explains them as well as
+    the motion, and it is static again. A person crossing at 0.2 m/s, estimated as she moves, is not
+    found standing; nor is the same drift where the hits are a crossing person's."""
+    from firmware_py.core.perception import _standing
+    T, n = 0.05, 13
+    here = Pose(0.0, 0.0, 0.0)
+    post = World((Obstacle(1.8, 0.7, 0.3),))
+    tick = n - 1
+    drift = motion.Motion(1.8, 0.72, 0.02, -0.15, 0.3, motion.initial_P(0.03, 0.15, 0.05), tick, 1.8, 0.8, 0)
+    stood = _standing(drift, tick, T, _history(post, here, n, T), ROBOT.beam_max_range_m)
+    assert stood is not None and math.hypot(stood.x - 1.8, stood.y - 0.7) < 0.1
+    person = World(movers=(Mover(0.25, 1.5, -0.3 - 0.2 * tick * T, 0.0, 0.2),))
+    walking = motion.Motion(1.5, -0.3, 0.0, 0.2, 0.25, motion.initial_P(0.03, 0.15, 0.05), tick, 1.5, -0.42, 0)
+    hist = _history(person, here, n, T)
+    assert _standing(walking, tick, T, hist, ROBOT.beam_max_range_m) is None
+    still_guess = motion.Motion(1.5, -0.3, 0.0, 0.0, 0.25, motion.initial_P(0.03, 0.15, 0.05), tick, 1.5, -0.3, 0)
+    assert _standing(still_guess, tick, T, hist, ROBOT.beam_max_range_m) is None
+    assert _standing(drift, tick, T, _history(post, here, 2, T), ROBOT.beam_max_range_m) is None  # too short
+
+
+def test_a_bad_mover_standing_s_is_a_config_error():
+    from firmware_py.params import ConfigError, params_from_tables
+    for bad in (-0.5, math.nan, math.inf, "1.5"):
+        with pytest.raises(ConfigError, match="mover_standing_s"):
+            params_from_tables(controller={"mover_standing_s": bad})
+    assert params_from_tables(controller={"mover_standing_s": 0.0}).controller.mover_standing_s == 0.0
+
+
+@pytest.mark.parametrize("standing, held", [(True, False), (False, True)])
+def test_hard_10801_no_longer_yields_seconds_to_an_obstacle_that_stands(standing, held):
+    run = run_closed_loop(hard_world(10801), controller_params(hard_world(10801),
+                                                               {"mover_standing_s": 1.5 if standing else 0.0}), 20.0)
+    s = run.summary()
+    assert s["outcome"] == "reached"
+    assert (s["still_unexplained_s"] > 5.0) == held
+    assert (s["liveness"]["held_s"].get("yield", 0.0) > 5.0) == held
+
+
 def test_the_kalman_update_moves_the_estimate_onto_the_hit_along_its_direction():
     m = motion.Motion(1.0, 0.0, 0.0, 0.0, 0.25, motion.initial_P(0.05, 0.2, 0.01), 0, 1.0, 0.0, 0)
     u = motion.update(m, 0.70, 0.0, 0.01)          # a hit 5 cm nearer than the surface predicted

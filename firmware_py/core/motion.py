@@ -77,6 +77,8 @@ class Motion:
     still_tick: int = -1
     still_x: float = 0.0
     still_y: float = 0.0
+    #: since when its recent hits have stood at every standing test (``perception._standing``); -1: not
+    standing_tick: int = -1
 
     @property
     def speed(self) -> float:
@@ -114,7 +116,7 @@ def predict(m: Motion, tick: int, period_s: float, sigma_a: float) -> Motion:
     P[2][2] += q2
     P[3][3] += q2
     return Motion(m.x + m.vx * dt, m.y + m.vy * dt, m.vx, m.vy, m.r, tuple(P[i][j] for i, j in _UT),
-                  tick, m.x0, m.y0, m.since_tick, m.still_tick, m.still_x, m.still_y)
+                  tick, m.x0, m.y0, m.since_tick, m.still_tick, m.still_x, m.still_y, m.standing_tick)
 
 
 def update(m: Motion, hx: float, hy: float, sigma_m: float, gate: float = 2.5) -> Motion | None:
@@ -136,7 +138,7 @@ def update(m: Motion, hx: float, hy: float, sigma_m: float, gate: float = 2.5) -
     P = tuple(_at(m.P, i, j) - K[i] * PH[j] for i, j in _UT)
     r = m.r + K[4] * y
     return Motion(m.x + K[0] * y, m.y + K[1] * y, m.vx + K[2] * y, m.vy + K[3] * y, r, P, m.tick, m.x0, m.y0,
-                  m.since_tick, m.still_tick, m.still_x, m.still_y)
+                  m.since_tick, m.still_tick, m.still_x, m.still_y, m.standing_tick)
 
 
 def position_sigma(m: Motion) -> float:
@@ -159,7 +161,8 @@ def widened(m: Motion, pos_sigma_m: float, vel_sigma_m_s: float) -> Motion:
     turned or stopped where the constant velocity said it would not)."""
     add = (pos_sigma_m ** 2, pos_sigma_m ** 2, vel_sigma_m_s ** 2, vel_sigma_m_s ** 2, 0.0)
     P = tuple(p + (add[i] if i == j else 0.0) for p, (i, j) in zip(m.P, _UT))
-    return Motion(m.x, m.y, m.vx, m.vy, m.r, P, m.tick, m.x0, m.y0, m.since_tick, m.still_tick, m.still_x, m.still_y)
+    return Motion(m.x, m.y, m.vx, m.vy, m.r, P, m.tick, m.x0, m.y0, m.since_tick, m.still_tick, m.still_x, m.still_y,
+                  m.standing_tick)
 
 
 def speed_sigma(m: Motion) -> float:

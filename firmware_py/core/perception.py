@@ -568,8 +568,10 @@ def perceive(tracks: tuple[Track, ...], next_id: int, pose: Pose, ranges_m: tupl
         if t.id in preds:
             if new_h:
                 mover_hits.update(h[0] for h in new_h)
-            nt = _follow(t, preds[t.id], new_h, tick, c, period_s)
-            units += len(new_h) if new_h else 0
+            cost = [0]
+            nt = _follow(t, preds[t.id], new_h, tick, c, period_s, history,
+                         robot.beam_max_range_m, cost)
+            units += (len(new_h) if new_h else 0) + cost[0]
             if nt is not None:
                 out.append(nt)
             continue
@@ -854,10 +856,87 @@ ONE_BEAM_TURN_RAD = 0.15
 MOVER_RADIUS_MIN_M, MOVER_RADIUS_MAX_M = 0.2, 0.6
 
 
-def _follow(t: Track, m: Motion, new_h, tick: int, c: ControllerParams, period_s: float) -> Track | None:
+#: the standing test: at most this many scans of the history, evenly spread over it
+STANDING_SCANS = 12
+#: ... takes the hits within this of the mover's surface where its motion put it then (m), widened by
+#: what its speed moves it over the scan's age, up to ``MOVER_SLACK_MAX_M``
+STANDING_GATE_M = 0.05
+#: ... and finds it standing when a standing circle explains them to ``MOVER_FIT_RMS_M`` and the
+#: motion improves on that by no more than this (m)
+STANDING_EXCESS_M = 0.002
+
+
+def _standing(m: Motion, tick: int, period_s: float, history, r_max: float, cost=None) -> Circle | None:
+    """The motion test the other way round, on the hits of the recent scans (``history``) at the
+    mover's surface where its estimate put it then: a circle standing still explains them to
+    ``MOVER_FIT_RMS_M``, and the motion no better (by ``STANDING_EXCESS_M``): that standing circle,
+    else None. Why: a mover seen by one to three beams of a robot at rest has its motion across those
+    beams unobserved, and its filter keeps a drift of 0.05-0.2 m/s that the still rule never sees
+    (hard 10801 at 20 Hz: the robot yielded 8.75 s to an obstacle that stood; box 601, 775, 801).
+    The hits say it: they stand. A real mover's hits move with it and fit a standing circle markedly
+    worse (the motion test's own criterion), or lie where a beam looking the same way passed freely
+    at the window's newest or oldest scan. One beam on a person crossing it can still look standing
+    for a while (its range changes by the curvature only; crowd 601 at 20 Hz, found standing at once,
+    was walked into the robot): hence the caller asks it to hold for ``mover_standing_s``, in which
+    the person leaves that beam or changes its range. Bounded: ``STANDING_SCANS`` scans,
+    their beams each, and two fits of the hits kept (added to ``cost[0]``)."""
+    n = len(history)
+    if n < 3:
+        return None
+    stride = max(1, (n + STANDING_SCANS - 1) // STANDING_SCANS)
+    speed = m.speed
+    pts: list[tuple[float, float]] = []
+    taus: list[float] = []
+    tks: list[int] = []
+    dirs: list[tuple[float, float]] = []
+    seen = 0
+    for j in range(n - 1, -1, -stride):
+        tk, _, rays = history[j]
+        tau = (tk - tick) * period_s
+        cx, cy = m.x + m.vx * tau, m.y + m.vy * tau
+        gate = min(MOVER_SLACK_MAX_M, STANDING_GATE_M + speed * -tau)
+        got = False
+        for ox, oy, ux, uy, free in rays:
+            if free >= r_max:
+                continue
+            d = free + FREE_MARGIN_M
+            hx, hy = ox + ux * d, oy + uy * d
+            if abs(math.hypot(hx - cx, hy - cy) - m.r) <= gate:
+                pts.append((hx, hy))
+                taus.append(tau)
+                tks.append(tk)
+                dirs.append((ux, uy))
+                got = True
+        seen += 1 if got else 0
+        if cost is not None:
+            cost[0] += len(rays)
+    if cost is not None:
+        cost[0] += 2 * motion_mod.CV_ITERATIONS * len(pts)
+    if len(pts) < MOVER_MIN_POINTS or seen < 3 or -min(taus) < MOVER_MIN_SPAN_S:
+        return None
+    # free space first: a hit where the newest or the oldest scan's beam looking the same way passed
+    # freely is motion, whatever a circle fits (one beam on a person crossing it: the hits lie along
+    # the beam, and a standing circle grazing the beam explains them)
+    ends = (history[n - 1], history[(n - 1) % stride])
+    if cost is not None:
+        cost[0] += 2 * len(pts) * (len(ends[0][2]) + len(ends[1][2]))
+    if motion_mod.conflicts(pts, tks, dirs, ends) > 0:
+        return None
+    static = motion_mod.cv_fit(pts, taus, m.x, m.y, m.r, w_v=1e9)
+    if static is None or static[5] > MOVER_FIT_RMS_M:
+        return None
+    moving = motion_mod.cv_fit(pts, taus, m.x, m.y, m.r, v0=(m.vx, m.vy), w_r=motion_mod.W_R_MOVER)
+    if moving is not None and static[5] > moving[5] + STANDING_EXCESS_M:
+        return None
+    return Circle(static[0], static[1], min(max(static[4], MOVER_RADIUS_MIN_M), MOVER_RADIUS_MAX_M))
+
+
+def _follow(t: Track, m: Motion, new_h, tick: int, c: ControllerParams, period_s: float,
+            history=(), r_max: float = math.inf, cost=None) -> Track | None:
     """A mover's track after this scan: its estimate updated by each hit (the prediction when none
     fits), static again after ``mover_still_s`` still (slower than ``mover_still_m_s``, or gone no
-    farther than that speed allows)."""
+    farther than that speed allows), or when its recent hits have stood (``_standing``, tested every
+    ``MOTION_CHECK_S``) for ``mover_standing_s``."""
     used: list[tuple[float, float]] = []
     rejected = []
     for _, hx, hy in new_h or ():
@@ -879,7 +958,7 @@ def _follow(t: Track, m: Motion, new_h, tick: int, c: ControllerParams, period_s
                 used.append((hx, hy))
     if m.r < MOVER_RADIUS_MIN_M or m.r > MOVER_RADIUS_MAX_M:
         m = Motion(m.x, m.y, m.vx, m.vy, min(max(m.r, MOVER_RADIUS_MIN_M), MOVER_RADIUS_MAX_M), m.P, m.tick,
-                   m.x0, m.y0, m.since_tick, m.still_tick, m.still_x, m.still_y)
+                   m.x0, m.y0, m.since_tick, m.still_tick, m.still_x, m.still_y, m.standing_tick)
     r = m.r
     if not used:
         return Track(t.id, Circle(m.x, m.y, r), t.points, t.last_seen_tick, t.cells, t.sums, None, t.ticks, m,
@@ -905,8 +984,20 @@ def _follow(t: Track, m: Motion, new_h, tick: int, c: ControllerParams, period_s
     circle = Circle(m.x, m.y, r)
     if still >= 0 and (tick - still) * period_s >= c.mover_still_s:
         return Track(t.id, circle, pts_t, tick, cells, sums, None, ticks, None, tick, beams)   # it stopped
-    m = Motion(m.x, m.y, m.vx, m.vy, m.r, m.P, m.tick, m.x0, m.y0, m.since_tick, still, sx, sy)
-    return Track(t.id, circle, pts_t, tick, cells, sums, None, ticks, m, t.checked_tick, beams)
+    checked, standing = t.checked_tick, m.standing_tick
+    if history and c.mover_standing_s > 0.0 and (tick - checked) * period_s >= MOTION_CHECK_S:
+        # a standing test every MOTION_CHECK_S; standing at each for mover_standing_s, it stopped (or
+        # never moved): over that time a real mover leaves the beams that see it or changes their ranges
+        checked = tick
+        stood = _standing(m, tick, period_s, history, r_max, cost)
+        if stood is None:
+            standing = -1
+        elif standing < 0:
+            standing = tick
+        elif (tick - standing) * period_s >= c.mover_standing_s:
+            return Track(t.id, stood, pts_t, tick, cells, sums, None, ticks, None, tick, beams)
+    m = Motion(m.x, m.y, m.vx, m.vy, m.r, m.P, m.tick, m.x0, m.y0, m.since_tick, still, sx, sy, standing)
+    return Track(t.id, circle, pts_t, tick, cells, sums, None, ticks, m, checked, beams)
 
 
 @cython.locals(j=cython.Py_ssize_t, n=cython.Py_ssize_t, k=cython.long, k_min=cython.long, now=cython.long,
