@@ -544,3 +544,14 @@ def test_free_heading_gets_hard_10477_out():
     assert on["outcome"] == "reached" and on["still_unexplained_s"] < 5.0
     off = run_closed_loop(sc, controller_params(sc, {"free_heading": False}), 20.0).summary()
     assert off["still_unexplained_s"] > 20.0
+
+
+def test_a_free_heading_is_driven_along_before_the_turn_has_quite_reached_it():
+    """Hard 10288 at 20 Hz: the turn onto a free heading approaches it exponentially (omega = k1
+    theta_tilde), and the caps there open to v_max/4 only at the heading itself: held at v = 0 until
+    its cap reached that, the robot stood 3.5 s facing the way out with a cap of 0.0999 m/s (still
+    5.95 s). Driven along once the way it faces is open to half that, it stands no 5 s."""
+    sc = world("hard", 10288)
+    s = run_closed_loop(sc, controller_params(sc, {}), 20.0).summary()
+    assert s["outcome"] == "reached" and s["still_unexplained_s"] < 5.0
+    assert s["liveness"]["held_s"].get("law", 0.0) < 1.0

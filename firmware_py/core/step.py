@@ -438,8 +438,10 @@ def step(params: Params, state: ControllerState, inputs: Inputs, period_s: float
                 theta_tilde, sp = wrap_angle(h - pose.theta), ("e", h)
         if sp[0] == "e":
             # on the spot until the way the robot faces is open, then along it (the caps shift as
-            # it turns: it need not face the grid's heading exactly)
-            if v_cap < c.v_max_m_s * FREE_SPEED_RATIO or abs(theta_tilde) > 0.5 * math.pi:
+            # it turns: it need not face the grid's heading exactly). Open to half what the heading
+            # was chosen for: the turn approaches it exponentially, so its cap there is reached
+            # only in the limit (hard 10288 at 20 Hz stood 3.5 s facing it with a cap of 0.0999 m/s)
+            if v_cap < 0.5 * c.v_max_m_s * FREE_SPEED_RATIO or abs(theta_tilde) > 0.5 * math.pi:
                 v, turning = 0.0, True
             else:
                 v = min(control_law.linear_velocity(theta_tilde, d, c), v_cap)
